@@ -1,0 +1,71 @@
+"""Boundary checks shared by the public API: clear ValueErrors naming the argument.
+
+They run outside ``jit`` on concrete values; on tracers (inside ``jit``/``vmap``)
+value checks are skipped and only static shapes are checked, which is the
+documented contract of every public function.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import jax
+import numpy as np
+
+
+def is_concrete(x) -> bool:
+    """True for Python/NumPy numbers and arrays whose values are known now."""
+    if isinstance(x, jax.core.Tracer):
+        return False
+    return isinstance(x, (int, float, np.ndarray, np.number, jax.Array))
+
+
+def shape_of(x) -> tuple:
+    return tuple(np.shape(x))
+
+
+def check_shape(name: str, x, shape: Sequence[int | None]) -> None:
+    """Raise ValueError unless x has ``shape`` (None matches any length)."""
+    got = shape_of(x)
+    if len(got) != len(shape) or any(s is not None and g != s for g, s in zip(got, shape)):
+        want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+        raise ValueError(f"{name} must have shape {want}, got {got}")
+
+
+def check_finite(name: str, x) -> None:
+    if is_concrete(x) and not np.all(np.isfinite(np.asarray(x))):
+        raise ValueError(f"{name} must be finite, got {np.asarray(x)!r}")
+
+
+def check_positive(name: str, x, *, allow_zero: bool = False) -> None:
+    """Finite and > 0 (>= 0 with allow_zero), elementwise; skipped on tracers."""
+    if not is_concrete(x):
+        return
+    arr = np.asarray(x, dtype=float)
+    check_finite(name, arr)
+    bad = arr < 0 if allow_zero else arr <= 0
+    if np.any(bad):
+        rel = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be {rel}, got {arr!r}")
+
+
+def check_choice(name: str, value, choices: Sequence[str]) -> None:
+    if value not in choices:
+        raise ValueError(f"unknown {name} {value!r}; choose one of {', '.join(map(repr, choices))}")
+
+
+def check_int(name: str, value, *, minimum: int | None = None) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if minimum is not None and value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+
+
+def check_float(name: str, value, *, positive: bool = False, allow_zero: bool = False) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    if not math.isfinite(float(value)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if positive:
+        check_positive(name, float(value), allow_zero=allow_zero)

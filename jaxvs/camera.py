@@ -1,0 +1,176 @@
+"""Pinhole camera, projection of the target's marker points, pixel noise.
+
+The paper's eq. 2 is ``u = -(f/Px) x/z``, ``v = -(f/Py) y/z``; we model the
+general ``u = fx x/z + cx``, ``v = fy y/z + cy`` so the paper's camera is
+``fx = -f/Px``, ``fy = -f/Py`` (negative: the image is point-mirrored, as on
+a physical sensor behind the pinhole), centred in a 640 x 480 image.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import geometry
+from ._validate import check_finite, check_int, check_positive, check_shape, is_concrete
+
+__all__ = [
+    "Camera",
+    "paper_camera",
+    "PAPER_FOCAL_LENGTH",
+    "PAPER_PIXEL_PITCH",
+    "PAPER_FRAME_RATE",
+    "DEFAULT_PIXEL_SIGMA",
+    "DEFAULT_Z_MIN",
+    "project",
+    "project_points",
+    "camera_matrix",
+    "add_pixel_noise",
+    "square_target",
+    "circle_target",
+    "default_target",
+    "DEFAULT_TARGET_SIDE",
+]
+
+#: The paper's lens: f = 2.1 mm.
+PAPER_FOCAL_LENGTH = 2.1e-3
+#: Assumed pixel pitch [m]: 5.6 um, a 1/4" 640x480 sensor (3.58 x 2.69 mm),
+#: which gives |f/P| = 375 px (a ~81 deg horizontal field of view, "wide lens").
+PAPER_PIXEL_PITCH = 5.6e-6
+#: The paper's camera runs at 30 frames per second (T = 1/30 s).
+PAPER_FRAME_RATE = 30.0
+#: Default Gaussian pixel-noise standard deviation [px].
+DEFAULT_PIXEL_SIGMA = 0.5
+#: Points with depth z <= z_min [m] are behind (or too close to) the camera.
+DEFAULT_Z_MIN = 0.01
+#: Side of the default square marker target [m] (see :func:`default_target`).
+DEFAULT_TARGET_SIDE = 0.06
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Camera:
+    """Pinhole intrinsics [px]; ``width``/``height`` [px] are static (shapes, bounds).
+
+    ``fx``/``fy`` may be negative (the paper's sign convention); they must be
+    finite and non-zero. ``cx``/``cy`` must be finite.
+    """
+
+    fx: jax.Array | float
+    fy: jax.Array | float
+    cx: jax.Array | float
+    cy: jax.Array | float
+    width: int = dataclasses.field(default=640, metadata=dict(static=True))
+    height: int = dataclasses.field(default=480, metadata=dict(static=True))
+
+    def __post_init__(self):
+        # Pytree unflattening passes tracers or placeholders: validate only
+        # concrete numbers, which is every construction by a user.
+        for name in ("fx", "fy", "cx", "cy"):
+            value = getattr(self, name)
+            if is_concrete(value):
+                check_shape(f"Camera.{name}", value, ())
+                check_finite(f"Camera.{name}", value)
+        for name in ("fx", "fy"):
+            value = getattr(self, name)
+            if is_concrete(value) and float(np.asarray(value)) == 0.0:
+                raise ValueError(f"Camera.{name} must be non-zero, got {value!r}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, (int, np.integer)):
+                check_int(f"Camera.{name}", value, minimum=1)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return (self.width, self.height)
+
+
+def paper_camera(pixel_pitch: float = PAPER_PIXEL_PITCH, width: int = 640, height: int = 480) -> Camera:
+    """The paper's camera: f = 2.1 mm, 30 fps, fx = -f/Px, fy = -f/Py (eq. 2).
+
+    ``pixel_pitch`` [m] defaults to 5.6 um (|fx| = |fy| = 375 px); the principal
+    point is the image centre.
+    """
+    check_positive("pixel_pitch", pixel_pitch)
+    f_px = PAPER_FOCAL_LENGTH / pixel_pitch
+    return Camera(fx=-f_px, fy=-f_px, cx=width / 2.0, cy=height / 2.0, width=width, height=height)
+
+
+def camera_matrix(camera: Camera):
+    """The 3x3 intrinsic matrix K (OpenCV layout)."""
+    fx, fy, cx, cy = (jnp.asarray(v) for v in (camera.fx, camera.fy, camera.cx, camera.cy))
+    z = jnp.zeros_like(fx)
+    return jnp.stack(
+        [jnp.stack([fx, z, cx]), jnp.stack([z, fy, cy]), jnp.stack([z, z, jnp.ones_like(fx)])]
+    )
+
+
+def project_points(camera: Camera, points_cam, *, z_min: float = DEFAULT_Z_MIN):
+    """Project camera-frame points (n, 3) [m] -> (pixels (n, 2) [px], visible (n,) bool).
+
+    Points with z <= z_min are marked invisible and projected at depth z_min
+    (finite values, finite gradients); points outside [0, width) x [0, height)
+    are marked invisible.
+    """
+    points_cam = jnp.asarray(points_cam)
+    z = points_cam[..., 2]
+    in_front = z > z_min
+    z_safe = jnp.where(in_front, z, z_min)
+    u = camera.fx * points_cam[..., 0] / z_safe + camera.cx
+    v = camera.fy * points_cam[..., 1] / z_safe + camera.cy
+    inside = (u >= 0.0) & (u < camera.width) & (v >= 0.0) & (v < camera.height)
+    return jnp.stack([u, v], -1), in_front & inside
+
+
+def project(camera: Camera, pose6, points_obj, *, z_min: float = DEFAULT_Z_MIN):
+    """Pixels of the object points seen from the camera (eq. 1-3).
+
+    pose6: (6,) object pose in the camera frame [X, Y, Z, roll, pitch, yaw]
+    [m, rad]; points_obj: (n, 3) [m] in the object frame.
+    Returns (pixels (n, 2) [px], visible (n,) bool). Batch with ``jax.vmap``.
+    """
+    check_shape("pose6", pose6, (6,))
+    check_shape("points_obj", points_obj, (None, 3))
+    check_finite("pose6", pose6)
+    check_finite("points_obj", points_obj)
+    T = geometry.pose_to_transform(jnp.asarray(pose6))
+    return project_points(camera, geometry.transform_points(T, points_obj), z_min=z_min)
+
+
+def add_pixel_noise(key, pixels, sigma=DEFAULT_PIXEL_SIGMA):
+    """pixels (..., 2) + N(0, sigma^2) [px], seeded by an explicit PRNG key."""
+    check_positive("sigma", sigma, allow_zero=True)
+    pixels = jnp.asarray(pixels)
+    return pixels + sigma * jax.random.normal(key, pixels.shape, pixels.dtype)
+
+
+def square_target(side: float = DEFAULT_TARGET_SIDE):
+    """4 coplanar marker points (4, 3) [m]: the corners of a square in the z = 0 plane.
+
+    Order: (-s, -s), (+s, -s), (+s, +s), (-s, +s) with s = side / 2.
+    """
+    check_positive("side", side)
+    s = side / 2.0
+    return jnp.array([[-s, -s, 0.0], [s, -s, 0.0], [s, s, 0.0], [-s, s, 0.0]])
+
+
+def circle_target(n: int, radius: float = DEFAULT_TARGET_SIDE / 2.0):
+    """n >= 3 coplanar, non-collinear points evenly spaced on a circle (n, 3) [m]."""
+    check_int("n", n, minimum=3)
+    check_positive("radius", radius)
+    angles = 2.0 * np.pi * np.arange(n) / n + np.pi / 4.0
+    return jnp.asarray(np.stack([radius * np.cos(angles), radius * np.sin(angles), np.zeros(n)], -1))
+
+
+def default_target():
+    """The default target: a square of 4 markers with side :data:`DEFAULT_TARGET_SIDE`.
+
+    6 cm rather than the 4 cm of a first guess: with the paper lens
+    (|f/P| = 375 px) and 0.5 px noise, the out-of-plane angle (B) estimate
+    noise scales with 1/side; the 6 cm square keeps it near 1 deg RMS at the
+    18 cm desired distance (the closed-loop work measures it).
+    """
+    return square_target(DEFAULT_TARGET_SIDE)

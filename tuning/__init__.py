@@ -1,0 +1,1 @@
+"""Gradient tuning of the sliding-mode gains through the batched closed-loop simulator."""
