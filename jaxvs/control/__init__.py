@@ -1,0 +1,44 @@
+"""Sliding-mode control: gains, surface, switches, laws, Lyapunov tools, chattering."""
+
+from .chattering import (
+    mean_abs_rate as mean_abs_rate,
+    sign_change_frequency as sign_change_frequency,
+    total_variation as total_variation,
+)
+from .lyapunov import (
+    LyapunovReport as LyapunovReport,
+    check_lyapunov as check_lyapunov,
+    lyapunov as lyapunov,
+    lyapunov_bound as lyapunov_bound,
+    lyapunov_dot as lyapunov_dot,
+    lyapunov_dot_fd as lyapunov_dot_fd,
+    reaching_time_bound as reaching_time_bound,
+    ultimate_bound as ultimate_bound,
+    ultimate_error_bound as ultimate_error_bound,
+)
+from .smc import (
+    AXES as AXES,
+    BETA0_MIN as BETA0_MIN,
+    LAWS as LAWS,
+    N_AXES as N_AXES,
+    PAPER_SURFACE_SCALE as PAPER_SURFACE_SCALE,
+    SI_SURFACE_SCALE as SI_SURFACE_SCALE,
+    SWITCHES as SWITCHES,
+    DeadbandState as DeadbandState,
+    Gains as Gains,
+    RawGains as RawGains,
+    SMCConfig as SMCConfig,
+    SMCOutput as SMCOutput,
+    apply_velocity_limit as apply_velocity_limit,
+    deadband_init as deadband_init,
+    deadband_step as deadband_step,
+    implicit_law as implicit_law,
+    law1 as law1,
+    law2 as law2,
+    paper_gains as paper_gains,
+    sliding_surface as sliding_surface,
+    smc_command as smc_command,
+    smooth_deadband as smooth_deadband,
+    softplus_inverse as softplus_inverse,
+    switch as switch,
+)

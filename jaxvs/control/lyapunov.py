@@ -1,0 +1,107 @@
+"""Lyapunov analysis of the sliding-mode loop (eq. 11-17).
+
+Per axis, V = 1/2 S^2 with S in surface units (S = c * S_si, c the surface
+scale). On the sliding dynamics S_si-dot = d + lambda_ * u with
+|d / lambda_| <= phi, law 1 with beta >= phi + beta0 gives
+
+    V-dot = S * S-dot <= -c * lambda_ * beta0 * |S|          (eq. 15)
+
+outside the boundary layer |S| >= eps; |S| reaches 0 (sign) or the layer
+(sat) within |S(0)| / (c lambda_ beta0); inside the layer (sat) only
+uniform ultimate boundedness holds, with |S| <= eps * phi / beta.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from .smc import PAPER_SURFACE_SCALE, Gains
+
+__all__ = [
+    "lyapunov",
+    "lyapunov_dot",
+    "lyapunov_dot_fd",
+    "lyapunov_bound",
+    "reaching_time_bound",
+    "ultimate_bound",
+    "ultimate_error_bound",
+    "LyapunovReport",
+    "check_lyapunov",
+]
+
+
+def lyapunov(S):
+    """Per-axis V = 1/2 S^2 (..., 5); sum over the last axis for the total V."""
+    return 0.5 * jnp.square(jnp.asarray(S))
+
+
+def lyapunov_dot(S, S_dot):
+    """Analytic V-dot = S * S-dot per axis (eq. 12)."""
+    return jnp.asarray(S) * jnp.asarray(S_dot)
+
+
+def lyapunov_dot_fd(S, dt):
+    """V-dot from a sampled S trajectory (N, 5) by finite differences (N, 5).
+
+    Central differences inside, one-sided at the ends (``jnp.gradient``)."""
+    return jnp.gradient(lyapunov(S), dt, axis=0)
+
+
+def lyapunov_bound(S, lambda_, beta0, scale=PAPER_SURFACE_SCALE):
+    """The guaranteed decrease -c * lambda_ * beta0 * |S| outside the layer (eq. 15)."""
+    return -jnp.asarray(scale) * jnp.asarray(lambda_) * jnp.asarray(beta0) * jnp.abs(jnp.asarray(S))
+
+
+def reaching_time_bound(S0, gains: Gains, scale=PAPER_SURFACE_SCALE, *, to_layer: bool = False):
+    """Finite reaching-time bound [s]: |S(0)| / (c lambda_ beta0) to S = 0, or
+    (|S(0)| - eps)^+ / (c lambda_ beta0) to the boundary layer (``to_layer``)."""
+    distance = jnp.abs(jnp.asarray(S0))
+    if to_layer:
+        distance = jnp.maximum(distance - gains.eps, 0.0)
+    return distance / (jnp.asarray(scale) * gains.lambda_ * gains.beta0)
+
+
+def ultimate_bound(gains: Gains):
+    """Ultimate bound on |S| inside the sat boundary layer: eps * phi / beta (surface units)."""
+    return gains.eps * gains.phi / gains.beta
+
+
+def ultimate_error_bound(gains: Gains, scale=PAPER_SURFACE_SCALE):
+    """The matching bound on |e| [m | rad]: eps * phi / (beta * c * lambda_)."""
+    return ultimate_bound(gains) / (jnp.asarray(scale) * gains.lambda_)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LyapunovReport:
+    """Where V-dot exceeds the eq. 15 bound outside the boundary layer.
+
+    violated (N, 5) bool per sample and axis; outside (N, 5) bool (|S| >= eps);
+    fraction (5,): violations / samples outside the layer (0 where none);
+    first_index (5,): first violating sample per axis, -1 if none.
+    """
+
+    violated: jax.Array
+    outside: jax.Array
+    fraction: jax.Array
+    first_index: jax.Array
+
+
+def check_lyapunov(S, V_dot, gains: Gains, scale=PAPER_SURFACE_SCALE, *, tol=0.0, layer=True) -> LyapunovReport:
+    """Check V-dot <= -c lambda_ beta0 |S| + tol on every sample outside |S| >= eps.
+
+    S, V_dot: (N, 5). With ``layer=False`` every sample with S != 0 is checked
+    (the sign law has no layer). Works under jit."""
+    S = jnp.asarray(S)
+    bound = lyapunov_bound(S, gains.lambda_, gains.beta0, scale)
+    outside = jnp.abs(S) >= gains.eps if layer else jnp.abs(S) > 0
+    violated = outside & (jnp.asarray(V_dot) > bound + tol)
+    n_out = jnp.sum(outside, axis=0)
+    fraction = jnp.where(n_out > 0, jnp.sum(violated, axis=0) / jnp.maximum(n_out, 1), 0.0)
+    idx = jnp.arange(S.shape[0])[:, None]
+    first = jnp.min(jnp.where(violated, idx, S.shape[0]), axis=0)
+    first = jnp.where(first == S.shape[0], -1, first)
+    return LyapunovReport(violated=violated, outside=outside, fraction=fraction, first_index=first)
