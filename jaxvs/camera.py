@@ -47,7 +47,7 @@ DEFAULT_PIXEL_SIGMA = 0.5
 #: Points with depth z <= z_min [m] are behind (or too close to) the camera.
 DEFAULT_Z_MIN = 0.01
 #: Side of the default square marker target [m] (see :func:`default_target`).
-DEFAULT_TARGET_SIDE = 0.06
+DEFAULT_TARGET_SIDE = 0.08
 
 
 @jax.tree_util.register_dataclass
@@ -168,9 +168,13 @@ def circle_target(n: int, radius: float = DEFAULT_TARGET_SIDE / 2.0):
 def default_target():
     """The default target: a square of 4 markers with side :data:`DEFAULT_TARGET_SIDE`.
 
-    6 cm rather than the 4 cm of a first guess: with the paper lens
-    (|f/P| = 375 px) and 0.5 px noise, the out-of-plane angle (B) estimate
-    noise scales with 1/side; the 6 cm square keeps it near 1 deg RMS at the
-    18 cm desired distance (the closed-loop work measures it).
+    8 cm rather than the 4 cm of a first guess: with the paper lens
+    (|f/P| = 375 px) and 0.5 px pixel noise, the single-frame ML estimate of
+    the out-of-plane angles (B about y, and rotation about x) of a
+    fronto-parallel square at the 18 cm desired distance has a std of 3.3 deg
+    (4 cm), 1.4 deg (6 cm) and 0.78 deg (8 cm); translation 0.18 mm lateral,
+    0.38 mm in depth for 8 cm (2000 noise seeds, ``uko_estimate``). The 8 cm
+    square keeps B below the paper's reported 0.81 deg before any filtering,
+    and still fits the image at the Exp. I start (28 cm, 9 cm off-axis).
     """
     return square_target(DEFAULT_TARGET_SIDE)

@@ -166,7 +166,8 @@ def test_sign_law_lyapunov_decrease_and_reaching_time(d_params, S0):
     with jax.enable_x64(True):
         g = C.Gains.create(lambda_=2.0, beta0=0.3, eps=0.1, phi=0.5)
         params = tuple(jnp.asarray(p) for p in d_params)
-        S, Vdot = jax.jit(_integrate_sliding, static_argnums=1)(g, "sign", jnp.asarray(S0), params)
+        # Horizon 6 s > the largest reaching-time bound here, 3 / (2 * 0.3) = 5 s.
+        S, Vdot = jax.jit(_integrate_sliding, static_argnums=(1, 4, 5))(g, "sign", jnp.asarray(S0), params, 1e-3, 6000)
         S, Vdot = np.asarray(S), np.asarray(Vdot)
         bound = np.asarray(C.lyapunov_bound(S, g.lambda_[0], g.beta0[0], 1.0))
         t_reach_bound = float(C.reaching_time_bound(S0, g, SI)[0])

@@ -5,14 +5,16 @@ scans. jaxlib's batched LAPACK kernels (``jnp.linalg.cholesky`` on CPU)
 dispatch the batch to a thread pool from inside XLA's own worker threads,
 and that deadlocks here (jax 0.10.2, 2 cores: a vmapped UKO at batch >= 400
 hangs in ``jax::ParallelBatchMap`` / ``lapack_dpotrf_ffi`` with 0% CPU).
-Unrolled column algorithms on static sizes avoid the custom calls, fuse on
-GPU, differentiate with plain autodiff and never return NaN: the Cholesky
-clamps each pivot to ``floor`` (a modified Cholesky), so a matrix that is
-not positive definite in floating point gets a tiny diagonal lift instead.
+Column-by-column loops (``fori_loop``, small compiled graphs) avoid the
+custom calls, differentiate with plain autodiff and never return NaN: the Cholesky
+lifts each pivot below ``floor`` to the floor and decouples that direction
+(a modified Cholesky), so a matrix that is not positive definite in
+floating point gets a tiny diagonal lift instead of NaN.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 __all__ = ["cholesky", "solve_lower", "solve_upper", "cho_solve", "pivot_floor"]
@@ -26,22 +28,26 @@ def pivot_floor(A):
 
 
 def cholesky(A, floor=None):
-    """Lower L with L L^T = A for symmetric A (n, n); pivots clamped to >= floor."""
+    """Lower L with L L^T = A for symmetric A (n, n); pivots below floor lifted."""
     A = jnp.asarray(A)
     n = A.shape[-1]
     if floor is None:
         floor = pivot_floor(A)
-    cols = []
-    for j in range(n):
-        # v = A[j:, j] - L[j:, :j] @ L[j, :j]
-        v = A[j:, j]
-        if j:
-            Lp = jnp.stack(cols, axis=-1)  # (n, j)
-            v = v - Lp[j:] @ Lp[j]
-        d = jnp.sqrt(jnp.maximum(v[0], floor))
-        col = jnp.concatenate([jnp.zeros((j,), A.dtype), d[None], v[1:] / d])
-        cols.append(col)
-    return jnp.stack(cols, axis=-1)
+    idx = jnp.arange(n)
+
+    def column(j, L):
+        # v = A[:, j] - L[:, :j] @ L[j, :j]  (columns >= j of L are still 0)
+        v = A[:, j] - L @ L[j]
+        pivot = v[j]
+        # A pivot at or below the floor marks a degenerate direction: lift it
+        # to the floor and decouple it (zero sub-column), so nothing blows up.
+        degenerate = pivot <= floor
+        d = jnp.sqrt(jnp.maximum(pivot, floor))
+        below = jnp.where(degenerate, 0.0, v / d)
+        col = jnp.where(idx > j, below, jnp.where(idx == j, d, 0.0))
+        return L.at[:, j].set(col)
+
+    return jax.lax.fori_loop(0, n, column, jnp.zeros_like(A))
 
 
 def solve_lower(L, B):
@@ -49,13 +55,12 @@ def solve_lower(L, B):
     n = L.shape[-1]
     vec = B.ndim == 1
     B = B[:, None] if vec else B
-    rows = []
-    for i in range(n):
-        r = B[i]
-        if i:
-            r = r - L[i, :i] @ jnp.stack(rows)
-        rows.append(r / L[i, i])
-    X = jnp.stack(rows)
+
+    def row(i, X):
+        # rows >= i of X are still 0, so L[i] @ X only sums the solved ones
+        return X.at[i].set((B[i] - L[i] @ X) / L[i, i])
+
+    X = jax.lax.fori_loop(0, n, row, jnp.zeros_like(B))
     return X[:, 0] if vec else X
 
 
@@ -64,13 +69,12 @@ def solve_upper(U, B):
     n = U.shape[-1]
     vec = B.ndim == 1
     B = B[:, None] if vec else B
-    rows = [None] * n
-    for i in reversed(range(n)):
-        r = B[i]
-        if i < n - 1:
-            r = r - U[i, i + 1 :] @ jnp.stack(rows[i + 1 :])
-        rows[i] = r / U[i, i]
-    X = jnp.stack(rows)
+
+    def row(k, X):
+        i = n - 1 - k
+        return X.at[i].set((B[i] - U[i] @ X) / U[i, i])
+
+    X = jax.lax.fori_loop(0, n, row, jnp.zeros_like(B))
     return X[:, 0] if vec else X
 
 

@@ -1,0 +1,197 @@
+"""The paper's estimator: UKO -> KF as one ``init`` / ``step`` pair.
+
+Per frame: the KF predicts (told the pose rate the commanded camera motion
+causes, so its velocity and acceleration states track the target's own
+motion); the UKO, warm-started at the KF prediction with a broad prior,
+iterates on the frame's pixels to the maximum-likelihood pose and its
+covariance; the KF fuses that pose with R = UKO covariance + a floor.
+The UKO prior is deliberately broad, not the KF prediction's covariance:
+otherwise the KF would count its own prediction twice.
+
+Frames with fewer than ``min_features`` visible markers skip the
+measurement (the KF only predicts) and are flagged in the estimate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import camera as camera_mod
+from .._validate import check_int, check_positive, check_shape, is_concrete
+from ..camera import Camera
+from .kf import KFState, ca_process_noise, ca_transition, kf_predict, kf_update, pose_residual
+from .ukf import UKFParams, symmetrize
+from .uko import DEFAULT_SPREAD, broad_prior, initial_guess, uko_iterate
+
+__all__ = ["EstimatorConfig", "EstimatorState", "Estimate", "init", "step", "default_estimator_config"]
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class EstimatorConfig:
+    """Estimator settings. Data fields are pytree leaves (differentiable);
+    the rest are static.
+
+    camera, points_obj (n, 3) [m]: the camera and the target markers.
+    pixel_sigma [px]: pixel noise std the UKO assumes.
+    jerk_std (6,) [m/s^3, rad/s^3]: KF process noise (white jerk).
+    r_floor_std (6,) [m, rad]: added to the UKO pose std in the KF's R.
+    init_velocity_std (6,), init_acceleration_std (6,): KF start covariance.
+    dt [s]: frame period (1/30). uko_iters: UKO iterations per frame;
+    uko_tol: None for exactly uko_iters (differentiable), else a while_loop
+    stop tolerance; init_iters: iterations of the cold start; min_features.
+    """
+
+    camera: Camera
+    points_obj: jax.Array
+    pixel_sigma: jax.Array | float = camera_mod.DEFAULT_PIXEL_SIGMA
+    jerk_std: jax.Array = dataclasses.field(default_factory=lambda: np.array([0.5, 0.5, 0.5, 2.0, 2.0, 2.0]))
+    r_floor_std: jax.Array = dataclasses.field(default_factory=lambda: np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3]))
+    init_velocity_std: jax.Array = dataclasses.field(default_factory=lambda: np.array([0.3, 0.3, 0.3, 1.0, 1.0, 1.0]))
+    init_acceleration_std: jax.Array = dataclasses.field(default_factory=lambda: np.array([2.0, 2.0, 2.0, 10.0, 10.0, 10.0]))
+    dt: float = dataclasses.field(default=1.0 / camera_mod.PAPER_FRAME_RATE, metadata=dict(static=True))
+    uko_iters: int = dataclasses.field(default=3, metadata=dict(static=True))
+    uko_tol: float | None = dataclasses.field(default=None, metadata=dict(static=True))
+    init_iters: int = dataclasses.field(default=20, metadata=dict(static=True))
+    min_features: int = dataclasses.field(default=3, metadata=dict(static=True))
+    uko_spread: float = dataclasses.field(default=DEFAULT_SPREAD, metadata=dict(static=True))
+    ukf_params: UKFParams = dataclasses.field(default=UKFParams(), metadata=dict(static=True))
+
+    def __post_init__(self):
+        if is_concrete(self.points_obj):
+            check_shape("points_obj", self.points_obj, (None, 3))
+            if np.shape(self.points_obj)[0] < 3:
+                raise ValueError(f"points_obj needs >= 3 markers, got {np.shape(self.points_obj)[0]}")
+        for name in ("jerk_std", "r_floor_std", "init_velocity_std", "init_acceleration_std"):
+            value = getattr(self, name)
+            if is_concrete(value):
+                check_shape(name, value, (6,))
+                check_positive(name, value)
+        if is_concrete(self.pixel_sigma):
+            check_positive("pixel_sigma", self.pixel_sigma)
+        if isinstance(self.dt, (int, float)):
+            check_positive("dt", self.dt)
+        check_int("uko_iters", self.uko_iters, minimum=1)
+        check_int("init_iters", self.init_iters, minimum=1)
+        check_int("min_features", self.min_features, minimum=3)
+
+
+def default_estimator_config(camera: Camera | None = None, points_obj=None, **kwargs) -> EstimatorConfig:
+    """The paper camera and the default 6 cm square target."""
+    camera = camera_mod.paper_camera() if camera is None else camera
+    points_obj = np.asarray(camera_mod.default_target()) if points_obj is None else points_obj
+    return EstimatorConfig(camera=camera, points_obj=points_obj, **kwargs)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class EstimatorState:
+    """kf: the 18-state filter; frames_lost: consecutive frames without a measurement."""
+
+    kf: KFState
+    frames_lost: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """The cascade's output for one frame.
+
+    pose, velocity, acceleration (6,) each [m, rad, /s, /s^2]: the KF
+    posterior (velocity and acceleration are the target's own motion when
+    the step was told the commanded motion); cov (18, 18); uko_pose (6,)
+    and uko_cov (6, 6): the frame's UKO measurement; measured: whether the
+    KF used it; n_visible: visible markers; uko_iterations."""
+
+    pose: jax.Array
+    velocity: jax.Array
+    acceleration: jax.Array
+    cov: jax.Array
+    uko_pose: jax.Array
+    uko_cov: jax.Array
+    measured: jax.Array
+    n_visible: jax.Array
+    uko_iterations: jax.Array
+
+
+def _visible(config, pixels, visible):
+    n = np.shape(config.points_obj)[0]
+    check_shape("pixels", pixels, (n, 2))
+    if visible is None:
+        return jnp.all(jnp.isfinite(jnp.asarray(pixels)), axis=-1)
+    check_shape("visible", visible, (n,))
+    # Non-finite pixels never count as seen.
+    return jnp.asarray(visible, bool) & jnp.all(jnp.isfinite(jnp.asarray(pixels)), axis=-1)
+
+
+def _uko(config, pixels, visible, prior_mean, init, iters, tol, dtype):
+    clean = jnp.where(visible[:, None], jnp.asarray(pixels, dtype), 0.0)
+    x, P, it = uko_iterate(
+        config.camera, config.points_obj, clean, prior_mean, broad_prior(dtype=dtype), visible=visible,
+        pixel_sigma=config.pixel_sigma, init=init, max_iters=iters, tol=tol,
+        params=config.ukf_params, spread=config.uko_spread,
+    )
+    return x, P, it
+
+
+def init(config: EstimatorConfig, first_pixels, visible=None, init_pose=None) -> EstimatorState:
+    """Cold start from the first frame: UKO (``init_iters`` iterations) from
+    :func:`~jaxvs.estimation.uko.initial_guess` (or ``init_pose`` (6,)), then
+    the KF at that pose with zero velocity and acceleration."""
+    vis = _visible(config, first_pixels, visible)
+    dtype = jnp.result_type(jnp.asarray(first_pixels), float)
+    if init_pose is None:
+        guess = initial_guess(config.camera, config.points_obj, jnp.where(vis[:, None], first_pixels, 0.0), vis)
+    else:
+        check_shape("init_pose", init_pose, (6,))
+        guess = jnp.asarray(init_pose, dtype)
+    prior = jnp.concatenate([guess, jnp.zeros(6, dtype)])
+    x, P, _ = _uko(config, first_pixels, vis, prior, prior, config.init_iters, None, dtype)
+    floor = jnp.square(jnp.asarray(config.r_floor_std, dtype))
+    pose_cov = symmetrize(P[:6, :6]) + jnp.diag(floor)
+    cov = jax.scipy.linalg.block_diag(
+        pose_cov,
+        jnp.diag(jnp.square(jnp.asarray(config.init_velocity_std, dtype))),
+        jnp.diag(jnp.square(jnp.asarray(config.init_acceleration_std, dtype))),
+    )
+    mean = jnp.concatenate([x[:6], jnp.zeros(12, dtype)])
+    return EstimatorState(kf=KFState(mean=mean, cov=cov), frames_lost=jnp.asarray(0))
+
+
+def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, control=None):
+    """One frame: KF predict (with ``control`` (6,), the pose rate caused by the
+    command applied since the last frame), UKO on ``pixels`` (n, 2) with
+    ``visible`` (n,), KF update. Returns (state, :class:`Estimate`)."""
+    vis = _visible(config, pixels, visible)
+    dtype = state.kf.mean.dtype
+    F = ca_transition(config.dt, dtype)
+    Q = ca_process_noise(config.dt, jnp.asarray(config.jerk_std, dtype))
+    pred = kf_predict(state.kf, F, Q, config.dt, control)
+    rel_velocity = pred.mean[6:12] if control is None else pred.mean[6:12] + jnp.asarray(control, dtype)
+    prior = jnp.concatenate([pred.mean[:6], rel_velocity])
+    x, P, iters = _uko(config, pixels, vis, prior, prior, config.uko_iters, config.uko_tol, dtype)
+    n_visible = jnp.sum(vis)
+    # Keep the measured angles on the prediction's branch: no 2 pi jumps.
+    z = pred.mean[:6] + pose_residual(x[:6], pred.mean[:6])
+    R = symmetrize(P[:6, :6]) + jnp.diag(jnp.square(jnp.asarray(config.r_floor_std, dtype)))
+    valid = (n_visible >= config.min_features) & jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(R))
+    z = jnp.where(valid, z, pred.mean[:6])
+    R = jnp.where(valid, R, jnp.eye(6, dtype=dtype))
+    post, _ = kf_update(pred, z, R, valid=valid)
+    new_state = EstimatorState(kf=post, frames_lost=jnp.where(valid, 0, state.frames_lost + 1))
+    est = Estimate(
+        pose=post.mean[:6],
+        velocity=post.mean[6:12],
+        acceleration=post.mean[12:18],
+        cov=post.cov,
+        uko_pose=x[:6],
+        uko_cov=P[:6, :6],
+        measured=valid,
+        n_visible=n_visible,
+        uko_iterations=iters,
+    )
+    return new_state, est

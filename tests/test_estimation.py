@@ -1,0 +1,346 @@
+"""Estimator: UKF vs filterpy, UKF == KF on linear models, UKO vs cv2.solvePnP, the cascade."""
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from jax.flatten_util import ravel_pytree
+from scipy.spatial.transform import Rotation
+
+from jaxvs import camera as cam
+from jaxvs import estimation as E
+from jaxvs.estimation import _linalg, kf, ukf
+
+DT = 1.0 / 30.0
+
+
+# ---------------------------------------------------------------- UKF pieces
+
+
+def _fx_np(x, dt):
+    # A nonlinear transition: a turning point mass (x, y, speed, heading).
+    return np.array([x[0] + dt * x[2] * np.cos(x[3]), x[1] + dt * x[2] * np.sin(x[3]), x[2], x[3] + dt * 0.3 * np.sin(x[2])])
+
+
+def _hx_np(x):
+    return np.array([np.hypot(x[0], x[1]), np.arctan2(x[1], x[0])])
+
+
+def _fx_jnp(x):
+    return jnp.array([x[0] + DT * x[2] * jnp.cos(x[3]), x[1] + DT * x[2] * jnp.sin(x[3]), x[2], x[3] + DT * 0.3 * jnp.sin(x[2])])
+
+
+def _hx_jnp(x):
+    return jnp.array([jnp.hypot(x[0], x[1]), jnp.arctan2(x[1], x[0])])
+
+
+@pytest.mark.parametrize("alpha, beta, kappa", [(1.0, 2.0, 0.0), (0.5, 2.0, 1.0), (0.3, 1.0, -1.0)])
+def test_ukf_step_equals_filterpy(alpha, beta, kappa):
+    rng = np.random.default_rng(0)
+    x0 = np.array([3.0, 1.0, 2.0, 0.4])
+    A = rng.normal(size=(4, 4))
+    P0 = A @ A.T * 0.05 + np.eye(4) * 0.1
+    Q = np.diag([1e-3, 1e-3, 1e-2, 1e-3])
+    R = np.diag([0.05**2, 0.01**2])
+    z = np.array([3.3, 0.35])
+    points = MerweScaledSigmaPoints(4, alpha=alpha, beta=beta, kappa=kappa)
+    f = UnscentedKalmanFilter(dim_x=4, dim_z=2, dt=DT, hx=_hx_np, fx=_fx_np, points=points)
+    f.x, f.P, f.Q, f.R = x0.copy(), P0.copy(), Q, R
+    f.predict()
+    x_pred_ref, P_pred_ref = f.x.copy(), f.P.copy()
+    f.update(z)
+    params = ukf.UKFParams(alpha, beta, kappa)
+    with jax.enable_x64(True):
+        m, P, sig_f = ukf.predict(jnp.asarray(x0), jnp.asarray(P0), _fx_jnp, jnp.asarray(Q), params)
+        np.testing.assert_allclose(np.asarray(m), x_pred_ref, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(P), P_pred_ref, rtol=0, atol=1e-10)
+        # filterpy redraws the sigma points from the predicted (x, P) after
+        # predict ("update sigma points to reflect the new variance"), which
+        # is what update() does when no sigmas are passed.
+        res = ukf.update(m, P, jnp.asarray(z), _hx_jnp, jnp.asarray(R), params)
+        np.testing.assert_allclose(np.asarray(ukf.sigma_points(m, P, params)), f.sigmas_f, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(res.mean), f.x, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(res.cov), f.P, rtol=0, atol=1e-8)
+
+
+def test_ukf_equals_kf_on_linear_gaussian_model():
+    """Independent reference: the textbook KF equations in NumPy."""
+    rng = np.random.default_rng(1)
+    n, m = 6, 3
+    F = np.eye(n) + 0.1 * rng.normal(size=(n, n))
+    H = rng.normal(size=(m, n))
+    A = rng.normal(size=(n, n))
+    P0 = A @ A.T + np.eye(n)
+    Q = np.diag(rng.uniform(0.01, 0.1, n))
+    R = np.diag(rng.uniform(0.1, 0.5, m))
+    x0, z = rng.normal(size=n), rng.normal(size=m)
+    xp = F @ x0
+    Pp = F @ P0 @ F.T + Q
+    S = H @ Pp @ H.T + R
+    K = Pp @ H.T @ np.linalg.inv(S)
+    x_ref = xp + K @ (z - H @ xp)
+    P_ref = (np.eye(n) - K @ H) @ Pp
+    with jax.enable_x64(True):
+        Fj, Hj = jnp.asarray(F), jnp.asarray(H)
+        mp, Pp_u, _ = ukf.predict(jnp.asarray(x0), jnp.asarray(P0), lambda x: Fj @ x, jnp.asarray(Q))
+        res = ukf.update(mp, Pp_u, jnp.asarray(z), lambda x: Hj @ x, jnp.asarray(R))
+    np.testing.assert_allclose(np.asarray(mp), xp, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(Pp_u), Pp, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(res.mean), x_ref, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(res.cov), P_ref, atol=1e-9)
+
+
+def test_mask_removes_measurements_instead_of_zeroing():
+    with jax.enable_x64(True):
+        m = jnp.array([1.0, 2.0])
+        P = jnp.eye(2)
+        h = lambda x: jnp.array([x[0], x[1], x[0] + x[1]])
+        R = jnp.eye(3) * 0.1
+        z = jnp.array([1.5, 2.5, 0.0])  # third entry is garbage (e.g. an invisible feature at 0 px)
+        masked = ukf.update(m, P, z, h, R, mask=jnp.array([True, True, False]))
+        h2 = lambda x: jnp.array([x[0], x[1]])
+        ref = ukf.update(m, P, z[:2], h2, R[:2, :2])
+    np.testing.assert_allclose(np.asarray(masked.mean), np.asarray(ref.mean), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(masked.cov), np.asarray(ref.cov), atol=1e-12)
+
+
+def test_cholesky_never_nan_and_exact_on_pd():
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(12, 12))
+    P = A @ A.T + 1e-3 * np.eye(12)
+    with jax.enable_x64(True):
+        L = np.asarray(jax.jit(ukf.safe_cholesky)(jnp.asarray(P)))
+        np.testing.assert_allclose(L, np.linalg.cholesky(P), atol=1e-10)
+        B = rng.normal(size=(12, 3))
+        np.testing.assert_allclose(np.asarray(jax.jit(_linalg.cho_solve)(jnp.asarray(L), jnp.asarray(B))), np.linalg.solve(P, B), atol=1e-8)
+    chol6 = jax.jit(ukf.safe_cholesky)
+    for bad in (np.zeros((6, 6)), -np.eye(6), np.ones((6, 6)), np.diag([1.0, 1e-30, -1e-12, 1.0, 0.0, 2.0])):
+        L = np.asarray(chol6(jnp.asarray(bad, jnp.float32)))
+        assert np.all(np.isfinite(L))
+    # Rank-deficient float32 covariances still give finite sigma points, and
+    # L L^T reproduces the matrix up to the tiny lift.
+    sig = jax.jit(ukf.sigma_points)
+    for rank in (1, 3, 11):
+        v = rng.normal(size=(12, rank))
+        P_sing = jnp.asarray(v @ v.T, jnp.float32)
+        assert np.all(np.isfinite(np.asarray(sig(jnp.zeros(12, jnp.float32), P_sing))))
+        L = np.asarray(jax.jit(ukf.safe_cholesky)(P_sing), np.float64)
+        np.testing.assert_allclose(L @ L.T, np.asarray(P_sing), atol=2e-4 * np.abs(np.asarray(P_sing)).max())
+
+
+def test_kf_matches_paper_matrices():
+    F = np.asarray(kf.ca_transition(DT))
+    Fp = F[np.ix_(kf.PAPER_ORDER, kf.PAPER_ORDER)]
+    block = np.array([[1, DT, DT**2 / 2], [0, 1, DT], [0, 0, 1]])
+    np.testing.assert_allclose(Fp, np.kron(np.eye(6), block), atol=1e-7)
+    C = np.asarray(kf.observation_matrix())
+    np.testing.assert_array_equal(C[:, kf.PAPER_ORDER], kf.paper_observation_matrix())
+    # The paper's printed j = 4i - 3 would select states 1, 5, 9, 13, 17, 21 (21 > 18).
+    assert 4 * 6 - 3 > 18
+
+
+def test_kf_wraps_angle_innovation():
+    with jax.enable_x64(True):
+        s = kf.KFState(mean=jnp.zeros(18).at[3].set(np.pi - 0.01), cov=jnp.eye(18) * 0.01)
+        z = jnp.zeros(6).at[3].set(-np.pi + 0.01)  # 0.02 rad away across the branch cut
+        post, y = kf.kf_update(s, z, jnp.eye(6) * 0.01)
+    assert abs(float(y[3]) - 0.02) < 1e-9
+    assert abs(abs(float(post.mean[3])) - np.pi) < 0.02
+
+
+# ---------------------------------------------------------------- UKO vs OpenCV PnP
+
+
+def _angle_error_deg(euler_a, euler_b):
+    Ra = Rotation.from_euler("ZYX", euler_a).as_matrix()
+    Rb = Rotation.from_euler("ZYX", euler_b).as_matrix()
+    return np.degrees(np.linalg.norm(Rotation.from_matrix(Ra @ np.swapaxes(Rb, -1, -2)).as_rotvec(), axis=-1))
+
+
+def test_uko_at_least_as_accurate_as_solvepnp():
+    c = cam.paper_camera()
+    pts = np.asarray(cam.square_target(0.04), dtype=np.float64)  # the paper-like 4 cm square
+    rng = np.random.default_rng(0)
+    N = 500
+    poses = np.concatenate(
+        [rng.uniform(-0.05, 0.05, (N, 2)), rng.uniform(0.15, 0.35, (N, 1)), rng.uniform(-np.pi / 6, np.pi / 6, (N, 3))], 1
+    )
+    keys = jax.random.split(jax.random.key(0), N)
+    with jax.enable_x64(True):
+        noisy = jax.vmap(lambda p, k: cam.add_pixel_noise(k, cam.project(c, p, pts)[0], 0.5))(jnp.asarray(poses), keys)
+        # Cold start (no init_pose): homography guess, then the UKO's while_loop.
+        res = jax.jit(jax.vmap(lambda px: E.uko_estimate(c, pts, px, max_iters=30)))(noisy)
+    noisy, est = np.asarray(noisy), np.asarray(res.pose)
+    K = np.asarray(cam.camera_matrix(c), dtype=np.float64)
+    pnp = []
+    for i in range(N):
+        ok, rvec, tvec = cv2.solvePnP(pts, noisy[i].reshape(-1, 1, 2), K, None, flags=cv2.SOLVEPNP_ITERATIVE)
+        assert ok
+        pnp.append(np.concatenate([tvec[:, 0], Rotation.from_matrix(cv2.Rodrigues(rvec)[0]).as_euler("ZYX")]))
+    pnp = np.array(pnp)
+    pos_u = 1000 * np.linalg.norm(est[:, :3] - poses[:, :3], axis=1)
+    pos_c = 1000 * np.linalg.norm(pnp[:, :3] - poses[:, :3], axis=1)
+    ang_u = _angle_error_deg(est[:, 3:], poses[:, 3:])
+    ang_c = _angle_error_deg(pnp[:, 3:], poses[:, 3:])
+    table = {
+        name: (np.median(v), np.percentile(v, 95))
+        for name, v in dict(uko_mm=pos_u, pnp_mm=pos_c, uko_deg=ang_u, pnp_deg=ang_c).items()
+    }
+    print("median / p95:", {k: tuple(round(float(x), 3) for x in v) for k, v in table.items()})
+    # Both are ML estimators: "at least as accurate" within 2 % (statistical tie).
+    for a, b in (("uko_mm", "pnp_mm"), ("uko_deg", "pnp_deg")):
+        assert table[a][0] <= 1.02 * table[b][0]
+        assert table[a][1] <= 1.02 * table[b][1]
+    assert np.all(np.isfinite(np.asarray(res.cov)))
+
+
+def test_uko_fixed_iterations_equal_while_loop_at_convergence():
+    c = cam.paper_camera()
+    pts = cam.default_target()
+    pose = jnp.array([0.02, -0.01, 0.22, 0.3, -0.2, 0.1])
+    pix = cam.add_pixel_noise(jax.random.key(3), cam.project(c, pose, pts)[0], 0.5)
+    with jax.enable_x64(True):
+        pix64 = jnp.asarray(pix, jnp.float64)
+        a = jax.jit(lambda p: E.uko_estimate(c, pts, p, tol=1e-10, max_iters=50))(pix64)
+        n = int(a.iterations) + 2
+        b = jax.jit(lambda p: E.uko_estimate(c, pts, p, tol=None, max_iters=n))(pix64)
+    np.testing.assert_allclose(np.asarray(a.pose), np.asarray(b.pose), atol=1e-9)
+    assert 1 < int(a.iterations) < 50
+
+
+def test_uko_bad_input():
+    c = cam.paper_camera()
+    with pytest.raises(ValueError, match="pixels"):
+        E.uko_estimate(c, cam.default_target(), jnp.zeros((3, 2)))
+    with pytest.raises(ValueError, match="init_pose"):
+        E.uko_estimate(c, cam.default_target(), jnp.ones((4, 2)), init_pose=jnp.zeros(5))
+    with pytest.raises(ValueError, match="max_iters"):
+        E.uko_estimate(c, cam.default_target(), jnp.ones((4, 2)), max_iters=0)
+    with pytest.raises(ValueError, match="jerk_std"):
+        E.default_estimator_config(jerk_std=np.array([1.0, -1, 1, 1, 1, 1]))
+
+
+# ---------------------------------------------------------------- the cascade
+
+
+def _trajectory(n, dtype=np.float32):
+    t = np.arange(n) * DT
+    w = np.array([1.0, 0.7, 0.5, 0.8, 0.6, 0.4])
+    amp = np.array([0.03, 0.02, 0.03, 0.2, 0.15, 0.05])
+    off = np.array([0.0, 0.0, 0.25, 0.0, 0.0, 0.0])
+    pose = off + amp * np.sin(w * t[:, None])
+    vel = amp * w * np.cos(w * t[:, None])
+    acc = -amp * w**2 * np.sin(w * t[:, None])
+    return pose.astype(dtype), vel.astype(dtype), acc.astype(dtype)
+
+
+def _run_cascade(cfg, pose, key, sigma, hide=None):
+    n = pose.shape[0]
+    keys = jax.random.split(key, n)
+    pix, vis = jax.vmap(lambda p: cam.project(cfg.camera, p, cfg.points_obj))(jnp.asarray(pose))
+    pix = jax.vmap(lambda px, k: cam.add_pixel_noise(k, px, sigma))(pix, keys)
+    if hide is not None:
+        vis = vis & ~jnp.asarray(hide)
+        pix = jnp.where(vis[..., None], pix, jnp.nan)  # hidden markers have no pixels at all
+    s0 = E.init(cfg, pix[0], vis[0])
+
+    def body(s, inp):
+        s, est = E.step(cfg, s, *inp)
+        return s, est
+
+    _, ests = jax.lax.scan(body, s0, (pix[1:], vis[1:]))
+    return ests
+
+
+def test_cascade_velocity_and_acceleration_converge():
+    cfg = E.default_estimator_config()
+    pose, vel, acc = _trajectory(240)
+    run = jax.jit(_run_cascade, static_argnums=3)
+    # Noise-free pixels: the filter itself must converge (no bias or lag beyond the bound).
+    ests = run(cfg, pose, jax.random.key(0), 0.0)
+    sl = slice(90, None)  # after 3 s
+    vel_err = np.abs(np.asarray(ests.velocity)[sl] - vel[1:][sl]).max(0)
+    acc_err = np.abs(np.asarray(ests.acceleration)[sl] - acc[1:][sl]).max(0)
+    vel_scale = np.abs(vel).max(0)
+    acc_scale = np.abs(acc).max(0)
+    print("noise-free max vel err / scale:", np.round(vel_err / vel_scale, 3), "acc:", np.round(acc_err / acc_scale, 3))
+    assert np.all(vel_err <= 0.05 * vel_scale + 1e-3)
+    assert np.all(acc_err <= 0.3 * acc_scale + 5e-3)
+    # With the default 0.5 px noise: bounded velocity error on the translations.
+    ests = run(cfg, pose, jax.random.key(1), 0.5)
+    vel_rms = np.sqrt(np.mean((np.asarray(ests.velocity)[sl] - vel[1:][sl]) ** 2, 0))
+    pose_rms = np.sqrt(np.mean((np.asarray(ests.pose)[sl] - pose[1:][sl]) ** 2, 0))
+    uko_rms = np.sqrt(np.mean((np.asarray(ests.uko_pose)[sl] - pose[1:][sl]) ** 2, 0))
+    print("0.5 px: pose rms", pose_rms, "uko rms", uko_rms, "vel rms", vel_rms)
+    assert np.all(vel_rms[:2] < 5e-3) and vel_rms[2] < 1.5e-2  # m/s; depth is the noisiest
+    assert np.all(pose_rms <= uko_rms)  # the KF smooths the single-frame poses
+
+
+def test_cascade_covariance_stays_psd_float32_10000_steps():
+    cfg = E.default_estimator_config()
+    n = 10_000
+    t = np.arange(n) * DT
+    pose = (np.array([0, 0, 0.22, 0, 0, 0]) + np.array([0.03, 0.02, 0.02, 0.3, 0.2, 0.1]) * np.sin(0.3 * t[:, None])).astype(np.float32)
+
+    def run(key):
+        ests = _run_cascade(cfg, pose, key, 0.5)
+        cov = ests.cov
+        asym = jnp.max(jnp.abs(cov - jnp.swapaxes(cov, -1, -2)))
+        min_eig = jnp.min(jax.vmap(lambda P: jnp.linalg.eigvalsh(P)[0] / jnp.max(jnp.diagonal(P)))(cov[::50]))
+        return asym, min_eig, jnp.all(jnp.isfinite(ests.pose)), jnp.all(ests.measured)
+
+    asym, min_eig, finite, measured = jax.jit(run)(jax.random.key(0))
+    assert float(asym) == 0.0
+    assert float(min_eig) > -1e-6
+    assert bool(finite) and bool(measured)
+
+
+def test_cascade_survives_hidden_features():
+    cfg = E.default_estimator_config()
+    pose, _, _ = _trajectory(120)
+    hide = np.zeros((120, 4), bool)
+    hide[30:60, 1] = True  # one marker hidden for 30 frames
+    hide[70:100, 2:] = True  # two markers hidden for 30 frames: 2 visible < 3 -> predict only
+    ests = jax.jit(_run_cascade, static_argnums=3)(cfg, pose, jax.random.key(0), 0.5, hide)
+    assert np.all(np.isfinite(np.asarray(ests.pose))) and np.all(np.isfinite(np.asarray(ests.cov)))
+    measured = np.asarray(ests.measured)
+    assert measured[30:59].all()  # 3 of 4 still measure
+    assert not measured[70:99].any()  # predict only
+    assert measured[101:].all()
+    err = np.abs(np.asarray(ests.pose) - pose[1:])
+    assert err[105:, :3].max() < 0.005  # recovers within 5 mm once the markers return
+
+
+def test_cascade_gradient_wrt_noise_parameters_matches_finite_differences():
+    """d(final pose error)/d(pixel_sigma, jerk_std, r_floor_std), float64, 15 frames."""
+    with jax.enable_x64(True):
+        cfg = E.default_estimator_config(points_obj=np.asarray(cam.default_target(), np.float64), init_iters=8)
+        pose, _, _ = _trajectory(15, np.float64)
+        pix, vis = jax.vmap(lambda p: cam.project(cfg.camera, p, cfg.points_obj))(jnp.asarray(pose))
+        pix = pix + 0.5 * jax.random.normal(jax.random.key(0), pix.shape, jnp.float64)
+        jerk0, floor0 = jnp.asarray(cfg.jerk_std, jnp.float64), jnp.asarray(cfg.r_floor_std, jnp.float64) * 5
+
+        def loss(theta):
+            c = E.default_estimator_config(
+                points_obj=cfg.points_obj, init_iters=8, pixel_sigma=theta[0],
+                jerk_std=jerk0.at[0].set(theta[1]).at[3].set(theta[2]),
+                r_floor_std=floor0.at[2].set(theta[3]).at[4].set(theta[4]),
+            )
+            s = E.init(c, pix[0], vis[0])
+            s, _ = jax.lax.scan(lambda s, inp: E.step(c, s, *inp), s, (pix[1:], vis[1:]))
+            d = s.kf.mean[:6] - pose[-1]
+            return jnp.sum(d[:3] ** 2) * 1e4 + jnp.sum(d[3:] ** 2)
+
+        theta = jnp.array([0.5, jerk0[0], jerk0[3], floor0[2], floor0[4]])
+        g = np.asarray(jax.jit(jax.grad(loss))(theta))
+        f = jax.jit(loss)
+        # Central differences with a relative step of 1e-4: smaller steps hit
+        # the ~1e-13 round-off of the iterated filter (measured: the estimate
+        # is stable from 1e-4 to 1e-5 and drifts below 1e-6).
+        h = 1e-4 * np.abs(np.asarray(theta))
+        fd = np.array([(float(f(theta.at[i].add(h[i]))) - float(f(theta.at[i].add(-h[i])))) / (2 * h[i]) for i in range(theta.size)])
+    print("grad", g, "fd", fd)
+    assert np.all(np.isfinite(g))
+    np.testing.assert_allclose(g, fd, rtol=2e-3, atol=1e-6 * np.abs(fd).max())
