@@ -11,7 +11,8 @@ from scipy.spatial.transform import Rotation
 
 from jaxvs import camera as cam
 from jaxvs import estimation as E
-from jaxvs.estimation import _linalg, kf, ukf
+from jaxvs import _linalg
+from jaxvs.estimation import kf, ukf
 
 DT = 1.0 / 30.0
 

@@ -57,7 +57,7 @@ def test_gradients_finite_at_identity():
         g.matrix_to_rotvec,
         g.orientation_error,
     ):
-        jac = jax.jacrev(fn)(eye)
+        jac = jax.jit(jax.jacrev(fn))(eye)
         assert np.all(np.isfinite(np.asarray(jac)))
     jac = jax.jacfwd(g.rotvec_to_matrix)(jnp.zeros(3))
     np.testing.assert_allclose(np.asarray(jac), np.asarray(jax.jacfwd(g.skew)(jnp.zeros(3))), atol=1e-7)

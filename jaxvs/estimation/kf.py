@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..geometry import wrap_angle
-from . import _linalg
+from .. import _linalg
 from .ukf import symmetrize
 
 __all__ = [

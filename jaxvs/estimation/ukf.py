@@ -16,7 +16,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from . import _linalg
+from .. import _linalg
 
 __all__ = [
     "UKFParams",

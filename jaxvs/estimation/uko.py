@@ -30,7 +30,7 @@ from .. import camera as camera_mod
 from .._validate import check_int, check_shape
 from .._validate import is_concrete
 from ..geometry import matrix_to_euler, pose_to_transform, transform_points, wrap_angle
-from . import _linalg
+from .. import _linalg
 from .ukf import UKFParams, masked_innovation_cov, safe_cholesky, sigma_points, sigma_weights, symmetrize
 
 __all__ = [

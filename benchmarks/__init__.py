@@ -1,0 +1,1 @@
+"""Timed comparisons; each writes JSON under benchmarks/results/ (never asserted in tests)."""

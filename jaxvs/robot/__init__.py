@@ -1,0 +1,14 @@
+"""The RV-2AJ + gantry robot: DH model, kinematics, IK, MJCF asset and MJX backend."""
+
+from . import kinematics as kinematics
+from . import rv2aj as rv2aj
+from .kinematics import (
+    IKConfig as IKConfig,
+    IKInfo as IKInfo,
+    camera_pose as camera_pose,
+    check_joints as check_joints,
+    forward_kinematics as forward_kinematics,
+    geometric_jacobian as geometric_jacobian,
+    ik_step as ik_step,
+    task_jacobian as task_jacobian,
+)
