@@ -389,8 +389,10 @@ class SMCConfig:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class SMCOutput:
-    """u (5,) command [m/s | rad/s]; S (5,) the controller's surface [surface
-    units] (for the implicit law, S(u) after the command); limited (5,) bool."""
+    """u (5,) command [m/s | rad/s]; S (5,) the surface the law switched on
+    [surface units]: c (v_t + lambda e) for the explicit laws (c (e_dot_hat +
+    lambda e) for "explicit-relative"), S(u) = c (u + v_t + lambda e) after the
+    command for the implicit law; limited (5,) bool."""
 
     u: jax.Array
     S: jax.Array
@@ -432,5 +434,7 @@ def smc_command(
         S_ctrl = sliding_surface(e, v_t, gains.lambda_, c)
         u = law2(S_ctrl, e_ddot, -v_t, gains.lambda_, gains.beta0, gains.eps, config.switch)
     u, limited = apply_velocity_limit(u, None if config.velocity_limit is None else jnp.asarray(config.velocity_limit))
-    S = sliding_surface(e, u + v_t, gains.lambda_, c)
-    return SMCOutput(u=u, S=S, limited=limited)
+    if config.law == "implicit":
+        # The surface the implicit law solved for: S(u) = c (u + v_t + lambda e).
+        S_ctrl = sliding_surface(e, u + v_t, gains.lambda_, c)
+    return SMCOutput(u=u, S=S_ctrl, limited=limited)

@@ -43,7 +43,9 @@ class EstimatorConfig:
     init_velocity_std (6,), init_acceleration_std (6,): KF start covariance.
     dt [s]: frame period (1/30). uko_iters: UKO iterations per frame;
     uko_tol: None for exactly uko_iters (differentiable), else a while_loop
-    stop tolerance; init_iters: iterations of the cold start; min_features.
+    stop tolerance; init_iters: iterations of the cold start; min_features;
+    planar: whether the markers lie in the z = 0 plane (homography cold
+    start), decided from the points when the config is made.
     """
 
     camera: Camera
@@ -60,12 +62,17 @@ class EstimatorConfig:
     min_features: int = dataclasses.field(default=3, metadata=dict(static=True))
     uko_spread: float = dataclasses.field(default=DEFAULT_SPREAD, metadata=dict(static=True))
     ukf_params: UKFParams = dataclasses.field(default=UKFParams(), metadata=dict(static=True))
+    planar: bool | None = dataclasses.field(default=None, metadata=dict(static=True))
 
     def __post_init__(self):
         if is_concrete(self.points_obj):
             check_shape("points_obj", self.points_obj, (None, 3))
             if np.shape(self.points_obj)[0] < 3:
                 raise ValueError(f"points_obj needs >= 3 markers, got {np.shape(self.points_obj)[0]}")
+            if self.planar is None:
+                # Decided once, from the concrete points, so the cold start is
+                # the same whether or not the config is traced (jit arguments).
+                object.__setattr__(self, "planar", bool(np.all(np.asarray(self.points_obj)[:, 2] == 0.0)))
         for name in ("jerk_std", "r_floor_std", "init_velocity_std", "init_acceleration_std"):
             value = getattr(self, name)
             if is_concrete(value):
@@ -145,7 +152,9 @@ def init(config: EstimatorConfig, first_pixels, visible=None, init_pose=None) ->
     vis = _visible(config, first_pixels, visible)
     dtype = jnp.result_type(jnp.asarray(first_pixels), float)
     if init_pose is None:
-        guess = initial_guess(config.camera, config.points_obj, jnp.where(vis[:, None], first_pixels, 0.0), vis)
+        guess = initial_guess(
+            config.camera, config.points_obj, jnp.where(vis[:, None], first_pixels, 0.0), vis, planar=bool(config.planar)
+        )
     else:
         check_shape("init_pose", init_pose, (6,))
         guess = jnp.asarray(init_pose, dtype)

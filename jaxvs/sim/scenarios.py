@@ -1,0 +1,197 @@
+"""Target trajectories: the paper's experiments and keyed random generators.
+
+A :class:`Trajectory` is the target's world pose per frame, ``world_poses``
+(N, 6) [m, rad], plus the relative pose (target in the camera frame) at the
+start, ``initial_relative`` (6,), from which the world poses were built with
+the robot at its home configuration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import geometry
+from .._validate import check_choice, check_int, check_positive, check_shape
+from ..robot import forward_kinematics, rv2aj
+
+__all__ = [
+    "Trajectory",
+    "exp1",
+    "exp2",
+    "exp2_schedule",
+    "EXP2_MOVES",
+    "static",
+    "from_relative",
+    "random_smooth",
+    "hand_tremor",
+    "minimum_jerk",
+    "stack",
+    "EXP1_INITIAL",
+    "DESIRED_POSE",
+    "SCENARIOS",
+    "make",
+]
+
+#: The paper's Exp. I start: X 9 cm, Y 6.5 cm, Z 28 cm, A -25 deg, B 0 (Table 2).
+EXP1_INITIAL = np.array([0.09, 0.065, 0.28, np.deg2rad(-25.0), 0.0, 0.0])
+#: The desired relative pose: 18 cm straight ahead, aligned (Table 2's discussion).
+DESIRED_POSE = np.array([0.0, 0.0, 0.18, 0.0, 0.0, 0.0])
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """world_poses (N, 6): target pose in the world per frame [m, rad];
+    initial_relative (6,): the target in the camera frame at q = HOME."""
+
+    world_poses: jax.Array
+    initial_relative: jax.Array
+
+    @property
+    def n_steps(self) -> int:
+        return int(np.shape(self.world_poses)[-2])
+
+
+def _home_camera():
+    return np.asarray(forward_kinematics(jnp.asarray(rv2aj.HOME, jnp.float32)), dtype=np.float64)
+
+
+def from_relative(relative_poses) -> Trajectory:
+    """Target trajectory from relative poses (N, 6) as seen from the camera at HOME.
+
+    (The robot then moves; these are only used to place the target in the world.)"""
+    rel = np.asarray(relative_poses, dtype=np.float64)
+    check_shape("relative_poses", rel, (None, 6))
+    T_wc = _home_camera()
+    T = np.einsum("ij,njk->nik", T_wc, np.asarray(geometry.pose_to_transform(rel), np.float64))
+    world = np.asarray(geometry.transform_to_pose(T), np.float64)
+    return Trajectory(world_poses=world.astype(np.float32), initial_relative=rel[0].astype(np.float32))
+
+
+def static(relative_pose, n_steps: int) -> Trajectory:
+    """A static target at ``relative_pose`` (6,) from the camera at HOME, for n_steps frames."""
+    check_shape("relative_pose", relative_pose, (6,))
+    check_int("n_steps", n_steps, minimum=2)
+    return from_relative(np.tile(np.asarray(relative_pose, np.float64), (n_steps, 1)))
+
+
+def exp1(duration: float = 5.0, frame_rate: float = 30.0) -> Trajectory:
+    """The paper's Exp. I (visual regulation): a static target starting at
+    X 9 cm, Y 6.5 cm, Z 28 cm, A -25 deg, B 0; the loop must bring it to
+    :data:`DESIRED_POSE`."""
+    check_positive("duration", duration)
+    return static(EXP1_INITIAL, int(round(duration * frame_rate)))
+
+
+def minimum_jerk(t, t0, duration):
+    """Minimum-jerk (quintic) profile from 0 at t0 to 1 at t0 + duration."""
+    tau = np.clip((np.asarray(t) - t0) / duration, 0.0, 1.0)
+    return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+
+
+def hand_tremor(key, n_steps: int, frame_rate: float = 30.0, amplitude=(5e-4, 5e-4, 5e-4, 0.003, 0.003, 0.003)):
+    """Physiological hand tremor (N, 6) [m, rad]: a sum of 8 random sinusoids
+    per axis at 4-12 Hz (below the 15 Hz Nyquist of a 30 fps camera) with
+    RMS ``amplitude`` per axis."""
+    check_int("n_steps", n_steps, minimum=1)
+    k1, k2, k3 = jax.random.split(key, 3)
+    freqs = jax.random.uniform(k1, (8, 6), minval=4.0, maxval=12.0)
+    phases = jax.random.uniform(k2, (8, 6), maxval=2 * np.pi)
+    weights = jax.random.uniform(k3, (8, 6), minval=0.5, maxval=1.0)
+    t = jnp.arange(n_steps) / frame_rate
+    waves = jnp.sum(weights * jnp.sin(2 * np.pi * freqs * t[:, None, None] + phases), axis=1)
+    rms = jnp.sqrt(jnp.sum(weights**2, axis=0) / 2.0)
+    return waves / rms * jnp.asarray(amplitude)
+
+
+#: Table 3 of the paper: (axis, start [s], end of tracking [s], displacement [m | rad]).
+EXP2_MOVES = (
+    ("x", 6.0, 10.0, -0.06),
+    ("y", 10.0, 14.0, 0.06),
+    ("z", 16.0, 19.0, -0.05),
+    ("A", 19.0, 24.0, np.deg2rad(16.89)),
+    ("A", 19.0, 24.0, np.deg2rad(-27.75)),
+    ("B", 25.0, 30.0, np.deg2rad(22.0)),
+)
+_AXIS_INDEX = {"x": 0, "y": 1, "z": 2, "A": 3, "B": 4}
+
+
+def exp2_schedule(frame_rate: float = 30.0, duration: float = 35.0) -> np.ndarray:
+    """The target's relative pose (N, 6) for Exp. II without tremor.
+
+    Starting at the desired pose, each Table-3 move is a minimum-jerk motion
+    of the target: x, y, z over 2 s from their start; A +16.89 deg over
+    19-20.5 s then -27.75 deg over 20.5-23 s; B +22 deg over 25-27.5 s. The
+    paper's "time of tracking" is when the robot had caught up."""
+    t = np.arange(int(round(duration * frame_rate))) / frame_rate
+    rel = np.tile(DESIRED_POSE, (t.size, 1))
+    timing = {0: (6.0, 2.0), 1: (10.0, 2.0), 2: (16.0, 2.0), 3: (19.0, 1.5), 4: (20.5, 2.5), 5: (25.0, 2.5)}
+    for k, (axis, _, _, delta) in enumerate(EXP2_MOVES):
+        t0, d = timing[k]
+        rel[:, _AXIS_INDEX[axis]] += delta * minimum_jerk(t, t0, d)
+    return rel
+
+
+def exp2(key=None, duration: float = 35.0, frame_rate: float = 30.0, tremor: bool = True) -> Trajectory:
+    """The paper's Exp. II (tracking a hand-moved target, Table 3), 35 s, with
+    hand tremor from ``key`` (default key 0)."""
+    rel = exp2_schedule(frame_rate, duration)
+    if tremor:
+        key = jax.random.key(0) if key is None else key
+        rel = rel + np.asarray(hand_tremor(key, rel.shape[0], frame_rate), np.float64)
+    return from_relative(rel)
+
+
+def random_smooth(key, n_steps: int, *, frame_rate: float = 30.0, phi: float = 0.1, segment: float = 2.0,
+                  initial_offset=(0.06, 0.05, 0.06, 0.35, 0.2, 0.05), excursion=(0.04, 0.04, 0.04, 0.25, 0.2, 0.0),
+                  tremor: bool = True) -> Trajectory:
+    """A random smooth target trajectory (relative poses about the desired pose).
+
+    Start: the desired pose plus a uniform random offset within
+    +-``initial_offset``, the depth offset shifted to be >= 0 (the target
+    starts 18-30 cm away, all markers in view: an Exp. I-like regulation). Then the target
+    moves through random waypoints every ``segment`` seconds (minimum-jerk
+    between them, within +-``excursion`` of the desired pose), each step
+    limited so the peak speed 1.875 |delta| / segment stays below 0.8 phi
+    [m/s | rad/s] and the peak acceleration below 5.77 |delta| / segment^2,
+    so the target never outruns the Lyapunov bound. Optional hand tremor."""
+    check_int("n_steps", n_steps, minimum=2)
+    check_positive("phi", phi)
+    k_off, k_way, k_trem = jax.random.split(key, 3)
+    t = np.arange(n_steps) / frame_rate
+    n_seg = int(np.ceil(t[-1] / segment)) + 1
+    offset = np.asarray(jax.random.uniform(k_off, (6,), minval=-1.0, maxval=1.0)) * np.asarray(initial_offset)
+    offset[2] = 0.5 * (offset[2] + initial_offset[2]) * 2.0  # depth offset in [0, 2 * initial_offset_z]
+    way = np.asarray(jax.random.uniform(k_way, (n_seg, 6), minval=-1.0, maxval=1.0)) * np.asarray(excursion)
+    max_step = 0.8 * phi * segment / 1.875
+    rel = np.tile(DESIRED_POSE + offset, (n_steps, 1))
+    prev = np.zeros(6)
+    for i in range(n_seg):
+        step = np.clip(way[i] - prev, -max_step, max_step)
+        rel += step * minimum_jerk(t, (i + 0.5) * segment, segment)[:, None]
+        prev = prev + step
+    if tremor:
+        rel = rel + np.asarray(hand_tremor(k_trem, n_steps, frame_rate), np.float64)
+    return from_relative(rel)
+
+
+def stack(trajectories) -> Trajectory:
+    """Stack trajectories of equal length into one batched Trajectory (leading axis B)."""
+    trajectories = list(trajectories)
+    lengths = {t.n_steps for t in trajectories}
+    if len(lengths) != 1:
+        raise ValueError(f"trajectories must have equal lengths to stack, got {sorted(lengths)}")
+    return jax.tree_util.tree_map(lambda *xs: np.stack(xs), *trajectories)
+
+
+SCENARIOS = {"exp1": exp1, "exp2": exp2}
+
+
+def make(name: str, **kwargs) -> Trajectory:
+    """A named scenario (see :data:`SCENARIOS`)."""
+    check_choice("scenario", name, tuple(SCENARIOS))
+    return SCENARIOS[name](**kwargs)

@@ -1,0 +1,170 @@
+"""The closed loop: the paper's experiments, batched evaluation, gradients."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.flatten_util import ravel_pytree
+
+from jaxvs import control as C
+from jaxvs import sim
+from jaxvs.sim import metrics as M
+from jaxvs.sim import scenarios as S
+
+SCALE = M.REPORT_SCALE
+DT = 1.0 / 30.0
+
+
+@pytest.fixture(scope="module")
+def run():
+    return jax.jit(sim.rollout)
+
+
+def _final(trace, seconds=0.5):
+    k = int(seconds / DT)
+    return np.abs(np.asarray(trace.e_true)[-k:]).mean(0) * SCALE
+
+
+def test_exp1_sat_converges_and_reports_settling(run):
+    traj = S.exp1(5.0)
+    g = C.paper_gains("sat")
+    tr = run(g, sim.default_sim_config(), traj, jax.random.key(0))
+    final = _final(tr)
+    m = M.run_metrics(tr, g, DT, C.PAPER_SURFACE_SCALE)
+    print("Exp. I sat (implicit): final |e| [cm, deg]", np.round(final, 3), "settling [s]", np.round(np.asarray(m["settling_time"]), 2))
+    assert np.all(final[:3] < 0.5) and final[3] < 1.5 and final[4] < 2.0
+    assert np.all(np.asarray(tr.measured))
+    # The paper-like explicit law: |S_x| enters the boundary layer within 1 s.
+    tr_exp = run(g, sim.default_sim_config(law="explicit"), traj, jax.random.key(0))
+    S_x = np.abs(np.asarray(tr_exp.S)[:, 0])
+    t_reach = np.argmax(S_x <= 0.5) * DT
+    print("explicit sat: |S_x| <= eps at", round(t_reach, 3), "s; final |e|", np.round(_final(tr_exp), 3))
+    assert S_x[0] > 0.5 and t_reach < 1.0
+    # One shared beta in m/s and rad/s caps rotation at beta rad/s (13 deg/s):
+    # the 25 deg A move cannot close in the paper's 0.8 s.
+    u_A = np.abs(np.asarray(tr.u)[:15, 3])
+    assert np.all(u_A <= 0.23 + 1e-6) and u_A.max() > 0.22
+    assert float(m["settling_time"][3]) > 0.8
+
+
+@pytest.mark.parametrize("law", ["explicit", "implicit"])
+def test_exp1_sign_law_converges(run, law):
+    tr = run(C.paper_gains("sign"), sim.default_sim_config(law=law, switch="sign"), S.exp1(5.0), jax.random.key(1))
+    final = _final(tr)
+    print(f"Exp. I sign ({law}): final |e| [cm, deg]", np.round(final, 3))
+    # The explicit sign law chatters in a band of about beta T = 0.5 cm.
+    bound = 1.0 if law == "explicit" else 0.5
+    assert np.all(final[:3] < bound) and final[3] < 2.0 and final[4] < 2.5
+
+
+def test_exp2_every_move_tracked_within_5_s(run):
+    traj = S.exp2()
+    tr = run(C.paper_gains("sat"), sim.default_sim_config(), traj, jax.random.key(0))
+    e = np.asarray(tr.e_true) * SCALE
+    k = int(0.5 / DT)
+    smooth = np.stack([np.convolve(e[:, i], np.ones(k) / k, mode="same") for i in range(5)], 1)
+    tol = np.array([1.0, 1.0, 1.0, 2.0, 3.0])
+    for axis, t0, t_paper, _ in S.EXP2_MOVES:
+        i = "xyzAB".index(axis)
+        k0, k5 = int(t0 / DT), int((t0 + 5.0) / DT)
+        outside = np.flatnonzero(np.abs(smooth[k0:k5 + 30, i]) > tol[i])
+        tracked = t0 + (outside.max() + 1) * DT if outside.size else t0
+        print(f"{axis}: moves at {t0} s, tracked at {tracked:.2f} s (paper: {t_paper} s)")
+        assert tracked <= t0 + 5.0
+        assert np.all(np.abs(smooth[k5:k5 + 30, i]) <= tol[i])
+
+
+def test_frame_drops_and_latency_still_converge(run):
+    cfg = sim.default_sim_config(frame_drop_prob=0.3, latency=1)
+    tr = run(C.paper_gains("sat"), cfg, S.exp1(5.0), jax.random.key(2))
+    measured = np.asarray(tr.measured).mean()
+    assert 0.6 < measured < 0.8
+    final = _final(tr)
+    assert np.all(final[:3] < 1.0) and final[3] < 2.0 and final[4] < 3.0
+
+
+def _random_batch(n, steps, seed=0):
+    return S.stack([S.random_smooth(k, steps) for k in jax.random.split(jax.random.key(seed), n)])
+
+
+def test_evaluate_256_equals_single_rollouts_and_compiles_once():
+    """In float64 so that "equal" can be tight (measured: 4e-10 apart). This
+    test found a real bug: the planar cold start was decided by whether the
+    target points were traced, so jit-argument configs started differently."""
+    with jax.enable_x64(True):
+        trajs = _random_batch(256, 45)
+        trajs = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), trajs)
+        keys = jax.random.split(jax.random.key(3), 256)
+        g = C.paper_gains("sat")
+        cfg = sim.default_sim_config(desired_pose=S.DESIRED_POSE)
+        before = sim.monte_carlo.trace_count()
+        res = sim.evaluate(g, cfg, trajs, keys)
+        res2 = sim.evaluate(g, cfg, trajs, jax.random.split(jax.random.key(4), 256))
+        assert sim.monte_carlo.trace_count() - before == 1  # one compile for the shape
+        assert res.aggregate["n_valid"] == 256
+        assert not np.allclose(res.per_run["rms_error"], res2.per_run["rms_error"])  # other seeds, other noise
+        single = jax.jit(lambda t, k: M.run_metrics(sim.rollout(g, cfg, t, k), g, DT, C.PAPER_SURFACE_SCALE))
+        for i in range(0, 256, 17):
+            one = single(jax.tree_util.tree_map(lambda x: x[i], trajs), keys[i])
+            for name in ("rms_error", "final_error", "chattering", "settling_time"):
+                np.testing.assert_allclose(res.per_run[name][i], np.asarray(one[name]), rtol=1e-7, atol=1e-9)
+
+
+def test_divergent_run_is_flagged_and_does_not_poison_the_batch():
+    trajs = _random_batch(8, 30, seed=5)
+    keys = jax.random.split(jax.random.key(6), 8)
+    g = C.paper_gains("sat")
+    cfg = sim.default_sim_config()
+    clean = sim.evaluate(g, cfg, trajs, keys)
+    bad_world = np.array(trajs.world_poses)
+    bad_world[3, 10:] = np.nan  # the target pose of run 3 becomes NaN mid-run
+    poisoned = sim.evaluate(g, cfg, S.Trajectory(world_poses=bad_world, initial_relative=trajs.initial_relative), keys)
+    assert poisoned.valid.tolist() == [True] * 3 + [False] + [True] * 4
+    assert poisoned.aggregate["n_invalid"] == 1
+    others = np.arange(8) != 3
+    for name in ("rms_error", "chattering", "final_error"):
+        np.testing.assert_array_equal(poisoned.per_run[name][others], clean.per_run[name][others])
+
+
+def test_monte_carlo_cost_gradient_matches_finite_differences():
+    with jax.enable_x64(True):
+        cfg = sim.default_sim_config(
+            estimator=sim.closed_loop.default_estimator_config(init_iters=8),
+            desired_pose=S.DESIRED_POSE,
+        )
+        traj = S.exp1(0.5)
+        trajs = jax.tree_util.tree_map(lambda x: jnp.asarray(np.stack([x, x]), jnp.float64), traj)
+        keys = jax.random.split(jax.random.key(7), 2)
+        phi = 0.1
+
+        def cost(raw):
+            gains = C.Gains.from_raw(raw, phi=phi)
+            tr = jax.vmap(lambda t, k: sim.rollout(gains, cfg, t, k))(trajs, keys)
+            return jnp.mean(jnp.sum((tr.e_true * jnp.asarray(SCALE)) ** 2, -1)) + jnp.mean(C.total_variation(tr.u, axis=1))
+
+        raw = C.paper_gains("sat").to_raw()
+        raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), raw)
+        grad = jax.jit(jax.grad(cost))(raw)
+        flat, unravel = ravel_pytree(raw)
+        gflat, _ = ravel_pytree(grad)
+        f = jax.jit(lambda v: cost(unravel(v)))
+        h = 1e-5
+        idx = [0, 3, 5, 8, 10, 14]  # lambda x, A; beta0 x, A; eps x, B
+        fd = np.array([(float(f(flat.at[i].add(h))) - float(f(flat.at[i].add(-h)))) / (2 * h) for i in idx])
+    g = np.asarray(gflat)[idx]
+    print("grad", g, "fd", fd)
+    assert np.all(np.isfinite(np.asarray(gflat)))
+    np.testing.assert_allclose(g, fd, rtol=1e-3, atol=1e-6 * np.abs(fd).max())
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="scenario"):
+        S.make("exp3")
+    with pytest.raises(ValueError, match="latency"):
+        sim.default_sim_config(latency=2)
+    with pytest.raises(ValueError, match="frame_drop_prob"):
+        sim.default_sim_config(frame_drop_prob=1.5)
+    with pytest.raises(ValueError, match="keys"):
+        sim.evaluate(C.paper_gains("sat"), sim.default_sim_config(), _random_batch(2, 10), jax.random.split(jax.random.key(0), 3))
+    with pytest.raises(ValueError, match="equal lengths"):
+        S.stack([S.exp1(1.0), S.exp1(2.0)])
