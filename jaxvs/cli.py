@@ -3,42 +3,307 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+from pathlib import Path
 
 from . import __version__
 
 #: Sub-commands that are planned but not built yet, and the issue building each.
 _NOT_BUILT = {
     "tune": "gradient gain tuning and export (issue 7)",
-    "simulate": "closed-loop simulation of one scenario (issue 6)",
-    "evaluate": "batched Monte Carlo evaluation of a gain file (issue 6)",
-    "reproduce": "the paper's Exp. I and II with Table-1 gains (issue 6)",
     "bench": "CPU/GPU throughput benchmarks (issue 9)",
 }
+
+_SCENARIO_CHOICES = ("exp1", "exp2", "random")
+
+# Table 2 and Table 3 of the paper, for the reproduction report.
+PAPER_TABLE2 = {
+    "initial_real": [9.0, 6.5, 28.0, -25.0, 0.0],
+    "initial_estimated": [9.03, -6.59, 27.78, -23.91, 2.02],
+    "final_estimated": [0.25, -0.24, 18.10, 1.00, 0.81],
+}
+PAPER_TABLE3 = {
+    "x": {"start": 6, "tracked": 10, "distance": "-6.0 cm"},
+    "y": {"start": 10, "tracked": 14, "distance": "+6.0 cm"},
+    "z": {"start": 16, "tracked": 19, "distance": "-5.0 cm"},
+    "A": {"start": 19, "tracked": 24, "distance": "+16.89 & -27.75 deg"},
+    "B": {"start": 25, "tracked": 30, "distance": "22 deg"},
+}
+
+
+class CLIError(Exception):
+    """A bad argument or file: printed as one line, exit status 2."""
 
 
 def _not_built(name: str):
     def run(args) -> int:
-        print(
-            f"jaxvs {name}: not built yet: {_NOT_BUILT[name]}. "
-            "Nothing was run and no file was written.",
-            file=sys.stderr,
-        )
+        print(f"jaxvs {name}: not built yet: {_NOT_BUILT[name]}. Nothing was run and no file was written.", file=sys.stderr)
         return 2
 
     return run
 
 
+def _positive_float(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}")
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
+    return v
+
+
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}")
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return v
+
+
+def _gains(args):
+    from . import io
+    from .control import paper_gains
+
+    if getattr(args, "params", None):
+        try:
+            gains = io.load_gains(args.params)
+            meta = io.read_gains_file(args.params)
+        except (FileNotFoundError, ValueError) as exc:
+            raise CLIError(f"--params: {exc}") from exc
+        return gains, meta["switch"], meta["law"], str(args.params)
+    switch = getattr(args, "law", None) or "sat"
+    return paper_gains(switch), switch, None, f"Table 1 ({switch})"
+
+
+def _trajectories(name: str, runs: int, seed: int, duration: float | None):
+    import jax
+
+    from .sim import scenarios as S
+
+    keys = jax.random.split(jax.random.key(seed), runs)
+    if name == "exp1":
+        return S.stack([S.exp1(duration or 5.0)] * runs)
+    if name == "exp2":
+        return S.stack([S.exp2(k, duration=duration or 35.0) for k in keys])
+    n_steps = int(round((duration or 10.0) * 30))
+    return S.stack([S.random_smooth(k, n_steps) for k in keys])
+
+
+def _sim_config(switch: str, law: str | None, form: str | None):
+    from .sim import default_sim_config
+
+    return default_sim_config(law=form or law or "implicit", switch=switch)
+
+
+def _jsonable(x):
+    import numpy as np
+
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.ndarray, np.generic)):
+        return _jsonable(x.tolist())
+    if isinstance(x, float) and not math.isfinite(x):
+        return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
+    return x
+
+
+def _cmd_simulate(args) -> int:
+    import jax
+    import numpy as np
+
+    from . import plots
+    from ._io_util import atomic_savez, atomic_write_json
+    from .sim import rollout
+    from .sim.metrics import run_metrics
+
+    gains, switch, law, source = _gains(args)
+    cfg = _sim_config(switch, law, args.form)
+    traj = jax.tree_util.tree_map(lambda x: x[0], _trajectories(args.scenario, 1, args.seed, args.duration))
+    trace = jax.jit(rollout)(gains, cfg, traj, jax.random.key(args.seed))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_savez(out / "trace.npz", **{k: np.asarray(v) for k, v in vars(trace).items()})
+    metrics = run_metrics(trace, gains, cfg.dt, cfg.smc.surface_scale)
+    atomic_write_json(out / "metrics.json", _jsonable({"scenario": args.scenario, "gains": source, "law": cfg.smc.law, "switch": switch, "seed": args.seed, "metrics": jax.device_get(metrics)}))
+    plots.plot_surface_control_vdot(trace, cfg.dt, out / "surface_control_vdot.png", eps=gains.eps, title=f"{args.scenario}, {cfg.smc.law} {switch}")
+    plots.plot_pose(trace, cfg.dt, out / "pose.png", desired=cfg.desired_pose, title=f"{args.scenario}: relative pose")
+    final = np.asarray(metrics["final_error"])
+    print(f"{args.scenario} ({cfg.smc.law} {switch}, {source}): final |e| x {final[0]:.2f} y {final[1]:.2f} z {final[2]:.2f} cm, A {final[3]:.2f} B {final[4]:.2f} deg")
+    print(f"wrote {out / 'trace.npz'}, metrics.json, surface_control_vdot.png, pose.png")
+    return 0
+
+
+def _cmd_evaluate(args) -> int:
+    import jax
+
+    from ._io_util import atomic_write_json
+    from .sim import evaluate
+
+    gains, switch, law, source = _gains(args)
+    cfg = _sim_config(switch, law, args.form)
+    trajs = _trajectories(args.scenario, args.runs, args.seed, args.duration)
+    keys = jax.random.split(jax.random.key(args.seed + 1), args.runs)
+    res = evaluate(gains, cfg, trajs, keys)
+    payload = {
+        "scenario": args.scenario, "runs": args.runs, "seed": args.seed, "gains": source,
+        "law": cfg.smc.law, "switch": switch, "aggregate": res.aggregate,
+        "per_run": {k: v for k, v in res.per_run.items()}, "valid": res.valid,
+    }
+    atomic_write_json(args.out, _jsonable(payload))
+    agg = res.aggregate
+    print(f"{args.runs} runs of {args.scenario} ({cfg.smc.law} {switch}, {source}): {agg['n_valid']} valid, {agg['n_invalid']} flagged")
+    print("  axis        " + "".join(f"{a:>8}" for a in ("x", "y", "z", "A", "B")))
+    for name, unit in (("rms_error", "cm|deg"), ("final_error", "cm|deg"), ("settling_time", "s"), ("chattering", "TV")):
+        row = agg[name]
+        print(f"  {name:<12}" + "".join(f"{v:8.3f}" for v in row) + f"  [{unit}]")
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _table3(trace, dt):
+    import numpy as np
+
+    from .sim import scenarios as S
+    from .sim.metrics import REPORT_SCALE
+
+    e = np.asarray(trace.e_true) * REPORT_SCALE
+    k = int(round(0.5 / dt))
+    smooth = np.stack([np.convolve(e[:, i], np.ones(k) / k, mode="same") for i in range(5)], 1)
+    tol = np.array([1.0, 1.0, 1.0, 2.0, 3.0])
+    rows = {}
+    for axis, t0, _, delta in S.EXP2_MOVES:
+        i = "xyzAB".index(axis)
+        k0, k1 = int(t0 / dt), min(int((t0 + 8.0) / dt), e.shape[0])
+        outside = np.flatnonzero(np.abs(smooth[k0:k1, i]) > tol[i])
+        tracked = t0 + (outside.max() + 1) * dt if outside.size else t0
+        unit = "cm" if i < 3 else "deg"
+        d = delta * REPORT_SCALE[i]
+        if axis in rows:
+            rows[axis]["distance"] += f" & {d:+.2f} {unit}"
+            continue
+        rows[axis] = {"start": t0, "tracked": round(float(tracked), 2), "distance": f"{d:+.2f} {unit}"}
+    return rows
+
+
+def _cmd_reproduce(args) -> int:
+    import jax
+    import numpy as np
+
+    from . import plots
+    from ._io_util import atomic_write_json, atomic_write_text
+    from .control import paper_gains
+    from .sim import rollout
+    from .sim import scenarios as S
+    from .sim.metrics import REPORT_SCALE, run_metrics
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    run = jax.jit(rollout)
+    dt = 1.0 / 30.0
+    tables = {"form": args.form, "table2": {}, "table3": None, "paper": {"table2": PAPER_TABLE2, "table3": PAPER_TABLE3}}
+    report = [f"# jaxvs reproduction of the paper's experiments ({args.form} law, seed {args.seed})", ""]
+    k_final = int(round(0.5 / dt))
+    for switch in ("sign", "sat"):
+        gains = paper_gains(switch)
+        cfg = _sim_config(switch, None, args.form)
+        trace = run(gains, cfg, S.exp1(5.0), jax.random.key(args.seed))
+        m = jax.device_get(run_metrics(trace, gains, dt, cfg.smc.surface_scale))
+        true0 = np.asarray(trace.true_relative[0])
+        est0 = np.asarray(trace.est_pose[0])
+        est_final = np.asarray(trace.est_pose[-k_final:]).mean(0)
+        def to_report(p, digits=2):
+            return [round(float(v), digits) for v in np.asarray(p)[:5] * (REPORT_SCALE if len(np.asarray(p)) >= 5 else 1)]
+
+        def rounded(v, digits):
+            return [round(float(x), digits) for x in np.asarray(v)]
+
+        tables["table2"][switch] = {
+            "initial_real": to_report(true0), "initial_estimated": to_report(est0),
+            "final_estimated": to_report(est_final), "final_true_error": rounded(m["final_error"], 3),
+            "settling_time_s": rounded(m["settling_time"], 2),
+            "reaching_time_s": rounded(m["reaching_time"], 3),
+        }
+        plots.plot_surface_control_vdot(trace, dt, out / f"exp1_{switch}_S_u_Vdot.png", eps=gains.eps, title=f"Exp. I, {args.form} {switch} law (Figs. {'5-7' if switch == 'sign' else '8-10'})")
+        plots.plot_pose(trace, dt, out / f"exp1_{switch}_pose.png", desired=cfg.desired_pose, title=f"Exp. I, {switch}")
+    gains = paper_gains("sat")
+    cfg = _sim_config("sat", None, args.form)
+    trace = run(gains, cfg, S.exp2(jax.random.key(args.seed)), jax.random.key(args.seed))
+    tables["table3"] = _table3(trace, dt)
+    plots.plot_pose(trace, dt, out / "exp2_pose.png", desired=cfg.desired_pose, title="Exp. II: estimated relative pose (Fig. 11)")
+    plots.plot_surface_control_vdot(trace, dt, out / "exp2_S_u_Vdot.png", axes=("y", "B"), eps=gains.eps, title="Exp. II (Figs. 12-13)")
+    atomic_write_json(out / "tables.json", _jsonable(tables))
+    axes = ("x [cm]", "y [cm]", "z [cm]", "A [deg]", "B [deg]")
+    report += ["## Table 2 analog: Exp. I (regulation)", "", "| axis | paper initial real | ours | paper initial est. | ours (sign / sat) | paper final est. | ours (sign / sat) | our settling time sign / sat [s] |", "|---|---|---|---|---|---|---|---|"]
+    t2 = tables["table2"]
+    for i, a in enumerate(axes):
+        report.append(
+            f"| {a} | {PAPER_TABLE2['initial_real'][i]} | {t2['sat']['initial_real'][i]} | {PAPER_TABLE2['initial_estimated'][i]} | "
+            f"{t2['sign']['initial_estimated'][i]} / {t2['sat']['initial_estimated'][i]} | {PAPER_TABLE2['final_estimated'][i]} | "
+            f"{t2['sign']['final_estimated'][i]} / {t2['sat']['final_estimated'][i]} | {t2['sign']['settling_time_s'][i]} / {t2['sat']['settling_time_s'][i]} |"
+        )
+    report += [
+        "",
+        "The paper reports reaching in about 0.2 s and settling within 0.8 s. Rotation cannot close that fast",
+        "with Table-1 gains: one shared beta (0.23 with sat) in m/s and rad/s caps the A rate at 0.23 rad/s",
+        "(13 deg/s), so the 25 deg A move needs at least 1.9 s, and lambda = 1 makes the sliding phase slow",
+        "(an error decays as exp(-t)).",
+        "",
+        "## Table 3 analog: Exp. II (tracking, sat gains)",
+        "",
+        "| axis | movement starts [s] | paper: tracked at [s] | ours: tracked at [s] | displacement |",
+        "|---|---|---|---|---|",
+    ]
+    for axis, row in tables["table3"].items():
+        report.append(f"| {axis} | {row['start']} | {PAPER_TABLE3[axis]['tracked']} | {row['tracked']} | {row['distance']} |")
+    report += [
+        "",
+        "Tracked: the 0.5 s moving average of the true error is back within 1 cm / 2 deg (3 deg on B) for good;",
+        "a time equal to the start means the error never left that band (the KF's target-motion estimate feeds",
+        "the move forward).",
+        "",
+    ]
+    atomic_write_text(out / "report.md", "\n".join(report) + "\n")
+    print("\n".join(report))
+    print(f"wrote {out}/tables.json, report.md and figures")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="jaxvs",
-        description="Position-based visual servoing with sliding-mode control, in JAX.",
-    )
+    parser = argparse.ArgumentParser(prog="jaxvs", description="Position-based visual servoing with sliding-mode control, in JAX.")
     parser.add_argument("--version", action="version", version=f"jaxvs {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, text in _NOT_BUILT.items():
         p = sub.add_parser(name, help=f"{text} [not built yet]")
         p.set_defaults(func=_not_built(name))
+
+    def common(p, duration_help):
+        p.add_argument("--scenario", choices=_SCENARIO_CHOICES, default="exp1", help="target trajectory (default exp1)")
+        p.add_argument("--law", choices=("sign", "sat"), default=None, help="Table-1 switching function when no --params (default sat)")
+        p.add_argument("--form", choices=("implicit", "explicit"), default=None, help="control-law form (default: the gains file's, else implicit)")
+        p.add_argument("--params", help="gains file (jaxvs.gains JSON); default Table 1")
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--duration", type=_positive_float, default=None, help=duration_help)
+
+    p = sub.add_parser("simulate", help="one closed-loop run: trace (.npz), metrics and figures")
+    common(p, "seconds (default: exp1 5, exp2 35, random 10)")
+    p.add_argument("--out", default="runs/simulate", help="output folder")
+    p.set_defaults(func=_cmd_simulate)
+    p = sub.add_parser("evaluate", help="batched Monte Carlo evaluation in one jit call")
+    common(p, "seconds per run (default: exp1 5, exp2 35, random 10)")
+    p.add_argument("--runs", type=_positive_int, default=64)
+    p.add_argument("--out", default="metrics.json", help="output JSON")
+    p.set_defaults(func=_cmd_evaluate)
+    p = sub.add_parser("reproduce", help="the paper's Exp. I (sign, sat) and Exp. II with Table-1 gains")
+    p.add_argument("--out", default="runs/reproduce", help="output folder")
+    p.add_argument("--form", choices=("implicit", "explicit"), default="implicit")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cmd_reproduce)
     return parser
 
 
@@ -48,7 +313,11 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         return 2
-    return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except CLIError as exc:
+        print(f"jaxvs {args.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

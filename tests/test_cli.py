@@ -1,9 +1,12 @@
+import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
-from jaxvs import cli
+from jaxvs import cli, io
+from jaxvs.control import Gains, paper_gains
 
 
 def test_no_command_prints_help_and_exits_2(capsys):
@@ -11,10 +14,11 @@ def test_no_command_prints_help_and_exits_2(capsys):
     assert "usage" in capsys.readouterr().err
 
 
-def test_unknown_command_exits_2():
-    with pytest.raises(SystemExit) as e:
-        cli.main(["no-such-command"])
-    assert e.value.code == 2
+def test_unknown_command_and_bad_flags_exit_2():
+    for argv in (["no-such-command"], ["simulate", "--scenario", "exp9"], ["evaluate", "--runs", "0"], ["simulate", "--duration", "nan"]):
+        with pytest.raises(SystemExit) as e:
+            cli.main(argv)
+        assert e.value.code == 2
 
 
 def test_console_script_version():
@@ -26,3 +30,93 @@ def test_console_script_version():
 def test_unbuilt_commands_say_so(name, capsys):
     assert cli.main([name]) == 2
     assert "not built yet" in capsys.readouterr().err
+
+
+def test_simulate_writes_trace_metrics_and_figures(tmp_path, capsys):
+    out = tmp_path / "sim"
+    assert cli.main(["simulate", "--scenario", "exp1", "--law", "sat", "--duration", "2", "--out", str(out)]) == 0
+    for name in ("trace.npz", "metrics.json", "surface_control_vdot.png", "pose.png"):
+        assert (out / name).stat().st_size > 0
+    trace = np.load(out / "trace.npz", allow_pickle=False)
+    assert trace["u"].shape == (60, 5) and np.all(np.isfinite(trace["e_true"]))
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["switch"] == "sat" and len(metrics["metrics"]["rms_error"]) == 5
+    assert "final |e|" in capsys.readouterr().out
+
+
+def test_evaluate_accepts_a_gains_file_and_rejects_bad_ones(tmp_path, capsys):
+    gains_file = io.save_gains(tmp_path / "g.json", paper_gains("sat"))
+    out = tmp_path / "metrics.json"
+    assert cli.main(["evaluate", "--params", str(gains_file), "--scenario", "random", "--runs", "4", "--duration", "1", "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["aggregate"]["n_runs"] == 4 and len(data["valid"]) == 4
+    assert cli.main(["evaluate", "--params", str(tmp_path / "missing.json"), "--runs", "2"]) == 2
+    assert "not found" in capsys.readouterr().err
+    bad = json.loads(gains_file.read_text())
+    bad["gains"]["beta"] = [0.1] * 5  # below phi + beta0 = 0.23
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    assert cli.main(["evaluate", "--params", str(tmp_path / "bad.json"), "--runs", "2"]) == 2
+    assert "Lyapunov" in capsys.readouterr().err
+
+
+def test_reproduce_writes_tables_report_and_figures(tmp_path):
+    out = tmp_path / "repro"
+    assert cli.main(["reproduce", "--out", str(out)]) == 0
+    tables = json.loads((out / "tables.json").read_text())
+    assert set(tables["table2"]) == {"sign", "sat"}
+    t2 = tables["table2"]["sat"]
+    assert t2["initial_real"] == pytest.approx([9.0, 6.5, 28.0, -25.0, 0.0], abs=0.01)
+    assert abs(t2["final_estimated"][2] - 18.0) < 0.5 and abs(t2["final_estimated"][0]) < 0.5
+    assert set(tables["table3"]) == {"x", "y", "z", "A", "B"}
+    for axis, row in tables["table3"].items():
+        assert row["tracked"] <= row["start"] + 5.0, axis
+    report = (out / "report.md").read_text()
+    assert "Table 2" in report and "Table 3" in report
+    for name in ("exp1_sign_S_u_Vdot.png", "exp1_sat_S_u_Vdot.png", "exp2_pose.png", "exp2_S_u_Vdot.png"):
+        assert (out / name).stat().st_size > 10_000
+
+
+# ---------------------------------------------------------------- gains files
+
+
+def test_gains_file_round_trip_is_exact(tmp_path):
+    g = Gains.create(lambda_=[1.1, 1.2, 1.3, 0.7, 0.9], beta0=[0.13, 0.12, 0.11, 0.3, 0.25], eps=[0.5, 0.4, 0.6, 0.38, 0.2], phi=0.1, margin=0.01)
+    path = io.save_gains(tmp_path / "g.json", g, switch="sat", law="implicit", metrics={"rms": [1.0] * 5})
+    back = io.load_gains(path)
+    for name in ("lambda_", "beta0", "eps", "phi", "margin"):
+        np.testing.assert_array_equal(np.asarray(getattr(back, name)), np.asarray(getattr(g, name)))
+    assert np.all(np.asarray(back.beta) >= np.asarray(back.phi) + np.asarray(back.beta0))
+
+
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda d: d.update(schema="other"), "schema"),
+        (lambda d: d.update(schema_version=99), "schema_version"),
+        (lambda d: d.update(extra=1), "unknown keys"),
+        (lambda d: d.pop("gains"), "missing keys"),
+        (lambda d: d["gains"].update(beta0=[0.5] * 5), "Lyapunov|beta must equal"),
+        (lambda d: d["gains"].update(eps=[0.5, 0.5, 0.5, 0.38]), "5 finite numbers"),
+        (lambda d: d["gains"].update(lambda_=[-1.0] * 5), "lambda_"),
+        (lambda d: d.update(switch="relay"), "switch"),
+    ],
+)
+def test_malformed_gains_files_raise(tmp_path, mutate, match):
+    path = io.save_gains(tmp_path / "g.json", paper_gains("sat"))
+    data = json.loads(path.read_text())
+    mutate(data)
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=match):
+        io.load_gains(path)
+
+
+def test_nan_in_gains_file_and_failed_write_keep_previous_file(tmp_path):
+    path = io.save_gains(tmp_path / "g.json", paper_gains("sat"))
+    text = path.read_text()
+    (tmp_path / "nan.json").write_text(text.replace("0.13", "NaN", 1))
+    with pytest.raises(ValueError, match="non-finite"):
+        io.load_gains(tmp_path / "nan.json")
+    with pytest.raises(ValueError):
+        io.save_gains(path, paper_gains("sat"), metrics={"rms": float("nan")})  # JSON refuses NaN
+    assert path.read_text() == text  # the previous file is intact
+    assert not list(tmp_path.glob("*.tmp"))

@@ -64,7 +64,8 @@ def softplus_inverse(y):
 def _per_axis(name, value):
     # Concrete inputs stay float64 NumPy so exported values are exact
     # (Table 1's 0.13 stays 0.13); traced inputs stay JAX arrays.
-    arr = np.asarray(value, dtype=float) if is_concrete(value) else jnp.asarray(value)
+    concrete = is_concrete(value) or (isinstance(value, (list, tuple)) and all(is_concrete(v) for v in value))
+    arr = np.asarray(value, dtype=float) if concrete else jnp.asarray(value)
     if arr.ndim == 0:
         arr = np.full((N_AXES,), arr) if isinstance(arr, np.ndarray) else jnp.broadcast_to(arr, (N_AXES,))
     if arr.shape[-1:] != (N_AXES,):

@@ -69,9 +69,15 @@ def evaluate(params: Gains, config: SimConfig, trajectories: Trajectory, keys, *
     for name in METRIC_NAMES:
         values = np.asarray(per_run[name], dtype=float)[valid]
         if name in ("settling_time", "reaching_time"):
+            # Mean over the runs that settled / reached (inf where none did),
+            # and the fraction that did.
             finite = np.isfinite(values)
-            aggregate[name] = np.where(finite.any(0), np.nanmean(np.where(finite, values, np.nan), 0), np.inf).tolist() if values.size else None
-            aggregate[{"settling_time": "settled_fraction", "reaching_time": "reached_fraction"}[name]] = finite.mean(0).tolist() if values.size else None
+            count = finite.sum(0)
+            total = np.where(finite, values, 0.0).sum(0)
+            mean = np.where(count > 0, total / np.maximum(count, 1), np.inf)
+            aggregate[name] = mean.tolist() if values.size else None
+            fraction = {"settling_time": "settled_fraction", "reaching_time": "reached_fraction"}[name]
+            aggregate[fraction] = finite.mean(0).tolist() if values.size else None
         else:
             aggregate[name] = values.mean(0).tolist() if values.size else None
     return EvalResult(per_run={k: np.asarray(v) for k, v in per_run.items()}, valid=valid, aggregate=aggregate)

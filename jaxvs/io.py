@@ -1,0 +1,133 @@
+"""Gains files: versioned JSON a robot program reads (physical values only).
+
+Schema ``jaxvs.gains`` version 1::
+
+    {"schema": "jaxvs.gains", "schema_version": 1, "jaxvs_version": "...",
+     "axes": ["x", "y", "z", "A", "B"],
+     "gains": {"lambda_": [5], "beta0": [5], "eps": [5], "phi": [5],
+               "margin": [5], "beta": [5]},
+     "units": {...}, "surface_scale": [5], "switch": "sat", "law": "implicit",
+     "metrics": {...} (optional), "config_hash": "..." (optional),
+     "notes": "..." (optional)}
+
+Reading rejects unknown keys, a wrong schema or version, non-finite or
+non-positive gains, and any file where beta < phi + beta0 on some axis.
+Writes are atomic (temp file + rename): an interrupted write leaves the
+previous file intact.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from ._io_util import atomic_write_json
+from .control import AXES, LAWS, PAPER_SURFACE_SCALE, SWITCHES, Gains
+
+__all__ = ["SCHEMA", "SCHEMA_VERSION", "save_gains", "load_gains", "read_gains_file", "UNITS"]
+
+SCHEMA = "jaxvs.gains"
+SCHEMA_VERSION = 1
+UNITS = {
+    "lambda_": "1/s",
+    "beta0": "m/s (x, y, z) | rad/s (A, B)",
+    "phi": "m/s (x, y, z) | rad/s (A, B)",
+    "margin": "m/s (x, y, z) | rad/s (A, B)",
+    "beta": "m/s (x, y, z) | rad/s (A, B)",
+    "eps": "surface units: cm/s (x, y, z) | deg/s (A, B) with the paper's surface scale",
+}
+_REQUIRED = {"schema", "schema_version", "jaxvs_version", "axes", "gains", "units", "surface_scale", "switch", "law"}
+_OPTIONAL = {"metrics", "config_hash", "notes"}
+_GAIN_KEYS = ("lambda_", "beta0", "eps", "phi", "margin", "beta")
+
+
+def save_gains(path, gains: Gains, *, switch: str = "sat", law: str = "implicit",
+               surface_scale=PAPER_SURFACE_SCALE, metrics: dict | None = None,
+               config_hash: str | None = None, notes: str | None = None) -> Path:
+    """Write ``gains`` (physical values) to ``path`` atomically; returns the path."""
+    if switch not in SWITCHES:
+        raise ValueError(f"unknown switch {switch!r}; choose one of {SWITCHES}")
+    if law not in LAWS:
+        raise ValueError(f"unknown law {law!r}; choose one of {LAWS}")
+    g = gains.as_dict()
+    payload = {
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "jaxvs_version": __version__,
+        "axes": list(AXES),
+        "gains": {k: [float(v) for v in g[k]] for k in _GAIN_KEYS},
+        "units": UNITS,
+        "surface_scale": [float(v) for v in surface_scale],
+        "switch": switch,
+        "law": law,
+    }
+    if metrics is not None:
+        payload["metrics"] = metrics
+    if config_hash is not None:
+        payload["config_hash"] = config_hash
+    if notes is not None:
+        payload["notes"] = notes
+    return atomic_write_json(path, payload)
+
+
+def _fail(path, message):
+    raise ValueError(f"invalid gains file {path}: {message}")
+
+
+def read_gains_file(path) -> dict:
+    """Parse and validate a gains file; returns the JSON dict."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"gains file not found: {path}")
+    try:
+        data = json.loads(path.read_text(), parse_constant=lambda c: _fail(path, f"non-finite number {c}"))
+    except json.JSONDecodeError as exc:
+        _fail(path, f"not valid JSON ({exc})")
+    if not isinstance(data, dict):
+        _fail(path, "top level must be an object")
+    unknown = set(data) - _REQUIRED - _OPTIONAL
+    if unknown:
+        _fail(path, f"unknown keys {sorted(unknown)}")
+    missing = _REQUIRED - set(data)
+    if missing:
+        _fail(path, f"missing keys {sorted(missing)}")
+    if data["schema"] != SCHEMA:
+        _fail(path, f"schema must be {SCHEMA!r}, got {data['schema']!r}")
+    if data["schema_version"] != SCHEMA_VERSION:
+        _fail(path, f"schema_version {data['schema_version']!r} is not supported (this jaxvs reads {SCHEMA_VERSION})")
+    if data["axes"] != list(AXES):
+        _fail(path, f"axes must be {list(AXES)}, got {data['axes']!r}")
+    if data["switch"] not in SWITCHES:
+        _fail(path, f"switch {data['switch']!r} is not one of {SWITCHES}")
+    if data["law"] not in LAWS:
+        _fail(path, f"law {data['law']!r} is not one of {LAWS}")
+    gains = data["gains"]
+    if not isinstance(gains, dict) or set(gains) != set(_GAIN_KEYS):
+        _fail(path, f"gains must have exactly the keys {list(_GAIN_KEYS)}")
+    for k in _GAIN_KEYS:
+        v = gains[k]
+        if not (isinstance(v, list) and len(v) == 5 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+            _fail(path, f"gains.{k} must be 5 finite numbers, got {v!r}")
+    scale = data["surface_scale"]
+    if not (isinstance(scale, list) and len(scale) == 5 and all(isinstance(x, (int, float)) and x > 0 for x in scale)):
+        _fail(path, f"surface_scale must be 5 positive numbers, got {scale!r}")
+    beta, phi, beta0 = (np.asarray(gains[k], dtype=float) for k in ("beta", "phi", "beta0"))
+    if np.any(beta < phi + beta0):
+        _fail(path, f"beta < phi + beta0 on axes {[AXES[i] for i in np.flatnonzero(beta < phi + beta0)]} (Lyapunov condition)")
+    if not np.allclose(beta, phi + beta0 + np.asarray(gains["margin"], float), rtol=1e-12, atol=1e-15):
+        _fail(path, "beta must equal phi + beta0 + margin")
+    return data
+
+
+def load_gains(path) -> Gains:
+    """The :class:`~jaxvs.control.Gains` stored in a gains file (exact values)."""
+    data = read_gains_file(path)
+    g = data["gains"]
+    try:
+        return Gains(**{k: np.asarray(g[k], dtype=float) for k in ("lambda_", "beta0", "eps", "phi", "margin")})
+    except ValueError as exc:
+        _fail(path, str(exc))
