@@ -59,6 +59,7 @@ def test_evaluate_accepts_a_gains_file_and_rejects_bad_ones(tmp_path, capsys):
     assert "Lyapunov" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_reproduce_writes_tables_report_and_figures(tmp_path):
     out = tmp_path / "repro"
     assert cli.main(["reproduce", "--out", str(out)]) == 0
