@@ -173,7 +173,8 @@ def default_target():
     the out-of-plane angles (B about y, and rotation about x) of a
     fronto-parallel square at the 18 cm desired distance has a std of 3.3 deg
     (4 cm), 1.4 deg (6 cm) and 0.78 deg (8 cm); translation 0.18 mm lateral,
-    0.38 mm in depth for 8 cm (2000 noise seeds, ``uko_estimate``). The 8 cm
+    0.38 mm in depth for 8 cm (2000 noise seeds, ``uko_estimate``;
+    ``python -m benchmarks.target_noise``). The 8 cm
     square keeps B below the paper's reported 0.81 deg before any filtering,
     and still fits the image at the Exp. I start (28 cm, 9 cm off-axis).
     """
