@@ -11,7 +11,6 @@ from . import __version__
 
 #: Sub-commands that are planned but not built yet, and the issue building each.
 _NOT_BUILT = {
-    "tune": "gradient gain tuning and export (issue 7)",
     "bench": "CPU/GPU throughput benchmarks (issue 9)",
 }
 
@@ -274,6 +273,20 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _cmd_tune(args) -> int:
+    from tuning import TuneConfig, load_tune_config, run_tune
+
+    if args.config:
+        try:
+            config = load_tune_config(args.config)
+        except (FileNotFoundError, ValueError) as exc:
+            raise CLIError(f"--config: {exc}") from exc
+    else:
+        config = TuneConfig()
+    run_tune(config, Path(args.out), resume=args.resume, progress=not args.quiet)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxvs", description="Position-based visual servoing with sliding-mode control, in JAX.")
     parser.add_argument("--version", action="version", version=f"jaxvs {__version__}")
@@ -299,6 +312,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=_positive_int, default=64)
     p.add_argument("--out", default="metrics.json", help="output JSON")
     p.set_defaults(func=_cmd_evaluate)
+    p = sub.add_parser("tune", help="tune per-axis lambda, beta0, eps by gradient and export them")
+    p.add_argument("--config", help="TuneConfig as JSON (its field names); default: the built-in config")
+    p.add_argument("--out", default="runs/tune", help="output folder (tuned_gains.json, loss.png, ...)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_tune)
     p = sub.add_parser("reproduce", help="the paper's Exp. I (sign, sat) and Exp. II with Table-1 gains")
     p.add_argument("--out", default="runs/reproduce", help="output folder")
     p.add_argument("--form", choices=("implicit", "explicit"), default="implicit")

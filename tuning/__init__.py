@@ -1,1 +1,12 @@
 """Gradient tuning of the sliding-mode gains through the batched closed-loop simulator."""
+
+from ._tune import (
+    ObjectiveWeights as ObjectiveWeights,
+    TuneConfig as TuneConfig,
+    TuneResult as TuneResult,
+    config_hash as config_hash,
+    make_dataset as make_dataset,
+    objective as objective,
+    tune as tune,
+)
+from ._cli import load_tune_config as load_tune_config, run_tune as run_tune

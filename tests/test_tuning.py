@@ -1,0 +1,90 @@
+"""Gain tuning: objective gradient vs finite differences, constraint by construction, config files."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from jax.flatten_util import ravel_pytree
+
+from jaxvs import cli, io
+from jaxvs import control as C
+from jaxvs import sim
+from jaxvs.sim import scenarios as S
+from tuning import ObjectiveWeights, TuneConfig, load_tune_config, make_dataset, objective, tune
+
+
+@pytest.mark.slow
+def test_objective_gradient_matches_central_differences():
+    with jax.enable_x64(True):
+        cfg = sim.default_sim_config(desired_pose=S.DESIRED_POSE)
+        trajs, keys = make_dataset(2, 0, 0.5, np.float64)
+        raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), C.Gains.create(
+            lambda_=[1.2, 0.9, 1.1, 1.3, 0.8], beta0=[0.13, 0.15, 0.12, 0.2, 0.18], eps=[0.5, 0.45, 0.55, 0.38, 0.3], phi=0.1).to_raw())
+        w = ObjectiveWeights()
+        f = jax.jit(lambda r: objective(r, cfg, trajs, keys, w, 0.1))
+        grad = jax.jit(jax.grad(lambda r: objective(r, cfg, trajs, keys, w, 0.1)))(raw)
+        flat, unravel = ravel_pytree(raw)
+        g, _ = ravel_pytree(grad)
+        h = 1e-5
+        idx = [0, 3, 6, 9, 12, 14]
+        fd = np.array([(float(f(unravel(flat.at[i].add(h)))) - float(f(unravel(flat.at[i].add(-h))))) / (2 * h) for i in idx])
+    g = np.asarray(g)[idx]
+    rel = np.linalg.norm(g - fd) / np.linalg.norm(fd)
+    print("grad", g, "fd", fd, "relative error", rel)
+    # Relative to the gradient's norm (small components carry the O(h^2)
+    # truncation of the central difference, ~1e-4 absolute here).
+    assert rel < 1e-4
+    np.testing.assert_allclose(g, fd, rtol=0, atol=1e-4 * np.abs(fd).max())
+
+
+raw5 = st.lists(st.floats(-20.0, 20.0, allow_nan=False), min_size=5, max_size=5)
+
+
+@given(raw5, raw5, raw5, st.floats(0.0, 1.0))
+def test_exported_gains_satisfy_lyapunov_condition_for_any_raw(tmp_path_factory, rl, rb, re, phi):
+    raw = C.RawGains(np.asarray(rl), np.asarray(rb), np.asarray(re))
+    with jax.enable_x64(True):
+        g = C.Gains.from_raw(raw, phi=phi)
+        g = C.Gains(**{k: np.asarray(getattr(g, k), np.float64) for k in ("lambda_", "beta0", "eps", "phi", "margin")})
+    path = io.save_gains(tmp_path_factory.mktemp("g") / "g.json", g)
+    data = json.loads(path.read_text())["gains"]
+    assert all(b >= p + b0 for b, p, b0 in zip(data["beta"], data["phi"], data["beta0"]))
+    back = io.load_gains(path)
+    np.testing.assert_array_equal(np.asarray(back.beta0), np.asarray(g.beta0))
+
+
+def test_short_tuning_run_improves_validation_and_keeps_constraint(tmp_path):
+    config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=4, validate_every=2,
+                        checkpoint_every=2, learning_rate=0.1)
+    res = tune(config, checkpoint=tmp_path / "ck.npz", progress=False)
+    vals = [v for _, v in res.history["val"]]
+    assert vals[-1] < vals[0]  # the objective went down on validation runs never trained on
+    beta, phi, beta0 = (np.asarray(getattr(res.gains, k)) for k in ("beta", "phi", "beta0"))
+    assert np.all(beta >= phi + beta0)
+    assert (tmp_path / "ck.npz").is_file()
+    # Resuming a finished run does no further steps and returns the same gains.
+    again = tune(config, checkpoint=tmp_path / "ck.npz", resume=True, progress=False)
+    np.testing.assert_allclose(np.asarray(again.gains.lambda_), np.asarray(res.gains.lambda_), rtol=1e-12)
+
+
+def test_tune_config_files(tmp_path, capsys):
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps({"steps": 3, "weights": {"tracking": 2.0}}))
+    cfg = load_tune_config(good)
+    assert cfg.steps == 3 and cfg.weights.tracking == 2.0 and cfg.weights.settling == ObjectiveWeights().settling
+    for bad, match in (({"stepz": 3}, "unknown keys"), ({"steps": 0}, "steps"), ({"batch": 100}, "batch"),
+                       ({"weights": {"tracking": -1}}, "weights.tracking"), ({"switch": "relay"}, "switch")):
+        p = tmp_path / "bad.json"
+        p.write_text(json.dumps(bad))
+        with pytest.raises(ValueError, match=match):
+            load_tune_config(p)
+    p = tmp_path / "nan.json"
+    p.write_text('{"learning_rate": NaN}')
+    with pytest.raises(ValueError):
+        load_tune_config(p)
+    assert cli.main(["tune", "--config", str(tmp_path / "missing.json")]) == 2
+    assert "not found" in capsys.readouterr().err

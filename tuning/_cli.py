@@ -1,0 +1,142 @@
+"""``jaxvs tune``: tune, compare with Table 1 on held-out runs, export."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxvs import control as C
+from jaxvs import io, plots, sim
+from jaxvs.sim import scenarios as S
+
+from ._tune import ObjectiveWeights, TuneConfig, config_hash, make_dataset, tune
+
+__all__ = ["load_tune_config", "run_tune"]
+
+
+def load_tune_config(path) -> TuneConfig:
+    """TuneConfig from a JSON file of its fields (``weights`` a nested object).
+    Unknown keys and bad values raise ValueError naming them."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"tune config not found: {path}")
+    try:
+        data = json.loads(path.read_text(), parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"non-finite number {c}")))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"tune config {path} is not valid JSON ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"tune config {path}: top level must be an object")
+    fields = {f.name for f in dataclasses.fields(TuneConfig)}
+    unknown = set(data) - fields
+    if unknown:
+        raise ValueError(f"tune config {path}: unknown keys {sorted(unknown)}; known: {sorted(fields)}")
+    if "weights" in data:
+        w = data["weights"]
+        wfields = {f.name for f in dataclasses.fields(ObjectiveWeights)}
+        if not isinstance(w, dict) or set(w) - wfields:
+            raise ValueError(f"tune config {path}: weights must be an object with keys from {sorted(wfields)}")
+        for k, v in w.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"tune config {path}: weights.{k} must be a finite number >= 0, got {v!r}")
+        data["weights"] = ObjectiveWeights(**w)
+    try:
+        return TuneConfig(**data)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"tune config {path}: {exc}") from exc
+
+
+def _held_out(gains, config, trajs, keys):
+    cfg = sim.default_sim_config(law=config.law, switch=config.switch)
+    return sim.evaluate(gains, cfg, trajs, keys).aggregate
+
+
+def _table(before, after) -> str:
+    axes = ("x", "y", "z", "A", "B")
+    lines = [
+        f"{'held-out runs':<28}{'Table 1 (' + 'sat' + ')':>16}{'tuned':>12}",
+    ]
+    for i, a in enumerate(axes):
+        unit = "cm" if i < 3 else "deg"
+        lines.append(f"{'tracking RMS ' + a + ' [' + unit + ']':<28}{before['rms_error'][i]:>16.3f}{after['rms_error'][i]:>12.3f}")
+    st_b = float(np.max(before["settling_time"]))
+    st_a = float(np.max(after["settling_time"]))
+    lines.append(f"{'settling time, worst axis [s]':<28}{st_b:>16.2f}{st_a:>12.2f}")
+    lines.append(f"{'settled runs, worst axis':<28}{min(before['settled_fraction']):>16.0%}{min(after['settled_fraction']):>12.0%}")
+    lines.append(f"{'chattering, sum TV(u)':<28}{sum(before['chattering']):>16.3f}{sum(after['chattering']):>12.3f}")
+    lines.append(f"{'Lyapunov violations (mean)':<28}{np.mean(before['lyapunov_violation']):>16.3f}{np.mean(after['lyapunov_violation']):>12.3f}")
+    return "\n".join(lines)
+
+
+def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: bool = True) -> dict:
+    import matplotlib.pyplot as plt
+
+    from jaxvs._io_util import atomic_savefig, atomic_write_json
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    result = tune(config, checkpoint=out / "checkpoint.npz", resume=resume, progress=progress)
+    test, test_keys = make_dataset(config.test_runs, config.seed + 2000, config.duration)
+    before = _held_out(result.initial_gains, config, test, test_keys)
+    after = _held_out(result.gains, config, test, test_keys)
+    # Held-out objective, same weights, both gain sets (float64 as in training).
+    with jax.enable_x64(config.float64):
+        from ._tune import objective
+
+        dtype = np.float64 if config.float64 else np.float32
+        cfg = sim.default_sim_config(law=config.law, switch=config.switch, desired_pose=S.DESIRED_POSE.astype(dtype))
+        t64 = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), test)
+        obj = jax.jit(lambda g: objective(g.to_raw(), cfg, t64, test_keys, config.weights, config.phi))
+        obj_before, obj_after = float(obj(result.initial_gains)), float(obj(result.gains))
+    metrics = {"held_out_runs": config.test_runs, "objective": {"table1": obj_before, "tuned": obj_after},
+               "table1": before, "tuned": after}
+    gains_path = io.save_gains(out / "tuned_gains.json", result.gains, switch=config.switch, law=config.law,
+                               metrics=_finite(metrics), config_hash=config_hash(config),
+                               notes=f"jaxvs tune, {result.steps_run} steps, seed {config.seed}")
+    # Loss curve.
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(np.arange(1, len(result.history["train"]) + 1), result.history["train"], lw=1, label="training minibatch")
+    vs, vl = zip(*result.history["val"])
+    ax.plot(vs, vl, "o-", label="validation")
+    ax.set_xlabel("optimizer step")
+    ax.set_ylabel("objective")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    atomic_savefig(fig, out / "loss.png", dpi=110)
+    plt.close(fig)
+    # Before / after on Exp. I.
+    cfg32 = sim.default_sim_config(law=config.law, switch=config.switch)
+    run = jax.jit(sim.rollout)
+    traces = {f"Table 1 ({config.switch})": run(result.initial_gains, cfg32, S.exp1(5.0), jax.random.key(config.seed)),
+              "tuned": run(result.gains, cfg32, S.exp1(5.0), jax.random.key(config.seed))}
+    plots.plot_errors(traces, cfg32.dt, out / "exp1_before_after.png", title="Exp. I true error: Table 1 vs tuned")
+    summary = {"config": dataclasses.asdict(config), "config_hash": config_hash(config), "steps_run": result.steps_run,
+               "stopped_early": result.stopped_early, "seconds": time.perf_counter() - t0, "metrics": _finite(metrics),
+               "gains_file": str(gains_path)}
+    atomic_write_json(out / "tune_summary.json", summary)
+    print()
+    print(_table(before, after))
+    print(f"{'objective (held out)':<28}{obj_before:>16.3f}{obj_after:>12.3f}")
+    g = result.gains.as_dict()
+    print("tuned gains (x, y, z, A, B): lambda " + " ".join(f"{v:.3g}" for v in g["lambda_"])
+          + " | beta0 " + " ".join(f"{v:.3g}" for v in g["beta0"]) + " | eps " + " ".join(f"{v:.3g}" for v in g["eps"]))
+    print(f"exported: {gains_path}  ({time.perf_counter() - t0:.0f} s; loss.png, exp1_before_after.png in {out})")
+    return summary
+
+
+def _finite(x):
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x

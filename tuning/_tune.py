@@ -1,0 +1,225 @@
+"""Gradient tuning of per-axis (lambda, beta0, eps) through the batched closed loop.
+
+The optimizer sees only :class:`jaxvs.control.RawGains` (softplus), so every
+iterate satisfies beta = phi + beta0 + margin >= phi + beta0; phi is fixed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxvs import control as C
+from jaxvs import sim
+from jaxvs._io_util import atomic_savez
+from jaxvs.sim import scenarios as S
+from jaxvs.sim.metrics import REPORT_SCALE
+
+__all__ = ["ObjectiveWeights", "TuneConfig", "objective", "make_dataset", "tune", "TuneResult", "config_hash"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectiveWeights:
+    """Weights of the objective terms (each term is normalized to ~1 for Table-1 gains).
+
+    tracking: mean squared true error / tolerance^2 (0.5 cm, 1.5 deg A, 2 deg B);
+    settling: the same weighted by t / horizon (a smooth settling-time surrogate);
+    chattering: total variation of u per second / U_REF; effort: mean (u / U_REF)^2;
+    lyapunov: mean positive part of V-dot - bound outside the layer, scaled.
+    U_REF is a fixed 0.23 (Table 1's beta): normalizing by the tuned beta would
+    reward a larger beta with a smaller chattering term."""
+
+    tracking: float = 1.0
+    settling: float = 2.0
+    chattering: float = 0.5
+    effort: float = 0.05
+    lyapunov: float = 0.01
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """Everything a tuning run depends on (hashed into the exported file).
+
+    Training, validation and held-out test sets are random smooth target
+    trajectories (Exp. I-like starts, then motion within 0.8 phi) with
+    independent keys; each run has its own noise seed. ``duration`` [s] is the
+    horizon; ``batch`` trajectories per optimizer step; Adam with global-norm
+    clipping and a cosine learning-rate schedule; validation every
+    ``validate_every`` steps with early stop after ``patience`` validations
+    without improvement; a checkpoint every ``checkpoint_every`` steps."""
+
+    train_runs: int = 48
+    val_runs: int = 16
+    test_runs: int = 64
+    duration: float = 4.0
+    batch: int = 12
+    steps: int = 120
+    learning_rate: float = 0.08
+    clip_norm: float = 1.0
+    validate_every: int = 10
+    patience: int = 4
+    checkpoint_every: int = 20
+    seed: int = 0
+    phi: float = 0.1
+    law: str = "implicit"
+    switch: str = "sat"
+    float64: bool = True
+    weights: ObjectiveWeights = ObjectiveWeights()
+
+    def __post_init__(self):
+        for name in ("train_runs", "val_runs", "test_runs", "batch", "steps", "validate_every", "patience", "checkpoint_every"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"TuneConfig.{name} must be an integer >= 1, got {v!r}")
+        for name in ("duration", "learning_rate", "clip_norm", "phi"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+                raise ValueError(f"TuneConfig.{name} must be a positive finite number, got {v!r}")
+        if self.batch > self.train_runs:
+            raise ValueError(f"TuneConfig.batch ({self.batch}) cannot exceed train_runs ({self.train_runs})")
+        C.SMCConfig(law=self.law, switch=self.switch)  # validates the names
+
+
+def config_hash(config: TuneConfig) -> str:
+    """sha256 of the config's JSON (first 16 hex digits)."""
+    text = json.dumps(dataclasses.asdict(config), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def make_dataset(n: int, seed: int, duration: float, dtype=np.float32):
+    """n random smooth trajectories and n noise keys from ``seed``."""
+    k_traj, k_noise = jax.random.split(jax.random.key(seed))
+    steps = int(round(duration * 30))
+    trajs = S.stack([S.random_smooth(k, steps) for k in jax.random.split(k_traj, n)])
+    trajs = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), trajs)
+    return trajs, jax.random.split(k_noise, n)
+
+
+_TOL = np.array([0.5, 0.5, 0.5, 1.5, 2.0])  # cm, deg
+U_REF = 0.23  # [m/s | rad/s], fixed normalization of command terms
+
+
+def _run_objective(trace, gains, weights: ObjectiveWeights, dt, scale):
+    e = trace.e_true * jnp.asarray(REPORT_SCALE / _TOL, trace.e_true.dtype)  # in tolerances
+    n = e.shape[0]
+    t = jnp.arange(n, dtype=e.dtype) / n
+    tracking = jnp.mean(jnp.sum(e**2, -1))
+    settling = jnp.mean(t * jnp.sum(e**2, -1))
+    tv = jnp.sum(jnp.abs(jnp.diff(trace.u, axis=0)), 0) / (n * dt)  # per second
+    chattering = jnp.sum(tv) / U_REF
+    effort = jnp.mean(jnp.sum((trace.u / U_REF) ** 2, -1))
+    bound = C.lyapunov_bound(trace.S, gains.lambda_, gains.beta0, scale)
+    outside = jax.nn.sigmoid((jnp.abs(trace.S) - gains.eps) / (0.1 * gains.eps))
+    lyap = jnp.mean(jnp.sum(outside * jax.nn.relu(trace.V_dot - bound), -1)) / 1e3
+    return (weights.tracking * tracking + weights.settling * settling + weights.chattering * chattering
+            + weights.effort * effort + weights.lyapunov * lyap)
+
+
+def objective(raw: C.RawGains, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float):
+    """Mean objective over a batch of (trajectory, key) runs for raw gains."""
+    gains = C.Gains.from_raw(raw, phi=phi)
+    scale = jnp.asarray(sim_config.smc.surface_scale)
+
+    def one(traj, key):
+        return _run_objective(sim.rollout(gains, sim_config, traj, key), gains, weights, sim_config.dt, scale)
+
+    return jnp.mean(jax.vmap(one)(trajectories, keys))
+
+
+@dataclasses.dataclass
+class TuneResult:
+    """gains: the best (by validation) physical gains; history: per-step
+    training loss and (step, validation loss) pairs; steps_run; stopped_early."""
+
+    gains: C.Gains
+    initial_gains: C.Gains
+    history: dict
+    steps_run: int
+    stopped_early: bool
+
+
+def _save_checkpoint(path, step, raw, opt_state, best_raw, best_val, history, bad):
+    leaves = jax.tree_util.tree_leaves((raw, opt_state, best_raw))
+    arrays = {f"leaf{i}": np.asarray(x) for i, x in enumerate(leaves)}
+    arrays.update(step=np.asarray(step), best_val=np.asarray(best_val), bad=np.asarray(bad),
+                  train_loss=np.asarray(history["train"], float), val_steps=np.asarray([s for s, _ in history["val"]], float),
+                  val_loss=np.asarray([v for _, v in history["val"]], float))
+    atomic_savez(path, **arrays)
+
+
+def _load_checkpoint(path, template):
+    with np.load(path, allow_pickle=False) as data:
+        treedef = jax.tree_util.tree_structure(template)
+        n = treedef.num_leaves
+        leaves = [jnp.asarray(data[f"leaf{i}"]) for i in range(n)]
+        raw, opt_state, best_raw = jax.tree_util.tree_unflatten(treedef, leaves)
+        history = {"train": data["train_loss"].tolist(), "val": list(zip(data["val_steps"].astype(int).tolist(), data["val_loss"].tolist()))}
+        return int(data["step"]), raw, opt_state, best_raw, float(data["best_val"]), history, int(data["bad"])
+
+
+def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = None, resume: bool = False,
+         progress: bool = True, initial: C.Gains | None = None) -> TuneResult:
+    """Run the gradient tuner; returns the best gains by validation objective."""
+    from tqdm.auto import tqdm
+
+    ctx = jax.enable_x64(True) if config.float64 else jax.enable_x64(False)
+    with ctx:
+        dtype = np.float64 if config.float64 else np.float32
+        sim_config = sim.default_sim_config(law=config.law, switch=config.switch, desired_pose=S.DESIRED_POSE.astype(dtype))
+        train, train_keys = make_dataset(config.train_runs, config.seed, config.duration, dtype)
+        val, val_keys = make_dataset(config.val_runs, config.seed + 1000, config.duration, dtype)
+        initial = C.paper_gains(config.switch) if initial is None else initial
+        raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), initial.to_raw())
+        schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps, alpha=0.1)
+        opt = optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(schedule))
+        opt_state = opt.init(raw)
+        w, phi = config.weights, config.phi
+
+        @jax.jit
+        def train_step(raw, opt_state, trajs, keys):
+            loss, grads = jax.value_and_grad(objective)(raw, sim_config, trajs, keys, w, phi)
+            updates, opt_state = opt.update(grads, opt_state, raw)
+            return optax.apply_updates(raw, updates), opt_state, loss
+
+        val_loss_fn = jax.jit(lambda r: objective(r, sim_config, val, val_keys, w, phi))
+        start, best_raw, best_val, history, bad = 0, raw, float(val_loss_fn(raw)), {"train": [], "val": []}, 0
+        history["val"].append((0, best_val))
+        if resume and checkpoint is not None and Path(checkpoint).is_file():
+            start, raw, opt_state, best_raw, best_val, history, bad = _load_checkpoint(checkpoint, (raw, opt_state, best_raw))
+        rng = np.random.default_rng(config.seed)
+        batches = [rng.choice(config.train_runs, config.batch, replace=False) for _ in range(config.steps)]
+        stopped = False
+        bar = tqdm(range(start, config.steps), initial=start, total=config.steps, disable=not progress, desc="jaxvs tune", unit="step")
+        step = start
+        for step in bar:
+            idx = batches[step]
+            sub = jax.tree_util.tree_map(lambda x: x[idx], train)
+            raw, opt_state, loss = train_step(raw, opt_state, sub, train_keys[idx])
+            history["train"].append(float(loss))
+            if (step + 1) % config.validate_every == 0 or step + 1 == config.steps:
+                v = float(val_loss_fn(raw))
+                history["val"].append((step + 1, v))
+                if v < best_val:
+                    best_val, best_raw, bad = v, raw, 0
+                else:
+                    bad += 1
+                bar.set_postfix(loss=f"{float(loss):.3f}", val=f"{v:.3f}", best=f"{best_val:.3f}")
+                if bad >= config.patience:
+                    stopped = True
+            else:
+                bar.set_postfix(loss=f"{float(loss):.3f}", best=f"{best_val:.3f}")
+            if checkpoint is not None and ((step + 1) % config.checkpoint_every == 0 or stopped or step + 1 == config.steps):
+                _save_checkpoint(checkpoint, step + 1, raw, opt_state, best_raw, best_val, history, bad)
+            if stopped:
+                break
+        bar.close()
+        best = C.Gains.from_raw(jax.tree_util.tree_map(np.asarray, best_raw), phi=phi)
+        best = C.Gains(**{f.name: np.asarray(getattr(best, f.name), np.float64) for f in dataclasses.fields(best)})
+        return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=step + 1 if config.steps else 0, stopped_early=stopped)
