@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import json
 import os
 import platform
-import tempfile
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
+
+from jaxvs._io_util import atomic_write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -49,12 +49,5 @@ def best_of(fn, repeats: int = 3) -> float:
 
 
 def write_json(path: Path, payload: dict) -> Path:
-    """Atomic write: temp file in the same folder, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
-    return path
+    """Atomic JSON write (temp file + rename)."""
+    return atomic_write_json(path, payload)

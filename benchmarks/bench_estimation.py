@@ -20,6 +20,7 @@ from jaxvs import camera as cam
 from jaxvs import estimation as E
 
 from ._common import RESULTS, best_of, machine_info, write_json
+from .bench_closed_loop import _euler
 
 DT = 1.0 / 30.0
 
@@ -89,14 +90,6 @@ def bench_filterpy(n_frames: int) -> dict:
         kf.update(ukf.x[:6])
     t = time.perf_counter() - t0
     return {"frames": n_frames - 1, "seconds": t, "frame_updates_per_s": (n_frames - 1) / t, "ms_per_frame": 1000 * t / (n_frames - 1)}
-
-
-def _euler(a):
-    cr, sr, cp, sp, cy, sy = np.cos(a[0]), np.sin(a[0]), np.cos(a[1]), np.sin(a[1]), np.cos(a[2]), np.sin(a[2])
-    Rz = np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1]])
-    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    Rx = np.array([[1, 0, 0], [0, cy, -sy], [0, sy, cy]])
-    return Rz @ Ry @ Rx
 
 
 def main(argv=None) -> dict:

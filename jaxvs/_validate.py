@@ -7,7 +7,6 @@ documented contract of every public function.
 
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
 import jax
@@ -60,12 +59,3 @@ def check_int(name: str, value, *, minimum: int | None = None) -> None:
         raise ValueError(f"{name} must be an integer, got {value!r}")
     if minimum is not None and value < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {value}")
-
-
-def check_float(name: str, value, *, positive: bool = False, allow_zero: bool = False) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    if not math.isfinite(float(value)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    if positive:
-        check_positive(name, float(value), allow_zero=allow_zero)

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
+from ._io_util import jsonable
 
 #: Sub-commands that are planned but not built yet, and the issue building each.
 _NOT_BUILT = {
@@ -98,20 +99,6 @@ def _sim_config(switch: str, law: str | None, form: str | None):
     return default_sim_config(law=form or law or "implicit", switch=switch)
 
 
-def _jsonable(x):
-    import numpy as np
-
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.ndarray, np.generic)):
-        return _jsonable(x.tolist())
-    if isinstance(x, float) and not math.isfinite(x):
-        return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
-    return x
-
-
 def _cmd_simulate(args) -> int:
     import jax
     import numpy as np
@@ -129,7 +116,7 @@ def _cmd_simulate(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     atomic_savez(out / "trace.npz", **{k: np.asarray(v) for k, v in vars(trace).items()})
     metrics = run_metrics(trace, gains, cfg.dt, cfg.smc.surface_scale)
-    atomic_write_json(out / "metrics.json", _jsonable({"scenario": args.scenario, "gains": source, "law": cfg.smc.law, "switch": switch, "seed": args.seed, "metrics": jax.device_get(metrics)}))
+    atomic_write_json(out / "metrics.json", jsonable({"scenario": args.scenario, "gains": source, "law": cfg.smc.law, "switch": switch, "seed": args.seed, "metrics": jax.device_get(metrics)}))
     plots.plot_surface_control_vdot(trace, cfg.dt, out / "surface_control_vdot.png", eps=gains.eps, title=f"{args.scenario}, {cfg.smc.law} {switch}")
     plots.plot_pose(trace, cfg.dt, out / "pose.png", desired=cfg.desired_pose, title=f"{args.scenario}: relative pose")
     final = np.asarray(metrics["final_error"])
@@ -154,7 +141,7 @@ def _cmd_evaluate(args) -> int:
         "law": cfg.smc.law, "switch": switch, "aggregate": res.aggregate,
         "per_run": {k: v for k, v in res.per_run.items()}, "valid": res.valid,
     }
-    atomic_write_json(args.out, _jsonable(payload))
+    atomic_write_json(args.out, jsonable(payload))
     agg = res.aggregate
     print(f"{args.runs} runs of {args.scenario} ({cfg.smc.law} {switch}, {source}): {agg['n_valid']} valid, {agg['n_invalid']} flagged")
     print("  axis        " + "".join(f"{a:>8}" for a in ("x", "y", "z", "A", "B")))
@@ -236,7 +223,7 @@ def _cmd_reproduce(args) -> int:
     tables["table3"] = _table3(trace, dt)
     plots.plot_pose(trace, dt, out / "exp2_pose.png", desired=cfg.desired_pose, title="Exp. II: estimated relative pose (Fig. 11)")
     plots.plot_surface_control_vdot(trace, dt, out / "exp2_S_u_Vdot.png", axes=("y", "B"), eps=gains.eps, title="Exp. II (Figs. 12-13)")
-    atomic_write_json(out / "tables.json", _jsonable(tables))
+    atomic_write_json(out / "tables.json", jsonable(tables))
     axes = ("x [cm]", "y [cm]", "z [cm]", "A [deg]", "B [deg]")
     report += ["## Table 2 analog: Exp. I (regulation)", "", "| axis | paper initial real | ours | paper initial est. | ours (sign / sat) | paper final est. | ours (sign / sat) | our settling time sign / sat [s] |", "|---|---|---|---|---|---|---|---|"]
     t2 = tables["table2"]

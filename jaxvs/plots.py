@@ -19,6 +19,18 @@ _S_UNITS = ("cm/s", "cm/s", "cm/s", "deg/s", "deg/s")
 _U_UNITS = ("m/s", "m/s", "m/s", "rad/s", "rad/s")
 
 
+def _finish(fig, axes, path, title):
+    """Grid, title, layout; write the PNG atomically and close the figure."""
+    for ax in np.ravel(axes):
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_surface_control_vdot(trace, dt: float, path, *, axes=("x", "A"), eps=None, title: str = ""):
     """Figs. 5-10 of the paper: S, control u and V-dot for the chosen axes."""
     idx = [AXES.index(a) for a in axes]
@@ -36,14 +48,7 @@ def plot_surface_control_vdot(trace, dt: float, path, *, axes=("x", "A"), eps=No
         grid[2, col].plot(t, np.asarray(trace.V_dot)[:, i], lw=1, color="C2")
         grid[2, col].set_ylabel("dV/dt")
         grid[2, col].set_xlabel("time [s]")
-    for ax in grid.ravel():
-        ax.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    atomic_savefig(fig, path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, grid, path, title)
 
 
 def plot_pose(trace, dt: float, path, *, desired=None, title: str = ""):
@@ -57,15 +62,9 @@ def plot_pose(trace, dt: float, path, *, desired=None, title: str = ""):
         if desired is not None:
             ax.axhline(float(np.asarray(desired)[i]) * scale[i], color="k", ls="--", lw=0.8, label="desired")
         ax.set_ylabel(f"{AXES[i]} [{_UNITS[i]}]")
-        ax.grid(alpha=0.3)
     grid[0].legend(loc="upper right", fontsize=8)
     grid[-1].set_xlabel("time [s]")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    atomic_savefig(fig, path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, grid, path, title)
 
 
 def plot_errors(traces: dict, dt: float, path, *, title: str = ""):
@@ -78,12 +77,6 @@ def plot_errors(traces: dict, dt: float, path, *, title: str = ""):
             ax.plot(t, e[:, i], lw=1, label=label)
     for i, ax in enumerate(grid):
         ax.set_ylabel(f"e_{AXES[i]} [{_UNITS[i]}]")
-        ax.grid(alpha=0.3)
     grid[0].legend(fontsize=8)
     grid[-1].set_xlabel("time [s]")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    atomic_savefig(fig, path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, grid, path, title)

@@ -13,6 +13,7 @@ import numpy as np
 
 from jaxvs import control as C
 from jaxvs import io, plots, sim
+from jaxvs._io_util import jsonable
 from jaxvs.sim import scenarios as S
 
 from ._tune import ObjectiveWeights, TuneConfig, config_hash, make_dataset, tune
@@ -97,7 +98,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     metrics = {"held_out_runs": config.test_runs, "objective": {"table1": obj_before, "tuned": obj_after},
                "table1": before, "tuned": after}
     gains_path = io.save_gains(out / "tuned_gains.json", result.gains, switch=config.switch, law=config.law,
-                               metrics=_finite(metrics), config_hash=config_hash(config),
+                               metrics=jsonable(metrics), config_hash=config_hash(config),
                                notes=f"jaxvs tune, {result.steps_run} steps, seed {config.seed}")
     # Loss curve.
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -119,7 +120,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
               "tuned": run(result.gains, cfg32, S.exp1(5.0), jax.random.key(config.seed))}
     plots.plot_errors(traces, cfg32.dt, out / "exp1_before_after.png", title="Exp. I true error: Table 1 vs tuned")
     summary = {"config": dataclasses.asdict(config), "config_hash": config_hash(config), "steps_run": result.steps_run,
-               "stopped_early": result.stopped_early, "seconds": time.perf_counter() - t0, "metrics": _finite(metrics),
+               "stopped_early": result.stopped_early, "seconds": time.perf_counter() - t0, "metrics": jsonable(metrics),
                "gains_file": str(gains_path)}
     atomic_write_json(out / "tune_summary.json", summary)
     print()
@@ -130,13 +131,3 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
           + " | beta0 " + " ".join(f"{v:.3g}" for v in g["beta0"]) + " | eps " + " ".join(f"{v:.3g}" for v in g["eps"]))
     print(f"exported: {gains_path}  ({time.perf_counter() - t0:.0f} s; loss.png, exp1_before_after.png in {out})")
     return summary
-
-
-def _finite(x):
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x

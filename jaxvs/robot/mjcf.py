@@ -139,16 +139,9 @@ def build_mjcf(target_points=None, camera=None) -> str:
 
 def write_asset(path: Path = ASSET) -> Path:
     """Write the MJCF asset atomically."""
-    import os
-    import tempfile
+    from .._io_util import atomic_write_text
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(build_mjcf())
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(path, build_mjcf())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -126,8 +126,7 @@ def error_from_pose(pose, desired_pose):
     return jnp.concatenate([pose[:3] - desired_pose[:3], geometry.orientation_error(R, R_d)])
 
 
-def _relative_pose(fk, q, world_pose):
-    T_wc = fk(q)
+def _relative_pose(T_wc, world_pose):
     T_wt = geometry.pose_to_transform(world_pose)
     return geometry.transform_to_pose(geometry.invert(T_wc) @ T_wt)
 
@@ -167,7 +166,7 @@ def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
     dtype = jnp.asarray(trajectory.world_poses).dtype
     q = jnp.asarray(rv2aj.HOME if q0 is None else q0, dtype)
     k_obs, key = jax.random.split(key)
-    rel = _relative_pose(fk, q, trajectory.world_poses[0])
+    rel = _relative_pose(fk(q), trajectory.world_poses[0])
     pixels, visible = _observe(config, rel, k_obs)
     est = cascade.init(config.estimator, pixels, visible)
     zeros5 = jnp.zeros(5, dtype)
@@ -178,7 +177,8 @@ def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
     """One frame of the loop. Returns (state, per-step record dict)."""
     fk = make_forward_kinematics(config.fk_backend)
     key, k_obs = jax.random.split(state.key)
-    rel = _relative_pose(fk, state.q, world_pose)
+    T_wc = fk(state.q)
+    rel = _relative_pose(T_wc, world_pose)
     pixels, visible = _observe(config, rel, k_obs)
     est_state, est = cascade.step(config.estimator, state.estimator, pixels, visible, control=state.pose_rate)
     e_est = error_from_pose(est.pose, config.desired_pose)
@@ -190,7 +190,6 @@ def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
     twist = _camera_twist(u_apply, est.pose[:3])
     q_next, qdot, _ = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik)
     # The camera motion the robot actually made (after speed / joint limits).
-    T_wc = fk(state.q)
     J = geometric_jacobian(state.q)
     R = T_wc[:3, :3]
     realized = jnp.concatenate([R.T @ (J[:3] @ qdot), R.T @ (J[3:] @ qdot)])
