@@ -14,7 +14,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from jaxvs.robot import ik_step, rv2aj
 from jaxvs.robot.mjx import make_forward_kinematics

@@ -9,11 +9,8 @@ from pathlib import Path
 
 from . import __version__
 from ._io_util import jsonable
+from .control import paper_gains
 
-#: Sub-commands that are planned but not built yet, and the issue building each.
-_NOT_BUILT = {
-    "bench": "CPU/GPU throughput benchmarks (issue 9)",
-}
 
 _SCENARIO_CHOICES = ("exp1", "exp2", "random")
 
@@ -36,14 +33,6 @@ class CLIError(Exception):
     """A bad argument or file: printed as one line, exit status 2."""
 
 
-def _not_built(name: str):
-    def run(args) -> int:
-        print(f"jaxvs {name}: not built yet: {_NOT_BUILT[name]}. Nothing was run and no file was written.", file=sys.stderr)
-        return 2
-
-    return run
-
-
 def _positive_float(text):
     try:
         v = float(text)
@@ -64,9 +53,18 @@ def _positive_int(text):
     return v
 
 
+def _nonnegative_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}")
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return v
+
+
 def _gains(args):
     from . import io
-    from .control import paper_gains
 
     if getattr(args, "params", None):
         try:
@@ -74,6 +72,8 @@ def _gains(args):
             meta = io.read_gains_file(args.params)
         except (FileNotFoundError, ValueError) as exc:
             raise CLIError(f"--params: {exc}") from exc
+        if meta.get("controller") == "pbvs":
+            return gains, "sat", "pbvs", str(args.params)
         return gains, meta["switch"], meta["law"], str(args.params)
     switch = getattr(args, "law", None) or "sat"
     return paper_gains(switch), switch, None, f"Table 1 ({switch})"
@@ -96,7 +96,41 @@ def _trajectories(name: str, runs: int, seed: int, duration: float | None):
 def _sim_config(switch: str, law: str | None, form: str | None):
     from .sim import default_sim_config
 
+    if law == "pbvs":  # a PBVS gains file
+        return default_sim_config(controller="pbvs")
     return default_sim_config(law=form or law or "implicit", switch=switch)
+
+
+def _load_typed(path, flag, expected):
+    from . import io
+
+    try:
+        gains = io.load_gains(path)
+    except (FileNotFoundError, ValueError) as exc:
+        raise CLIError(f"{flag}: {exc}") from exc
+    if type(gains).__name__ != expected:
+        raise CLIError(f"{flag}: {path} holds {type(gains).__name__}, expected {expected}")
+    return gains
+
+
+def _cmd_compare(args) -> int:
+    from ._io_util import atomic_write_json
+    from .sim import compare as K
+
+    smc = _load_typed(args.params, "--params", "Gains") if args.params else None
+    pbvs = _load_typed(args.pbvs_params, "--pbvs-params", "PBVSGains") if args.pbvs_params else None
+    controllers = K.default_controllers(smc, pbvs, law=args.form or "implicit")
+    d = args.duration
+    scenarios = K.default_scenarios(args.runs, args.seed, exp1_duration=d or 5.0, exp2_duration=d or 35.0,
+                                    random_duration=d or 10.0, exp2_runs=max(1, min(args.runs, 8)))
+    result = K.compare_controllers(controllers, scenarios)
+    out = Path(args.out)
+    atomic_write_json(out, jsonable({"runs": args.runs, "seed": args.seed, "controllers": list(controllers),
+                                     "gains_files": {"smc": args.params, "pbvs": args.pbvs_params}, "comparison": result}))
+    fig = K.plot_comparison(result, out.with_suffix(".png"))
+    print(K.format_comparison(result))
+    print(f"wrote {out} and {fig}")
+    return 0
 
 
 def _cmd_simulate(args) -> int:
@@ -117,11 +151,32 @@ def _cmd_simulate(args) -> int:
     atomic_savez(out / "trace.npz", **{k: np.asarray(v) for k, v in vars(trace).items()})
     metrics = run_metrics(trace, gains, cfg.dt, cfg.smc.surface_scale)
     atomic_write_json(out / "metrics.json", jsonable({"scenario": args.scenario, "gains": source, "law": cfg.smc.law, "switch": switch, "seed": args.seed, "metrics": jax.device_get(metrics)}))
-    plots.plot_surface_control_vdot(trace, cfg.dt, out / "surface_control_vdot.png", eps=gains.eps, title=f"{args.scenario}, {cfg.smc.law} {switch}")
+    plots.plot_surface_control_vdot(trace, cfg.dt, out / "surface_control_vdot.png", eps=getattr(gains, "eps", None), title=f"{args.scenario}, {cfg.smc.law} {switch}")
     plots.plot_pose(trace, cfg.dt, out / "pose.png", desired=cfg.desired_pose, title=f"{args.scenario}: relative pose")
     final = np.asarray(metrics["final_error"])
     print(f"{args.scenario} ({cfg.smc.law} {switch}, {source}): final |e| x {final[0]:.2f} y {final[1]:.2f} z {final[2]:.2f} cm, A {final[3]:.2f} B {final[4]:.2f} deg")
     print(f"wrote {out / 'trace.npz'}, metrics.json, surface_control_vdot.png, pose.png")
+    return 0
+
+
+def _cmd_faults(args) -> int:
+    from ._io_util import atomic_write_json
+    from .sim import robustness as R
+
+    faults = None if args.faults in ([], ["all"]) else args.faults
+    unknown = [f for f in (faults or []) if f not in R.FAULT_LEVELS]
+    if unknown:
+        raise CLIError(f"--faults: unknown {unknown}; choose from {list(R.FAULT_LEVELS)} or 'all'")
+    gains = {"Table 1 (sat)": paper_gains("sat")}
+    if args.params:
+        gains[f"tuned ({Path(args.params).name})"] = _load_typed(args.params, "--params", "Gains")
+    cfg = _sim_config("sat", None, args.form)
+    report = R.robustness_report(gains, cfg, runs=args.runs, duration=args.duration or 5.0, seed=args.seed, faults=faults)
+    out = Path(args.out)
+    atomic_write_json(out, jsonable({"runs": args.runs, "seed": args.seed, "gains": list(gains), "report": report}))
+    fig = R.plot_robustness(report, out.with_suffix(".png"))
+    print(R.format_robustness(report))
+    print(f"wrote {out} and {fig}")
     return 0
 
 
@@ -131,6 +186,12 @@ def _cmd_evaluate(args) -> int:
     from ._io_util import atomic_write_json
     from .sim import evaluate
 
+    if args.compare:
+        return _cmd_compare(args)
+    if args.faults is not None:
+        return _cmd_faults(args)
+    if args.pbvs_params:
+        raise CLIError("--pbvs-params is used with --compare (pass a PBVS file alone with --params)")
     gains, switch, law, source = _gains(args)
     cfg = _sim_config(switch, law, args.form)
     trajs = _trajectories(args.scenario, args.runs, args.seed, args.duration)
@@ -138,12 +199,13 @@ def _cmd_evaluate(args) -> int:
     res = evaluate(gains, cfg, trajs, keys)
     payload = {
         "scenario": args.scenario, "runs": args.runs, "seed": args.seed, "gains": source,
-        "law": cfg.smc.law, "switch": switch, "aggregate": res.aggregate,
+        "controller": cfg.controller, "law": cfg.smc.law, "switch": switch, "aggregate": res.aggregate,
         "per_run": {k: v for k, v in res.per_run.items()}, "valid": res.valid,
     }
     atomic_write_json(args.out, jsonable(payload))
     agg = res.aggregate
-    print(f"{args.runs} runs of {args.scenario} ({cfg.smc.law} {switch}, {source}): {agg['n_valid']} valid, {agg['n_invalid']} flagged")
+    kind = "PBVS" if cfg.controller == "pbvs" else f"{cfg.smc.law} {switch}"
+    print(f"{args.runs} runs of {args.scenario} ({kind}, {source}): {agg['n_valid']} valid, {agg['n_invalid']} flagged")
     print("  axis        " + "".join(f"{a:>8}" for a in ("x", "y", "z", "A", "B")))
     for name, unit in (("rms_error", "cm|deg"), ("final_error", "cm|deg"), ("settling_time", "s"), ("chattering", "TV")):
         row = agg[name]
@@ -254,6 +316,31 @@ def _cmd_reproduce(args) -> int:
         "the move forward).",
         "",
     ]
+    # Controllers compared on the same seeds (SMC vs classical PBVS).
+    from .sim import compare as K
+
+    if args.compare_runs == 0:
+        atomic_write_text(out / "report.md", "\n".join(report) + "\n")
+        print("\n".join(report))
+        print(f"wrote {out}/tables.json, report.md and figures (no controller comparison: --compare-runs 0)")
+        return 0
+    smc = _load_typed(args.params, "--params", "Gains") if args.params else None
+    pbvs = _load_typed(args.pbvs_params, "--pbvs-params", "PBVSGains") if args.pbvs_params else None
+    n = args.compare_runs
+    comparison = K.compare_controllers(K.default_controllers(smc, pbvs, law=args.form),
+                                       K.default_scenarios(n, args.seed, exp2_runs=max(1, min(n, 4))))
+    tables["comparison"] = comparison
+    atomic_write_json(out / "tables.json", jsonable(tables))
+    K.plot_comparison(comparison, out / "comparison.png")
+    report += ["## SMC vs classical PBVS (same scenarios, same seeds)", "",
+               "| scenario | controller | success | settling, worst axis [s] | RMS position [cm] | RMS angle [deg] | chattering, sum TV(u) | peak abs(u) |",
+               "|---|---|---|---|---|---|---|---|"]
+    for sname, rows in comparison.items():
+        for cname, r in rows.items():
+            report.append(f"| {sname} ({r['n_runs']} runs) | {cname} | {r['success_rate']:.0%} | {r['settling_time_worst']:.2f} | "
+                          f"{r['rms_position_cm']:.3f} | {r['rms_angle_deg']:.3f} | {r['chattering']:.3f} | {r['peak_velocity']:.3f} |")
+    report += ["", "Success: valid run with the final true error inside 0.5 cm / 1.5 deg (A) / 2 deg (B) on every axis;",
+               "settling time inf: some run never settled. PBVS: ViSP's v = -lambda(|e|_inf) e, no target-motion feedforward.", ""]
     atomic_write_text(out / "report.md", "\n".join(report) + "\n")
     print("\n".join(report))
     print(f"wrote {out}/tables.json, report.md and figures")
@@ -270,7 +357,22 @@ def _cmd_tune(args) -> int:
             raise CLIError(f"--config: {exc}") from exc
     else:
         config = TuneConfig()
+    if args.controller:
+        import dataclasses
+
+        config = dataclasses.replace(config, controller=args.controller)
     run_tune(config, Path(args.out), resume=args.resume, progress=not args.quiet)
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from . import bench
+
+    try:
+        bench.run(args.device, args.out, batches=args.batches, steps=args.steps, baseline=not args.no_baseline,
+                  tuning=not args.no_tuning)
+    except (ValueError, ImportError) as exc:
+        raise CLIError(str(exc)) from exc
     return 0
 
 
@@ -278,9 +380,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxvs", description="Position-based visual servoing with sliding-mode control, in JAX.")
     parser.add_argument("--version", action="version", version=f"jaxvs {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, text in _NOT_BUILT.items():
-        p = sub.add_parser(name, help=f"{text} [not built yet]")
-        p.set_defaults(func=_not_built(name))
 
     def common(p, duration_help):
         p.add_argument("--scenario", choices=_SCENARIO_CHOICES, default="exp1", help="target trajectory (default exp1)")
@@ -298,18 +397,41 @@ def build_parser() -> argparse.ArgumentParser:
     common(p, "seconds per run (default: exp1 5, exp2 35, random 10)")
     p.add_argument("--runs", type=_positive_int, default=64)
     p.add_argument("--out", default="metrics.json", help="output JSON")
+    p.add_argument("--compare", action="store_true",
+                   help="compare SMC (Table 1, and --params if given) with PBVS (ViSP-like constant and adaptive gains, "
+                        "and --pbvs-params) on exp1, exp2 and random runs with the same seeds; writes OUT and a figure")
+    p.add_argument("--pbvs-params", help="tuned PBVS gains file for --compare")
+    p.add_argument("--faults", nargs="*", default=None, metavar="FAULT",
+                   help="robustness report: Table-1 gains (and --params) under faults at increasing levels "
+                        "(outliers frame_drops occlusion_burst one_marker_hidden latency focal_error mount_error "
+                        "joint_speed fast_target; none or 'all': every one)")
     p.set_defaults(func=_cmd_evaluate)
     p = sub.add_parser("tune", help="tune per-axis lambda, beta0, eps by gradient and export them")
     p.add_argument("--config", help="TuneConfig as JSON (its field names); default: the built-in config")
     p.add_argument("--out", default="runs/tune", help="output folder (tuned_gains.json, loss.png, ...)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    p.add_argument("--controller", choices=("smc", "pbvs"), default=None,
+                   help="tune the sliding-mode gains (default) or the classical PBVS gains")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_tune)
     p = sub.add_parser("reproduce", help="the paper's Exp. I (sign, sat) and Exp. II with Table-1 gains")
     p.add_argument("--out", default="runs/reproduce", help="output folder")
     p.add_argument("--form", choices=("implicit", "explicit"), default="implicit")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--params", help="tuned SMC gains file to add to the controller comparison")
+    p.add_argument("--pbvs-params", help="tuned PBVS gains file to add to the controller comparison")
+    p.add_argument("--compare-runs", type=_nonnegative_int, default=8,
+                   help="runs per scenario in the controller comparison (0: no comparison)")
     p.set_defaults(func=_cmd_reproduce)
+    p = sub.add_parser("bench", help="throughput of the closed loop, estimator and tuner vs a NumPy + filterpy baseline")
+    p.add_argument("--device", choices=("cpu", "gpu"), default="cpu")
+    p.add_argument("--out", default="bench.json", help="output JSON (a scaling plot is written next to it, .png)")
+    p.add_argument("--batches", type=_positive_int, nargs="+", default=None,
+                   help="closed-loop batch sizes (default cpu: 1 16 256 1024 4096; gpu: 1 ... 100000)")
+    p.add_argument("--steps", type=_positive_int, default=None, help="closed-loop steps per run (default cpu 150, gpu 1050)")
+    p.add_argument("--no-baseline", action="store_true", help="skip the NumPy + filterpy baseline")
+    p.add_argument("--no-tuning", action="store_true", help="skip the tuner's steps/s")
+    p.set_defaults(func=_cmd_bench)
     return parser
 
 

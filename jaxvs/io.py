@@ -10,6 +10,10 @@ Schema ``jaxvs.gains`` version 1::
      "metrics": {...} (optional), "config_hash": "..." (optional),
      "notes": "..." (optional)}
 
+A classical-PBVS gains file (``"controller": "pbvs"``) has instead
+``"gains": {"lambda_0": [5], "lambda_inf": [5], "lambda_slope": [5]}`` and
+no switch, law or surface scale; a file without ``controller`` is an SMC file.
+
 Reading rejects unknown keys, a wrong schema or version, non-finite or
 non-positive gains, and any file where beta < phi + beta0 on some axis.
 Writes are atomic (temp file + rename): an interrupted write leaves the
@@ -26,7 +30,7 @@ import numpy as np
 
 from . import __version__
 from ._io_util import atomic_write_json
-from .control import AXES, LAWS, PAPER_SURFACE_SCALE, SWITCHES, Gains
+from .control import AXES, LAWS, PAPER_SURFACE_SCALE, SWITCHES, Gains, PBVSGains
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "save_gains", "load_gains", "read_gains_file", "UNITS"]
 
@@ -41,14 +45,30 @@ UNITS = {
     "eps": "surface units: cm/s (x, y, z) | deg/s (A, B) with the paper's surface scale",
 }
 _REQUIRED = {"schema", "schema_version", "jaxvs_version", "axes", "gains", "units", "surface_scale", "switch", "law"}
-_OPTIONAL = {"metrics", "config_hash", "notes"}
+_OPTIONAL = {"metrics", "config_hash", "notes", "controller"}
 _GAIN_KEYS = ("lambda_", "beta0", "eps", "phi", "margin", "beta")
+_PBVS_REQUIRED = {"schema", "schema_version", "jaxvs_version", "axes", "gains", "units", "controller"}
+_PBVS_GAIN_KEYS = ("lambda_0", "lambda_inf", "lambda_slope")
+PBVS_UNITS = {k: "1/s" for k in _PBVS_GAIN_KEYS}
 
 
 def save_gains(path, gains: Gains, *, switch: str = "sat", law: str = "implicit",
                surface_scale=PAPER_SURFACE_SCALE, metrics: dict | None = None,
                config_hash: str | None = None, notes: str | None = None) -> Path:
-    """Write ``gains`` (physical values) to ``path`` atomically; returns the path."""
+    """Write ``gains`` (physical values; Gains or PBVSGains) to ``path``
+    atomically; returns the path. switch, law and surface_scale apply to SMC
+    gains only."""
+    if isinstance(gains, PBVSGains):
+        payload = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "jaxvs_version": __version__,
+                   "controller": "pbvs", "axes": list(AXES),
+                   "gains": {k: [float(v) for v in np.asarray(getattr(gains, k), float)] for k in _PBVS_GAIN_KEYS},
+                   "units": PBVS_UNITS}
+        for key, value in (("metrics", metrics), ("config_hash", config_hash), ("notes", notes)):
+            if value is not None:
+                payload[key] = value
+        return atomic_write_json(path, payload)
+    if not isinstance(gains, Gains):
+        raise ValueError(f"gains must be Gains or PBVSGains, got {type(gains).__name__}")
     if switch not in SWITCHES:
         raise ValueError(f"unknown switch {switch!r}; choose one of {SWITCHES}")
     if law not in LAWS:
@@ -92,6 +112,11 @@ def read_gains_file(path) -> dict:
     unknown = set(data) - _REQUIRED - _OPTIONAL
     if unknown:
         _fail(path, f"unknown keys {sorted(unknown)}")
+    controller = data.get("controller", "smc")
+    if controller not in ("smc", "pbvs"):
+        _fail(path, f"controller must be 'smc' or 'pbvs', got {controller!r}")
+    if controller == "pbvs":
+        return _check_pbvs(path, data)
     missing = _REQUIRED - set(data)
     if missing:
         _fail(path, f"missing keys {sorted(missing)}")
@@ -123,10 +148,40 @@ def read_gains_file(path) -> dict:
     return data
 
 
-def load_gains(path) -> Gains:
-    """The :class:`~jaxvs.control.Gains` stored in a gains file (exact values)."""
+def _check_pbvs(path, data):
+    extra = set(data) - _PBVS_REQUIRED - _OPTIONAL
+    if extra:
+        _fail(path, f"keys {sorted(extra)} do not apply to a PBVS gains file")
+    missing = _PBVS_REQUIRED - set(data)
+    if missing:
+        _fail(path, f"missing keys {sorted(missing)}")
+    if data["schema"] != SCHEMA:
+        _fail(path, f"schema must be {SCHEMA!r}, got {data['schema']!r}")
+    if data["schema_version"] != SCHEMA_VERSION:
+        _fail(path, f"schema_version {data['schema_version']!r} is not supported (this jaxvs reads {SCHEMA_VERSION})")
+    if data["axes"] != list(AXES):
+        _fail(path, f"axes must be {list(AXES)}, got {data['axes']!r}")
+    gains = data["gains"]
+    if not isinstance(gains, dict) or set(gains) != set(_PBVS_GAIN_KEYS):
+        _fail(path, f"gains must have exactly the keys {list(_PBVS_GAIN_KEYS)}")
+    for k in _PBVS_GAIN_KEYS:
+        v = gains[k]
+        if not (isinstance(v, list) and len(v) == 5 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+            _fail(path, f"gains.{k} must be 5 finite numbers, got {v!r}")
+    try:
+        PBVSGains(**{k: np.asarray(gains[k], dtype=float) for k in _PBVS_GAIN_KEYS})
+    except ValueError as exc:
+        _fail(path, str(exc))
+    return data
+
+
+def load_gains(path) -> Gains | PBVSGains:
+    """The gains stored in a gains file (exact values): :class:`~jaxvs.control.Gains`,
+    or :class:`~jaxvs.control.PBVSGains` for a PBVS file."""
     data = read_gains_file(path)
     g = data["gains"]
+    if data.get("controller", "smc") == "pbvs":
+        return PBVSGains(**{k: np.asarray(g[k], dtype=float) for k in _PBVS_GAIN_KEYS})
     try:
         return Gains(**{k: np.asarray(g[k], dtype=float) for k in ("lambda_", "beta0", "eps", "phi", "margin")})
     except ValueError as exc:

@@ -26,10 +26,22 @@ def test_console_script_version():
     assert out.returncode == 0 and out.stdout.startswith("jaxvs ")
 
 
-@pytest.mark.parametrize("name", sorted(cli._NOT_BUILT))
-def test_unbuilt_commands_say_so(name, capsys):
-    assert cli.main([name]) == 2
-    assert "not built yet" in capsys.readouterr().err
+def test_bench_writes_results_and_plot_on_cpu(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert cli.main(["bench", "--device", "cpu", "--batches", "1", "8", "--steps", "12", "--no-tuning", "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    rows = data["closed_loop"]
+    assert [r["batch"] for r in rows] == [1, 8] and all(r["steps"] == 12 for r in rows)
+    for r in rows:
+        assert r["trajectory_steps_per_s"] == pytest.approx(r["batch"] * r["steps"] / r["seconds"])
+        assert r["speedup_vs_baseline"] > 0 and r["compile_s"] > 0
+    assert data["baseline"]["closed_loop"]["trajectory_steps_per_s"] > 0
+    assert out.with_suffix(".png").stat().st_size > 0
+    assert "trajectory-steps/s" in capsys.readouterr().out
+    # A bad batch size is an argparse error (exit 2), before anything runs.
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["bench", "--batches", "0"])
+    assert exc.value.code == 2
 
 
 def test_simulate_writes_trace_metrics_and_figures(tmp_path, capsys):
@@ -62,8 +74,11 @@ def test_evaluate_accepts_a_gains_file_and_rejects_bad_ones(tmp_path, capsys):
 @pytest.mark.slow
 def test_reproduce_writes_tables_report_and_figures(tmp_path):
     out = tmp_path / "repro"
-    assert cli.main(["reproduce", "--out", str(out)]) == 0
+    assert cli.main(["reproduce", "--out", str(out), "--compare-runs", "1"]) == 0
     tables = json.loads((out / "tables.json").read_text())
+    comparison = tables["comparison"]
+    assert set(comparison) == {"exp1", "exp2", "random"}
+    assert set(comparison["exp1"]) == {"SMC (Table 1)", "PBVS (0.5)", "PBVS (4/0.4/30)"}
     assert set(tables["table2"]) == {"sign", "sat"}
     t2 = tables["table2"]["sat"]
     assert t2["initial_real"] == pytest.approx([9.0, 6.5, 28.0, -25.0, 0.0], abs=0.01)
@@ -72,7 +87,7 @@ def test_reproduce_writes_tables_report_and_figures(tmp_path):
     for axis, row in tables["table3"].items():
         assert row["tracked"] <= row["start"] + 5.0, axis
     report = (out / "report.md").read_text()
-    assert "Table 2" in report and "Table 3" in report
+    assert "Table 2" in report and "Table 3" in report and "classical PBVS" in report
     for name in ("exp1_sign_S_u_Vdot.png", "exp1_sat_S_u_Vdot.png", "exp2_pose.png", "exp2_S_u_Vdot.png"):
         assert (out / name).stat().st_size > 10_000
 

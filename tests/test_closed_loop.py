@@ -107,8 +107,10 @@ def test_evaluate_256_equals_single_rollouts_and_compiles_once():
         single = jax.jit(lambda t, k: M.run_metrics(sim.rollout(g, cfg, t, k), g, DT, C.PAPER_SURFACE_SCALE))
         for i in range(0, 256, 17):
             one = single(jax.tree_util.tree_map(lambda x: x[i], trajs), keys[i])
-            for name in ("rms_error", "final_error", "chattering", "settling_time"):
-                np.testing.assert_allclose(res.per_run[name][i], np.asarray(one[name]), rtol=1e-7, atol=1e-9)
+            # evaluate accumulates the metrics in the scan; run_metrics works on
+            # the stored trace: the two must agree on every metric.
+            for name in M.METRIC_NAMES + ("finite", "diverged"):
+                np.testing.assert_allclose(res.per_run[name][i], np.asarray(one[name]), rtol=1e-7, atol=1e-9, err_msg=name)
 
 
 def test_divergent_run_is_flagged_and_does_not_poison_the_batch():
@@ -170,3 +172,103 @@ def test_bad_input():
         sim.evaluate(C.paper_gains("sat"), sim.default_sim_config(), _random_batch(2, 10), jax.random.split(jax.random.key(0), 3))
     with pytest.raises(ValueError, match="equal lengths"):
         S.stack([S.exp1(1.0), S.exp1(2.0)])
+
+
+# ---------------------------------------------------------------- classical PBVS baseline
+
+
+def test_pbvs_converges_exponentially_at_rate_lambda():
+    """Noise-free static target (Exp. I start), constant gain 0.5: |e| decays
+    as (1 - lambda T)^k at 30 Hz, i.e. at rate -ln(1 - lambda T) / T = 0.504 /s.
+    Measured slopes of log |e| over 1-6 s: x 0.504, z 0.503, A 0.505; y decays
+    faster (0.62) and B starts at 0, so those two are not checked."""
+    cfg = sim.default_sim_config(controller="pbvs", pixel_sigma=0.0)
+    tr = jax.jit(sim.rollout)(C.PBVSGains.constant(0.5), cfg, S.exp1(8.0), jax.random.key(0))
+    e = np.abs(np.asarray(tr.e_true))
+    t = np.arange(e.shape[0]) * DT
+    expected = -np.log(1 - 0.5 * DT) / DT
+    for i in (0, 2, 3):
+        m = (t > 1) & (t < 6)
+        slope = -np.polyfit(t[m], np.log(e[m, i]), 1)[0]
+        assert abs(slope - expected) < 0.05 * expected, (i, slope)
+
+
+def test_controller_must_match_params_type():
+    with pytest.raises(ValueError, match="PBVSGains"):
+        jax.jit(sim.rollout)(C.paper_gains(), sim.default_sim_config(controller="pbvs"), S.exp1(0.2), jax.random.key(0))
+    with pytest.raises(ValueError, match="controller"):
+        sim.default_sim_config(controller="ibvs")
+
+
+def test_comparison_comes_from_runs_with_the_same_seeds():
+    from jaxvs.sim import compare as K
+
+    trajs = _random_batch(3, 45, seed=2)
+    keys = jax.random.split(jax.random.key(9), 3)
+    controllers = K.default_controllers()
+    res = K.compare_controllers(controllers, {"random": (trajs, keys)})["random"]
+    assert list(res) == ["SMC (Table 1)", "PBVS (0.5)", "PBVS (4/0.4/30)"]
+    # Each row equals a direct evaluation with the same keys (no constants in the table).
+    for name, (params, cfg) in controllers.items():
+        direct = sim.evaluate(params, cfg, trajs, keys)
+        rms = np.asarray(direct.per_run["rms_error"])
+        assert res[name]["rms_position_cm"] == pytest.approx(np.mean(np.linalg.norm(rms[:, :3], axis=-1)), rel=1e-6)
+        assert res[name]["chattering"] == pytest.approx(np.mean(np.sum(direct.per_run["chattering"], -1)), rel=1e-6)
+    assert res["SMC (Table 1)"]["rms_position_cm"] != res["PBVS (0.5)"]["rms_position_cm"]
+    text = K.format_comparison({"random": res})
+    assert "PBVS (4/0.4/30)" in text and "same seeds" in text
+
+
+def test_frame_drops_never_poison_the_cold_start():
+    """Regression: with 10 % frame drops, 3 of 64 runs went NaN in the first
+    frames because the cold-start frame itself could be dropped (no markers,
+    no pose). The loop now starts on a detected frame."""
+    keys = jax.random.split(jax.random.key(6), 64)
+    cfg = sim.default_sim_config(frame_drop_prob=0.1)
+    res = sim.evaluate(C.paper_gains("sat"), cfg, S.stack([S.exp1(1.0)] * 64), keys)
+    assert res.aggregate["n_valid"] == 64
+    assert np.all(np.isfinite(res.per_run["rms_error"]))
+    assert res.aggregate["frames_lost"] > 0  # frames were dropped after the start
+
+
+# ---------------------------------------------------------------- faults and robustness
+
+
+def test_outlier_gating_keeps_pose_error_within_2x_of_clean():
+    """5 % of marker detections jump 20-100 px. Measured (32 random runs, 5 s):
+    true-error RMS x/y/z/A/B clean 1.01/0.67/1.81 cm 3.35/2.16 deg; gated with
+    outliers 1.04/0.72/2.01/3.62/2.62; ungated 1.13/0.85/2.35/4.94/5.32."""
+    from jaxvs import estimation as E
+
+    trajs = _random_batch(32, 150, seed=5)
+    keys = jax.random.split(jax.random.key(6), 32)
+    g = C.paper_gains("sat")
+
+    def rms(gate, p):
+        cfg = sim.default_sim_config(estimator=E.default_estimator_config(gate=gate), faults=sim.Faults(outlier_prob=p))
+        res = sim.evaluate(g, cfg, trajs, keys)
+        assert res.aggregate["n_valid"] == 32
+        return np.asarray(res.aggregate["rms_error"])
+
+    clean, gated, ungated = rms(E.cascade.GATE_CHI2_2DOF_999, 0.0), rms(E.cascade.GATE_CHI2_2DOF_999, 0.05), rms(None, 0.05)
+    assert np.all(gated <= 2.0 * clean), (gated, clean)
+    assert np.any(ungated > 2.0 * clean), (ungated, clean)  # the ungated filter fails
+
+
+def test_fault_options_change_what_the_camera_sees():
+    tr = S.exp1(1.0)
+    run = jax.jit(sim.rollout)
+    g = C.paper_gains("sat")
+    key = jax.random.key(0)
+    base = run(g, sim.default_sim_config(), tr, key)
+    occl = run(g, sim.default_sim_config(faults=sim.Faults(occlusion_start=5, occlusion_length=10, occluded_markers=4)), tr, key)
+    measured = np.asarray(occl.measured)
+    assert not measured[5:15].any() and measured[:5].all() and measured[15:].all()  # a 10-frame burst, then back
+    # Calibration and hand-eye errors bias the estimate, not the true pose: final est - true error grows.
+    mis = run(g, sim.default_sim_config(faults=sim.Faults(focal_error=0.05, mount_error=np.array([0.005, 0, 0, 0, 0, 0.02], np.float32))), tr, key)
+    bias = lambda t: np.abs(np.asarray(t.e_est - t.e_true)[-10:]).mean(0)  # noqa: E731
+    assert bias(mis)[0] > 3 * bias(base)[0]
+    for bad, match in ((dict(outlier_prob=1.5), "outlier_prob"), (dict(focal_error=np.nan), "focal_error"),
+                       (dict(mount_error=np.zeros(5)), "mount_error"), (dict(outlier_min_px=50.0, outlier_max_px=10.0), "outlier_max_px")):
+        with pytest.raises(ValueError, match=match):
+            sim.Faults(**bad)

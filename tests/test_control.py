@@ -411,3 +411,39 @@ def test_closed_loop_cost_gradient_matches_finite_differences(cfg):
         h = 1e-6
         fd = np.array([(float(f(unravel(flat + h * e))) - float(f(unravel(flat - h * e)))) / (2 * h) for e in np.eye(flat.size)])
     np.testing.assert_allclose(np.asarray(gflat), fd, rtol=1e-4, atol=1e-6 * np.abs(fd).max())
+
+
+# ---------------------------------------------------------------- classical PBVS baseline
+
+
+def test_adaptive_gain_matches_visp_formula_at_zero_infinity_and_slope():
+    g = C.PBVSGains.adaptive(4.0, 0.4, 30.0)
+    lam = lambda x: np.asarray(C.adaptive_gain(g, x))  # noqa: E731
+    np.testing.assert_allclose(lam(0.0), 4.0, rtol=1e-6)
+    np.testing.assert_allclose(lam(1e3), 0.4, rtol=1e-6)
+    h = 1e-4
+    np.testing.assert_allclose((lam(h) - lam(0.0)) / h, -30.0, rtol=2e-3)  # lambda'(0) = -lambda_slope
+    x = 0.05  # the closed form of vpAdaptiveGain: a exp(-b x) + c, a = l0 - linf, b = l'0 / a, c = linf
+    np.testing.assert_allclose(lam(x), 3.6 * np.exp(-30.0 / 3.6 * x) + 0.4, rtol=1e-6)
+    # A constant gain is lambda_0 == lambda_inf (no division by zero).
+    np.testing.assert_allclose(np.asarray(C.adaptive_gain(C.PBVSGains.constant(0.5), 0.3)), 0.5)
+    with pytest.raises(ValueError, match="lambda_0"):
+        C.PBVSGains.adaptive(0.1, 0.4, 30.0)
+    with pytest.raises(ValueError, match="PBVSGains.lambda_0 must be finite and >= 0"):
+        C.PBVSGains.constant(-1.0)
+
+
+def test_pbvs_law_and_raw_parametrization():
+    g = C.PBVSGains.constant(0.5)
+    e = np.array([0.01, -0.02, 0.03, 0.1, -0.2])
+    out = C.pbvs_command(g, C.PBVSConfig(), e, np.zeros(5))
+    np.testing.assert_allclose(np.asarray(out.u), -0.5 * e, rtol=1e-6)
+    v = np.full(5, 0.01)
+    ff = C.pbvs_command(g, C.PBVSConfig(feedforward=True, velocity_limit=0.01), e, v)
+    assert np.all(np.abs(np.asarray(ff.u)) <= 0.01 + 1e-9) and np.asarray(ff.limited).any()
+    back = C.PBVSGains.from_raw(C.VISP_ADAPTIVE.to_raw())
+    for k in ("lambda_0", "lambda_inf", "lambda_slope"):
+        np.testing.assert_allclose(np.asarray(getattr(back, k)), np.asarray(getattr(C.VISP_ADAPTIVE, k)), rtol=1e-6)
+    raw = C.RawPBVSGains(*(np.linspace(-30, 30, 5),) * 3)
+    g2 = C.PBVSGains.from_raw(raw)
+    assert np.all(np.asarray(g2.lambda_0) >= np.asarray(g2.lambda_inf)) and np.all(np.asarray(g2.lambda_inf) >= 0)

@@ -88,3 +88,118 @@ def test_tune_config_files(tmp_path, capsys):
         load_tune_config(p)
     assert cli.main(["tune", "--config", str(tmp_path / "missing.json")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_gradient_free_baselines_spend_the_budget_and_keep_constraint():
+    from tuning import gradient_free
+
+    config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=4)
+    for method in ("random", "cma"):
+        res = gradient_free(method, config, budget=16, population=4, progress=False)
+        assert res.steps_run == 2  # 16 trajectories / (4 candidates x 2 runs)
+        used = [n for n, _ in res.history["val"]]
+        assert used == [0, 8, 16]
+        vals = [v for _, v in res.history["val"]]
+        assert all(np.isfinite(vals)) and len(res.history["train"]) == 2
+        beta, phi, beta0 = (np.asarray(getattr(res.gains, k)) for k in ("beta", "phi", "beta0"))
+        assert np.all(beta >= phi + beta0)
+    with pytest.raises(ValueError, match="method"):
+        gradient_free("nelder-mead", config)
+    with pytest.raises(ValueError, match="budget"):
+        gradient_free("random", config, budget=3, population=4)
+
+
+def test_pbvs_gains_tune_with_the_same_objective_and_export(tmp_path):
+    config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=4, validate_every=2,
+                        learning_rate=0.2, controller="pbvs")
+    res = tune(config, progress=False)
+    assert isinstance(res.gains, C.PBVSGains) and isinstance(res.initial_gains, C.PBVSGains)
+    vals = [v for _, v in res.history["val"]]
+    assert vals[-1] < vals[0]
+    g = res.gains
+    assert np.all(np.asarray(g.lambda_0) > np.asarray(g.lambda_inf)) and np.all(np.asarray(g.lambda_slope) > 0)
+    path = io.save_gains(tmp_path / "pbvs.json", g)
+    back = io.load_gains(path)
+    np.testing.assert_array_equal(np.asarray(back.lambda_0), np.asarray(g.lambda_0))
+    data = json.loads(path.read_text())
+    data["gains"]["lambda_inf"][0] = data["gains"]["lambda_0"][0] + 1.0  # gain increasing with the error
+    (tmp_path / "bad.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="lambda_0"):
+        io.load_gains(tmp_path / "bad.json")
+
+
+@pytest.mark.slow
+def test_kill_and_resume_gives_the_same_gains(tmp_path):
+    """Kill ``jaxvs tune`` (SIGKILL) right after its first checkpoint, resume it,
+    and compare with an uninterrupted run of the same config and seed."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg = {"train_runs": 4, "val_runs": 2, "test_runs": 2, "duration": 0.5, "batch": 2, "steps": 10,
+           "validate_every": 2, "checkpoint_every": 2, "patience": 100}
+    (tmp_path / "cfg.json").write_text(json.dumps(cfg))
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "jaxvs", "tune", "--config", str(tmp_path / "cfg.json"), "--out", str(killed), "--quiet"]
+    # A persistent compilation cache shared by the three processes: only the
+    # first one compiles.
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax_cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    deadline = time.time() + 300
+    while not (killed / "checkpoint.npz").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    step = int(np.load(killed / "checkpoint.npz")["step"])
+    assert 2 <= step < 10, step  # killed mid-run, with a complete checkpoint
+    assert not (killed / "tuned_gains.json").exists()
+    assert not list(killed.glob("*.tmp*"))  # atomic writes leave no partial files
+    assert subprocess.run(cmd + ["--resume"], capture_output=True, env=env).returncode == 0
+    straight = tmp_path / "straight"
+    assert subprocess.run(cmd[:-2] + [str(straight), "--quiet"], capture_output=True, env=env).returncode == 0
+    a = io.load_gains(killed / "tuned_gains.json")
+    b = io.load_gains(straight / "tuned_gains.json")
+    for k in ("lambda_", "beta0", "eps"):
+        np.testing.assert_allclose(np.asarray(getattr(a, k)), np.asarray(getattr(b, k)), rtol=1e-12)
+
+
+_json_values = st.recursive(st.none() | st.booleans() | st.integers(-5, 10**6) | st.floats(allow_nan=True) | st.text(max_size=8),
+                            lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=8), c, max_size=3), max_leaves=6)
+_fields = ["train_runs", "val_runs", "test_runs", "duration", "batch", "steps", "learning_rate", "clip_norm", "validate_every",
+           "patience", "checkpoint_every", "seed", "phi", "law", "switch", "float64", "weights", "controller", "bogus"]
+
+
+@given(st.dictionaries(st.sampled_from(_fields), _json_values, min_size=1, max_size=4))
+def test_malformed_tune_configs_raise_clear_errors(tmp_path_factory, data):
+    """Random configs either load as a valid TuneConfig or raise ValueError
+    naming the config; never a traceback from deep inside."""
+    path = tmp_path_factory.mktemp("c") / "cfg.json"
+    path.write_text(json.dumps(data, allow_nan=True))
+    try:
+        cfg = load_tune_config(path)
+    except ValueError as exc:
+        assert "tune config" in str(exc)
+    else:
+        assert isinstance(cfg, TuneConfig)
+
+
+@given(st.sampled_from(["lambda_", "beta0", "eps", "phi", "margin", "beta", "schema", "schema_version", "axes", "switch", "law",
+                        "surface_scale", "extra"]), _json_values)
+def test_malformed_gains_files_raise_value_errors(tmp_path_factory, key, value):
+    path = tmp_path_factory.mktemp("g") / "g.json"
+    io.save_gains(path, C.paper_gains())
+    data = json.loads(path.read_text())
+    if key in data["gains"]:
+        data["gains"][key] = value
+    else:
+        data[key] = value
+    path.write_text(json.dumps(data, allow_nan=True))
+    try:
+        g = io.load_gains(path)
+    except ValueError as exc:
+        assert "gains file" in str(exc)
+    else:  # the mutation happened to be valid
+        assert np.all(np.asarray(g.beta) >= np.asarray(g.phi) + np.asarray(g.beta0))

@@ -10,3 +10,4 @@ from ._tune import (
     tune as tune,
 )
 from ._cli import load_tune_config as load_tune_config, run_tune as run_tune
+from ._baselines import BASELINE_METHODS as BASELINE_METHODS, gradient_free as gradient_free

@@ -11,12 +11,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxvs import control as C
 from jaxvs import io, plots, sim
 from jaxvs._io_util import jsonable
 from jaxvs.sim import scenarios as S
 
-from ._tune import ObjectiveWeights, TuneConfig, config_hash, make_dataset, tune
+from ._tune import ObjectiveWeights, TuneConfig, config_hash, make_dataset, sim_config_for, tune
 
 __all__ = ["load_tune_config", "run_tune"]
 
@@ -31,6 +30,8 @@ def load_tune_config(path) -> TuneConfig:
         data = json.loads(path.read_text(), parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"non-finite number {c}")))
     except json.JSONDecodeError as exc:
         raise ValueError(f"tune config {path} is not valid JSON ({exc})") from exc
+    except ValueError as exc:  # a non-finite number (NaN, Infinity)
+        raise ValueError(f"tune config {path}: {exc}") from exc
     if not isinstance(data, dict):
         raise ValueError(f"tune config {path}: top level must be an object")
     fields = {f.name for f in dataclasses.fields(TuneConfig)}
@@ -53,14 +54,17 @@ def load_tune_config(path) -> TuneConfig:
 
 
 def _held_out(gains, config, trajs, keys):
-    cfg = sim.default_sim_config(law=config.law, switch=config.switch)
-    return sim.evaluate(gains, cfg, trajs, keys).aggregate
+    return sim.evaluate(gains, sim_config_for(config), trajs, keys).aggregate
 
 
-def _table(before, after) -> str:
+def _start_label(config) -> str:
+    return "ViSP adaptive" if config.controller == "pbvs" else f"Table 1 ({config.switch})"
+
+
+def _table(before, after, label="Table 1 (sat)") -> str:
     axes = ("x", "y", "z", "A", "B")
     lines = [
-        f"{'held-out runs':<28}{'Table 1 (' + 'sat' + ')':>16}{'tuned':>12}",
+        f"{'held-out runs':<28}{label:>16}{'tuned':>12}",
     ]
     for i, a in enumerate(axes):
         unit = "cm" if i < 3 else "deg"
@@ -70,7 +74,8 @@ def _table(before, after) -> str:
     lines.append(f"{'settling time, worst axis [s]':<28}{st_b:>16.2f}{st_a:>12.2f}")
     lines.append(f"{'settled runs, worst axis':<28}{min(before['settled_fraction']):>16.0%}{min(after['settled_fraction']):>12.0%}")
     lines.append(f"{'chattering, sum TV(u)':<28}{sum(before['chattering']):>16.3f}{sum(after['chattering']):>12.3f}")
-    lines.append(f"{'Lyapunov violations (mean)':<28}{np.mean(before['lyapunov_violation']):>16.3f}{np.mean(after['lyapunov_violation']):>12.3f}")
+    if before.get("lyapunov_violation") is not None:
+        lines.append(f"{'Lyapunov violations (mean)':<28}{np.mean(before['lyapunov_violation']):>16.3f}{np.mean(after['lyapunov_violation']):>12.3f}")
     return "\n".join(lines)
 
 
@@ -91,7 +96,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
         from ._tune import objective
 
         dtype = np.float64 if config.float64 else np.float32
-        cfg = sim.default_sim_config(law=config.law, switch=config.switch, desired_pose=S.DESIRED_POSE.astype(dtype))
+        cfg = sim_config_for(config, dtype)
         t64 = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), test)
         obj = jax.jit(lambda g: objective(g.to_raw(), cfg, t64, test_keys, config.weights, config.phi))
         obj_before, obj_after = float(obj(result.initial_gains)), float(obj(result.gains))
@@ -114,20 +119,20 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     atomic_savefig(fig, out / "loss.png", dpi=110)
     plt.close(fig)
     # Before / after on Exp. I.
-    cfg32 = sim.default_sim_config(law=config.law, switch=config.switch)
+    cfg32 = sim_config_for(config)
     run = jax.jit(sim.rollout)
-    traces = {f"Table 1 ({config.switch})": run(result.initial_gains, cfg32, S.exp1(5.0), jax.random.key(config.seed)),
+    traces = {_start_label(config): run(result.initial_gains, cfg32, S.exp1(5.0), jax.random.key(config.seed)),
               "tuned": run(result.gains, cfg32, S.exp1(5.0), jax.random.key(config.seed))}
-    plots.plot_errors(traces, cfg32.dt, out / "exp1_before_after.png", title="Exp. I true error: Table 1 vs tuned")
+    plots.plot_errors(traces, cfg32.dt, out / "exp1_before_after.png", title=f"Exp. I true error: {_start_label(config)} vs tuned")
     summary = {"config": dataclasses.asdict(config), "config_hash": config_hash(config), "steps_run": result.steps_run,
                "stopped_early": result.stopped_early, "seconds": time.perf_counter() - t0, "metrics": jsonable(metrics),
                "gains_file": str(gains_path)}
     atomic_write_json(out / "tune_summary.json", summary)
     print()
-    print(_table(before, after))
+    print(_table(before, after, _start_label(config)))
     print(f"{'objective (held out)':<28}{obj_before:>16.3f}{obj_after:>12.3f}")
     g = result.gains.as_dict()
-    print("tuned gains (x, y, z, A, B): lambda " + " ".join(f"{v:.3g}" for v in g["lambda_"])
-          + " | beta0 " + " ".join(f"{v:.3g}" for v in g["beta0"]) + " | eps " + " ".join(f"{v:.3g}" for v in g["eps"]))
+    print("tuned gains (x, y, z, A, B): " + " | ".join(f"{k} " + " ".join(f"{v:.3g}" for v in g[k])
+                                                      for k in g if k not in ("phi", "margin", "beta")))
     print(f"exported: {gains_path}  ({time.perf_counter() - t0:.0f} s; loss.png, exp1_before_after.png in {out})")
     return summary

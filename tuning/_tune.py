@@ -20,6 +20,7 @@ from jaxvs import control as C
 from jaxvs import sim
 from jaxvs._io_util import atomic_savez
 from jaxvs.sim import scenarios as S
+from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
 from jaxvs.sim.metrics import REPORT_SCALE
 
 __all__ = ["ObjectiveWeights", "TuneConfig", "objective", "make_dataset", "tune", "TuneResult", "config_hash"]
@@ -53,15 +54,20 @@ class TuneConfig:
     horizon; ``batch`` trajectories per optimizer step; Adam with global-norm
     clipping and a cosine learning-rate schedule; validation every
     ``validate_every`` steps with early stop after ``patience`` validations
-    without improvement; a checkpoint every ``checkpoint_every`` steps."""
+    without improvement; a checkpoint every ``checkpoint_every`` steps.
+    ``controller="pbvs"`` tunes the classical PBVS gains (lambda_0,
+    lambda_inf, lambda_slope from ViSP's adaptive defaults) with the same
+    objective (no Lyapunov term: PBVS has no sliding surface) and budget.
+    ``devices``: shard each minibatch over that many local devices (the
+    gradient's mean is all-reduced by XLA); None: the default device."""
 
     train_runs: int = 48
     val_runs: int = 16
     test_runs: int = 64
     duration: float = 4.0
     batch: int = 12
-    steps: int = 120
-    learning_rate: float = 0.08
+    steps: int = 60
+    learning_rate: float = 0.4
     clip_norm: float = 1.0
     validate_every: int = 10
     patience: int = 4
@@ -71,6 +77,8 @@ class TuneConfig:
     law: str = "implicit"
     switch: str = "sat"
     float64: bool = True
+    controller: str = "smc"
+    devices: int | None = None
     weights: ObjectiveWeights = ObjectiveWeights()
 
     def __post_init__(self):
@@ -80,16 +88,34 @@ class TuneConfig:
                 raise ValueError(f"TuneConfig.{name} must be an integer >= 1, got {v!r}")
         for name in ("duration", "learning_rate", "clip_norm", "phi"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise ValueError(f"TuneConfig.{name} must be a positive finite number, got {v!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"TuneConfig.seed must be an integer >= 0, got {self.seed!r}")
+        if not isinstance(self.float64, bool):
+            raise ValueError(f"TuneConfig.float64 must be true or false, got {self.float64!r}")
+        for name in ("law", "switch", "controller"):
+            if not isinstance(getattr(self, name), str):
+                raise ValueError(f"TuneConfig.{name} must be a string, got {getattr(self, name)!r}")
+        if not isinstance(self.weights, ObjectiveWeights):
+            raise ValueError(f"TuneConfig.weights must be ObjectiveWeights, got {self.weights!r}")
+        if self.devices is not None:
+            if isinstance(self.devices, bool) or not isinstance(self.devices, int) or self.devices < 1:
+                raise ValueError(f"TuneConfig.devices must be None or an integer >= 1, got {self.devices!r}")
+            if self.batch % self.devices:
+                raise ValueError(f"TuneConfig.batch ({self.batch}) must be a multiple of devices ({self.devices})")
         if self.batch > self.train_runs:
             raise ValueError(f"TuneConfig.batch ({self.batch}) cannot exceed train_runs ({self.train_runs})")
         C.SMCConfig(law=self.law, switch=self.switch)  # validates the names
+        if self.controller not in sim.closed_loop.CONTROLLERS:
+            raise ValueError(f"TuneConfig.controller must be one of {sim.closed_loop.CONTROLLERS}, got {self.controller!r}")
 
 
 def config_hash(config: TuneConfig) -> str:
     """sha256 of the config's JSON (first 16 hex digits)."""
-    text = json.dumps(dataclasses.asdict(config), sort_keys=True)
+    fields = dataclasses.asdict(config)
+    fields.pop("devices")  # where it runs does not change the result
+    text = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -115,16 +141,37 @@ def _run_objective(trace, gains, weights: ObjectiveWeights, dt, scale):
     tv = jnp.sum(jnp.abs(jnp.diff(trace.u, axis=0)), 0) / (n * dt)  # per second
     chattering = jnp.sum(tv) / U_REF
     effort = jnp.mean(jnp.sum((trace.u / U_REF) ** 2, -1))
-    bound = C.lyapunov_bound(trace.S, gains.lambda_, gains.beta0, scale)
-    outside = jax.nn.sigmoid((jnp.abs(trace.S) - gains.eps) / (0.1 * gains.eps))
-    lyap = jnp.mean(jnp.sum(outside * jax.nn.relu(trace.V_dot - bound), -1)) / 1e3
+    if isinstance(gains, C.PBVSGains):
+        lyap = 0.0  # no sliding surface, no Lyapunov bound to violate
+    else:
+        bound = C.lyapunov_bound(trace.S, gains.lambda_, gains.beta0, scale)
+        outside = jax.nn.sigmoid((jnp.abs(trace.S) - gains.eps) / (0.1 * gains.eps))
+        lyap = jnp.mean(jnp.sum(outside * jax.nn.relu(trace.V_dot - bound), -1)) / 1e3
     return (weights.tracking * tracking + weights.settling * settling + weights.chattering * chattering
             + weights.effort * effort + weights.lyapunov * lyap)
 
 
-def objective(raw: C.RawGains, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float):
-    """Mean objective over a batch of (trajectory, key) runs for raw gains."""
-    gains = C.Gains.from_raw(raw, phi=phi)
+def physical(raw, phi: float):
+    """Physical gains from raw ones: Gains for RawGains, PBVSGains for RawPBVSGains."""
+    if isinstance(raw, C.RawPBVSGains):
+        return C.PBVSGains.from_raw(raw)
+    return C.Gains.from_raw(raw, phi=phi)
+
+
+def initial_gains(config: "TuneConfig"):
+    """Where tuning starts: Table 1 (SMC) or ViSP's adaptive gain (PBVS)."""
+    return C.VISP_ADAPTIVE if config.controller == "pbvs" else C.paper_gains(config.switch)
+
+
+def sim_config_for(config: "TuneConfig", dtype=np.float32):
+    return sim.default_sim_config(law=config.law, switch=config.switch, controller=config.controller,
+                                  desired_pose=S.DESIRED_POSE.astype(dtype))
+
+
+def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float):
+    """Mean objective over a batch of (trajectory, key) runs for raw gains
+    (:class:`~jaxvs.control.RawGains`, or RawPBVSGains with a PBVS sim_config)."""
+    gains = physical(raw, phi)
     scale = jnp.asarray(sim_config.smc.surface_scale)
 
     def one(traj, key):
@@ -133,10 +180,18 @@ def objective(raw: C.RawGains, sim_config, trajectories, keys, weights: Objectiv
     return jnp.mean(jax.vmap(one)(trajectories, keys))
 
 
+def _concrete(gains):
+    """The same gains with float64 NumPy leaves (exact export)."""
+    return type(gains)(**{f.name: np.asarray(getattr(gains, f.name), np.float64) for f in dataclasses.fields(gains)})
+
+
 @dataclasses.dataclass
 class TuneResult:
     """gains: the best (by validation) physical gains; history: per-step
-    training loss and (step, validation loss) pairs; steps_run; stopped_early."""
+    training loss ("train"), (step, validation loss) pairs ("val") and
+    (step, min over axes of beta - phi - beta0) at each validation
+    ("condition": the Lyapunov condition's slack, >= 0 throughout); steps_run;
+    stopped_early."""
 
     gains: C.Gains
     initial_gains: C.Gains
@@ -145,12 +200,23 @@ class TuneResult:
     stopped_early: bool
 
 
+def _condition_margin(raw, phi) -> float:
+    """min over axes of beta - (phi + beta0) for the current iterate (>= 0 by
+    construction; NaN for PBVS gains, which have no such condition)."""
+    g = physical(raw, phi)
+    if isinstance(g, C.PBVSGains):
+        return float("nan")
+    return float(np.min(np.asarray(g.beta) - (np.asarray(g.phi) + np.asarray(g.beta0))))
+
+
 def _save_checkpoint(path, step, raw, opt_state, best_raw, best_val, history, bad):
     leaves = jax.tree_util.tree_leaves((raw, opt_state, best_raw))
     arrays = {f"leaf{i}": np.asarray(x) for i, x in enumerate(leaves)}
     arrays.update(step=np.asarray(step), best_val=np.asarray(best_val), bad=np.asarray(bad),
                   train_loss=np.asarray(history["train"], float), val_steps=np.asarray([s for s, _ in history["val"]], float),
-                  val_loss=np.asarray([v for _, v in history["val"]], float))
+                  val_loss=np.asarray([v for _, v in history["val"]], float),
+                  cond_steps=np.asarray([s for s, _ in history.get("condition", [])], float),
+                  cond_margin=np.asarray([v for _, v in history.get("condition", [])], float))
     atomic_savez(path, **arrays)
 
 
@@ -161,7 +227,33 @@ def _load_checkpoint(path, template):
         leaves = [jnp.asarray(data[f"leaf{i}"]) for i in range(n)]
         raw, opt_state, best_raw = jax.tree_util.tree_unflatten(treedef, leaves)
         history = {"train": data["train_loss"].tolist(), "val": list(zip(data["val_steps"].astype(int).tolist(), data["val_loss"].tolist()))}
+        if "cond_steps" in data:
+            history["condition"] = list(zip(data["cond_steps"].astype(int).tolist(), data["cond_margin"].tolist()))
         return int(data["step"]), raw, opt_state, best_raw, float(data["best_val"]), history, int(data["bad"])
+
+
+def make_train_step(config: TuneConfig, initial: C.Gains | None = None):
+    """The jitted optimizer step and its starting point: returns
+    ``(train_step, raw, opt_state, train, train_keys)`` where
+    ``train_step(raw, opt_state, trajs, keys) -> (raw, opt_state, loss)``.
+    Call inside ``jax.enable_x64(config.float64)``."""
+    dtype = np.float64 if config.float64 else np.float32
+    sim_config = sim_config_for(config, dtype)
+    train, train_keys = make_dataset(config.train_runs, config.seed, config.duration, dtype)
+    initial = initial_gains(config) if initial is None else initial
+    raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), initial.to_raw())
+    schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps, alpha=0.1)
+    opt = optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(schedule))
+    opt_state = opt.init(raw)
+    w, phi = config.weights, config.phi
+
+    @jax.jit
+    def train_step(raw, opt_state, trajs, keys):
+        loss, grads = jax.value_and_grad(objective)(raw, sim_config, trajs, keys, w, phi)
+        updates, opt_state = opt.update(grads, opt_state, raw)
+        return optax.apply_updates(raw, updates), opt_state, loss
+
+    return train_step, raw, opt_state, train, train_keys
 
 
 def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = None, resume: bool = False,
@@ -171,28 +263,19 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
 
     ctx = jax.enable_x64(True) if config.float64 else jax.enable_x64(False)
     with ctx:
+        train_step, raw, opt_state, train, train_keys = make_train_step(config, initial)
+        initial = initial_gains(config) if initial is None else initial
         dtype = np.float64 if config.float64 else np.float32
-        sim_config = sim.default_sim_config(law=config.law, switch=config.switch, desired_pose=S.DESIRED_POSE.astype(dtype))
-        train, train_keys = make_dataset(config.train_runs, config.seed, config.duration, dtype)
+        sim_config = sim_config_for(config, dtype)
         val, val_keys = make_dataset(config.val_runs, config.seed + 1000, config.duration, dtype)
-        initial = C.paper_gains(config.switch) if initial is None else initial
-        raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), initial.to_raw())
-        schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps, alpha=0.1)
-        opt = optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(schedule))
-        opt_state = opt.init(raw)
         w, phi = config.weights, config.phi
-
-        @jax.jit
-        def train_step(raw, opt_state, trajs, keys):
-            loss, grads = jax.value_and_grad(objective)(raw, sim_config, trajs, keys, w, phi)
-            updates, opt_state = opt.update(grads, opt_state, raw)
-            return optax.apply_updates(raw, updates), opt_state, loss
 
         val_loss_fn = jax.jit(lambda r: objective(r, sim_config, val, val_keys, w, phi))
         start, best_raw, best_val, history, bad = 0, raw, float(val_loss_fn(raw)), {"train": [], "val": []}, 0
         history["val"].append((0, best_val))
         if resume and checkpoint is not None and Path(checkpoint).is_file():
             start, raw, opt_state, best_raw, best_val, history, bad = _load_checkpoint(checkpoint, (raw, opt_state, best_raw))
+        mesh = None if config.devices is None else batch_mesh(config.devices)
         rng = np.random.default_rng(config.seed)
         batches = [rng.choice(config.train_runs, config.batch, replace=False) for _ in range(config.steps)]
         stopped = False
@@ -200,12 +283,15 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         step = start
         for step in bar:
             idx = batches[step]
-            sub = jax.tree_util.tree_map(lambda x: x[idx], train)
-            raw, opt_state, loss = train_step(raw, opt_state, sub, train_keys[idx])
+            sub, sub_keys = jax.tree_util.tree_map(lambda x: x[idx], train), train_keys[idx]
+            if mesh is not None:
+                sub, sub_keys = shard_batch((sub, sub_keys), mesh)
+            raw, opt_state, loss = train_step(raw, opt_state, sub, sub_keys)
             history["train"].append(float(loss))
             if (step + 1) % config.validate_every == 0 or step + 1 == config.steps:
                 v = float(val_loss_fn(raw))
                 history["val"].append((step + 1, v))
+                history.setdefault("condition", []).append((step + 1, _condition_margin(raw, phi)))
                 if v < best_val:
                     best_val, best_raw, bad = v, raw, 0
                 else:
@@ -220,6 +306,5 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
             if stopped:
                 break
         bar.close()
-        best = C.Gains.from_raw(jax.tree_util.tree_map(np.asarray, best_raw), phi=phi)
-        best = C.Gains(**{f.name: np.asarray(getattr(best, f.name), np.float64) for f in dataclasses.fields(best)})
+        best = _concrete(physical(jax.tree_util.tree_map(np.asarray, best_raw), phi))
         return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=step + 1 if config.steps else 0, stopped_early=stopped)

@@ -1,4 +1,4 @@
-"""Sliding-mode control: gains, surface, switches, laws, Lyapunov tools, chattering."""
+"""Sliding-mode control (gains, surface, switches, laws, Lyapunov tools, chattering) and the classical PBVS baseline."""
 
 from .chattering import (
     mean_abs_rate as mean_abs_rate,
@@ -41,4 +41,13 @@ from .smc import (
     smooth_deadband as smooth_deadband,
     softplus_inverse as softplus_inverse,
     switch as switch,
+)
+from .pbvs import (
+    VISP_ADAPTIVE as VISP_ADAPTIVE,
+    VISP_CONSTANT as VISP_CONSTANT,
+    PBVSConfig as PBVSConfig,
+    PBVSGains as PBVSGains,
+    RawPBVSGains as RawPBVSGains,
+    adaptive_gain as adaptive_gain,
+    pbvs_command as pbvs_command,
 )

@@ -24,10 +24,14 @@ from .. import camera as camera_mod
 from .._validate import check_int, check_positive, check_shape, is_concrete
 from ..camera import Camera
 from .kf import KFState, ca_process_noise, ca_transition, kf_predict, kf_update, pose_residual
-from .ukf import UKFParams, symmetrize
-from .uko import DEFAULT_SPREAD, broad_prior, initial_guess, uko_iterate
+from .ukf import UKFParams, sigma_points, symmetrize, unscented_transform
+from .uko import DEFAULT_SPREAD, _measure, broad_prior, initial_guess, uko_iterate
 
 __all__ = ["EstimatorConfig", "EstimatorState", "Estimate", "init", "step", "default_estimator_config"]
+
+
+#: chi-square 2-dof quantile at p = 0.999: a marker's squared Mahalanobis distance above it is an outlier.
+GATE_CHI2_2DOF_999 = 13.815510557964274
 
 
 @jax.tree_util.register_dataclass
@@ -40,12 +44,26 @@ class EstimatorConfig:
     pixel_sigma [px]: pixel noise std the UKO assumes.
     jerk_std (6,) [m/s^3, rad/s^3]: KF process noise (white jerk).
     r_floor_std (6,) [m, rad]: added to the UKO pose std in the KF's R.
-    init_velocity_std (6,), init_acceleration_std (6,): KF start covariance.
-    dt [s]: frame period (1/30). uko_iters: UKO iterations per frame;
+    init_velocity_std (6,), init_acceleration_std (6,): KF start covariance
+    (the servo starts at rest: 5 cm/s, 0.2 rad/s; a looser start lets the
+    gate accept outliers in the first frames).
+    dt [s]: frame period (1/30). uko_iters: UKO iterations per frame
+    (default 2. Measured: on 64 random / Exp. I closed-loop runs, with and
+    without 10 % frame drops, the estimate error RMS of 1, 2 and 3
+    iterations agree to 0.01 mm / 0.01 deg, and the loop runs 2.3x (1) and
+    1.25x (2) faster than with 3; but after 30 frames without a measurement
+    the re-acquired estimate is 5.6 mm off with 1 iteration, 1.5 mm with 2
+    and 1.4 mm with 3);
     uko_tol: None for exactly uko_iters (differentiable), else a while_loop
     stop tolerance; init_iters: iterations of the cold start; min_features;
     planar: whether the markers lie in the z = 0 plane (homography cold
     start), decided from the points when the config is made.
+    gate: Mahalanobis gate on each marker's pixel innovation against the KF
+    prediction (2-dof chi-square threshold; default 13.82, p = 0.001); a
+    marker beyond it is treated as not seen this frame (an outlier: a wrong
+    blob, a reflection); the min_features markers closest to the prediction
+    are always kept (a large real motion is not thrown away), and nothing is
+    gated in the frame after a loss. None: no gating.
     """
 
     camera: Camera
@@ -53,18 +71,21 @@ class EstimatorConfig:
     pixel_sigma: jax.Array | float = camera_mod.DEFAULT_PIXEL_SIGMA
     jerk_std: jax.Array = dataclasses.field(default_factory=lambda: np.array([0.5, 0.5, 0.5, 2.0, 2.0, 2.0]))
     r_floor_std: jax.Array = dataclasses.field(default_factory=lambda: np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3]))
-    init_velocity_std: jax.Array = dataclasses.field(default_factory=lambda: np.array([0.3, 0.3, 0.3, 1.0, 1.0, 1.0]))
+    init_velocity_std: jax.Array = dataclasses.field(default_factory=lambda: np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.2]))
     init_acceleration_std: jax.Array = dataclasses.field(default_factory=lambda: np.array([2.0, 2.0, 2.0, 10.0, 10.0, 10.0]))
     dt: float = dataclasses.field(default=1.0 / camera_mod.PAPER_FRAME_RATE, metadata=dict(static=True))
-    uko_iters: int = dataclasses.field(default=3, metadata=dict(static=True))
+    uko_iters: int = dataclasses.field(default=2, metadata=dict(static=True))
     uko_tol: float | None = dataclasses.field(default=None, metadata=dict(static=True))
     init_iters: int = dataclasses.field(default=20, metadata=dict(static=True))
     min_features: int = dataclasses.field(default=3, metadata=dict(static=True))
     uko_spread: float = dataclasses.field(default=DEFAULT_SPREAD, metadata=dict(static=True))
     ukf_params: UKFParams = dataclasses.field(default=UKFParams(), metadata=dict(static=True))
     planar: bool | None = dataclasses.field(default=None, metadata=dict(static=True))
+    gate: float | None = dataclasses.field(default=GATE_CHI2_2DOF_999, metadata=dict(static=True))
 
     def __post_init__(self):
+        if self.gate is not None and not (np.isfinite(self.gate) and self.gate > 0):
+            raise ValueError(f"gate must be None or a positive chi-square threshold, got {self.gate!r}")
         if is_concrete(self.points_obj):
             check_shape("points_obj", self.points_obj, (None, 3))
             if np.shape(self.points_obj)[0] < 3:
@@ -88,7 +109,7 @@ class EstimatorConfig:
 
 
 def default_estimator_config(camera: Camera | None = None, points_obj=None, **kwargs) -> EstimatorConfig:
-    """The paper camera and the default 6 cm square target."""
+    """The paper camera and the default square target (camera.DEFAULT_TARGET_SIDE)."""
     camera = camera_mod.paper_camera() if camera is None else camera
     points_obj = np.asarray(camera_mod.default_target()) if points_obj is None else points_obj
     return EstimatorConfig(camera=camera, points_obj=points_obj, **kwargs)
@@ -135,10 +156,30 @@ def _visible(config, pixels, visible):
     return jnp.asarray(visible, bool) & jnp.all(jnp.isfinite(jnp.asarray(pixels)), axis=-1)
 
 
-def _uko(config, pixels, visible, prior_mean, init, iters, tol, dtype):
+def gate_features(config, pixels, visible, pred_mean, pred_cov):
+    """(kept (n,) bool, d2 (n,)): visible markers whose pixel innovation
+    against the predicted pose (mean, cov (6, 6)) is inside the gate."""
+    dtype = pred_mean.dtype
+    h = _measure(config.camera, config.points_obj)
+    n6 = 6
+    pts = sigma_points(pred_mean, symmetrize(pred_cov), config.ukf_params)
+    z_sig = jax.vmap(h)(pts)  # (13, 2n)
+    z_mean, Pzz = unscented_transform(z_sig, config.ukf_params, n6)
+    n = np.shape(config.points_obj)[0]
+    r = (jnp.where(visible[:, None], jnp.asarray(pixels, dtype), 0.0).reshape(-1) - z_mean).reshape(n, 2)
+    blocks = jnp.stack([Pzz[2 * i:2 * i + 2, 2 * i:2 * i + 2] for i in range(n)])
+    blocks = blocks + jnp.square(jnp.asarray(config.pixel_sigma, dtype)) * jnp.eye(2, dtype=dtype)
+    a, b, d = blocks[:, 0, 0], blocks[:, 0, 1], blocks[:, 1, 1]
+    det = jnp.maximum(a * d - b * b, jnp.finfo(dtype).tiny)
+    d2 = (d * r[:, 0] ** 2 - 2 * b * r[:, 0] * r[:, 1] + a * r[:, 1] ** 2) / det
+    return visible & (d2 <= config.gate), d2
+
+
+def _uko(config, pixels, visible, prior_mean, init, iters, tol, dtype, prior_cov=None):
     clean = jnp.where(visible[:, None], jnp.asarray(pixels, dtype), 0.0)
     x, P, it = uko_iterate(
-        config.camera, config.points_obj, clean, prior_mean, broad_prior(dtype=dtype), visible=visible,
+        config.camera, config.points_obj, clean, prior_mean, broad_prior(dtype=dtype) if prior_cov is None else prior_cov,
+        visible=visible,
         pixel_sigma=config.pixel_sigma, init=init, max_iters=iters, tol=tol,
         params=config.ukf_params, spread=config.uko_spread,
     )
@@ -182,7 +223,31 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     pred = kf_predict(state.kf, F, Q, config.dt, control)
     rel_velocity = pred.mean[6:12] if control is None else pred.mean[6:12] + jnp.asarray(control, dtype)
     prior = jnp.concatenate([pred.mean[:6], rel_velocity])
-    x, P, iters = _uko(config, pixels, vis, prior, prior, config.uko_iters, config.uko_tol, dtype)
+    if config.gate is not None:
+        _, d2 = gate_features(config, pixels, vis, pred.mean[:6], pred.cov[:6, :6])
+        # Reject markers beyond the gate, but always keep the min_features
+        # closest ones (a fast real motion moves every marker; an outlier is
+        # the one far from the rest), and gate nothing right after a loss.
+        d2 = jnp.where(vis, d2, jnp.inf)
+        srt = jnp.sort(d2)
+        # Robust scale: a common prediction error (the target's own motion the
+        # KF did not foresee) inflates every marker's distance alike; an
+        # outlier stands out from the median of the others (chi2_2 median 1.386).
+        med = srt[(np.shape(config.points_obj)[0] - 1) // 2]
+        threshold = config.gate * jnp.maximum(1.0, med / 1.386)
+        kept = vis & (d2 <= jnp.maximum(threshold, srt[config.min_features - 1]))
+        vis = jnp.where(state.frames_lost == 0, kept, vis)
+    # With every marker seen the UKO gets a broad prior (the KF fuses its own
+    # prediction once). With fewer, a planar target's pose is ambiguous (the
+    # 3-point flip): the UKO then starts from the KF prediction's covariance,
+    # inflated 4x, so it cannot jump to the mirror solution. Measured on 32
+    # random runs with one marker hidden from frame 5 on: 13-15 of 32 runs
+    # diverged with the broad prior, 0 with this one.
+    n_pts = np.shape(config.points_obj)[0]
+    broad = broad_prior(dtype=dtype)
+    informed = broad.at[:6, :6].set(4.0 * symmetrize(pred.cov[:6, :6]) + 1e-8 * jnp.eye(6, dtype=dtype))
+    prior_cov = jnp.where(jnp.sum(vis) < n_pts, informed, broad)
+    x, P, iters = _uko(config, pixels, vis, prior, prior, config.uko_iters, config.uko_tol, dtype, prior_cov)
     n_visible = jnp.sum(vis)
     # Keep the measured angles on the prediction's branch: no 2 pi jumps.
     z = pred.mean[:6] + pose_residual(x[:6], pred.mean[:6])

@@ -127,13 +127,20 @@ class IKConfig:
     dimension: 6 joints, 5 task axes) descends the joint-limit barrier
     H = -sum_i weight_i log(4 (q_i - lo_i)(hi_i - q_i) / span_i^2), which is 0
     at mid-range and steep near a limit; the gantry weighs less than the arm
-    joints, so the carriage moves to keep the arm away from its limits."""
+    joints, so the carriage moves to keep the arm away from its limits.
+    speed_limit_scale in (0, 1] scales the joint speed limits (a slower
+    drive, or a saturation fault)."""
 
     damping_max: float = 0.05
     manipulability_threshold: float = 0.01
     nullspace_gain: float = 0.5
     joint_weights: tuple = (0.1, 1.0, 1.0, 1.0, 1.0, 1.0)
     limit_margin: float = 1e-4
+    speed_limit_scale: float = 1.0
+
+    def __post_init__(self):
+        if not (np.isfinite(self.speed_limit_scale) and 0 < self.speed_limit_scale <= 1):
+            raise ValueError(f"IKConfig.speed_limit_scale must be in (0, 1], got {self.speed_limit_scale!r}")
 
 
 @jax.tree_util.register_dataclass
@@ -180,7 +187,7 @@ def ik_step(q, twist, dt: float, config: IKConfig = IKConfig()):
     J_pinv_J = J.T @ _linalg.cho_solve(L, J)
     qdot = qdot_task + qdot0 - J_pinv_J @ qdot0
     # Speed limits: one scale for all joints keeps the direction of motion.
-    vmax = jnp.asarray(rv2aj.SPEED_LIMITS, dtype)
+    vmax = jnp.asarray(rv2aj.SPEED_LIMITS, dtype) * config.speed_limit_scale
     scale = jnp.minimum(1.0, jnp.min(vmax / jnp.maximum(jnp.abs(qdot), 1e-12)))
     qdot = qdot * scale
     # Position limits: clamp the step per joint (never past a limit).

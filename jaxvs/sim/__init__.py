@@ -8,3 +8,6 @@ from .closed_loop import SimConfig as SimConfig, SimState as SimState, Trace as 
 from .metrics import MetricsConfig as MetricsConfig, run_metrics as run_metrics
 from .monte_carlo import EvalResult as EvalResult, evaluate as evaluate
 from .scenarios import Trajectory as Trajectory
+from . import compare as compare
+from .closed_loop import Faults as Faults
+from . import robustness as robustness

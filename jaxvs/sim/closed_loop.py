@@ -24,15 +24,73 @@ import numpy as np
 
 from .. import camera as camera_mod
 from .. import geometry
-from .._validate import check_int, check_positive, check_shape, is_concrete
-from ..control import Gains, SMCConfig, lyapunov, lyapunov_dot_fd, smc_command
+from .._validate import check_positive, check_shape, is_concrete
+from ..control import Gains, PBVSConfig, PBVSGains, SMCConfig, lyapunov, lyapunov_dot_fd, pbvs_command, smc_command
 from ..estimation import EstimatorConfig, default_estimator_config
 from ..estimation import cascade
 from ..robot import IKConfig, geometric_jacobian, ik_step, rv2aj
 from ..robot.mjx import make_forward_kinematics
 from .scenarios import DESIRED_POSE, Trajectory
 
-__all__ = ["SimConfig", "SimState", "Trace", "rollout", "step", "init", "error_from_pose", "default_sim_config"]
+__all__ = ["Faults", "SimConfig", "SimState", "Trace", "rollout", "step", "init", "error_from_pose", "default_sim_config", "command", "CONTROLLERS"]
+
+
+CONTROLLERS = ("smc", "pbvs")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Faults:
+    """Faults and model mismatch of the simulated camera (all data fields, so
+    a batch of fault levels is a vmap over this pytree; the defaults are no fault).
+
+    outlier_prob: per marker and frame, probability that the detected pixel
+    jumps by a uniform ``outlier_min_px``..``outlier_max_px`` in a random
+    direction (a wrong blob). occlusion_start / occlusion_length [frames],
+    occluded_markers: the first ``occluded_markers`` markers are hidden for
+    that stretch (all of them: a burst of lost frames). focal_error: the
+    real fx, fy are (1 + focal_error) times the model's (calibration error);
+    mount_error (6,) [m, rad]: the real camera sits at this pose (x, y, z,
+    roll, pitch, yaw) in the modelled camera frame (hand-eye error). The
+    estimator and controller keep using the model."""
+
+    outlier_prob: jax.Array | float = 0.0
+    outlier_min_px: jax.Array | float = 20.0
+    outlier_max_px: jax.Array | float = 100.0
+    occlusion_start: jax.Array | int = 0
+    occlusion_length: jax.Array | int = 0
+    occluded_markers: jax.Array | int = 0
+    focal_error: jax.Array | float = 0.0
+    mount_error: jax.Array = dataclasses.field(default_factory=lambda: np.zeros(6, np.float32))
+
+    def __post_init__(self):
+        checks = (("outlier_prob", 0.0, 1.0), ("outlier_min_px", 0.0, None), ("outlier_max_px", 0.0, None),
+                  ("occlusion_start", 0, None), ("occlusion_length", 0, None), ("occluded_markers", 0, None),
+                  ("focal_error", -0.5, 0.5))
+        for name, lo, hi in checks:
+            v = getattr(self, name)
+            if not is_concrete(v):
+                continue
+            arr = np.asarray(v, dtype=float)
+            if arr.ndim != 0 or not np.isfinite(arr) or arr < lo or (hi is not None and arr > hi):
+                raise ValueError(f"Faults.{name} must be a finite scalar in [{lo}, {hi if hi is not None else 'inf'}], got {v!r}")
+        if is_concrete(self.outlier_min_px) and is_concrete(self.outlier_max_px) and float(self.outlier_max_px) < float(self.outlier_min_px):
+            raise ValueError("Faults.outlier_max_px must be >= outlier_min_px")
+        if is_concrete(self.mount_error):
+            check_shape("Faults.mount_error", self.mount_error, (6,))
+            if not np.all(np.isfinite(np.asarray(self.mount_error, float))):
+                raise ValueError("Faults.mount_error must be finite")
+
+
+def command(params, config: "SimConfig", e, v_target, *, relative_velocity=None, target_acceleration=None):
+    """The configured controller's command (an SMCOutput): the SMC law for
+    ``controller="smc"`` (params: Gains), PBVS for ``"pbvs"`` (PBVSGains)."""
+    expected = PBVSGains if config.controller == "pbvs" else Gains
+    if not isinstance(params, expected):
+        raise ValueError(f"controller {config.controller!r} needs {expected.__name__} params, got {type(params).__name__}")
+    law = pbvs_command if config.controller == "pbvs" else smc_command
+    sub = config.pbvs if config.controller == "pbvs" else config.smc
+    return law(params, sub, e, v_target, relative_velocity=relative_velocity, target_acceleration=target_acceleration)
 
 
 @jax.tree_util.register_dataclass
@@ -51,8 +109,13 @@ class SimConfig:
     ik: IKConfig = dataclasses.field(default=IKConfig(), metadata=dict(static=True))
     latency: int = dataclasses.field(default=0, metadata=dict(static=True))
     fk_backend: str = dataclasses.field(default="dh", metadata=dict(static=True))
+    faults: Faults = dataclasses.field(default_factory=Faults)
+    controller: str = dataclasses.field(default="smc", metadata=dict(static=True))
+    pbvs: PBVSConfig = dataclasses.field(default=PBVSConfig(), metadata=dict(static=True))
 
     def __post_init__(self):
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"unknown controller {self.controller!r}; choose one of {CONTROLLERS}")
         if is_concrete(self.desired_pose):
             check_shape("desired_pose", self.desired_pose, (6,))
         if is_concrete(self.pixel_sigma):
@@ -70,7 +133,8 @@ class SimConfig:
 
 
 def default_sim_config(law: str = "implicit", switch: str = "sat", **kwargs) -> SimConfig:
-    """Paper camera, 8 cm target, default estimator, the given SMC law / switch."""
+    """Paper camera, 8 cm target, default estimator, the given SMC law / switch
+    (other SimConfig fields as keywords, e.g. ``controller="pbvs"``)."""
     estimator = kwargs.pop("estimator", None) or default_estimator_config()
     smc = kwargs.pop("smc", None) or SMCConfig(law=law, switch=switch)
     return SimConfig(estimator=estimator, smc=smc, **kwargs)
@@ -81,13 +145,14 @@ def default_sim_config(law: str = "implicit", switch: str = "sat", **kwargs) -> 
 class SimState:
     """q (6,) joints; estimator state; pending (5,) command awaiting a frame
     of latency; pose_rate (6,) the relative-pose rate the last camera motion
-    caused (told to the KF); key."""
+    caused (told to the KF); key; k the frame index."""
 
     q: jax.Array
     estimator: cascade.EstimatorState
     pending: jax.Array
     pose_rate: jax.Array
     key: jax.Array
+    k: jax.Array | int = 0
 
 
 @jax.tree_util.register_dataclass
@@ -149,28 +214,49 @@ def _pose_rate_from_twist(pose_hat, twist):
     return jnp.concatenate([-nu - jnp.cross(omega, p), euler_rate])
 
 
-def _observe(config: SimConfig, rel_pose, key):
+def _true_camera(config: SimConfig):
+    cam, f = config.estimator.camera, config.faults
+    scale = 1.0 + jnp.asarray(f.focal_error)
+    return dataclasses.replace(cam, fx=cam.fx * scale, fy=cam.fy * scale)
+
+
+def _observe(config: SimConfig, rel_pose, key, drop: bool = True, k=0):
+    """Pixels and visibility of the markers seen by the real camera (model
+    camera + faults) at relative pose ``rel_pose`` of the modelled camera."""
     k_noise, k_drop = jax.random.split(key)
+    k_out, k_mag, k_dir = jax.random.split(jax.random.fold_in(key, 1), 3)  # fault draws: the noise stream is unchanged
+    f = config.faults
+    T_real = geometry.pose_to_transform(jnp.asarray(f.mount_error, rel_pose.dtype))  # real camera in model camera
+    T_rel = geometry.invert(T_real) @ geometry.pose_to_transform(rel_pose)
     pixels, visible = camera_mod.project_points(
-        config.estimator.camera,
-        geometry.transform_points(geometry.pose_to_transform(rel_pose), config.estimator.points_obj),
-    )
+        _true_camera(config), geometry.transform_points(T_rel, config.estimator.points_obj))
     pixels = pixels + config.pixel_sigma * jax.random.normal(k_noise, pixels.shape, pixels.dtype)
+    n = pixels.shape[0]
+    if not drop:  # the cold-start frame: a clean detection (no drop, no outlier)
+        return pixels, visible
+    jump = jax.random.uniform(k_out, (n,)) < f.outlier_prob
+    mag = jax.random.uniform(k_mag, (n,), pixels.dtype, f.outlier_min_px, f.outlier_max_px)
+    ang = jax.random.uniform(k_dir, (n,), pixels.dtype, 0.0, 2 * np.pi)
+    pixels = pixels + jnp.where(jump, mag, 0.0)[:, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
+    occluded = (k >= f.occlusion_start) & (k < f.occlusion_start + f.occlusion_length) & (jnp.arange(n) < f.occluded_markers)
+    visible = visible & ~occluded
     dropped = jax.random.uniform(k_drop) < config.frame_drop_prob
     return pixels, visible & ~dropped
 
 
 def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
-    """Robot at HOME (or q0), estimator cold-started on the first frame."""
+    """Robot at HOME (or q0), estimator cold-started on the first frame (never dropped)."""
     fk = make_forward_kinematics(config.fk_backend)
     dtype = jnp.asarray(trajectory.world_poses).dtype
     q = jnp.asarray(rv2aj.HOME if q0 is None else q0, dtype)
     k_obs, key = jax.random.split(key)
     rel = _relative_pose(fk(q), trajectory.world_poses[0])
-    pixels, visible = _observe(config, rel, k_obs)
+    # The loop starts on the first frame in which the target is detected: that
+    # frame is never dropped (a cold start without markers has no pose).
+    pixels, visible = _observe(config, rel, k_obs, drop=False)
     est = cascade.init(config.estimator, pixels, visible)
     zeros5 = jnp.zeros(5, dtype)
-    return SimState(q=q, estimator=est, pending=zeros5, pose_rate=jnp.zeros(6, dtype), key=key)
+    return SimState(q=q, estimator=est, pending=zeros5, pose_rate=jnp.zeros(6, dtype), key=key, k=jnp.int32(0))
 
 
 def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
@@ -179,12 +265,12 @@ def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
     key, k_obs = jax.random.split(state.key)
     T_wc = fk(state.q)
     rel = _relative_pose(T_wc, world_pose)
-    pixels, visible = _observe(config, rel, k_obs)
+    pixels, visible = _observe(config, rel, k_obs, k=state.k)
     est_state, est = cascade.step(config.estimator, state.estimator, pixels, visible, control=state.pose_rate)
     e_est = error_from_pose(est.pose, config.desired_pose)
     v_target = est.velocity[:5]
-    out = smc_command(gains, config.smc, e_est, v_target, relative_velocity=v_target + state.pose_rate[:5],
-                      target_acceleration=est.acceleration[:5])
+    out = command(gains, config, e_est, v_target, relative_velocity=v_target + state.pose_rate[:5],
+                  target_acceleration=est.acceleration[:5])
     u_now = out.u
     u_apply = state.pending if config.latency == 1 else u_now
     twist = _camera_twist(u_apply, est.pose[:3])
@@ -208,7 +294,7 @@ def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
         visible=visible,
         measured=est.measured,
     )
-    new_state = SimState(q=q_next, estimator=est_state, pending=u_now, pose_rate=pose_rate, key=key)
+    new_state = SimState(q=q_next, estimator=est_state, pending=u_now, pose_rate=pose_rate, key=key, k=state.k + 1)
     return new_state, record
 
 

@@ -7,11 +7,10 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..control import Gains, check_lyapunov, total_variation
+from ..control import Gains, PBVSGains, check_lyapunov, total_variation
 from ..robot import rv2aj
 
 __all__ = ["MetricsConfig", "run_metrics", "REPORT_SCALE", "METRIC_NAMES"]
@@ -63,7 +62,8 @@ def run_metrics(trace, gains: Gains, dt: float, surface_scale, config: MetricsCo
     (total variation of u [m/s | rad/s]), lyapunov_violation (fraction of
     samples outside the layer violating eq. 15), peak_velocity |u| max,
     frames_lost (scalar), joint_limit_margin (scalar, min distance of any
-    joint to a limit [m | rad]), finite / diverged (scalar bools)."""
+    joint to a limit [m | rad]), finite / diverged (scalar bools). For
+    PBVS gains (no sliding surface) reaching_time and lyapunov_violation are NaN."""
     scale = jnp.asarray(REPORT_SCALE, trace.e_true.dtype)
     err = jnp.abs(trace.e_true) * scale
     n = err.shape[0]
@@ -75,8 +75,12 @@ def run_metrics(trace, gains: Gains, dt: float, surface_scale, config: MetricsCo
     settle_idx = jnp.where(any_out, last_out + 1, 0)
     settling = jnp.where(settle_idx >= n, jnp.inf, settle_idx * dt)
     window = max(1, int(round(config.final_window / dt)))
-    reach = _first_true_time(jnp.abs(trace.S) <= gains.eps, dt)
-    lyap = check_lyapunov(trace.S, trace.V_dot, gains, surface_scale)
+    if isinstance(gains, PBVSGains):  # no sliding surface: these do not apply
+        reach = jnp.full((5,), jnp.nan, err.dtype)
+        lyap_fraction = jnp.full((5,), jnp.nan, err.dtype)
+    else:
+        reach = _first_true_time(jnp.abs(trace.S) <= gains.eps, dt)
+        lyap_fraction = check_lyapunov(trace.S, trace.V_dot, gains, surface_scale).fraction
     lo, hi = jnp.asarray(rv2aj.LOWER_LIMITS, trace.q.dtype), jnp.asarray(rv2aj.UPPER_LIMITS, trace.q.dtype)
     margin = jnp.min(jnp.minimum(trace.q - lo, hi - trace.q))
     finite = jnp.all(jnp.isfinite(trace.e_true)) & jnp.all(jnp.isfinite(trace.u)) & jnp.all(jnp.isfinite(trace.q))
@@ -87,7 +91,7 @@ def run_metrics(trace, gains: Gains, dt: float, surface_scale, config: MetricsCo
         final_error=jnp.mean(err[-window:], axis=0),
         reaching_time=reach,
         chattering=total_variation(trace.u),
-        lyapunov_violation=lyap.fraction,
+        lyapunov_violation=lyap_fraction,
         peak_velocity=jnp.max(jnp.abs(trace.u), axis=0),
         frames_lost=jnp.sum(~trace.measured),
         joint_limit_margin=margin,

@@ -8,12 +8,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..control import Gains
-from .closed_loop import SimConfig, rollout
-from .metrics import METRIC_NAMES, MetricsConfig, run_metrics
+from ..control import Gains, PBVSGains, lyapunov_bound
+from ..robot import rv2aj
+from .closed_loop import SimConfig, init, rollout, step
+from .metrics import METRIC_NAMES, REPORT_SCALE, MetricsConfig, run_metrics
 from .scenarios import Trajectory
 
-__all__ = ["EvalResult", "evaluate", "trace_count"]
+__all__ = ["EvalResult", "evaluate", "trace_count", "rollout_metrics", "batch_mesh", "shard_batch"]
 
 _TRACES = {"evaluate": 0}
 
@@ -34,40 +35,186 @@ class EvalResult:
     aggregate: dict
 
 
-def _batched(params, config, trajectories, keys, metrics_config):
+def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Trajectory, key,
+                    metrics_config: MetricsConfig = MetricsConfig()) -> dict:
+    """``run_metrics(rollout(...))`` without storing the trace.
+
+    The metrics are accumulated in the scan's carry (sums, running min / max,
+    last-outside and first-inside indices, the two previous surfaces for the
+    central-difference V-dot), so memory per run is O(1) in the horizon
+    instead of ~80 floats per step; this is what makes 10^5 x 10^3-step
+    batches fit on one GPU. Equal to the trace-based metrics up to the order
+    of floating-point sums (tested)."""
+    n = int(np.shape(trajectory.world_poses)[0])
+    if n < 2:
+        raise ValueError(f"trajectory must have at least 2 steps for the metrics, got {n}")
+    dt = config.dt
+    state = init(config, trajectory, key)
+    dtype = state.q.dtype
+    scale = jnp.asarray(REPORT_SCALE, dtype)
+    tol = jnp.asarray(metrics_config.settle_tolerance, dtype)
+    window = max(1, int(round(metrics_config.final_window / dt)))
+    c = jnp.asarray(config.smc.surface_scale, dtype)
+    lo, hi = jnp.asarray(rv2aj.LOWER_LIMITS, dtype), jnp.asarray(rv2aj.UPPER_LIMITS, dtype)
+    z5, i5 = jnp.zeros(5, dtype), jnp.zeros(5, jnp.int32)
+
+    sliding = not isinstance(params, PBVSGains)  # PBVS: no surface, no Lyapunov / reaching metrics
+
+    def lyap_sample(S_j, V_dot_j):
+        if not sliding:
+            return jnp.zeros(5, jnp.int32), jnp.zeros(5, jnp.int32)
+        outside = jnp.abs(S_j) >= params.eps
+        violated = outside & (V_dot_j > lyapunov_bound(S_j, params.lambda_, params.beta0, c))
+        return outside.astype(jnp.int32), violated.astype(jnp.int32)
+
+    def body(carry, world_pose):
+        st, a = carry
+        st, rec = step(params, config, st, world_pose)
+        k = a["k"]
+        err = jnp.abs(rec["e_true"]) * scale
+        S, u = rec["S"], rec["u"]
+        V, V1, V2 = 0.5 * S**2, 0.5 * a["S1"] ** 2, 0.5 * a["S2"] ** 2
+        # V-dot of the previous sample (k - 1): one-sided at 0, central after.
+        vdot_prev = jnp.where(k == 1, (V - V1) / dt, (V - V2) / (2 * dt))
+        o, v = lyap_sample(a["S1"], vdot_prev)
+        check = k >= 1
+        a = dict(
+            k=k + 1,
+            sq=a["sq"] + err**2,
+            final=a["final"] + jnp.where(k >= n - window, err, 0.0),
+            last_out=jnp.where(err > tol, k, a["last_out"]),
+            reach=jnp.where((jnp.abs(S) <= params.eps) & (a["reach"] == n), k, a["reach"]) if sliding else a["reach"],
+            tv=a["tv"] + jnp.where(check, jnp.abs(u - a["u1"]), 0.0),
+            u1=u,
+            peak=jnp.maximum(a["peak"], jnp.abs(u)),
+            S1=S,
+            S2=a["S1"],
+            n_out=a["n_out"] + jnp.where(check, o, 0),
+            n_viol=a["n_viol"] + jnp.where(check, v, 0),
+            lost=a["lost"] + (~rec["measured"]).astype(jnp.int32),
+            margin=jnp.minimum(a["margin"], jnp.min(jnp.minimum(rec["q"] - lo, hi - rec["q"]))),
+            finite=a["finite"] & jnp.all(jnp.isfinite(rec["e_true"])) & jnp.all(jnp.isfinite(u)) & jnp.all(jnp.isfinite(rec["q"])),
+            diverged=a["diverged"] | jnp.any(jnp.abs(rec["e_true"]) > metrics_config.diverge_threshold),
+        )
+        return (st, a), None
+
+    acc = dict(k=jnp.int32(0), sq=z5, final=z5, last_out=i5 - 1, reach=i5 + n, tv=z5, u1=z5, peak=z5, S1=z5, S2=z5,
+               n_out=i5, n_viol=i5, lost=jnp.int32(0), margin=jnp.asarray(jnp.inf, dtype), finite=jnp.bool_(True),
+               diverged=jnp.bool_(False))
+    (_, a), _ = jax.lax.scan(body, (state, acc), trajectory.world_poses)
+    # The last sample's V-dot is one-sided.
+    o, v = lyap_sample(a["S1"], (0.5 * a["S1"] ** 2 - 0.5 * a["S2"] ** 2) / dt)
+    n_out, n_viol = a["n_out"] + o, a["n_viol"] + v
+    settle_idx = a["last_out"] + 1
+    return dict(
+        settling_time=jnp.where(settle_idx >= n, jnp.inf, settle_idx * dt),
+        rms_error=jnp.sqrt(a["sq"] / n),
+        final_error=a["final"] / window,
+        reaching_time=jnp.where(a["reach"] < n, a["reach"] * dt, jnp.inf) if sliding else jnp.full(5, jnp.nan, dtype),
+        chattering=a["tv"],
+        lyapunov_violation=jnp.where(n_out > 0, n_viol / jnp.maximum(n_out, 1), 0.0) if sliding else jnp.full(5, jnp.nan, dtype),
+        peak_velocity=a["peak"],
+        frames_lost=a["lost"],
+        joint_limit_margin=a["margin"],
+        finite=a["finite"],
+        diverged=a["diverged"],
+    )
+
+
+def _batched(params, config, trajectories, keys, metrics_config, streaming=True):
     _TRACES["evaluate"] += 1  # runs at trace time only
 
     def one(traj, key):
+        if streaming:
+            return rollout_metrics(params, config, traj, key, metrics_config)
         trace = rollout(params, config, traj, key)
         return run_metrics(trace, params, config.dt, config.smc.surface_scale, metrics_config)
 
-    return jax.vmap(one)(trajectories, keys)
+    shared = jnp.ndim(trajectories.world_poses) == 2  # one trajectory, many seeds
+    return jax.vmap(one, in_axes=(None if shared else 0, 0))(trajectories, keys)
 
 
-_batched_jit = jax.jit(_batched, static_argnames=("metrics_config",))
+_batched_jit = jax.jit(_batched, static_argnames=("metrics_config", "streaming"))
 
 
-def evaluate(params: Gains, config: SimConfig, trajectories: Trajectory, keys, *,
-             metrics_config: MetricsConfig = MetricsConfig()) -> EvalResult:
+def batch_mesh(devices=None):
+    """A 1-D ``jax.sharding.Mesh`` with axis "batch" over ``devices``: an int
+    (the first n local devices), a sequence of devices, or a Mesh (returned
+    as is). Several hosts: call ``jax.distributed.initialize()`` first and
+    pass ``jax.devices()``."""
+    from jax.sharding import Mesh
+
+    if isinstance(devices, Mesh):
+        return devices
+    if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        available = jax.devices()
+        if not 1 <= devices <= len(available):
+            raise ValueError(f"devices must be between 1 and {len(available)} (the devices JAX sees), got {devices}")
+        devices = available[:devices]
+    devices = list(devices)
+    if not devices:
+        raise ValueError("devices must not be empty")
+    return Mesh(np.asarray(devices), ("batch",))
+
+
+def shard_batch(tree, mesh):
+    """Place every leaf's leading (batch) axis across the mesh's "batch" axis."""
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    return jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), tree)
+
+
+def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Trajectory, keys, *,
+             metrics_config: MetricsConfig = MetricsConfig(), streaming: bool = True, devices=None) -> EvalResult:
     """Roll out every (trajectory, key) pair in one jit-compiled, vmapped call.
 
-    trajectories: a batched :class:`Trajectory` (world_poses (B, N, 6)); keys
-    (B,) PRNG keys (one noise seed per run; repeat trajectories to cross them
-    with several seeds). Runs with non-finite values or an error above the
+    trajectories: a batched :class:`Trajectory` (world_poses (B, N, 6)), or
+    one unbatched trajectory (N, 6) run once per key (seeds only, no copy of
+    the trajectory per run); keys (B,) PRNG keys (one noise seed per run;
+    repeat trajectories to cross them with several seeds). Runs with non-finite values or an error above the
     divergence threshold are flagged in ``valid`` and left out of the
     aggregate (they cannot affect other runs: nothing is shared across the
-    batch). Compiles once per (batch, horizon) shape."""
+    batch). Compiles once per (batch, horizon) shape. ``streaming`` (default)
+    accumulates the metrics inside the scan (:func:`rollout_metrics`);
+    ``False`` stores each run's trace and computes :func:`run_metrics` on it
+    (the reference; memory grows with the horizon). ``devices`` (an int, a
+    device list or a :func:`batch_mesh`) shards the batch over several
+    devices with ``NamedSharding`` (XLA's SPMD partitioner runs each shard
+    where it lives; nothing is shared across runs, so results equal the
+    one-device run); a batch that does not divide evenly is padded with
+    copies of the last run, which are dropped from the result."""
     wp = np.shape(trajectories.world_poses)
-    if len(wp) != 3 or wp[-1] != 6:
-        raise ValueError(f"trajectories.world_poses must have shape (B, N, 6), got {wp}")
+    if len(wp) not in (2, 3) or wp[-1] != 6:
+        raise ValueError(f"trajectories.world_poses must have shape (B, N, 6) or (N, 6) (one trajectory for every key), got {wp}")
     keys = jnp.asarray(keys)
-    if keys.shape[:1] != wp[:1]:
-        raise ValueError(f"keys must have one key per trajectory: got {keys.shape[:1]} for batch {wp[0]}")
-    per_run = jax.device_get(_batched_jit(params, config, trajectories, keys, metrics_config=metrics_config))
+    if keys.ndim != 1 or (len(wp) == 3 and keys.shape[0] != wp[0]):
+        raise ValueError(f"keys must be a (B,) array with one key per trajectory: got shape {keys.shape} for batch {wp[:1]}")
+    n_runs = keys.shape[0]
+    if devices is not None:
+        mesh = batch_mesh(devices)
+        n_dev = mesh.devices.size
+        pad = (-n_runs) % n_dev
+        if pad:
+            padder = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])  # noqa: E731
+            keys = padder(keys)
+            if len(wp) == 3:
+                trajectories = jax.tree_util.tree_map(padder, trajectories)
+        keys = shard_batch(keys, mesh)
+        if len(wp) == 3:
+            trajectories = shard_batch(trajectories, mesh)
+    per_run = jax.device_get(_batched_jit(params, config, trajectories, keys, metrics_config=metrics_config,
+                                          streaming=bool(streaming)))
+    per_run = {k: np.asarray(v)[:n_runs] for k, v in per_run.items()}
     valid = np.asarray(per_run["finite"]) & ~np.asarray(per_run["diverged"])
     aggregate = {"n_runs": int(valid.size), "n_valid": int(valid.sum()), "n_invalid": int((~valid).sum())}
     for name in METRIC_NAMES:
         values = np.asarray(per_run[name], dtype=float)[valid]
+        if values.size and np.all(np.isnan(values)):  # a metric that does not apply (PBVS: no surface)
+            aggregate[name] = None
+            if name == "reaching_time":
+                aggregate["reached_fraction"] = None
+            continue
         if name in ("settling_time", "reaching_time"):
             # Mean over the runs that settled / reached (inf where none did),
             # and the fraction that did.

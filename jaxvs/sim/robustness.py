@@ -1,0 +1,133 @@
+"""Robustness report: faults and model mismatch at increasing levels.
+
+Every (fault, level) runs the same random smooth trajectories and noise
+seeds through :func:`jaxvs.sim.evaluate`; only the fault changes. A run
+succeeds when it is valid (finite, not diverged) and its final true error is
+inside the settle tolerance on every axis. The "fast_target" fault moves the
+target beyond the Lyapunov bound phi on purpose (peak speed 0.8 x the given
+multiple of phi), to show where the guarantees stop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+
+from ..robot import IKConfig
+from . import scenarios as S
+from .closed_loop import Faults, SimConfig
+from .metrics import MetricsConfig
+from .monte_carlo import evaluate
+
+__all__ = ["FAULT_LEVELS", "robustness_report", "format_robustness", "plot_robustness"]
+
+_DEG = np.pi / 180.0
+
+#: fault -> (level label, what is changed) pairs; the first level is no fault.
+FAULT_LEVELS = {
+    "outliers": [("0%", dict(faults=Faults())), ("2%", dict(faults=Faults(outlier_prob=0.02))),
+                 ("5%", dict(faults=Faults(outlier_prob=0.05))), ("10%", dict(faults=Faults(outlier_prob=0.10)))],
+    "frame_drops": [("0%", dict(frame_drop_prob=0.0)), ("10%", dict(frame_drop_prob=0.1)), ("30%", dict(frame_drop_prob=0.3))],
+    "occlusion_burst": [("0 frames", dict(faults=Faults())),
+                        ("15 frames", dict(faults=Faults(occlusion_start=30, occlusion_length=15, occluded_markers=4))),
+                        ("45 frames", dict(faults=Faults(occlusion_start=30, occlusion_length=45, occluded_markers=4)))],
+    "one_marker_hidden": [("no", dict(faults=Faults())),
+                          ("from 1 s", dict(faults=Faults(occlusion_start=30, occlusion_length=10**6, occluded_markers=1)))],
+    "latency": [("0 frames", dict(latency=0)), ("1 frame", dict(latency=1))],
+    "focal_error": [("0%", dict(faults=Faults())), ("2%", dict(faults=Faults(focal_error=0.02))),
+                    ("5%", dict(faults=Faults(focal_error=0.05)))],
+    "mount_error": [("0", dict(faults=Faults())),
+                    ("2 mm, 1 deg", dict(faults=Faults(mount_error=np.array([0.002, 0.002, 0, 1 * _DEG, 0, 0], np.float32)))),
+                    ("5 mm, 3 deg", dict(faults=Faults(mount_error=np.array([0.005, 0.005, 0, 3 * _DEG, 0, 0], np.float32))))],
+    "joint_speed": [("100%", dict(ik=IKConfig())), ("50%", dict(ik=IKConfig(speed_limit_scale=0.5))),
+                    ("25%", dict(ik=IKConfig(speed_limit_scale=0.25)))],
+    "fast_target": [("0.8 phi", dict(target_speed=1.0)), ("1.6 phi", dict(target_speed=2.0)), ("3.2 phi", dict(target_speed=4.0))],
+}
+
+
+def _summary(res, metrics_config):
+    pr, valid = res.per_run, res.valid
+    tol = np.asarray(metrics_config.settle_tolerance)
+    ok = valid & np.all(np.asarray(pr["final_error"]) <= tol, axis=-1)
+    rms = np.asarray(pr["rms_error"], float)[valid]
+    lyap = np.asarray(pr["lyapunov_violation"], float)[valid]
+    return {"success_rate": float(ok.mean()), "n_valid": int(valid.sum()), "n_runs": int(valid.size),
+            "rms_position_cm": float(np.mean(np.linalg.norm(rms[:, :3], axis=-1))) if rms.size else float("nan"),
+            "rms_angle_deg": float(np.mean(np.linalg.norm(rms[:, 3:], axis=-1))) if rms.size else float("nan"),
+            "lyapunov_violation": float(np.nanmean(lyap)) if rms.size and not np.all(np.isnan(lyap)) else float("nan")}
+
+
+def robustness_report(gains: dict, base_config: SimConfig, *, runs: int = 16, duration: float = 5.0, seed: int = 0,
+                      faults=None, metrics_config: MetricsConfig = MetricsConfig(), progress: bool = True) -> dict:
+    """{fault: {level: {gains name: summary}}} for the gains sets ``gains``
+    (name -> Gains) over ``faults`` (default every entry of FAULT_LEVELS)."""
+    from tqdm.auto import tqdm
+
+    faults = list(FAULT_LEVELS) if faults is None else list(faults)
+    unknown = [f for f in faults if f not in FAULT_LEVELS]
+    if unknown:
+        raise ValueError(f"unknown faults {unknown}; choose from {list(FAULT_LEVELS)}")
+    if not gains:
+        raise ValueError("robustness_report needs at least one gains set")
+    n = int(round(duration * 30))
+    k_traj, k_noise = jax.random.split(jax.random.key(seed))
+    traj_keys = jax.random.split(k_traj, runs)
+    keys = jax.random.split(k_noise, runs)
+    trajs = {}
+
+    def trajectories(speed):
+        if speed not in trajs:
+            # The same waypoints reached `speed` times faster (segments of 2 s / speed,
+            # step limit scaled alike): peak target speed up to 0.8 * speed * phi.
+            trajs[speed] = S.stack([S.random_smooth(k, n, phi=0.1 * speed, segment=2.0 / speed) for k in traj_keys])
+        return trajs[speed]
+
+    out = {}
+    todo = [(f, label, change) for f in faults for label, change in FAULT_LEVELS[f]]
+    bar = tqdm(todo, disable=not progress, desc="robustness", unit="level")
+    for fault, label, change in bar:
+        change = dict(change)
+        speed = change.pop("target_speed", 1.0)
+        cfg = dataclasses.replace(base_config, **change)
+        out.setdefault(fault, {})[label] = {
+            name: _summary(evaluate(g, cfg, trajectories(speed), keys, metrics_config=metrics_config), metrics_config)
+            for name, g in gains.items()}
+    return out
+
+
+def format_robustness(report: dict) -> str:
+    names = list(next(iter(next(iter(report.values())).values())))
+    head = f"{'fault':<18}{'level':<14}" + "".join(f"{n[:22]:>24}" for n in names)
+    lines = ["success rate | RMS position [cm] | Lyapunov-violation fraction, per gains set", head]
+    for fault, levels in report.items():
+        for label, rows in levels.items():
+            cells = "".join(f"{r['success_rate']:>6.0%} {r['rms_position_cm']:>7.2f} {r['lyapunov_violation']:>7.3f}  " for r in rows.values())
+            lines.append(f"{fault:<18}{label:<14}" + cells)
+    return "\n".join(lines) + "\n"
+
+
+def plot_robustness(report: dict, path):
+    import matplotlib.pyplot as plt
+
+    from .._io_util import atomic_savefig
+
+    faults = list(report)
+    cols = 3
+    rows = int(np.ceil(len(faults) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False)
+    for ax, fault in zip(axes.flat, faults):
+        levels = list(report[fault])
+        for name in next(iter(report[fault].values())):
+            ax.plot(levels, [report[fault][lv][name]["rms_position_cm"] for lv in levels], "o-", label=name)
+        ax.set_title(fault)
+        ax.set_ylabel("RMS position [cm]")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(faults):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=8)
+    fig.tight_layout()
+    out = atomic_savefig(fig, path, dpi=100)
+    plt.close(fig)
+    return out

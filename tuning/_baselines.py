@@ -1,0 +1,136 @@
+"""Gradient-free baselines for the tuner: random search and CMA-ES.
+
+Both search the same raw (softplus) parametrization as the gradient tuner,
+so every candidate satisfies beta >= phi + beta0, and both are charged in
+the same currency: simulated training trajectories. A round draws one
+minibatch of ``config.batch`` training runs (common random numbers) and
+evaluates the whole population on it in one jit call; after each round the
+round's pick (random search: the best candidate; CMA-ES: the distribution
+mean) is scored on the validation set and the best by validation is kept,
+as the gradient tuner keeps its best validated iterate.
+
+CMA-ES is the ``cmaes`` package (CyberAgent's maintained implementation,
+the one Optuna uses); only the population's evaluation is ours.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from jaxvs import control as C
+from jaxvs import sim
+from jaxvs.sim import scenarios as S
+
+from ._tune import TuneConfig, TuneResult, _concrete, initial_gains, make_dataset, objective, physical, sim_config_for
+
+__all__ = ["gradient_free", "BASELINE_METHODS"]
+
+BASELINE_METHODS = ("random", "cma")
+
+
+def _flat(raw) -> np.ndarray:
+    return np.asarray(ravel_pytree(raw)[0], np.float64)
+
+
+@functools.lru_cache(maxsize=None)
+def _unflattener(raw_type: type):
+    """A hashable x (15,) -> raw gains map (one per raw type: jit reuses its compile)."""
+    names = [f.name for f in dataclasses.fields(raw_type)]
+
+    def unflat(x):
+        return raw_type(**{n: x[..., 5 * i:5 * i + 5] for i, n in enumerate(names)})
+
+    return unflat
+
+
+@functools.partial(jax.jit, static_argnames=("weights", "phi", "unflat"))
+def _population_loss(xs, sim_config, trajs, keys, weights, phi, unflat):
+    # Module-level jit: one compile per shape, shared by both methods and calls.
+    return jax.vmap(lambda x: objective(unflat(x), sim_config, trajs, keys, weights, phi))(xs)
+
+
+def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int | None = None,
+                  population: int = 12, sigma: float = 0.5, progress: bool = True,
+                  initial: C.Gains | None = None) -> TuneResult:
+    """Tune the gains without gradients at a budget of simulated trajectories.
+
+    method: ``"random"`` (Gaussian samples around the initial raw gains with
+    standard deviation ``sigma``; multiplicative for small gains since
+    softplus ~ exp there) or ``"cma"`` (CMA-ES started at the initial gains
+    with step size ``sigma``). budget: training trajectories in all
+    (default ``config.steps * config.batch``, the gradient tuner's); each
+    round costs ``population * config.batch``. The returned history has
+    ``"train"`` (best minibatch objective per round) and ``"val"`` as
+    (training trajectories used, validation objective) pairs, and
+    ``steps_run`` counts rounds.
+    """
+    from tqdm.auto import tqdm
+
+    if method not in BASELINE_METHODS:
+        raise ValueError(f"method must be one of {BASELINE_METHODS}, got {method!r}")
+    budget = config.steps * config.batch if budget is None else budget
+    for name, v in (("budget", budget), ("population", population)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    if method == "cma" and population < 2:
+        raise ValueError(f"population must be >= 2 for CMA-ES, got {population}")
+    if not np.isfinite(sigma) or sigma <= 0:
+        raise ValueError(f"sigma must be a positive finite number, got {sigma!r}")
+    rounds = budget // (population * config.batch)
+    if rounds < 1:
+        raise ValueError(f"budget {budget} is below one round ({population} candidates x {config.batch} runs)")
+
+    with jax.enable_x64(config.float64):
+        dtype = np.float64 if config.float64 else np.float32
+        sim_config = sim_config_for(config, dtype)
+        train, train_keys = make_dataset(config.train_runs, config.seed, config.duration, dtype)
+        val, val_keys = make_dataset(config.val_runs, config.seed + 1000, config.duration, dtype)
+        initial = initial_gains(config) if initial is None else initial
+        raw0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), initial.to_raw())
+        x0 = _flat(raw0)
+        unflat = _unflattener(type(raw0))
+        w, phi = config.weights, config.phi
+
+        def population_loss(xs, trajs, keys):
+            return _population_loss(jnp.asarray(xs, dtype), sim_config, trajs, keys, w, phi, unflat)
+
+        def val_loss(x):
+            return _population_loss(jnp.asarray(x, dtype)[None], sim_config, val, val_keys, w, phi, unflat)[0]
+        best_x, best_val = x0, float(val_loss(x0))
+        history = {"train": [], "val": [(0, best_val)]}
+        rng = np.random.default_rng(config.seed)
+        if method == "cma":
+            from cmaes import CMA
+
+            opt = CMA(mean=x0.copy(), sigma=sigma, seed=config.seed, population_size=population)
+        bar = tqdm(range(rounds), disable=not progress, desc=f"jaxvs tune ({method})", unit="round")
+        for r in bar:
+            idx = rng.choice(config.train_runs, config.batch, replace=False)
+            sub = jax.tree_util.tree_map(lambda x: x[idx], train)
+            if method == "cma":
+                xs = np.stack([opt.ask() for _ in range(population)])
+            else:
+                xs = x0 + sigma * rng.standard_normal((population, x0.size))
+            losses = np.asarray(population_loss(xs, sub, train_keys[idx]), np.float64)
+            # A diverged candidate (NaN) ranks last instead of poisoning the search.
+            losses = np.where(np.isfinite(losses), losses, np.inf)
+            if method == "cma":
+                opt.tell([(x, float(min(v, 1e30))) for x, v in zip(xs, losses)])
+                pick = np.asarray(opt.mean, np.float64)
+            else:
+                pick = xs[int(np.argmin(losses))]
+            history["train"].append(float(np.min(losses)))
+            v = float(val_loss(pick))
+            history["val"].append(((r + 1) * population * config.batch, v))
+            if v < best_val:
+                best_val, best_x = v, pick
+            bar.set_postfix(round_best=f"{np.min(losses):.3f}", val=f"{v:.3f}", best=f"{best_val:.3f}")
+        bar.close()
+        best = _concrete(physical(unflat(jnp.asarray(best_x, dtype)), phi))
+    return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=rounds, stopped_early=False)
