@@ -165,7 +165,7 @@ def test_bad_input():
     with pytest.raises(ValueError, match="scenario"):
         S.make("exp3")
     with pytest.raises(ValueError, match="latency"):
-        sim.default_sim_config(latency=2)
+        sim.default_sim_config(latency=11)
     with pytest.raises(ValueError, match="frame_drop_prob"):
         sim.default_sim_config(frame_drop_prob=1.5)
     with pytest.raises(ValueError, match="keys"):
@@ -272,3 +272,14 @@ def test_fault_options_change_what_the_camera_sees():
                        (dict(mount_error=np.zeros(5)), "mount_error"), (dict(outlier_min_px=50.0, outlier_max_px=10.0), "outlier_max_px")):
         with pytest.raises(ValueError, match=match):
             sim.Faults(**bad)
+
+
+def test_multi_frame_latency_delays_the_command_by_that_many_frames():
+    tr = S.exp1(1.0)
+    run = jax.jit(sim.rollout)
+    g = C.paper_gains("sat")
+    base = run(g, sim.default_sim_config(pixel_sigma=0.0), tr, jax.random.key(0))
+    late = run(g, sim.default_sim_config(pixel_sigma=0.0, latency=3), tr, jax.random.key(0))
+    u0, u3 = np.asarray(base.u), np.asarray(late.u)
+    assert np.all(u3[:3] == 0.0)  # nothing executes before the first command arrives
+    np.testing.assert_allclose(u3[3], u0[0], rtol=1e-5, atol=1e-7)  # the first command, 3 frames late

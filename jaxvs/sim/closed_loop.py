@@ -36,6 +36,7 @@ __all__ = ["Faults", "SimConfig", "SimState", "Trace", "rollout", "step", "init"
 
 
 CONTROLLERS = ("smc", "pbvs")
+MAX_LATENCY = 10  # frames
 
 
 @jax.tree_util.register_dataclass
@@ -98,7 +99,8 @@ def command(params, config: "SimConfig", e, v_target, *, relative_velocity=None,
 class SimConfig:
     """Fixed settings of the loop. Data fields: estimator (camera, target,
     filter noise), desired_pose (6,), pixel_sigma [px] (the simulated camera's
-    noise), frame_drop_prob. Static: smc, ik, latency (0 or 1 frame),
+    noise), frame_drop_prob. Static: smc, ik, latency (0 to MAX_LATENCY
+    frames between a command and its execution),
     fk_backend ("dh" | "mjx")."""
 
     estimator: EstimatorConfig
@@ -122,8 +124,8 @@ class SimConfig:
             check_positive("pixel_sigma", self.pixel_sigma, allow_zero=True)
         if is_concrete(self.frame_drop_prob) and not 0.0 <= float(np.asarray(self.frame_drop_prob)) < 1.0:
             raise ValueError(f"frame_drop_prob must be in [0, 1), got {self.frame_drop_prob!r}")
-        if self.latency not in (0, 1):
-            raise ValueError(f"latency must be 0 or 1 frame, got {self.latency!r}")
+        if isinstance(self.latency, bool) or not isinstance(self.latency, int) or not 0 <= self.latency <= MAX_LATENCY:
+            raise ValueError(f"latency must be an integer number of frames in [0, {MAX_LATENCY}], got {self.latency!r}")
         if self.fk_backend not in ("dh", "mjx"):
             raise ValueError(f"unknown fk_backend {self.fk_backend!r}; choose 'dh' or 'mjx'")
 
@@ -143,8 +145,8 @@ def default_sim_config(law: str = "implicit", switch: str = "sat", **kwargs) -> 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class SimState:
-    """q (6,) joints; estimator state; pending (5,) command awaiting a frame
-    of latency; pose_rate (6,) the relative-pose rate the last camera motion
+    """q (6,) joints; estimator state; pending (max(latency, 1), 5) the
+    commands computed but not yet executed (oldest first); pose_rate (6,) the relative-pose rate the last camera motion
     caused (told to the KF); key; k the frame index."""
 
     q: jax.Array
@@ -256,7 +258,8 @@ def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
     pixels, visible = _observe(config, rel, k_obs, drop=False)
     est = cascade.init(config.estimator, pixels, visible)
     zeros5 = jnp.zeros(5, dtype)
-    return SimState(q=q, estimator=est, pending=zeros5, pose_rate=jnp.zeros(6, dtype), key=key, k=jnp.int32(0))
+    pending = jnp.zeros((max(config.latency, 1), 5), dtype)
+    return SimState(q=q, estimator=est, pending=pending, pose_rate=jnp.zeros(6, dtype), key=key, k=jnp.int32(0))
 
 
 def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
@@ -272,7 +275,10 @@ def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
     out = command(gains, config, e_est, v_target, relative_velocity=v_target + state.pose_rate[:5],
                   target_acceleration=est.acceleration[:5])
     u_now = out.u
-    u_apply = state.pending if config.latency == 1 else u_now
+    if config.latency == 0:
+        u_apply, pending = u_now, state.pending
+    else:  # a FIFO of `latency` frames: execute the oldest, queue the new one
+        u_apply, pending = state.pending[0], jnp.concatenate([state.pending[1:], u_now[None]])
     twist = _camera_twist(u_apply, est.pose[:3])
     q_next, qdot, _ = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik)
     # The camera motion the robot actually made (after speed / joint limits).
@@ -294,7 +300,7 @@ def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
         visible=visible,
         measured=est.measured,
     )
-    new_state = SimState(q=q_next, estimator=est_state, pending=u_now, pose_rate=pose_rate, key=key, k=state.k + 1)
+    new_state = SimState(q=q_next, estimator=est_state, pending=pending, pose_rate=pose_rate, key=key, k=state.k + 1)
     return new_state, record
 
 

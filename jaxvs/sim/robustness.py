@@ -35,7 +35,7 @@ FAULT_LEVELS = {
                         ("45 frames", dict(faults=Faults(occlusion_start=30, occlusion_length=45, occluded_markers=4)))],
     "one_marker_hidden": [("no", dict(faults=Faults())),
                           ("from 1 s", dict(faults=Faults(occlusion_start=30, occlusion_length=10**6, occluded_markers=1)))],
-    "latency": [("0 frames", dict(latency=0)), ("1 frame", dict(latency=1))],
+    "latency": [("0 frames", dict(latency=0)), ("1 frame", dict(latency=1)), ("3 frames", dict(latency=3))],
     "focal_error": [("0%", dict(faults=Faults())), ("2%", dict(faults=Faults(focal_error=0.02))),
                     ("5%", dict(faults=Faults(focal_error=0.05)))],
     "mount_error": [("0", dict(faults=Faults())),
