@@ -120,12 +120,7 @@ def read_gains_file(path) -> dict:
     missing = _REQUIRED - set(data)
     if missing:
         _fail(path, f"missing keys {sorted(missing)}")
-    if data["schema"] != SCHEMA:
-        _fail(path, f"schema must be {SCHEMA!r}, got {data['schema']!r}")
-    if data["schema_version"] != SCHEMA_VERSION:
-        _fail(path, f"schema_version {data['schema_version']!r} is not supported (this jaxvs reads {SCHEMA_VERSION})")
-    if data["axes"] != list(AXES):
-        _fail(path, f"axes must be {list(AXES)}, got {data['axes']!r}")
+    _check_header(path, data)
     if data["switch"] not in SWITCHES:
         _fail(path, f"switch {data['switch']!r} is not one of {SWITCHES}")
     if data["law"] not in LAWS:
@@ -133,10 +128,7 @@ def read_gains_file(path) -> dict:
     gains = data["gains"]
     if not isinstance(gains, dict) or set(gains) != set(_GAIN_KEYS):
         _fail(path, f"gains must have exactly the keys {list(_GAIN_KEYS)}")
-    for k in _GAIN_KEYS:
-        v = gains[k]
-        if not (isinstance(v, list) and len(v) == 5 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
-            _fail(path, f"gains.{k} must be 5 finite numbers, got {v!r}")
+    _gain_lists(path, gains, _GAIN_KEYS)
     scale = data["surface_scale"]
     if not (isinstance(scale, list) and len(scale) == 5 and all(isinstance(x, (int, float)) and x > 0 for x in scale)):
         _fail(path, f"surface_scale must be 5 positive numbers, got {scale!r}")
@@ -148,6 +140,22 @@ def read_gains_file(path) -> dict:
     return data
 
 
+def _check_header(path, data):
+    if data["schema"] != SCHEMA:
+        _fail(path, f"schema must be {SCHEMA!r}, got {data['schema']!r}")
+    if data["schema_version"] != SCHEMA_VERSION:
+        _fail(path, f"schema_version {data['schema_version']!r} is not supported (this jaxvs reads {SCHEMA_VERSION})")
+    if data["axes"] != list(AXES):
+        _fail(path, f"axes must be {list(AXES)}, got {data['axes']!r}")
+
+
+def _gain_lists(path, gains, keys):
+    for k in keys:
+        v = gains[k]
+        if not (isinstance(v, list) and len(v) == 5 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+            _fail(path, f"gains.{k} must be 5 finite numbers, got {v!r}")
+
+
 def _check_pbvs(path, data):
     extra = set(data) - _PBVS_REQUIRED - _OPTIONAL
     if extra:
@@ -155,19 +163,11 @@ def _check_pbvs(path, data):
     missing = _PBVS_REQUIRED - set(data)
     if missing:
         _fail(path, f"missing keys {sorted(missing)}")
-    if data["schema"] != SCHEMA:
-        _fail(path, f"schema must be {SCHEMA!r}, got {data['schema']!r}")
-    if data["schema_version"] != SCHEMA_VERSION:
-        _fail(path, f"schema_version {data['schema_version']!r} is not supported (this jaxvs reads {SCHEMA_VERSION})")
-    if data["axes"] != list(AXES):
-        _fail(path, f"axes must be {list(AXES)}, got {data['axes']!r}")
+    _check_header(path, data)
     gains = data["gains"]
     if not isinstance(gains, dict) or set(gains) != set(_PBVS_GAIN_KEYS):
         _fail(path, f"gains must have exactly the keys {list(_PBVS_GAIN_KEYS)}")
-    for k in _PBVS_GAIN_KEYS:
-        v = gains[k]
-        if not (isinstance(v, list) and len(v) == 5 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
-            _fail(path, f"gains.{k} must be 5 finite numbers, got {v!r}")
+    _gain_lists(path, gains, _PBVS_GAIN_KEYS)
     try:
         PBVSGains(**{k: np.asarray(gains[k], dtype=float) for k in _PBVS_GAIN_KEYS})
     except ValueError as exc:

@@ -77,18 +77,14 @@ def _task_jacobian(q):
     return Jc[[0, 1, 2, 5, 4]], F[-1], J
 
 
-def closed_loop_baseline(n_traj: int, steps: int) -> dict:
-    """Per-trajectory NumPy + filterpy loop; trajectory-steps per second."""
+def _filters(x0):
+    """The baseline's filterpy UKF (12 states, Merwe points, 8 pixel
+    measurements) and KF (18-state constant acceleration), started at pose x0."""
     from filterpy.kalman import KalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
     camera = cam.paper_camera()
     pts = np.asarray(cam.default_target(), np.float64)
     K = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1.0]])
-    g = C.paper_gains("sat")
-    beta, eps, lam = np.asarray(g.beta), np.asarray(g.eps), np.asarray(g.lambda_)
-    c = np.asarray(C.PAPER_SURFACE_SCALE)
-    desired = S.DESIRED_POSE
-    rng = np.random.default_rng(0)
 
     def hx(x):
         pc = pts @ _euler(x[3:6]).T + x[:3]
@@ -99,24 +95,35 @@ def closed_loop_baseline(n_traj: int, steps: int) -> dict:
         y[:6] += dt * x[6:]
         return y
 
+    ukf = UnscentedKalmanFilter(dim_x=12, dim_z=8, dt=DT, hx=hx, fx=fx, points=MerweScaledSigmaPoints(12, 1.0, 2.0, 0.0))
+    ukf.x = np.concatenate([x0, np.zeros(6)])
+    ukf.P = np.diag([1e-4] * 3 + [1e-2] * 3 + [0.1] * 6)
+    ukf.Q = np.eye(12) * 1e-6
+    ukf.R = np.eye(8) * 0.25
+    kf = KalmanFilter(dim_x=18, dim_z=6)
+    kf.F = np.asarray(kfm.ca_transition(DT), np.float64)
+    kf.H = np.asarray(kfm.observation_matrix(), np.float64)
+    kf.Q = np.asarray(kfm.ca_process_noise(DT, np.array([0.5] * 3 + [2.0] * 3)), np.float64)
+    kf.R = np.eye(6) * 1e-6
+    kf.x = np.concatenate([x0, np.zeros(12)])[:, None]
+    kf.P = np.eye(18) * 0.01
+    return ukf, kf, hx
+
+
+def closed_loop_baseline(n_traj: int, steps: int) -> dict:
+    """Per-trajectory NumPy + filterpy loop; trajectory-steps per second."""
+    g = C.paper_gains("sat")
+    beta, eps, lam = np.asarray(g.beta), np.asarray(g.eps), np.asarray(g.lambda_)
+    c = np.asarray(C.PAPER_SURFACE_SCALE)
+    desired = S.DESIRED_POSE
+    rng = np.random.default_rng(0)
+
     total = 0.0
     for j in range(n_traj):
         traj = S.random_smooth(jax.random.key(j), steps)
         world = np.asarray(traj.world_poses, np.float64)
         q = rv2aj.HOME.copy()
-        ukf = UnscentedKalmanFilter(dim_x=12, dim_z=8, dt=DT, hx=hx, fx=fx, points=MerweScaledSigmaPoints(12, 1.0, 2.0, 0.0))
-        rel0 = np.asarray(traj.initial_relative, np.float64)
-        ukf.x = np.concatenate([rel0, np.zeros(6)])
-        ukf.P = np.diag([1e-4] * 3 + [1e-2] * 3 + [0.1] * 6)
-        ukf.Q = np.eye(12) * 1e-6
-        ukf.R = np.eye(8) * 0.25
-        kf = KalmanFilter(dim_x=18, dim_z=6)
-        kf.F = np.asarray(kfm.ca_transition(DT), np.float64)
-        kf.H = np.asarray(kfm.observation_matrix(), np.float64)
-        kf.Q = np.asarray(kfm.ca_process_noise(DT, np.array([0.5] * 3 + [2.0] * 3)), np.float64)
-        kf.R = np.eye(6) * 1e-6
-        kf.x = np.concatenate([rel0, np.zeros(12)])[:, None]
-        kf.P = np.eye(18) * 0.01
+        ukf, kf, hx = _filters(np.asarray(traj.initial_relative, np.float64))
         t0 = time.perf_counter()
         for k in range(steps):
             Jt, T_wc, _ = _task_jacobian(q)
@@ -142,35 +149,9 @@ def closed_loop_baseline(n_traj: int, steps: int) -> dict:
 
 def estimation_baseline(n_frames: int) -> dict:
     """filterpy UKF (12 states, 1 pass) + KF (18 states) per frame; frame updates per second."""
-    from filterpy.kalman import KalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
-
-    camera = cam.paper_camera()
-    pts = np.asarray(cam.default_target(), np.float64)
-    K = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1.0]])
-
-    def hx(x):
-        R = _euler(x[3:6])
-        pc = pts @ R.T + x[:3]
-        uv = (K @ (pc / pc[:, 2:3]).T).T[:, :2]
-        return uv.reshape(-1)
-
-    def fx(x, dt):
-        out = x.copy()
-        out[:6] += dt * x[6:]
-        return out
-
-    ukf = UnscentedKalmanFilter(dim_x=12, dim_z=8, dt=DT, hx=hx, fx=fx, points=MerweScaledSigmaPoints(12, 1.0, 2.0, 0.0))
     poses = _poses(n_frames)
-    ukf.x = np.concatenate([poses[0], np.zeros(6)])
+    ukf, kf, hx = _filters(poses[0])
     ukf.P = np.diag([0.01] * 3 + [0.1] * 3 + [0.3] * 6)
-    ukf.Q = np.eye(12) * 1e-6
-    ukf.R = np.eye(8) * 0.25
-    kf = KalmanFilter(dim_x=18, dim_z=6)
-    kf.F = np.asarray(kfm.ca_transition(DT), np.float64)
-    kf.H = np.asarray(kfm.observation_matrix(), np.float64)
-    kf.Q = np.asarray(kfm.ca_process_noise(DT, np.array([0.5] * 3 + [2.0] * 3)), np.float64)
-    kf.R = np.eye(6) * 1e-6
-    kf.x = np.concatenate([poses[0], np.zeros(12)])[:, None]
     rng = np.random.default_rng(0)
     zs = [hx(np.concatenate([p, np.zeros(6)])) + 0.5 * rng.normal(size=8) for p in poses]
     t0 = time.perf_counter()
