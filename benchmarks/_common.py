@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import os
-import platform
 import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
 from jaxvs._io_util import atomic_write_json
 
@@ -16,26 +13,10 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def machine_info() -> dict:
-    import importlib.metadata as md
+    """jaxvs.bench's machine info for the default device, plus every device JAX sees."""
+    from jaxvs.bench import machine_info as _info
 
-    def v(name):
-        try:
-            return md.version(name)
-        except md.PackageNotFoundError:
-            return None
-
-    return {
-        "python": platform.python_version(),
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "jax": jax.__version__,
-        "jaxlib": v("jaxlib"),
-        "numpy": np.__version__,
-        "filterpy": v("filterpy"),
-        "devices": [str(d) for d in jax.devices()],
-        "backend": jax.default_backend(),
-    }
+    return {**_info(jax.devices()[0]), "devices": [str(d) for d in jax.devices()], "backend": jax.default_backend()}
 
 
 def best_of(fn, repeats: int = 3) -> float:

@@ -283,3 +283,20 @@ def test_multi_frame_latency_delays_the_command_by_that_many_frames():
     u0, u3 = np.asarray(base.u), np.asarray(late.u)
     assert np.all(u3[:3] == 0.0)  # nothing executes before the first command arrives
     np.testing.assert_allclose(u3[3], u0[0], rtol=1e-5, atol=1e-7)  # the first command, 3 frames late
+
+
+def test_robustness_report_runs_each_level_on_the_same_runs():
+    from jaxvs.sim import robustness as R
+
+    rep = R.robustness_report({"Table 1": C.paper_gains("sat")}, sim.default_sim_config(), runs=2, duration=1.0,
+                              faults=["outliers"], progress=False)
+    levels = rep["outliers"]
+    assert list(levels) == [label for label, _ in R.FAULT_LEVELS["outliers"]]
+    for row in levels.values():
+        r = row["Table 1"]
+        assert r["n_runs"] == 2 and 0.0 <= r["success_rate"] <= 1.0 and np.isfinite(r["rms_position_cm"])
+        assert 0.0 <= r["lyapunov_violation"] <= 1.0
+    assert levels["10%"]["Table 1"]["rms_position_cm"] != levels["0%"]["Table 1"]["rms_position_cm"]
+    assert "outliers" in R.format_robustness(rep)
+    with pytest.raises(ValueError, match="unknown faults"):
+        R.robustness_report({"Table 1": C.paper_gains("sat")}, sim.default_sim_config(), faults=["gremlins"])

@@ -17,12 +17,14 @@ from .metrics import MetricsConfig
 from .monte_carlo import evaluate
 from .scenarios import Trajectory
 
-__all__ = ["compare_controllers", "format_comparison", "plot_comparison", "COMPARISON_COLUMNS"]
+__all__ = ["compare_controllers", "format_comparison", "plot_comparison", "summarize", "COMPARISON_COLUMNS"]
 
 COMPARISON_COLUMNS = ("success_rate", "settling_time_worst", "rms_position_cm", "rms_angle_deg", "chattering", "peak_velocity")
 
 
-def _summary(res, metrics_config: MetricsConfig) -> dict:
+def summarize(res, metrics_config: MetricsConfig = MetricsConfig()) -> dict:
+    """One gains set on one batch: success rate, worst-axis settling time, RMS
+    position and angle, chattering, peak |u| (from an EvalResult)."""
     pr, valid = res.per_run, res.valid
     tol = np.asarray(metrics_config.settle_tolerance)
     final_ok = np.all(np.asarray(pr["final_error"]) <= tol, axis=-1)
@@ -65,7 +67,7 @@ def compare_controllers(controllers: dict, scenarios: dict, *, metrics_config: M
     for sname, (trajs, keys) in scenarios.items():
         out[sname] = {}
         for cname, (params, cfg) in controllers.items():
-            out[sname][cname] = _summary(evaluate(params, cfg, trajs, keys, metrics_config=metrics_config), metrics_config)
+            out[sname][cname] = summarize(evaluate(params, cfg, trajs, keys, metrics_config=metrics_config), metrics_config)
     return out
 
 

@@ -18,6 +18,7 @@ import numpy as np
 from ..robot import IKConfig
 from . import scenarios as S
 from .closed_loop import Faults, SimConfig
+from .compare import summarize
 from .metrics import MetricsConfig
 from .monte_carlo import evaluate
 
@@ -48,15 +49,11 @@ FAULT_LEVELS = {
 
 
 def _summary(res, metrics_config):
-    pr, valid = res.per_run, res.valid
-    tol = np.asarray(metrics_config.settle_tolerance)
-    ok = valid & np.all(np.asarray(pr["final_error"]) <= tol, axis=-1)
-    rms = np.asarray(pr["rms_error"], float)[valid]
-    lyap = np.asarray(pr["lyapunov_violation"], float)[valid]
-    return {"success_rate": float(ok.mean()), "n_valid": int(valid.sum()), "n_runs": int(valid.size),
-            "rms_position_cm": float(np.mean(np.linalg.norm(rms[:, :3], axis=-1))) if rms.size else float("nan"),
-            "rms_angle_deg": float(np.mean(np.linalg.norm(rms[:, 3:], axis=-1))) if rms.size else float("nan"),
-            "lyapunov_violation": float(np.nanmean(lyap)) if rms.size and not np.all(np.isnan(lyap)) else float("nan")}
+    # The comparison's per-run summary, plus the Lyapunov-violation fraction.
+    out = summarize(res, metrics_config)
+    lyap = np.asarray(res.per_run["lyapunov_violation"], float)[res.valid]
+    out["lyapunov_violation"] = float(np.nanmean(lyap)) if lyap.size and not np.all(np.isnan(lyap)) else float("nan")
+    return out
 
 
 def robustness_report(gains: dict, base_config: SimConfig, *, runs: int = 16, duration: float = 5.0, seed: int = 0,
