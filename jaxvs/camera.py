@@ -24,6 +24,7 @@ __all__ = [
     "PAPER_PIXEL_PITCH",
     "PAPER_FRAME_RATE",
     "DEFAULT_PIXEL_SIGMA",
+    "DEFAULT_ASSUMED_PIXEL_SIGMA",
     "DEFAULT_Z_MIN",
     "project",
     "project_points",
@@ -42,8 +43,20 @@ PAPER_FOCAL_LENGTH = 2.1e-3
 PAPER_PIXEL_PITCH = 5.6e-6
 #: The paper's camera runs at 30 frames per second (T = 1/30 s).
 PAPER_FRAME_RATE = 30.0
-#: Default Gaussian pixel-noise standard deviation [px].
-DEFAULT_PIXEL_SIGMA = 0.5
+#: Default Gaussian pixel-noise standard deviation [px], measured: the RMS
+#: error of the marker centroids extracted (OpenCV) from MuJoCo-rendered
+#: images of the paper camera against this module's projection, over random
+#: poses at the servo's working depths (15-30 cm), is 0.11 px
+#: (``python -m benchmarks.pixel_noise``; README, "Image in the loop"),
+#: rounded up. It was 0.5 px, an assumption, before that measurement.
+DEFAULT_PIXEL_SIGMA = 0.12
+#: The pixel noise the estimator assumes by default [px] (its measurement
+#: covariance R): larger than the measured 0.12 px on purpose. The measured
+#: error is not white -- up to 0.47 px of it is a perspective bias of the disc
+#: centroids that persists from frame to frame -- and an inflated R covers
+#: that; also, the float32 UKO is unstable below ~0.2 px (every one of 4
+#: random runs lost its estimate to NaN at 0.12 px in float32, none in float64).
+DEFAULT_ASSUMED_PIXEL_SIGMA = 0.5
 #: Points with depth z <= z_min [m] are behind (or too close to) the camera.
 DEFAULT_Z_MIN = 0.01
 #: Side of the default square marker target [m] (see :func:`default_target`).
@@ -169,7 +182,8 @@ def default_target():
     """The default target: a square of 4 markers with side :data:`DEFAULT_TARGET_SIDE`.
 
     8 cm rather than the 4 cm of a first guess: with the paper lens
-    (|f/P| = 375 px) and 0.5 px pixel noise, the single-frame ML estimate of
+    (|f/P| = 375 px) and 0.5 px pixel noise (the default before it was
+    measured), the single-frame ML estimate of
     the out-of-plane angles (B about y, and rotation about x) of a
     fronto-parallel square at the 18 cm desired distance has a std of 3.3 deg
     (4 cm), 1.4 deg (6 cm) and 0.78 deg (8 cm); translation 0.18 mm lateral,

@@ -90,12 +90,28 @@ def _trajectories(name: str, runs: int, seed: int, duration: float | None):
     return S.stack([S.random_smooth(k, n_steps) for k in keys])
 
 
-def _sim_config(switch: str, law: str | None, form: str | None):
+def _sim_config(switch: str, law: str | None, form: str | None, camera=None):
     from .sim import default_sim_config
 
+    kwargs = {}
+    if camera is not None:
+        from .estimation import default_estimator_config
+
+        kwargs["estimator"] = default_estimator_config(camera=camera)
     if law == "pbvs":  # a PBVS gains file
-        return default_sim_config(controller="pbvs")
-    return default_sim_config(law=form or law or "implicit", switch=switch)
+        return default_sim_config(controller="pbvs", **kwargs)
+    return default_sim_config(law=form or law or "implicit", switch=switch, **kwargs)
+
+
+def _resolution(text):
+    """WIDTHxHEIGHT -> the paper lens on a sensor of that many pixels (same field of view)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT (e.g. 320x240), got {text!r}")
+    if not (16 <= w <= 4096 and 16 <= h <= 4096) or w * 3 != h * 4:
+        raise argparse.ArgumentTypeError(f"expected a 4:3 size between 16 and 4096 px (the paper sensor's aspect), got {text!r}")
+    return w, h
 
 
 def _load_typed(path, flag, expected):
@@ -136,24 +152,91 @@ def _cmd_simulate(args) -> int:
 
     from . import plots
     from ._io_util import atomic_savez, atomic_write_json
+    from .camera import PAPER_PIXEL_PITCH, paper_camera
     from .sim import rollout
     from .sim.metrics import run_metrics
 
     gains, switch, law, source = _gains(args)
-    cfg = _sim_config(switch, law, args.form)
+    width, height = args.resolution
+    camera = paper_camera(pixel_pitch=PAPER_PIXEL_PITCH * 640 / width, width=width, height=height)
+    cfg = _sim_config(switch, law, args.form, camera)
     traj = jax.tree_util.tree_map(lambda x: x[0], _trajectories(args.scenario, 1, args.seed, args.duration))
-    trace = jax.jit(rollout)(gains, cfg, traj, jax.random.key(args.seed))
+    key = jax.random.key(args.seed)
     out = Path(args.out)
+    if args.video and not args.render:
+        raise CLIError("--video needs --render")
+    analytic = jax.jit(rollout)(gains, cfg, traj, key)
+    extra = {}
+    if args.render:
+        trace, extra, video = _rendered(args, gains, cfg, traj, key, out)
+    else:
+        trace = analytic
     out.mkdir(parents=True, exist_ok=True)
-    atomic_savez(out / "trace.npz", **{k: np.asarray(v) for k, v in vars(trace).items()})
+    atomic_savez(out / "trace.npz", **{k: np.asarray(v) for k, v in vars(trace).items()}, **extra)
     metrics = run_metrics(trace, gains, cfg.dt, cfg.smc.surface_scale)
-    atomic_write_json(out / "metrics.json", jsonable({"scenario": args.scenario, "gains": source, "law": cfg.smc.law, "switch": switch, "seed": args.seed, "metrics": jax.device_get(metrics)}))
-    plots.plot_surface_control_vdot(trace, cfg.dt, out / "surface_control_vdot.png", eps=getattr(gains, "eps", None), title=f"{args.scenario}, {cfg.smc.law} {switch}")
-    plots.plot_pose(trace, cfg.dt, out / "pose.png", desired=cfg.desired_pose, title=f"{args.scenario}: relative pose")
+    mode = "rendered" if args.render else "analytic"
+    atomic_write_json(out / "metrics.json", jsonable({
+        "scenario": args.scenario, "gains": source, "law": cfg.smc.law, "switch": switch, "seed": args.seed,
+        "mode": mode, "resolution": [width, height], "metrics": jax.device_get(metrics)}))
+    title = f"{args.scenario}, {cfg.smc.law} {switch}" + (" (rendered images)" if args.render else "")
+    plots.plot_surface_control_vdot(trace, cfg.dt, out / "surface_control_vdot.png", eps=getattr(gains, "eps", None), title=title)
+    plots.plot_pose(trace, cfg.dt, out / "pose.png", desired=cfg.desired_pose, title=f"{title}: relative pose")
     final = np.asarray(metrics["final_error"])
-    print(f"{args.scenario} ({cfg.smc.law} {switch}, {source}): final |e| x {final[0]:.2f} y {final[1]:.2f} z {final[2]:.2f} cm, A {final[3]:.2f} B {final[4]:.2f} deg")
-    print(f"wrote {out / 'trace.npz'}, metrics.json, surface_control_vdot.png, pose.png")
+    print(f"{args.scenario} ({cfg.smc.law} {switch}, {source}, {mode} camera {width}x{height}): final |e| x {final[0]:.2f} "
+          f"y {final[1]:.2f} z {final[2]:.2f} cm, A {final[3]:.2f} B {final[4]:.2f} deg")
+    if args.render:
+        _print_mode_table(analytic, trace)
+    written = ["trace.npz", "metrics.json", "surface_control_vdot.png", "pose.png"] + ([str(video)] if args.render else [])
+    print(f"wrote {out}/: " + ", ".join(written))
     return 0
+
+
+def _print_mode_table(analytic, rendered):
+    """Final true error and estimation error of the analytic and the rendered loop (same run)."""
+    import numpy as np
+
+    from .sim.metrics import REPORT_SCALE
+
+    print("| camera | final e x [cm] | y [cm] | z [cm] | A [deg] | B [deg] | est. error RMS x, y, z [mm] (last 80 %) | A, B [deg] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, tr in (("analytic", analytic), ("rendered", rendered)):
+        final = np.asarray(tr.e_true)[-1] * REPORT_SCALE
+        err = np.asarray(tr.est_pose)[:, :5] - np.asarray(tr.true_relative)[:, :5]
+        rms = np.sqrt(np.mean(err[err.shape[0] // 5:] ** 2, 0)) * np.array([1000, 1000, 1000, REPORT_SCALE[3], REPORT_SCALE[4]])
+        print(f"| {name} | " + " | ".join(f"{v:+.2f}" for v in final) + f" | {rms[0]:.2f}, {rms[1]:.2f}, {rms[2]:.2f} | {rms[3]:.2f}, {rms[4]:.2f} |")
+
+
+def _rendered(args, gains, cfg, traj, key, out):
+    """The loop on MuJoCo-rendered images; the camera view with the features to a video."""
+    import numpy as np
+
+    from .sim.metrics import REPORT_SCALE
+    from .vision import SceneRenderer, VideoWriter, draw_overlay, rollout_rendered
+
+    cam = cfg.estimator.camera
+    video_path = Path(args.video) if args.video else out / "camera.mp4"
+    try:
+        renderer = SceneRenderer(cam, cfg.estimator.points_obj, seed=args.seed)
+    except RuntimeError as exc:
+        raise CLIError(f"--render: {exc}") from exc
+    try:
+        writer = VideoWriter(video_path, 1.0 / cfg.dt, cam.size)
+    except (ValueError, RuntimeError) as exc:
+        renderer.close()
+        raise CLIError(f"--video: {exc}") from exc
+
+    def on_frame(k, image, det, rec):
+        e = np.asarray(rec["e_est"]) * REPORT_SCALE
+        text = f"t {k * cfg.dt:5.2f} s  e x {e[0]:+.1f} y {e[1]:+.1f} z {e[2]:+.1f} cm  A {e[3]:+.1f} B {e[4]:+.1f} deg"
+        writer.write(draw_overlay(image, det, cam, cfg.estimator.points_obj, rec["est_pose"], text=text))
+
+    try:
+        with renderer, writer:
+            run = rollout_rendered(gains, cfg, traj, key, renderer=renderer, on_frame=on_frame, progress=not args.quiet)
+    except ValueError as exc:
+        raise CLIError(f"--render: {exc}") from exc
+    extra = {"detected_pixels": run.detected_pixels, "detected_visible": run.detected_visible, "ambiguous": run.ambiguous}
+    return run.trace, extra, video_path
 
 
 def _cmd_faults(args) -> int:
@@ -389,6 +472,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="one closed-loop run: trace (.npz), metrics and figures")
     common(p, "seconds (default: exp1 5, exp2 35, random 10)")
     p.add_argument("--out", default="runs/simulate", help="output folder")
+    p.add_argument("--render", action="store_true",
+                   help="close the loop on MuJoCo-rendered camera images and OpenCV features instead of the analytic "
+                        "projection (one run, frame by frame); writes a video of the camera view")
+    p.add_argument("--video", default=None, help="video file for --render (.mp4 or .gif; default OUT/camera.mp4)")
+    p.add_argument("--resolution", type=_resolution, default=(640, 480), metavar="WxH",
+                   help="image size, same field of view as the paper lens (default 640x480; 320x240 renders 4x faster)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser("evaluate", help="batched Monte Carlo evaluation in one jit call")
     common(p, "seconds per run (default: exp1 5, exp2 35, random 10)")

@@ -269,7 +269,7 @@ def test_cascade_velocity_and_acceleration_converge():
     print("noise-free max vel err / scale:", np.round(vel_err / vel_scale, 3), "acc:", np.round(acc_err / acc_scale, 3))
     assert np.all(vel_err <= 0.05 * vel_scale + 1e-3)
     assert np.all(acc_err <= 0.3 * acc_scale + 5e-3)
-    # With the default 0.5 px noise: bounded velocity error on the translations.
+    # With 0.5 px noise (the estimator's assumed default): bounded velocity error on the translations.
     ests = run(cfg, pose, jax.random.key(1), 0.5)
     vel_rms = np.sqrt(np.mean((np.asarray(ests.velocity)[sl] - vel[1:][sl]) ** 2, 0))
     pose_rms = np.sqrt(np.mean((np.asarray(ests.pose)[sl] - pose[1:][sl]) ** 2, 0))

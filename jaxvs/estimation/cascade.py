@@ -41,7 +41,9 @@ class EstimatorConfig:
     the rest are static.
 
     camera, points_obj (n, 3) [m]: the camera and the target markers.
-    pixel_sigma [px]: pixel noise std the UKO assumes.
+    pixel_sigma [px]: pixel noise std the UKO assumes (default 0.5,
+    ``camera.DEFAULT_ASSUMED_PIXEL_SIGMA``: an inflated R over the measured
+    0.12 px; keep it >= 0.2 px in float32).
     jerk_std (6,) [m/s^3, rad/s^3]: KF process noise (white jerk).
     r_floor_std (6,) [m, rad]: added to the UKO pose std in the KF's R.
     init_velocity_std (6,), init_acceleration_std (6,): KF start covariance
@@ -68,7 +70,7 @@ class EstimatorConfig:
 
     camera: Camera
     points_obj: jax.Array
-    pixel_sigma: jax.Array | float = camera_mod.DEFAULT_PIXEL_SIGMA
+    pixel_sigma: jax.Array | float = camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA
     jerk_std: jax.Array = dataclasses.field(default_factory=lambda: np.array([0.5, 0.5, 0.5, 2.0, 2.0, 2.0]))
     r_floor_std: jax.Array = dataclasses.field(default_factory=lambda: np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3]))
     init_velocity_std: jax.Array = dataclasses.field(default_factory=lambda: np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.2]))

@@ -167,7 +167,7 @@ def uko_iterate(
     prior_cov,
     *,
     visible=None,
-    pixel_sigma=camera_mod.DEFAULT_PIXEL_SIGMA,
+    pixel_sigma=camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA,
     init=None,
     max_iters: int = DEFAULT_MAX_ITERS,
     tol: float | None = DEFAULT_TOL,
@@ -303,7 +303,7 @@ def uko_estimate(
     visible=None,
     max_iters: int = DEFAULT_MAX_ITERS,
     tol: float | None = DEFAULT_TOL,
-    pixel_sigma=camera_mod.DEFAULT_PIXEL_SIGMA,
+    pixel_sigma=camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA,
     prior_cov=None,
     params: UKFParams = UKFParams(),
 ) -> UKOResult:

@@ -32,7 +32,7 @@ from ..robot import IKConfig, geometric_jacobian, ik_step, rv2aj
 from ..robot.mjx import make_forward_kinematics
 from .scenarios import DESIRED_POSE, Trajectory
 
-__all__ = ["Faults", "SimConfig", "SimState", "Trace", "rollout", "step", "init", "error_from_pose", "default_sim_config", "command", "CONTROLLERS"]
+__all__ = ["Faults", "SimConfig", "SimState", "Trace", "rollout", "step", "init", "step_from_pixels", "init_from_pixels", "trace_from_records", "error_from_pose", "default_sim_config", "command", "CONTROLLERS"]
 
 
 CONTROLLERS = ("smc", "pbvs")
@@ -256,8 +256,17 @@ def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
     # The loop starts on the first frame in which the target is detected: that
     # frame is never dropped (a cold start without markers has no pose).
     pixels, visible = _observe(config, rel, k_obs, drop=False)
-    est = cascade.init(config.estimator, pixels, visible)
-    zeros5 = jnp.zeros(5, dtype)
+    return init_from_pixels(config, q, pixels, visible, key)
+
+
+def init_from_pixels(config: SimConfig, q, pixels, visible, key) -> SimState:
+    """The loop's state at joints q (6,) with the estimator cold-started on
+    the first frame's measured ``pixels`` (n, 2) [px], ``visible`` (n,); ``key``
+    seeds the later frames. (:func:`init` draws the frame from the model
+    camera; ``jaxvs.vision`` passes the features of a rendered image.)"""
+    q = jnp.asarray(q)
+    dtype = q.dtype
+    est = cascade.init(config.estimator, jnp.asarray(pixels, dtype), visible)
     pending = jnp.zeros((max(config.latency, 1), 5), dtype)
     return SimState(q=q, estimator=est, pending=pending, pose_rate=jnp.zeros(6, dtype), key=key, k=jnp.int32(0))
 
@@ -266,9 +275,21 @@ def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
     """One frame of the loop. Returns (state, per-step record dict)."""
     fk = make_forward_kinematics(config.fk_backend)
     key, k_obs = jax.random.split(state.key)
+    rel = _relative_pose(fk(state.q), world_pose)
+    pixels, visible = _observe(config, rel, k_obs, k=state.k)
+    return step_from_pixels(gains, config, dataclasses.replace(state, key=key), world_pose, pixels, visible)
+
+
+def step_from_pixels(gains: Gains, config: SimConfig, state: SimState, world_pose, pixels, visible):
+    """Steps 3-6 of one frame (estimate, control, robot) on measured
+    ``pixels`` (n, 2) [px] with ``visible`` (n,) bool: the loop's frame
+    after the camera, for features from a real or rendered image. Masked
+    pixels must be finite (their value is not used). Returns (state, record)."""
+    fk = make_forward_kinematics(config.fk_backend)
     T_wc = fk(state.q)
     rel = _relative_pose(T_wc, world_pose)
-    pixels, visible = _observe(config, rel, k_obs, k=state.k)
+    dtype = state.q.dtype
+    pixels, visible = jnp.asarray(pixels, dtype), jnp.asarray(visible, bool)
     est_state, est = cascade.step(config.estimator, state.estimator, pixels, visible, control=state.pose_rate)
     e_est = error_from_pose(est.pose, config.desired_pose)
     v_target = est.velocity[:5]
@@ -300,7 +321,7 @@ def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
         visible=visible,
         measured=est.measured,
     )
-    new_state = SimState(q=q_next, estimator=est_state, pending=pending, pose_rate=pose_rate, key=key, k=state.k + 1)
+    new_state = SimState(q=q_next, estimator=est_state, pending=pending, pose_rate=pose_rate, key=state.key, k=state.k + 1)
     return new_state, record
 
 
@@ -310,5 +331,9 @@ def rollout(params: Gains, config: SimConfig, trajectory: Trajectory, key) -> Tr
     check_shape("trajectory.world_poses", trajectory.world_poses, (None, 6))
     state = init(config, trajectory, key)
     _, rec = jax.lax.scan(lambda s, wp: step(params, config, s, wp), state, trajectory.world_poses)
-    V = lyapunov(rec["S"])
-    return Trace(V=V, V_dot=lyapunov_dot_fd(rec["S"], config.dt), **rec)
+    return trace_from_records(config, rec)
+
+
+def trace_from_records(config: SimConfig, records: dict) -> Trace:
+    """A :class:`Trace` from stacked per-step records (leading axis N): adds V, V-dot."""
+    return Trace(V=lyapunov(records["S"]), V_dot=lyapunov_dot_fd(records["S"], config.dt), **records)

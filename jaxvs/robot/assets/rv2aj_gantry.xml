@@ -6,8 +6,11 @@
   <asset>
     <material name="link" rgba="0.85 0.85 0.8 1"/>
     <material name="joint" rgba="0.25 0.3 0.35 1"/>
-    <material name="plate" rgba="0.05 0.05 0.05 1"/>
-    <material name="marker" rgba="1 1 1 1" emission="1"/>
+    <material name="plate" rgba="0.05 0.05 0.05 1" specular="0" shininess="0"/>
+    <material name="marker0" rgba="1 0 0 1" emission="1" specular="0" shininess="0"/>
+    <material name="marker1" rgba="0 1 0 1" emission="1" specular="0" shininess="0"/>
+    <material name="marker2" rgba="0 0 1 1" emission="1" specular="0" shininess="0"/>
+    <material name="marker3" rgba="1 1 0 1" emission="1" specular="0" shininess="0"/>
   </asset>
   <worldbody>
     <light pos="0.3 0 1.5" dir="0 0 -1" directional="true"/>
@@ -44,13 +47,13 @@
     <body name="target" mocap="true" pos="0.677 1.07458867792e-17 0.516506350946" quat="0.707106781187 -4.35788199605e-33 0.707106781187 4.32978028118e-17">
       <geom name="plate" type="box" pos="0 0 0.002" size="0.06 0.06 0.001" material="plate" contype="0" conaffinity="0"/>
       <site name="marker0" pos="-0.0399999991059 -0.0399999991059 0" size="0.006"/>
-      <geom name="marker0_disc" type="cylinder" pos="-0.0399999991059 -0.0399999991059 -0.0005" size="0.006 0.0005" material="marker" contype="0" conaffinity="0"/>
+      <geom name="marker0_disc" type="cylinder" pos="-0.0399999991059 -0.0399999991059 5e-05" size="0.006 5e-05" material="marker0" contype="0" conaffinity="0"/>
       <site name="marker1" pos="0.0399999991059 -0.0399999991059 0" size="0.006"/>
-      <geom name="marker1_disc" type="cylinder" pos="0.0399999991059 -0.0399999991059 -0.0005" size="0.006 0.0005" material="marker" contype="0" conaffinity="0"/>
+      <geom name="marker1_disc" type="cylinder" pos="0.0399999991059 -0.0399999991059 5e-05" size="0.006 5e-05" material="marker1" contype="0" conaffinity="0"/>
       <site name="marker2" pos="0.0399999991059 0.0399999991059 0" size="0.006"/>
-      <geom name="marker2_disc" type="cylinder" pos="0.0399999991059 0.0399999991059 -0.0005" size="0.006 0.0005" material="marker" contype="0" conaffinity="0"/>
+      <geom name="marker2_disc" type="cylinder" pos="0.0399999991059 0.0399999991059 5e-05" size="0.006 5e-05" material="marker2" contype="0" conaffinity="0"/>
       <site name="marker3" pos="-0.0399999991059 0.0399999991059 0" size="0.006"/>
-      <geom name="marker3_disc" type="cylinder" pos="-0.0399999991059 0.0399999991059 -0.0005" size="0.006 0.0005" material="marker" contype="0" conaffinity="0"/>
+      <geom name="marker3_disc" type="cylinder" pos="-0.0399999991059 0.0399999991059 5e-05" size="0.006 5e-05" material="marker3" contype="0" conaffinity="0"/>
     </body>
   </worldbody>
 </mujoco>

@@ -1,0 +1,223 @@
+"""The closed loop on rendered images: MuJoCo renders the camera view, OpenCV
+extracts the markers, and the unchanged JAX estimator, controller and robot
+step (``jaxvs.sim.closed_loop.step_from_pixels``, jit-compiled once) run on
+the detected features. One trajectory, frame by frame in Python (rendering is
+not batched and not differentiable); the analytic loop (``jaxvs.sim.rollout``)
+is the fast, batched model of it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .. import camera as camera_mod
+from ..robot import rv2aj
+from ..sim import closed_loop
+from ..sim.scenarios import Trajectory
+from .features import Detection, detect_markers
+from .render import SceneRenderer, model_to_image_pixels
+
+__all__ = ["RenderedRun", "rollout_rendered", "VideoWriter", "draw_overlay", "occlusion_schedule"]
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderedRun:
+    """trace: the :class:`jaxvs.sim.Trace` (same fields as the analytic loop);
+    detected_pixels (N, n, 2) [px] (NaN where not detected), detected_visible
+    (N, n), ambiguous (N, n): the features the estimator was given."""
+
+    trace: closed_loop.Trace
+    detected_pixels: np.ndarray
+    detected_visible: np.ndarray
+    ambiguous: np.ndarray
+
+
+def occlusion_schedule(faults: closed_loop.Faults, n_markers: int):
+    """Frame index -> marker indices hidden by ``faults``' occlusion stretch
+    (the same markers and frames the analytic loop masks)."""
+    start, length = int(np.asarray(faults.occlusion_start)), int(np.asarray(faults.occlusion_length))
+    hidden = tuple(range(min(int(np.asarray(faults.occluded_markers)), n_markers)))
+
+    def at(k: int):
+        return hidden if start <= k < start + length else ()
+
+    return at
+
+
+def _check_render_faults(config: closed_loop.SimConfig) -> None:
+    f = config.faults
+    unsupported = []
+    if float(np.asarray(f.outlier_prob)) > 0:
+        unsupported.append("outlier_prob")
+    if float(np.asarray(f.focal_error)) != 0:
+        unsupported.append("focal_error")
+    if np.any(np.asarray(f.mount_error) != 0):
+        unsupported.append("mount_error")
+    if float(np.asarray(config.frame_drop_prob)) > 0:
+        unsupported.append("frame_drop_prob")
+    if unsupported:
+        raise ValueError(f"config: {', '.join(unsupported)} not modelled with rendered images (only occlusion is: the discs are hidden)")
+
+
+def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajectory, key, *,
+                     renderer: SceneRenderer | None = None, on_frame=None, progress: bool = False) -> RenderedRun:
+    """Run the loop on rendered images over the whole trajectory.
+
+    params: the controller's gains (as :func:`jaxvs.sim.rollout`); config: a
+    SimConfig whose estimator camera and markers the images are rendered at
+    (``pixel_sigma`` is not used: the noise is in the image; occlusion faults
+    hide discs); trajectory: one target trajectory (N, 6); key: seeds the loop.
+    renderer: a :class:`SceneRenderer` for ``config``'s camera (default: a new
+    one, closed at the end); on_frame(k, image, detection, record): called
+    after every frame (e.g. to write a video). Raises ValueError if the first
+    frame does not show every marker (the estimator cold-starts on it)."""
+    import jax
+
+    world = np.asarray(trajectory.world_poses)
+    if world.ndim != 2 or world.shape[1] != 6:
+        raise ValueError(f"trajectory.world_poses must have shape (N, 6) (one trajectory), got {world.shape}")
+    _check_render_faults(config)
+    cam = config.estimator.camera
+    points = np.asarray(config.estimator.points_obj)
+    n = points.shape[0]
+    own = renderer is None
+    if own:
+        renderer = SceneRenderer(cam, points)
+    elif renderer.camera.size != cam.size or not np.allclose(renderer.target_points, points):
+        raise ValueError("renderer: its camera size and target points must be the config's")
+    hidden_at = occlusion_schedule(config.faults, n)
+    step = jax.jit(closed_loop.step_from_pixels)
+    dtype = world.dtype
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=world.shape[0], desc="rendered loop", unit="frame")
+    try:
+        q0 = np.asarray(rv2aj.HOME, dtype)
+        first = detect_markers(renderer.render(q0, world[0]), n, cam)
+        if not first.visible.all():
+            raise ValueError(f"trajectory: the first frame shows {first.n_visible} of {n} markers; the estimator "
+                             "cold-starts on a frame with every marker visible")
+        state = jax.jit(closed_loop.init_from_pixels)(config, q0, first.pixels, first.visible, key)
+        records, pixels_log, visible_log, ambiguous_log = [], [], [], []
+        for k in range(world.shape[0]):
+            image = renderer.render(np.asarray(state.q, np.float64), world[k], hidden=hidden_at(k))
+            det = detect_markers(image, n, cam)
+            finite = np.where(det.visible[:, None], det.pixels, np.array([cam.cx, cam.cy], float))
+            state, rec = step(params, config, state, world[k], finite.astype(dtype), det.visible)
+            rec = jax.device_get(rec)
+            records.append(rec)
+            pixels_log.append(det.pixels)
+            visible_log.append(det.visible)
+            ambiguous_log.append(det.ambiguous)
+            if on_frame is not None:
+                on_frame(k, image, det, rec)
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+        if own:
+            renderer.close()
+    stacked = {name: np.stack([r[name] for r in records]) for name in records[0]}
+    trace = closed_loop.trace_from_records(config, stacked)
+    return RenderedRun(trace=jax.device_get(trace), detected_pixels=np.stack(pixels_log),
+                       detected_visible=np.stack(visible_log), ambiguous=np.stack(ambiguous_log))
+
+
+def draw_overlay(image, detection: Detection, camera, points_obj, est_pose, *, text: str = "") -> np.ndarray:
+    """The image (RGB) with the detected features (circles, marker index), the
+    markers re-projected from the estimated pose (crosses) and a text line."""
+    import cv2
+
+    from ..robot.mjcf import MARKER_COLORS
+
+    out = np.ascontiguousarray(image.copy())
+    scale = max(1, int(round(camera.width / 320)))
+    proj, vis = camera_mod.project_points(camera, _transform(est_pose, points_obj))
+    proj_img = model_to_image_pixels(camera, np.asarray(proj))
+    for k in range(len(detection.visible)):
+        color = tuple(int(255 * c) for c in MARKER_COLORS[k])
+        if detection.visible[k]:
+            c = tuple(int(round(v - 0.5)) for v in detection.pixels_image[k])
+            cv2.circle(out, c, 6 * scale, (255, 255, 255), 1, cv2.LINE_AA)
+            cv2.putText(out, str(k), (c[0] + 7 * scale, c[1] - 7 * scale), cv2.FONT_HERSHEY_SIMPLEX, 0.35 * scale, color, 1, cv2.LINE_AA)
+        else:
+            cv2.putText(out, f"marker {k} not detected", (5, out.shape[0] - 8 - 12 * scale * k), cv2.FONT_HERSHEY_SIMPLEX, 0.35 * scale, color, 1, cv2.LINE_AA)
+        if bool(vis[k]):
+            p = tuple(int(round(v - 0.5)) for v in proj_img[k])
+            cv2.drawMarker(out, p, (255, 255, 0), cv2.MARKER_CROSS, 10 * scale, 1, cv2.LINE_AA)
+    if text:
+        cv2.putText(out, text, (5, 14 * scale), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * scale, (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
+def _transform(pose, points):
+    from .. import geometry
+
+    T = np.asarray(geometry.pose_to_transform(np.asarray(pose, np.float32)), np.float64)
+    return np.asarray(points, np.float64) @ T[:3, :3].T + T[:3, 3]
+
+
+class VideoWriter:
+    """Frames (RGB, H x W) to an MP4 (OpenCV, ``mp4v``) or a GIF (Pillow) by
+    the path's suffix, written to a temporary file next to it and moved into
+    place on :meth:`close` (a crash leaves no half-written video)."""
+
+    def __init__(self, path, fps: float, size: tuple[int, int]):
+        self.path = Path(path)
+        self.fps, self.size = float(fps), tuple(size)
+        suffix = self.path.suffix.lower()
+        if suffix not in (".mp4", ".gif"):
+            raise ValueError(f"video path must end in .mp4 or .gif, got {self.path}")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, self._tmp = tempfile.mkstemp(dir=self.path.parent, prefix="." + self.path.stem, suffix=suffix)
+        os.close(fd)
+        self._frames = []
+        self._cv = None
+        if suffix == ".mp4":
+            import cv2
+
+            self._cv = cv2.VideoWriter(self._tmp, cv2.VideoWriter_fourcc(*"mp4v"), self.fps, self.size)
+            if not self._cv.isOpened():
+                os.unlink(self._tmp)
+                raise RuntimeError(f"OpenCV cannot write MP4 here; use a .gif path instead of {self.path}")
+
+    def write(self, frame_rgb) -> None:
+        frame = np.asarray(frame_rgb, np.uint8)
+        if frame.shape[:2] != (self.size[1], self.size[0]):
+            raise ValueError(f"frame is {frame.shape[1]}x{frame.shape[0]}, the video {self.size[0]}x{self.size[1]}")
+        if self._cv is not None:
+            self._cv.write(np.ascontiguousarray(frame[:, :, ::-1]))
+        else:
+            self._frames.append(frame)
+
+    def close(self, *, keep: bool = True) -> Path | None:
+        try:
+            if self._cv is not None:
+                self._cv.release()
+            elif keep and self._frames:
+                from PIL import Image
+
+                images = [Image.fromarray(f) for f in self._frames]
+                images[0].save(self._tmp, save_all=True, append_images=images[1:], duration=1000.0 / self.fps, loop=0)
+            if keep:
+                os.replace(self._tmp, self.path)
+                return self.path
+        finally:
+            if os.path.exists(self._tmp):
+                os.unlink(self._tmp)
+        return None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        self.close(keep=exc_type is None)
+        return False
