@@ -186,7 +186,7 @@ def _cmd_simulate(args) -> int:
           f"y {final[1]:.2f} z {final[2]:.2f} cm, A {final[3]:.2f} B {final[4]:.2f} deg")
     if args.render:
         _print_mode_table(analytic, trace)
-    written = ["trace.npz", "metrics.json", "surface_control_vdot.png", "pose.png"] + ([str(video)] if args.render else [])
+    written = ["trace.npz", "metrics.json", "surface_control_vdot.png", "pose.png"] + (["frames.png", str(video)] if args.render else [])
     print(f"wrote {out}/: " + ", ".join(written))
     return 0
 
@@ -225,18 +225,40 @@ def _rendered(args, gains, cfg, traj, key, out):
         renderer.close()
         raise CLIError(f"--video: {exc}") from exc
 
+    n = traj.n_steps
+    stills = {k: None for k in sorted({0, n // 4, n // 2, n - 1})}
+
     def on_frame(k, image, det, rec):
         e = np.asarray(rec["e_est"]) * REPORT_SCALE
         text = f"t {k * cfg.dt:5.2f} s  e x {e[0]:+.1f} y {e[1]:+.1f} z {e[2]:+.1f} cm  A {e[3]:+.1f} B {e[4]:+.1f} deg"
-        writer.write(draw_overlay(image, det, cam, cfg.estimator.points_obj, rec["est_pose"], text=text))
+        frame = draw_overlay(image, det, cam, cfg.estimator.points_obj, rec["est_pose"], text=text)
+        writer.write(frame)
+        if k in stills:
+            stills[k] = frame
 
     try:
         with renderer, writer:
             run = rollout_rendered(gains, cfg, traj, key, renderer=renderer, on_frame=on_frame, progress=not args.quiet)
     except ValueError as exc:
         raise CLIError(f"--render: {exc}") from exc
+    _write_stills(out / "frames.png", [f for f in stills.values() if f is not None])
     extra = {"detected_pixels": run.detected_pixels, "detected_visible": run.detected_visible, "ambiguous": run.ambiguous}
     return run.trace, extra, video_path
+
+
+def _write_stills(path, frames):
+    """Camera frames (RGB) side by side, 2 per row, as one PNG (atomic)."""
+    import cv2
+    import numpy as np
+
+    from ._io_util import atomic_write_bytes
+
+    if len(frames) % 2:
+        frames = frames + [np.zeros_like(frames[0])]
+    rows = [np.hstack(frames[i:i + 2]) for i in range(0, len(frames), 2)]
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(np.vstack(rows)[:, :, ::-1]))
+    if ok:
+        atomic_write_bytes(path, png.tobytes())
 
 
 def _cmd_faults(args) -> int:

@@ -186,7 +186,7 @@ def test_simulate_render_writes_trace_video_and_figures(tmp_path, capsys):
     out = tmp_path / "sim"
     argv = ["simulate", "--render", "--resolution", "320x240", "--duration", "1", "--quiet", "--out", str(out)]
     assert cli.main(argv) == 0
-    for name in ("trace.npz", "metrics.json", "surface_control_vdot.png", "pose.png", "camera.mp4"):
+    for name in ("trace.npz", "metrics.json", "surface_control_vdot.png", "pose.png", "camera.mp4", "frames.png"):
         assert (out / name).stat().st_size > 0
     trace = np.load(out / "trace.npz", allow_pickle=False)
     assert trace["u"].shape == (30, 5) and trace["detected_pixels"].shape == (30, 4, 2)
@@ -195,6 +195,7 @@ def test_simulate_render_writes_trace_video_and_figures(tmp_path, capsys):
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 30
     ok, frame = video.read()
     assert ok and frame.shape == (240, 320, 3)
+    assert cv2.imread(str(out / "frames.png")).shape == (480, 640, 3)  # 4 stills, 2 x 2
     text = capsys.readouterr().out
     assert "| analytic |" in text and "| rendered |" in text
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left

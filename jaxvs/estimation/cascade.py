@@ -26,6 +26,7 @@ from ..camera import Camera
 from .kf import KFState, ca_process_noise, ca_transition, kf_predict, kf_update, pose_residual
 from .ukf import UKFParams, sigma_points, symmetrize, unscented_transform
 from .uko import DEFAULT_SPREAD, _measure, broad_prior, initial_guess, uko_iterate
+from .._precision import full_precision
 
 __all__ = ["EstimatorConfig", "EstimatorState", "Estimate", "init", "step", "default_estimator_config"]
 
@@ -188,6 +189,7 @@ def _uko(config, pixels, visible, prior_mean, init, iters, tol, dtype, prior_cov
     return x, P, it
 
 
+@full_precision
 def init(config: EstimatorConfig, first_pixels, visible=None, init_pose=None) -> EstimatorState:
     """Cold start from the first frame: UKO (``init_iters`` iterations) from
     :func:`~jaxvs.estimation.uko.initial_guess` (or ``init_pose`` (6,)), then
@@ -214,6 +216,7 @@ def init(config: EstimatorConfig, first_pixels, visible=None, init_pose=None) ->
     return EstimatorState(kf=KFState(mean=mean, cov=cov), frames_lost=jnp.asarray(0))
 
 
+@full_precision
 def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, control=None):
     """One frame: KF predict (with ``control`` (6,), the pose rate caused by the
     command applied since the last frame), UKO on ``pixels`` (n, 2) with

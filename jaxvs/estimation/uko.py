@@ -32,6 +32,7 @@ from .._validate import is_concrete
 from ..geometry import matrix_to_euler, pose_to_transform, transform_points, wrap_angle
 from .. import _linalg
 from .ukf import UKFParams, masked_innovation_cov, safe_cholesky, sigma_points, sigma_weights, symmetrize
+from .._precision import full_precision
 
 __all__ = [
     "UKOResult",
@@ -159,6 +160,7 @@ def _iteration(h, z, mask, R, prior_mean, prior_cov, params, spread):
     return body
 
 
+@full_precision
 def uko_iterate(
     camera,
     points_obj,
@@ -272,6 +274,7 @@ def _homography_guess(camera, points_obj, pixels, w):
     return jnp.concatenate([H[:, 2], jnp.stack([roll, pitch, yaw])])
 
 
+@full_precision
 def initial_guess(camera, points_obj, pixels, visible=None, *, planar: bool | None = None):
     """A cold-start pose (6,) of the target from one frame, without any prior.
 
@@ -294,6 +297,7 @@ def initial_guess(camera, points_obj, pixels, visible=None, *, planar: bool | No
     return jnp.where(ok, homog, front)
 
 
+@full_precision
 def uko_estimate(
     camera,
     points_obj,

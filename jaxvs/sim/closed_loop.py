@@ -31,6 +31,7 @@ from ..estimation import cascade
 from ..robot import IKConfig, geometric_jacobian, ik_step, rv2aj
 from ..robot.mjx import make_forward_kinematics
 from .scenarios import DESIRED_POSE, Trajectory
+from .._precision import full_precision
 
 __all__ = ["Faults", "SimConfig", "SimState", "Trace", "rollout", "step", "init", "step_from_pixels", "init_from_pixels", "trace_from_records", "error_from_pose", "default_sim_config", "command", "CONTROLLERS"]
 
@@ -246,6 +247,7 @@ def _observe(config: SimConfig, rel_pose, key, drop: bool = True, k=0):
     return pixels, visible & ~dropped
 
 
+@full_precision
 def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
     """Robot at HOME (or q0), estimator cold-started on the first frame (never dropped)."""
     fk = make_forward_kinematics(config.fk_backend)
@@ -259,6 +261,7 @@ def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
     return init_from_pixels(config, q, pixels, visible, key)
 
 
+@full_precision
 def init_from_pixels(config: SimConfig, q, pixels, visible, key) -> SimState:
     """The loop's state at joints q (6,) with the estimator cold-started on
     the first frame's measured ``pixels`` (n, 2) [px], ``visible`` (n,); ``key``
@@ -271,6 +274,7 @@ def init_from_pixels(config: SimConfig, q, pixels, visible, key) -> SimState:
     return SimState(q=q, estimator=est, pending=pending, pose_rate=jnp.zeros(6, dtype), key=key, k=jnp.int32(0))
 
 
+@full_precision
 def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
     """One frame of the loop. Returns (state, per-step record dict)."""
     fk = make_forward_kinematics(config.fk_backend)
@@ -280,6 +284,7 @@ def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
     return step_from_pixels(gains, config, dataclasses.replace(state, key=key), world_pose, pixels, visible)
 
 
+@full_precision
 def step_from_pixels(gains: Gains, config: SimConfig, state: SimState, world_pose, pixels, visible):
     """Steps 3-6 of one frame (estimate, control, robot) on measured
     ``pixels`` (n, 2) [px] with ``visible`` (n,) bool: the loop's frame
@@ -325,6 +330,7 @@ def step_from_pixels(gains: Gains, config: SimConfig, state: SimState, world_pos
     return new_state, record
 
 
+@full_precision
 def rollout(params: Gains, config: SimConfig, trajectory: Trajectory, key) -> Trace:
     """Run the loop over the whole trajectory (one ``lax.scan``); pure in
     (params, config, trajectory, key). Batch with ``jax.vmap``."""

@@ -13,6 +13,7 @@ from ..robot import rv2aj
 from .closed_loop import SimConfig, init, rollout, step
 from .metrics import METRIC_NAMES, REPORT_SCALE, MetricsConfig, run_metrics
 from .scenarios import Trajectory
+from .._precision import full_precision
 
 __all__ = ["EvalResult", "evaluate", "trace_count", "rollout_metrics", "batch_mesh", "shard_batch"]
 
@@ -35,6 +36,7 @@ class EvalResult:
     aggregate: dict
 
 
+@full_precision
 def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Trajectory, key,
                     metrics_config: MetricsConfig = MetricsConfig()) -> dict:
     """``run_metrics(rollout(...))`` without storing the trace.
@@ -165,6 +167,7 @@ def shard_batch(tree, mesh):
     return jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), tree)
 
 
+@full_precision
 def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Trajectory, keys, *,
              metrics_config: MetricsConfig = MetricsConfig(), streaming: bool = True, devices=None) -> EvalResult:
     """Roll out every (trajectory, key) pair in one jit-compiled, vmapped call.
