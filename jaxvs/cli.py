@@ -497,7 +497,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--render", action="store_true",
                    help="close the loop on MuJoCo-rendered camera images and OpenCV features instead of the analytic "
                         "projection (one run, frame by frame); writes a video of the camera view")
-    p.add_argument("--video", default=None, help="video file for --render (.mp4 or .gif; default OUT/camera.mp4)")
+    p.add_argument("--video", default=None, help="video file for --render (.mp4, or .gif for short runs: a GIF keeps every frame in memory; default OUT/camera.mp4)")
     p.add_argument("--resolution", type=_resolution, default=(640, 480), metavar="WxH",
                    help="image size, same field of view as the paper lens (default 640x480; 320x240 renders 4x faster)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -87,7 +87,6 @@ def _random_batch(n, steps, seed=0):
     return S.stack([S.random_smooth(k, steps) for k in jax.random.split(jax.random.key(seed), n)])
 
 
-@pytest.mark.slow
 def test_evaluate_256_equals_single_rollouts_and_compiles_once():
     """In float64 so that "equal" can be tight (measured: 4e-10 apart). This
     test found a real bug: the planar cold start was decided by whether the
@@ -129,7 +128,6 @@ def test_divergent_run_is_flagged_and_does_not_poison_the_batch():
         np.testing.assert_array_equal(poisoned.per_run[name][others], clean.per_run[name][others])
 
 
-@pytest.mark.slow
 def test_monte_carlo_cost_gradient_matches_finite_differences():
     with jax.enable_x64(True):
         cfg = sim.default_sim_config(

@@ -314,7 +314,6 @@ def test_cascade_survives_hidden_features():
     assert err[105:, :3].max() < 0.005  # recovers within 5 mm once the markers return
 
 
-@pytest.mark.slow
 def test_cascade_gradient_wrt_noise_parameters_matches_finite_differences():
     """d(final pose error)/d(pixel_sigma, jerk_std, r_floor_std), float64, 15 frames."""
     with jax.enable_x64(True):

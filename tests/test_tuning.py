@@ -17,7 +17,6 @@ from jaxvs.sim import scenarios as S
 from tuning import ObjectiveWeights, TuneConfig, load_tune_config, make_dataset, objective, tune
 
 
-@pytest.mark.slow
 def test_objective_gradient_matches_central_differences():
     with jax.enable_x64(True):
         cfg = sim.default_sim_config(desired_pose=S.DESIRED_POSE)

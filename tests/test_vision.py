@@ -121,7 +121,7 @@ def test_pixel_conversions_round_trip():
     np.testing.assert_allclose(vision.image_to_model_pixels(CAMERA, [[0.0, 0.0]]), [[320.0, 240.0]])
 
 
-def test_pixel_error_summary_on_known_errors():
+def test_pixel_error_summary_on_known_errors(tmp_path):
     rng = np.random.default_rng(0)
     err = rng.normal(0.1, 0.2, (500, 4, 2))
     detected = np.ones((500, 4), bool)
@@ -134,6 +134,8 @@ def test_pixel_error_summary_on_known_errors():
     assert s["bias_px"] == pytest.approx(e.mean(0).tolist())
     assert s["robust_sigma_px"] == pytest.approx(0.2, rel=0.1)
     assert sum(b["features"] for b in s["by_depth"]) == 1999
+    figure = vision.plot_pixel_error({"error": err, "detected": detected, "depth": depth}, tmp_path / "e.png", sigma_model=0.12)
+    assert figure.stat().st_size > 0
 
 
 @pytest.fixture(scope="module")

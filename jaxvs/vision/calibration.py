@@ -121,12 +121,9 @@ def summarize_pixel_error(result, depth_bins=(0.12, 0.15, 0.2, 0.3, 0.45, 0.6), 
 def plot_pixel_error(result, path, *, sigma_model: float | None = None, title: str = ""):
     """Histogram of the per-coordinate error (with the model's Gaussian) and
     the error against marker depth."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .._io_util import atomic_savefig
+    from ..plots import _finish  # Agg backend, grid, title, atomic write
 
     ok = np.asarray(result["detected"])
     e = np.asarray(result["error"])[ok]
@@ -146,11 +143,4 @@ def plot_pixel_error(result, path, *, sigma_model: float | None = None, title: s
     b.scatter(depth * 100, np.hypot(e[:, 0], e[:, 1]), s=4, alpha=0.5)
     b.set_xlabel("marker depth [cm]")
     b.set_ylabel("|error| [px]")
-    for ax in (a, b):
-        ax.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    atomic_savefig(fig, path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, (a, b), path, title)

@@ -9,6 +9,7 @@ is the fast, batched model of it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import tempfile
 from pathlib import Path
@@ -73,7 +74,8 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
     (``pixel_sigma`` is not used: the noise is in the image; occlusion faults
     hide discs); trajectory: one target trajectory (N, 6); key: seeds the loop.
     renderer: a :class:`SceneRenderer` for ``config``'s camera (default: a new
-    one, closed at the end); on_frame(k, image, detection, record): called
+    one for the config's camera and markers, its image noise seeded from
+    ``key``, closed at the end); on_frame(k, image, detection, record): called
     after every frame (e.g. to write a video). Raises ValueError if the first
     frame does not show every marker (the estimator cold-starts on it)."""
     import jax
@@ -86,12 +88,13 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
     points = np.asarray(config.estimator.points_obj)
     n = points.shape[0]
     own = renderer is None
-    if own:
-        renderer = SceneRenderer(cam, points)
+    if own:  # the image noise is drawn from the run's key: a run is a function of (params, config, key)
+        seed = int(np.asarray(jax.random.randint(jax.random.fold_in(key, 0x1A6E), (), 0, 2**31 - 1)))
+        renderer = SceneRenderer(cam, points, seed=seed)
     elif renderer.camera.size != cam.size or not np.allclose(renderer.target_points, points):
         raise ValueError("renderer: its camera size and target points must be the config's")
     hidden_at = occlusion_schedule(config.faults, n)
-    step = jax.jit(closed_loop.step_from_pixels)
+    step, init = _jitted()
     dtype = world.dtype
     bar = None
     if progress:
@@ -104,7 +107,7 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
         if not first.visible.all():
             raise ValueError(f"trajectory: the first frame shows {first.n_visible} of {n} markers; the estimator "
                              "cold-starts on a frame with every marker visible")
-        state = jax.jit(closed_loop.init_from_pixels)(config, q0, first.pixels, first.visible, key)
+        state = init(config, q0, first.pixels, first.visible, key)
         records, pixels_log, visible_log, ambiguous_log = [], [], [], []
         for k in range(world.shape[0]):
             image = renderer.render(np.asarray(state.q, np.float64), world[k], hidden=hidden_at(k))
@@ -129,6 +132,14 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
     trace = closed_loop.trace_from_records(config, stacked)
     return RenderedRun(trace=jax.device_get(trace), detected_pixels=np.stack(pixels_log),
                        detected_visible=np.stack(visible_log), ambiguous=np.stack(ambiguous_log))
+
+
+@functools.lru_cache(maxsize=1)
+def _jitted():
+    """The loop's jitted frame step and cold start, shared by every run (one compile per config and shape)."""
+    import jax
+
+    return jax.jit(closed_loop.step_from_pixels), jax.jit(closed_loop.init_from_pixels)
 
 
 def draw_overlay(image, detection: Detection, camera, points_obj, est_pose, *, text: str = "") -> np.ndarray:
