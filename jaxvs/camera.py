@@ -54,8 +54,9 @@ DEFAULT_PIXEL_SIGMA = 0.12
 #: covariance R): larger than the measured 0.12 px on purpose. The measured
 #: error is not white -- up to 0.47 px of it is a perspective bias of the disc
 #: centroids that persists from frame to frame -- and an inflated R covers
-#: that; also, the float32 UKO is unstable below ~0.2 px (every one of 4
-#: random runs lost its estimate to NaN at 0.12 px in float32, none in float64).
+#: that. (Telling the filter 0.12 px works too: the UKO's covariance update is
+#: in Joseph form since a subtraction form lost every one of 4 float32 runs to
+#: NaN there.)
 DEFAULT_ASSUMED_PIXEL_SIGMA = 0.5
 #: Points with depth z <= z_min [m] are behind (or too close to) the camera.
 DEFAULT_Z_MIN = 0.01

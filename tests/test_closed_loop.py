@@ -332,3 +332,22 @@ def test_loop_and_estimator_trace_every_matmul_at_full_float32_precision():
     unwrapped = str(jax.make_jaxpr(lambda s: cascade.step.__wrapped__(ecfg, s, pix[0], vis[0]))(state))
     assert _precision.MATMUL_PRECISION == "highest"
     assert any("Precision.HIGHEST" not in d for d in dot_params(unwrapped))
+
+
+def test_filter_told_the_measured_small_pixel_noise_stays_finite_in_float32():
+    """An estimator told 0.12 px (the measured extraction error) in float32:
+    the UKO posterior is ~1e-7 of its broad prior, and the subtraction form of
+    the covariance update lost all 4 of these runs to NaN; the Joseph form
+    keeps every covariance PSD and every run finite."""
+    from jaxvs.estimation import default_estimator_config
+
+    cfg = sim.default_sim_config(estimator=default_estimator_config(pixel_sigma=0.12), pixel_sigma=0.12)
+    trajs = S.stack([S.random_smooth(k, 60) for k in jax.random.split(jax.random.key(0), 4)])
+    keys = jax.random.split(jax.random.key(1), 4)
+    traces = jax.jit(jax.vmap(lambda t, k: sim.rollout(C.paper_gains("sat"), cfg, t, k)))(trajs, keys)
+    assert traces.est_pose.dtype == jnp.float32
+    assert np.isfinite(np.asarray(traces.est_pose)).all() and np.asarray(traces.measured).all()
+    # After the start-up (a filter this confident has a transient: 2 cm in
+    # one of these runs at frame 5, one more reason the default assumes 0.5 px).
+    err = np.asarray(traces.est_pose)[:, 15:, :3] - np.asarray(traces.true_relative)[:, 15:, :3]
+    assert np.abs(err).max() < 5e-3  # m

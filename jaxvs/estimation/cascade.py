@@ -44,7 +44,7 @@ class EstimatorConfig:
     camera, points_obj (n, 3) [m]: the camera and the target markers.
     pixel_sigma [px]: pixel noise std the UKO assumes (default 0.5,
     ``camera.DEFAULT_ASSUMED_PIXEL_SIGMA``: an inflated R over the measured
-    0.12 px; keep it >= 0.2 px in float32).
+    0.12 px).
     jerk_std (6,) [m/s^3, rad/s^3]: KF process noise (white jerk).
     r_floor_std (6,) [m, rad]: added to the UKO pose std in the KF's R.
     init_velocity_std (6,), init_acceleration_std (6,): KF start covariance

@@ -153,8 +153,12 @@ def _iteration(h, z, mask, R, prior_mean, prior_cov, params, spread):
         target = prior_mean + K @ y
         step = _clip_step(target - x_i)
         x_next = x_i + step
-        KPH = K @ PHt.T
-        P_next = symmetrize(prior_cov - KPH - KPH.T + K @ S @ K.T)
+        # Joseph form: P = (I - K H) P0 (I - K H)^T + K (Omega + R) K^T, equal to
+        # P0 - K S K^T for this gain but a sum of PSD terms. The subtraction
+        # form loses the posterior in float32 when it is 1e-7 of a broad prior
+        # (0.12 px pixel noise: negative eigenvalues, then a KF blow-up).
+        I_KH = jnp.eye(n, dtype=prior_mean.dtype) - K @ (H * m[:, None])
+        P_next = symmetrize(I_KH @ prior_cov @ I_KH.T + K @ (omega + R) @ K.T)
         return x_next, P_next, _norm(step[:6])
 
     return body
