@@ -233,9 +233,10 @@ def test_frame_drops_never_poison_the_cold_start():
 
 
 def test_outlier_gating_keeps_pose_error_within_2x_of_clean():
-    """5 % of marker detections jump 20-100 px. Measured (32 random runs, 5 s):
-    true-error RMS x/y/z/A/B clean 1.01/0.67/1.81 cm 3.35/2.16 deg; gated with
-    outliers 1.04/0.72/2.01/3.62/2.62; ungated 1.13/0.85/2.35/4.94/5.32."""
+    """5 % of marker detections jump 20-100 px. Measured (32 random runs, 5 s,
+    0.12 px noise): true-error RMS x/y/z/A/B clean 1.01/0.67/1.81 cm
+    3.31/1.92 deg; gated with outliers 1.04/0.71/2.01/3.62/2.42; ungated
+    1.12/0.84/2.34/4.91/5.18."""
     from jaxvs import estimation as E
 
     trajs = _random_batch(32, 150, seed=5)
