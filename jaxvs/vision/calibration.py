@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import camera as camera_mod
+from .. import geometry
 from .._validate import check_int
 from .features import detect_markers
 from .render import SceneRenderer
@@ -70,10 +71,8 @@ def measure_pixel_error(camera=None, points_obj=None, *, n_poses: int = 200, see
             px, _ = camera_mod.project(camera, jnp.asarray(pose, jnp.float32), jnp.asarray(points_obj, jnp.float32))
             error[i] = det.pixels - np.asarray(px, np.float64)
             detected[i], area[i] = det.visible, det.area
-            from .. import geometry
-
-            T = np.asarray(geometry.pose_to_transform(np.asarray(pose, np.float32)), np.float64)
-            depth[i] = (points_obj @ T[:3, :3].T + T[:3, 3])[:, 2]
+            T = geometry.pose_to_transform(np.asarray(pose, np.float32))
+            depth[i] = np.asarray(geometry.transform_points(T, np.asarray(points_obj, np.float32)))[:, 2]
     finally:
         if own:
             renderer.close()

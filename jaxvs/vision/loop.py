@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import camera as camera_mod
+from .. import geometry
 from ..robot import rv2aj
 from ..sim import closed_loop
 from ..sim.scenarios import Trajectory
@@ -151,7 +152,9 @@ def draw_overlay(image, detection: Detection, camera, points_obj, est_pose, *, t
 
     out = np.ascontiguousarray(image.copy())
     scale = max(1, int(round(camera.width / 320)))
-    proj, vis = camera_mod.project_points(camera, _transform(est_pose, points_obj))
+    # project_points, not project: a NaN estimate marks the markers invisible instead of raising mid-video.
+    T = geometry.pose_to_transform(np.asarray(est_pose, np.float32))
+    proj, vis = camera_mod.project_points(camera, geometry.transform_points(T, np.asarray(points_obj, np.float32)))
     proj_img = model_to_image_pixels(camera, np.asarray(proj))
     for k in range(len(detection.visible)):
         color = tuple(int(255 * c) for c in MARKER_COLORS[k])
@@ -167,13 +170,6 @@ def draw_overlay(image, detection: Detection, camera, points_obj, est_pose, *, t
     if text:
         cv2.putText(out, text, (5, 14 * scale), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * scale, (255, 255, 255), 1, cv2.LINE_AA)
     return out
-
-
-def _transform(pose, points):
-    from .. import geometry
-
-    T = np.asarray(geometry.pose_to_transform(np.asarray(pose, np.float32)), np.float64)
-    return np.asarray(points, np.float64) @ T[:3, :3].T + T[:3, 3]
 
 
 class VideoWriter:

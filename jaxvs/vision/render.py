@@ -30,7 +30,7 @@ from .. import camera as camera_mod
 from .. import geometry
 from .._validate import check_finite, check_positive, check_shape
 from ..robot import forward_kinematics, rv2aj
-from ..robot.mjcf import MARKER_COLORS, build_mjcf
+from ..robot.mjcf import MARKER_COLORS, build_mjcf, fovy_degrees
 
 __all__ = [
     "SceneRenderer",
@@ -119,7 +119,7 @@ class SceneRenderer:
         self.model.vis.global_.offheight = max(self.camera.height, int(self.model.vis.global_.offheight))
         self.data = mujoco.MjData(self.model)
         self._camera_id = self.model.camera("eye").id
-        self.model.cam_fovy[self._camera_id] = math.degrees(2.0 * math.atan(self.camera.height / (2.0 * abs(float(np.asarray(self.camera.fy))))))
+        self.model.cam_fovy[self._camera_id] = fovy_degrees(self.camera)
         self._mocap = int(self.model.body("target").mocapid[0])
         self._discs = [self.model.geom(f"marker{k}_disc").id for k in range(self.target_points.shape[0])]
         self._disc_rgba = self.model.geom_rgba[self._discs].copy()
