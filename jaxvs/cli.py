@@ -332,12 +332,15 @@ def _table3(trace, dt):
         k0, k1 = int(t0 / dt), min(int((t0 + 8.0) / dt), e.shape[0])
         outside = np.flatnonzero(np.abs(smooth[k0:k1, i]) > tol[i])
         tracked = t0 + (outside.max() + 1) * dt if outside.size else t0
+        window = e[k0:min(int((t0 + 5.0) / dt), e.shape[0]), i]
+        peak = float(window[np.argmax(np.abs(window))]) if window.size else 0.0
         unit = "cm" if i < 3 else "deg"
         d = delta * REPORT_SCALE[i]
         if axis in rows:
             rows[axis]["distance"] += f" & {d:+.2f} {unit}"
             continue
-        rows[axis] = {"start": t0, "tracked": round(float(tracked), 2), "distance": f"{d:+.2f} {unit}"}
+        rows[axis] = {"start": t0, "tracked": round(float(tracked), 2), "distance": f"{d:+.2f} {unit}",
+                      "peak_error": round(peak, 2), "unit": unit}
     return rows
 
 
@@ -385,6 +388,9 @@ def _cmd_reproduce(args) -> int:
     cfg = _sim_config("sat", None, args.form)
     trace = run(gains, cfg, S.exp2(jax.random.key(args.seed)), jax.random.key(args.seed))
     tables["table3"] = _table3(trace, dt)
+    other = "explicit" if args.form != "explicit" else "implicit"  # the paper's law next to the default
+    tables["table3_" + other] = _table3(run(gains, _sim_config("sat", None, other), S.exp2(jax.random.key(args.seed)),
+                                            jax.random.key(args.seed)), dt)
     plots.plot_pose(trace, dt, out / "exp2_pose.png", desired=cfg.desired_pose, title="Exp. II: estimated relative pose (Fig. 11)")
     plots.plot_surface_control_vdot(trace, dt, out / "exp2_S_u_Vdot.png", axes=("y", "B"), eps=gains.eps, title="Exp. II (Figs. 12-13)")
     atomic_write_json(out / "tables.json", jsonable(tables))
@@ -406,16 +412,18 @@ def _cmd_reproduce(args) -> int:
         "",
         "## Table 3 analog: Exp. II (tracking, sat gains)",
         "",
-        "| axis | movement starts [s] | paper: tracked at [s] | ours: tracked at [s] | displacement |",
-        "|---|---|---|---|---|",
+        f"| axis | movement starts [s] | displacement | paper: tracked at [s] | ours, {args.form}: peak error | tracked at [s] | ours, {other}: peak error | tracked at [s] |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for axis, row in tables["table3"].items():
-        report.append(f"| {axis} | {row['start']} | {PAPER_TABLE3[axis]['tracked']} | {row['tracked']} | {row['distance']} |")
+        alt = tables["table3_" + other][axis]
+        report.append(f"| {axis} | {row['start']} | {row['distance']} | {PAPER_TABLE3[axis]['tracked']} | "
+                      f"{row['peak_error']:+.2f} {row['unit']} | {row['tracked']} | {alt['peak_error']:+.2f} {alt['unit']} | {alt['tracked']} |")
     report += [
         "",
-        "Tracked: the 0.5 s moving average of the true error is back within 1 cm / 2 deg (3 deg on B) for good;",
-        "a time equal to the start means the error never left that band (the KF's target-motion estimate feeds",
-        "the move forward).",
+        "Tracked: the 0.5 s moving average of the true error is back within 1 cm / 2 deg (3 deg on B) for good.",
+        "Peak error: the largest true relative error in the 5 s after the move starts (paper, Fig. 11a: about",
+        "-6 cm on X). The hand moves take 0.12 s (x, y, z) and 0.3 s (A, B): faster than Table-1 gains can follow.",
         "",
     ]
     # Controllers compared on the same seeds (SMC vs classical PBVS).

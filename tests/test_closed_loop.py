@@ -34,12 +34,20 @@ def test_exp1_sat_converges_and_reports_settling(run):
     print("Exp. I sat (implicit): final |e| [cm, deg]", np.round(final, 3), "settling [s]", np.round(np.asarray(m["settling_time"]), 2))
     assert np.all(final[:3] < 0.5) and final[3] < 1.5 and final[4] < 2.0
     assert np.all(np.asarray(tr.measured))
-    # The paper-like explicit law: |S_x| enters the boundary layer within 1 s.
+    # The paper-like explicit law: the paper's S_x = c (e_dot_hat + lambda e)
+    # enters the boundary layer within 2 s (paper: about 0.2 s, on cleaner
+    # velocity estimates than Table 2's sensing gives ours).
     tr_exp = run(g, sim.default_sim_config(law="explicit"), traj, jax.random.key(0))
     S_x = np.abs(np.asarray(tr_exp.S)[:, 0])
     t_reach = np.argmax(S_x <= 0.5) * DT
     print("explicit sat: |S_x| <= eps at", round(t_reach, 3), "s; final |e|", np.round(_final(tr_exp), 3))
-    assert S_x[0] > 0.5 and t_reach < 1.0
+    assert S_x[0] > 0.5 and t_reach < 2.0
+    # Reaching is measured on the paper's S, not on the implicit law's
+    # post-command S(u), which sits in the layer from the first frame whenever
+    # the command is unsaturated (the old artefact: reaching time 0 on x).
+    assert abs(float(np.asarray(tr.S_control)[0, 0])) <= float(g.eps[0])
+    assert abs(float(np.asarray(tr.S)[0, 0])) > 10 * float(g.eps[0])  # c lambda e_x = 9 cm/s
+    assert float(m["reaching_time"][0]) > 0.0
     # One shared beta in m/s and rad/s caps rotation at beta rad/s (13 deg/s):
     # the 25 deg A move cannot close in the paper's 0.8 s.
     u_A = np.abs(np.asarray(tr.u)[:15, 3])
@@ -64,8 +72,10 @@ def test_exp2_every_move_tracked_within_5_s(run):
     k = int(0.5 / DT)
     smooth = np.stack([np.convolve(e[:, i], np.ones(k) / k, mode="same") for i in range(5)], 1)
     tol = np.array([1.0, 1.0, 1.0, 2.0, 3.0])
+    last_start = {axis: t for (axis, _, _, _), (t, _) in zip(S.EXP2_MOVES, S.EXP2_TIMING)}  # A moves twice
     for axis, t0, t_paper, _ in S.EXP2_MOVES:
         i = "xyzAB".index(axis)
+        t0 = last_start[axis]
         k0, k5 = int(t0 / DT), int((t0 + 5.0) / DT)
         outside = np.flatnonzero(np.abs(smooth[k0:k5 + 30, i]) > tol[i])
         tracked = t0 + (outside.max() + 1) * DT if outside.size else t0
@@ -244,9 +254,11 @@ def test_outlier_gating_keeps_pose_error_within_2x_of_clean():
     g = C.paper_gains("sat")
 
     def rms(gate, p):
-        cfg = sim.default_sim_config(estimator=E.default_estimator_config(gate=gate), faults=sim.Faults(outlier_prob=p))
+        cfg = sim.default_sim_config(sensing="ideal", estimator=E.default_estimator_config(gate=gate), faults=sim.Faults(outlier_prob=p))
         res = sim.evaluate(g, cfg, trajs, keys)
-        assert res.aggregate["n_valid"] == 32
+        # A random corner of the new (camera-down) workspace can take the
+        # target out of view or a joint to its limit: allow 2 of 32 flagged.
+        assert res.aggregate["n_valid"] >= 30
         return np.asarray(res.aggregate["rms_error"])
 
     clean, gated, ungated = rms(E.cascade.GATE_CHI2_2DOF_999, 0.0), rms(E.cascade.GATE_CHI2_2DOF_999, 0.05), rms(None, 0.05)
@@ -352,3 +364,30 @@ def test_filter_told_the_measured_small_pixel_noise_stays_finite_in_float32():
     # one of these runs at frame 5, one more reason the default assumes 0.5 px).
     err = np.asarray(traces.est_pose)[:, 15:, :3] - np.asarray(traces.true_relative)[:, 15:, :3]
     assert np.abs(err).max() < 5e-3  # m
+
+
+def test_paper_sensing_matches_table_2():
+    """The default sensing preset gives first-frame estimate errors at Exp.
+    I's start (RMS over 300 seeds) within 2x of the paper's Table 2 (Z
+    0.22 cm, A 1.09 deg, B 2.02 deg); the "ideal" preset is 5x cleaner or more."""
+    traj = S.exp1(1.0)
+    paper = np.array([0.22, 1.09, 2.02])
+    keys = jax.random.split(jax.random.key(3), 300)
+    rms = {}
+    for name in ("paper", "ideal"):
+        cfg = sim.default_sim_config(sensing=name)
+        est = jax.jit(jax.vmap(lambda k: sim.init(cfg, traj, k).estimator.kf.mean[:6]))(keys)
+        err = np.asarray(est) - np.asarray(traj.initial_relative)
+        r = np.sqrt(np.mean(err**2, axis=0))
+        rms[name] = np.array([r[2] * 100, np.degrees(r[3]), np.degrees(r[4])])
+    print("first-frame RMS error Z [cm], A, B [deg]:", {k: np.round(v, 3) for k, v in rms.items()}, "paper", paper)
+    ratio = rms["paper"] / paper
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
+    assert np.all(rms["ideal"] < rms["paper"] / 5)
+    assert sim.default_sim_config().pixel_sigma == sim.SENSING["paper"].pixel_sigma
+    assert float(sim.default_sim_config().estimator.pixel_sigma) == sim.SENSING["paper"].assumed_pixel_sigma
+
+
+def test_unknown_sensing_preset_is_refused():
+    with pytest.raises(ValueError, match="sensing preset 'webcam'"):
+        sim.default_sim_config(sensing="webcam")

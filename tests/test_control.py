@@ -447,3 +447,47 @@ def test_pbvs_law_and_raw_parametrization():
     raw = C.RawPBVSGains(*(np.linspace(-30, 30, 5),) * 3)
     g2 = C.PBVSGains.from_raw(raw)
     assert np.all(np.asarray(g2.lambda_0) >= np.asarray(g2.lambda_inf)) and np.all(np.asarray(g2.lambda_inf) >= 0)
+
+
+def _static_sampled_loop(gains, law, switch, e0, n=300, dt=1.0 / 30.0):
+    """The loop at 30 Hz on a static target: e_{k+1} = e_k + T u_k (float64)."""
+    cfg = C.SMCConfig(law=law, switch=switch)
+
+    def body(e, _):
+        u = C.smc_command(gains, cfg, e, jnp.zeros(5)).u
+        return e + dt * u, e
+
+    _, es = jax.lax.scan(body, jnp.asarray(e0, jnp.float64), None, length=n)
+    return np.asarray(es)
+
+
+@pytest.mark.parametrize("law", ["explicit", "implicit"])
+def test_discrete_condition_predicts_which_gain_sets_cycle_at_30_hz(law):
+    """The sampled-data condition rho = T beta c lambda / eps < 2 (explicit
+    sat) decides between convergence and a +-beta period-2 cycle; the
+    implicit law converges for any beta, eps (rho < T lambda)."""
+    dt = 1.0 / 30.0
+    with jax.enable_x64(True):
+        e0 = np.array([0.02, -0.02, 0.01, 0.05, -0.05])
+        for eps in (2.0, 0.5, 0.3, 0.1):  # rho (explicit) on x: 0.38, 1.53, 2.56, 7.67
+            g = C.Gains.create(lambda_=1.0, beta0=0.13, eps=eps, phi=0.1)
+            margin = np.asarray(C.discrete_margin(g, dt, law))
+            es = _static_sampled_loop(g, law, "sat", e0)
+            tail = np.abs(es[-60:]).max(axis=0)
+            converged = tail < 1e-2 * np.abs(e0)
+            # a cycle: the command alternates at +-beta, the error by T beta around 0
+            cycling = (tail > 0.2 * dt * np.asarray(g.beta)) & (tail < dt * np.asarray(g.beta))
+            assert np.all(converged == (margin > 0)), (law, eps, margin, tail)
+            assert np.all(cycling == (margin < 0)), (law, eps, margin, tail)
+    rho = np.asarray(C.discrete_loop_gain(C.paper_gains("sat"), dt, "explicit"))
+    np.testing.assert_allclose(rho[0], dt * 0.23 * 100 / 0.5)  # README: 1.53 on x with Table-1 eps
+
+
+def test_sign_law_ends_in_the_discrete_chatter_band():
+    dt = 1.0 / 30.0
+    with jax.enable_x64(True):
+        g = C.paper_gains("sign")
+        es = _static_sampled_loop(g, "explicit", "sign", np.array([0.05, -0.03, 0.02, 0.3, -0.2]))
+        band = np.asarray(C.discrete_chatter_band(g, dt))
+    tail = np.abs(es[-60:]).max(axis=0)
+    assert np.all(tail <= 2 * band + 1e-12) and np.all(tail > 0.1 * band)

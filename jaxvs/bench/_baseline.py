@@ -52,7 +52,7 @@ def _T(pose):
 
 def _frames(q):
     T = np.eye(4)
-    T[0, 3] = q[0]
+    T[:3, 3] = q[0] * rv2aj.GANTRY_AXIS
     out = [T]
     for i in range(5):
         th = q[i + 1] + rv2aj.DH_THETA_OFFSET[i]
@@ -67,7 +67,7 @@ def _frames(q):
 def _task_jacobian(q):
     F = _frames(q)
     p = F[-1][:3, 3]
-    cols = [np.array([1.0, 0, 0, 0, 0, 0])]
+    cols = [np.concatenate([rv2aj.GANTRY_AXIS, np.zeros(3)])]
     for i in range(5):
         z = F[i][:3, 2]
         cols.append(np.concatenate([np.cross(z, p - F[i][:3, 3]), z]))

@@ -8,6 +8,9 @@ from .chattering import (
 from .lyapunov import (
     LyapunovReport as LyapunovReport,
     check_lyapunov as check_lyapunov,
+    discrete_chatter_band as discrete_chatter_band,
+    discrete_loop_gain as discrete_loop_gain,
+    discrete_margin as discrete_margin,
     lyapunov as lyapunov,
     lyapunov_bound as lyapunov_bound,
     lyapunov_dot as lyapunov_dot,

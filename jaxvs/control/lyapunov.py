@@ -9,6 +9,28 @@ scale). On the sliding dynamics S_si-dot = d + lambda_ * u with
 outside the boundary layer |S| >= eps; |S| reaches 0 (sign) or the layer
 (sat) within |S(0)| / (c lambda_ beta0); inside the layer (sat) only
 uniform ultimate boundedness holds, with |S| <= eps * phi / beta.
+
+At the camera's T = 1/30 s the loop is sampled: the command is held for a
+frame, e_{k+1} = e_k + T (u_k + v_t). For a static target and a law whose
+in-layer command is linear, u = -g_c e, the in-layer error obeys
+e_{k+1} = (1 - T g_c) e_k, so the per-sample loop gain rho = T g_c decides:
+rho < 1 converges monotonically, 1 < rho < 2 converges with alternating
+sign, rho > 2 grows until the command saturates and then settles into a
++-beta period-2 cycle (the sampled-data chattering of Sarpturk, Istefanopulos
+and Kaynak 1987; Milosavljevic 1985). Per law:
+
+* explicit sat, u = -beta sat(c (v_t + lambda e) / eps): g_c = beta c lambda / eps;
+* implicit sat, u = -beta clip((v_t + lambda e) / (beta + eps / c)):
+  g_c = lambda beta / (beta + eps / c) < lambda, so rho < T lambda: stable
+  for lambda < 2 / T = 60 /s whatever beta and eps;
+* sign: no linear region; the error ends in a band |e| <= T beta / 2 (the
+  discrete reaching condition |S_{k+1}| < |S_k| holds only outside it);
+* law 2 and PBVS (u = -lambda e): g_c = lambda.
+
+:func:`discrete_loop_gain` gives rho per axis, :func:`discrete_margin`
+the margin 1 - rho / rho_max (> 0: the sampled loop converges; rho_max = 2,
+or 1 with ``monotone=True``), :func:`discrete_chatter_band` the band the
+sign law ends in.
 """
 
 from __future__ import annotations
@@ -30,6 +52,9 @@ __all__ = [
     "ultimate_error_bound",
     "LyapunovReport",
     "check_lyapunov",
+    "discrete_loop_gain",
+    "discrete_margin",
+    "discrete_chatter_band",
 ]
 
 
@@ -105,3 +130,34 @@ def check_lyapunov(S, V_dot, gains: Gains, scale=PAPER_SURFACE_SCALE, *, tol=0.0
     first = jnp.min(jnp.where(violated, idx, S.shape[0]), axis=0)
     first = jnp.where(first == S.shape[0], -1, first)
     return LyapunovReport(violated=violated, outside=outside, fraction=fraction, first_index=first)
+
+
+def discrete_loop_gain(gains: Gains, dt: float, law: str = "implicit", scale=PAPER_SURFACE_SCALE):
+    """Per-sample in-layer loop gain rho = T g_c (5,) of the sampled loop
+    (module docstring): ``law`` "explicit" / "explicit-relative" (sat
+    switch), "implicit" (sat), "law2"; T = ``dt`` [s]."""
+    c = jnp.asarray(scale)
+    if law in ("explicit", "explicit-relative"):
+        g = gains.beta * c * gains.lambda_ / gains.eps
+    elif law == "implicit":
+        g = gains.lambda_ * gains.beta / (gains.beta + gains.eps / c)
+    elif law == "law2":
+        g = gains.lambda_
+    else:
+        raise ValueError(f"unknown law {law!r}; choose 'explicit', 'explicit-relative', 'implicit' or 'law2'")
+    return dt * g
+
+
+def discrete_margin(gains: Gains, dt: float, law: str = "implicit", scale=PAPER_SURFACE_SCALE, *, monotone: bool = False):
+    """Sampled-data stability margin 1 - rho / rho_max per axis (5,): > 0
+    where the in-layer error converges at period ``dt`` (rho_max = 2; with
+    ``monotone`` rho_max = 1, no sign alternation), < 0 where it ends in a
+    period-2 cycle of amplitude beta."""
+    rho_max = 1.0 if monotone else 2.0
+    return 1.0 - discrete_loop_gain(gains, dt, law, scale) / rho_max
+
+
+def discrete_chatter_band(gains: Gains, dt: float):
+    """Half-width of the band the sign law's error ends in at period ``dt``:
+    T beta / 2 per axis [m | rad]."""
+    return 0.5 * dt * gains.beta

@@ -2,9 +2,13 @@
 
 Task axes (the paper's 5): the camera twist in the camera frame,
 ``[v_x, v_y, v_z, w_z (A), w_y (B)]`` [m/s, rad/s]. Rotation about the
-camera x axis is not a task axis; with 6 joints and 5 task axes one degree
-of redundancy remains, which the IK spends (in the null space) on keeping
-the joints, the arm's in particular, away from their limits.
+camera x axis (``w_x``, horizontal along the reach with the camera looking
+down) is not a task axis: the 5-DOF arm cannot make it at HOME. With 6
+joints and 5 task axes one degree of redundancy remains (waist J1 against
+wrist roll J5, the carriage and the pitch joints holding the camera still);
+the IK spends it on keeping ``w_x`` at zero and the wrist roll at home, so
+that no task command excites the uncontrolled rotation (see
+:class:`IKConfig`).
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ __all__ = [
     "camera_pose",
     "geometric_jacobian",
     "task_jacobian",
+    "camera_jacobian",
+    "UNCONTROLLED_ROW",
     "IKConfig",
     "IKInfo",
     "ik_step",
@@ -35,6 +41,8 @@ __all__ = [
 
 #: Rows of the camera-frame twist [v (3), w (3)] that are task axes: v, w_z, w_y.
 TASK_ROWS = (0, 1, 2, 5, 4)
+#: Row of the camera-frame twist that is not a task axis: w_x.
+UNCONTROLLED_ROW = 3
 
 
 def check_joints(q, name: str = "q") -> None:
@@ -75,7 +83,7 @@ def link_frames(q):
     frame after joint i, frame 6 the camera (optical axis +z)."""
     q = jnp.asarray(q)
     dtype = jnp.result_type(q, float)
-    base = jnp.eye(4, dtype=dtype).at[0, 3].set(q[0])
+    base = jnp.eye(4, dtype=dtype).at[:3, 3].set(q[0] * jnp.asarray(rv2aj.GANTRY_AXIS, dtype))
     frames = [base]
     T = base
     for i in range(5):
@@ -101,20 +109,25 @@ def geometric_jacobian(q):
     velocity, both in world coordinates."""
     F = link_frames(q)
     p_cam = F[-1, :3, 3]
-    cols = [jnp.concatenate([jnp.array([1.0, 0.0, 0.0], F.dtype), jnp.zeros(3, F.dtype)])]  # gantry along x
+    cols = [jnp.concatenate([jnp.asarray(rv2aj.GANTRY_AXIS, F.dtype), jnp.zeros(3, F.dtype)])]  # the carriage
     for i in range(5):
         z = F[i, :3, 2]  # joint i+1 rotates about z of frame i
         cols.append(jnp.concatenate([jnp.cross(z, p_cam - F[i, :3, 3]), z]))
     return jnp.stack(cols, axis=-1)
 
 
-def task_jacobian(q):
-    """J_task (5, 6): the camera-frame twist rows [v_x, v_y, v_z, w_z, w_y]."""
+def camera_jacobian(q):
+    """J_cam (6, 6) with [nu; omega] = J_cam q_dot in the camera frame:
+    rows v_x, v_y, v_z, w_x, w_y, w_z [m/s, rad/s]."""
     F = link_frames(q)
     R = F[-1, :3, :3]
     J = geometric_jacobian(q)
-    J_cam = jnp.concatenate([R.T @ J[:3], R.T @ J[3:]], axis=0)
-    return J_cam[jnp.array(TASK_ROWS)]
+    return jnp.concatenate([R.T @ J[:3], R.T @ J[3:]], axis=0)
+
+
+def task_jacobian(q):
+    """J_task (5, 6): the camera-frame twist rows [v_x, v_y, v_z, w_z, w_y]."""
+    return camera_jacobian(q)[jnp.array(TASK_ROWS)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,8 +139,20 @@ class IKConfig:
     w = sqrt(det(J J^T)) below w_threshold, 0 above. The null space (one
     dimension: 6 joints, 5 task axes) descends the joint-limit barrier
     H = -sum_i weight_i log(4 (q_i - lo_i)(hi_i - q_i) / span_i^2), which is 0
-    at mid-range and steep near a limit; the gantry weighs less than the arm
-    joints, so the carriage moves to keep the arm away from its limits.
+    at mid-range and steep near a limit, plus a pull of the wrist roll J5
+    back to its HOME value at ``alignment_gain`` [1/s] (weight
+    ``alignment_weight``): with J5 at home the camera y axis is the pitch
+    axis, so a B command is the pitch joints alone.
+
+    The null-space coordinate is chosen by least squares on
+    w_x^2 + s * ||q_dot - q_dot_0||_W^2, with s = (1 - (h / h0)^2)_+^2 and
+    h = |w_x| per unit null-space motion: once the camera is tilted away
+    from straight down (h >= h0, ``decouple_threshold``; about 0.5 deg of
+    tilt) the uncontrolled rotation w_x is exactly 0 for any task command
+    (6 joints, 6 conditions); looking straight down w_x cannot be excited
+    at all and the redundancy goes to the secondary objective, so an A
+    rotation there turns the waist (with the carriage and the pitch joints
+    holding the camera's position) and keeps the wrist roll aligned.
     speed_limit_scale in (0, 1] scales the joint speed limits (a slower
     drive, or a saturation fault)."""
 
@@ -137,10 +162,17 @@ class IKConfig:
     joint_weights: tuple = (0.1, 1.0, 1.0, 1.0, 1.0, 1.0)
     limit_margin: float = 1e-4
     speed_limit_scale: float = 1.0
+    alignment_gain: float = 2.0
+    alignment_weight: float = 100.0
+    decouple_threshold: float = 0.006
 
     def __post_init__(self):
         if not (np.isfinite(self.speed_limit_scale) and 0 < self.speed_limit_scale <= 1):
             raise ValueError(f"IKConfig.speed_limit_scale must be in (0, 1], got {self.speed_limit_scale!r}")
+        for name in ("alignment_gain", "alignment_weight", "decouple_threshold"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not np.isfinite(v) or v < 0 or (name == "decouple_threshold" and v == 0):
+                raise ValueError(f"IKConfig.{name} must be a finite number >= 0 (> 0 for decouple_threshold), got {v!r}")
 
 
 @jax.tree_util.register_dataclass
@@ -148,25 +180,31 @@ class IKConfig:
 class IKInfo:
     """manipulability w; damping lambda^2; speed_scale in (0, 1] (uniform
     scaling applied for the speed limits); at_limit (6,) joints clamped at a
-    position limit this step."""
+    position limit this step; uncontrolled_rate: w_x [rad/s] of the joint
+    rates before the limits (the rotation the arm was not asked for)."""
 
     manipulability: jax.Array
     damping: jax.Array
     speed_scale: jax.Array
     at_limit: jax.Array
+    uncontrolled_rate: jax.Array = 0.0
 
 
 def ik_step(q, twist, dt: float, config: IKConfig = IKConfig()):
     """One resolved-rate step: joint rates for a camera-frame task twist (5,).
 
-    q_dot = J^T (J J^T + lambda^2 I)^-1 twist + (I - J# J) q_dot_0, then
-    uniformly scaled so no joint exceeds its speed limit, then each joint's
-    step clamped so it never leaves its position limits.
+    q_dot = J^T (J J^T + lambda^2 I)^-1 twist + (I - J# J) y, with the
+    null-space part y chosen as in :class:`IKConfig` (w_x = 0, wrist roll
+    aligned, joints away from their limits), then uniformly scaled so no
+    joint exceeds its speed limit, then each joint's step clamped so it
+    never leaves its position limits.
     Returns (q_next (6,), q_dot (6,), :class:`IKInfo`)."""
     q = jnp.asarray(q)
     dtype = jnp.result_type(q, float)
     twist = jnp.asarray(twist, dtype)
-    J = task_jacobian(q)
+    J_cam = camera_jacobian(q)
+    J = J_cam[jnp.array(TASK_ROWS)]
+    c_x = J_cam[UNCONTROLLED_ROW]
     JJt = J @ J.T
     det = jnp.prod(jnp.diagonal(_linalg.cholesky(JJt)) ** 2)
     w = jnp.sqrt(jnp.maximum(det, 0.0) + jnp.finfo(dtype).tiny)
@@ -184,8 +222,20 @@ def ik_step(q, twist, dt: float, config: IKConfig = IKConfig()):
     d_hi = jnp.maximum(upper - q, 1e-6 * span)
     grad_H = weights * (1.0 / d_hi - 1.0 / d_lo)
     qdot0 = -config.nullspace_gain * grad_H * (span / 2.0) ** 2 / 4.0  # rate units per joint
-    J_pinv_J = J.T @ _linalg.cho_solve(L, J)
-    qdot = qdot_task + qdot0 - J_pinv_J @ qdot0
+    home5 = float(rv2aj.HOME[5])
+    qdot0 = qdot0.at[5].add(-config.alignment_gain * (q[5] - home5))
+    W = weights.at[5].add(config.alignment_weight)
+    P = jnp.eye(6, dtype=dtype) - J.T @ _linalg.cho_solve(L, J)  # null-space projector (rank 1 off singularities)
+    # Least squares over the null-space coordinate z (P = n n^T):
+    # min_z (w_x(g) + h z)^2 + s ||g + n z - qdot0||_W^2 with g the task part, h = c_x . n.
+    Pc = P @ c_x
+    h2 = c_x @ Pc
+    s = jnp.square(jnp.maximum(1.0 - h2 / config.decouple_threshold**2, 0.0))
+    g_x = c_x @ qdot_task
+    num = Pc * g_x + s * (P @ (W * (qdot_task - qdot0)))
+    den = h2 + s * jnp.sum(W * jnp.diagonal(P)) + jnp.finfo(dtype).eps
+    qdot = qdot_task - num / den
+    uncontrolled = c_x @ qdot
     # Speed limits: one scale for all joints keeps the direction of motion.
     vmax = jnp.asarray(rv2aj.SPEED_LIMITS, dtype) * config.speed_limit_scale
     scale = jnp.minimum(1.0, jnp.min(vmax / jnp.maximum(jnp.abs(qdot), 1e-12)))
@@ -196,4 +246,5 @@ def ik_step(q, twist, dt: float, config: IKConfig = IKConfig()):
     q_next = jnp.clip(q + dt * qdot, jnp.minimum(lo, q), jnp.maximum(hi, q))
     at_limit = jnp.abs(q_next - (q + dt * qdot)) > 0
     qdot = (q_next - q) / dt
-    return q_next, qdot, IKInfo(manipulability=w, damping=lam2, speed_scale=scale, at_limit=at_limit)
+    return q_next, qdot, IKInfo(manipulability=w, damping=lam2, speed_scale=scale, at_limit=at_limit,
+                                uncontrolled_rate=uncontrolled)

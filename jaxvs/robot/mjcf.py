@@ -102,10 +102,13 @@ def build_mjcf(target_points=None, camera=None) -> str:
         "  </asset>",
         "  <worldbody>",
         '    <light pos="0.3 0 1.5" dir="0 0 -1" directional="true"/>',
-        '    <geom name="floor" type="plane" size="2 2 0.01" rgba="0.5 0.5 0.5 1" contype="0" conaffinity="0"/>',
-        f'    <geom name="rail" type="box" pos="0 0 -0.02" size="{rv2aj.GANTRY_TRAVEL + 0.1} 0.06 0.02" material="joint" contype="0" conaffinity="0"/>',
+        f'    <geom name="floor" type="plane" pos="0 0 {rv2aj.TABLE_HEIGHT - 0.75:.6g}" size="2 2 0.01" rgba="0.5 0.5 0.5 1" contype="0" conaffinity="0"/>',
+        # The table the target lies on (its top at TABLE_HEIGHT, below the camera at HOME).
+        f'    <geom name="table" type="box" pos="0.3 0 {rv2aj.TABLE_HEIGHT - 0.01:.6g}" size="0.3 0.6 0.01" rgba="0.55 0.45 0.35 1" contype="0" conaffinity="0"/>',
+        # The gantry rail along GANTRY_AXIS (world y), under the carriage.
+        f'    <geom name="rail" type="box" pos="0 0 -0.02" size="0.06 {rv2aj.GANTRY_TRAVEL + 0.1} 0.02" material="joint" contype="0" conaffinity="0"/>',
         '    <body name="carriage" pos="0 0 0">',
-        f'      <joint name="gantry" type="slide" axis="1 0 0" range="{-rv2aj.GANTRY_TRAVEL} {rv2aj.GANTRY_TRAVEL}"/>',
+        f'      <joint name="gantry" type="slide" axis="{_fmt(rv2aj.GANTRY_AXIS)}" range="{-rv2aj.GANTRY_TRAVEL} {rv2aj.GANTRY_TRAVEL}"/>',
         f'      <geom type="box" size="0.1 0.1 0.02" mass="{CARRIAGE_MASS}" material="joint" contype="0" conaffinity="0"/>',
     ]
     indent = "      "
@@ -139,7 +142,7 @@ def build_mjcf(target_points=None, camera=None) -> str:
     lines.append("    </body>")
     half = float(np.max(np.abs(pts[:, :2]))) + 0.02
     # Default target pose: 28 cm straight ahead of the camera at HOME, facing it.
-    T_home = _trans(rv2aj.HOME[0], 0, 0)
+    T_home = _trans(*(rv2aj.HOME[0] * rv2aj.GANTRY_AXIS))
     for i in range(5):
         T_home = T_home @ _rz(rv2aj.HOME[i + 1] + rv2aj.DH_THETA_OFFSET[i]) @ _trans(0, 0, rv2aj.DH_D[i]) @ _trans(rv2aj.DH_A[i], 0, 0) @ _rx(rv2aj.DH_ALPHA[i])
     T_target = T_home @ rv2aj.T_FLANGE_CAMERA @ _trans(0, 0, 0.28)

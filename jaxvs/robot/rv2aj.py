@@ -2,9 +2,12 @@
 
 Joint vector q (6,): ``[gantry (m), J1, J2, J3, J4, J5 (rad)]``.
 
-* Gantry: a prismatic axis along the world x axis carrying the robot base;
-  travel +-0.5 m, speed 0.5 m/s (our choice; the paper does not give one).
-  The base frame is the world frame shifted by q[0] along x.
+* Gantry: a prismatic axis along the world y axis (lateral: across the
+  arm's reach) carrying the robot base; travel +-0.5 m, speed 0.5 m/s (our
+  choice; the paper does not give one). The base frame is the world frame
+  shifted by q[0] along y. At HOME the camera's y axis is world y, so a
+  lateral task motion is the carriage alone: no joint rotates and nothing
+  excites the rotation the arm cannot make.
 * Arm: standard DH (Craig's "distal" form, T_i = Rz(theta_i) Tz(d_i)
   Tx(a_i) Rx(alpha_i)), from the RV-2AJ manual as given in DESIGN.md:
   J1 d = 300 mm, alpha = -90 deg; J2 theta - 90 deg, a = 250 mm;
@@ -13,7 +16,12 @@ Joint vector q (6,): ``[gantry (m), J1, J2, J3, J4, J5 (rad)]``.
   has no wrist yaw, so orientation about one axis comes only from J1.
 * Camera: on the flange, its optical axis (+z, OpenCV convention: x right,
   y down) along the tool axis z5, 40 mm beyond the flange, x / y aligned
-  with x5 / y5 (see ``T_FLANGE_CAMERA`` for why).
+  with x5 / y5 (see ``T_FLANGE_CAMERA`` for why). At HOME it looks straight
+  down (optical axis along world -z) at a target lying on the table, as in
+  the paper: A (about the optical axis) is a rotation about base z (wrist
+  roll J5, or the waist J1), B (about camera y) the pitch of J2-J4, and the
+  rotation about camera x (horizontal, along the arm's reach) is the one the
+  5-DOF arm cannot make.
 """
 
 from __future__ import annotations
@@ -31,9 +39,11 @@ __all__ = [
     "SPEED_LIMITS",
     "GANTRY_TRAVEL",
     "GANTRY_SPEED",
+    "GANTRY_AXIS",
     "CAMERA_OFFSET",
     "T_FLANGE_CAMERA",
     "HOME",
+    "TABLE_HEIGHT",
     "N_JOINTS",
 ]
 
@@ -48,6 +58,8 @@ DH_THETA_OFFSET = np.deg2rad([0.0, -90.0, 0.0, 90.0, 0.0])
 
 GANTRY_TRAVEL = 0.5  # [m], symmetric
 GANTRY_SPEED = 0.5  # [m/s]
+#: Direction of the gantry's travel in the world frame (lateral).
+GANTRY_AXIS = np.array([0.0, 1.0, 0.0])
 
 #: Joint limits: gantry [m], then J1..J5 [rad].
 LOWER_LIMITS = np.concatenate([[-GANTRY_TRAVEL], np.deg2rad([-150.0, -60.0, -110.0, -90.0, -200.0])])
@@ -57,20 +69,30 @@ SPEED_LIMITS = np.concatenate([[GANTRY_SPEED], np.deg2rad([180.0, 90.0, 135.0, 1
 
 #: Camera origin along the tool axis beyond the flange [m].
 CAMERA_OFFSET = 0.04
-#: Flange -> camera: 40 mm along z5, axes aligned with x5 / y5. At HOME the
-#: camera y axis is then horizontal (world +y), the axis the arm pitches
-#: about (J2, J3, J4), so the paper's B (about y) is reachable; the camera x
-#: axis is vertical (world -z): yaw about it comes only from J1, which also
-#: moves the camera sideways, so it is the axis left out of the 5 task axes.
-#: (Rotating the camera 90 deg on the flange to make the image "upright"
-#: would make B and the lateral translation both depend on J1 alone, and the
-#: task Jacobian singular at HOME.)
+#: Flange -> camera: 40 mm along z5, axes aligned with x5 / y5. With J5 at 0
+#: the camera y axis is then the axis the arm pitches about (J2, J3, J4), so
+#: the paper's B (about camera y) is the pitch; at HOME the camera x axis is
+#: horizontal along the reach (world -x), and rotation about it needs a wrist
+#: yaw the arm does not have: the axis left out of the 5 task axes. (With
+#: J5 turned away from 0 the pitch axis is no longer camera y; the IK spends
+#: its one redundant degree, waist + wrist roll + carriage, on turning J5
+#: back, see ``kinematics.IKConfig``.)
 T_FLANGE_CAMERA = np.array(
     [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, CAMERA_OFFSET], [0.0, 0.0, 0.0, 1.0]]
 )
 
 #: Home: gantry centred, arm reaching forward with the camera at
-#: (0.397, 0, 0.517) m looking horizontally along world +x (J2 = 30, J3 = 60, J4 = 0 deg:
-#: the pitch joints sum to 90 deg so the tool axis is horizontal); every joint
-#: is inside its limits with margin, and a target 28 cm ahead (Exp. I) is in view.
-HOME = np.concatenate([[0.0], np.deg2rad([0.0, 30.0, 60.0, 0.0, 0.0])])
+#: (0.205, 0, 0.077) m looking straight down (J2 = 80, J3 = 115, J4 = -15
+#: deg: the pitch joints sum to 180 deg so the tool axis points along world
+#: -z), a target lying 28 cm below it (Exp. I) on a table at z = -0.205 m.
+#: The camera pose fixes the pitch joints (three joints for x, z and B), and
+#: the small arm (links 250 / 160 mm, J3 <= 120 deg, |J4| <= 90 deg) has
+#: little room: HOME comes from a search over J2, J3 for the largest joint
+#: margin over Exp. I's end pose (camera 9 cm back, 10 cm down) and Exp.
+#: II's (6 cm out, 5 cm up from the desired height, then B 22 deg while
+#: turning about the target 18 cm below), 5 deg at the worst of them; corners
+#: of the random scenarios' box (7 cm, 17 deg of B at once) stop a joint at
+#: its limit.
+HOME = np.concatenate([[0.0], np.deg2rad([0.0, 80.0, 115.0, -15.0, 0.0])])
+#: Height of the table the target lies on at HOME [m] (world z).
+TABLE_HEIGHT = -0.205

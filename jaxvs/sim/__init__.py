@@ -4,10 +4,11 @@ from . import closed_loop as closed_loop
 from . import scenarios as scenarios
 from . import metrics as metrics
 from . import monte_carlo as monte_carlo
-from .closed_loop import SimConfig as SimConfig, SimState as SimState, Trace as Trace, default_sim_config as default_sim_config, rollout as rollout
+from .closed_loop import SimConfig as SimConfig, SimState as SimState, Trace as Trace, default_sim_config as default_sim_config, init as init, rollout as rollout
 from .metrics import MetricsConfig as MetricsConfig, run_metrics as run_metrics
 from .monte_carlo import EvalResult as EvalResult, evaluate as evaluate
 from .scenarios import Trajectory as Trajectory
 from . import compare as compare
 from .closed_loop import Faults as Faults
+from .closed_loop import DEFAULT_SENSING as DEFAULT_SENSING, SENSING as SENSING, Sensing as Sensing
 from . import robustness as robustness

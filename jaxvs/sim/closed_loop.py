@@ -33,7 +33,7 @@ from ..robot.mjx import make_forward_kinematics
 from .scenarios import DESIRED_POSE, Trajectory
 from .._precision import full_precision
 
-__all__ = ["Faults", "SimConfig", "SimState", "Trace", "rollout", "step", "init", "step_from_pixels", "init_from_pixels", "trace_from_records", "error_from_pose", "default_sim_config", "command", "CONTROLLERS"]
+__all__ = ["Faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "init", "step_from_pixels", "init_from_pixels", "trace_from_records", "error_from_pose", "default_sim_config", "command", "CONTROLLERS"]
 
 
 CONTROLLERS = ("smc", "pbvs")
@@ -135,11 +135,52 @@ class SimConfig:
         return self.estimator.dt
 
 
-def default_sim_config(law: str = "implicit", switch: str = "sat", **kwargs) -> SimConfig:
+@dataclasses.dataclass(frozen=True)
+class Sensing:
+    """A sensing preset: the simulated camera's white pixel noise
+    ``pixel_sigma`` [px] and the noise the estimator assumes (its R),
+    ``assumed_pixel_sigma`` [px]; ``note`` says where the numbers come from."""
+
+    pixel_sigma: float
+    assumed_pixel_sigma: float
+    note: str
+
+
+#: Named sensing presets (``default_sim_config(sensing=...)``, ``--sensing``).
+SENSING = {
+    # Table 2 of the paper (estimated vs real relative pose before the robot
+    # moves, a 640x480 webcam and a PCA feature extractor): 0.22 cm on Z,
+    # 1.09 deg on A, 2.02 deg on B. White noise of 1.3 px on the 8 cm target
+    # gives first-frame errors (RMS over 300 seeds at Exp. I's start) of
+    # 0.32 cm, 0.62 deg and 2.00 deg: 1.44x, 0.57x and 0.99x the paper's
+    # (tests/test_closed_loop.py::test_paper_sensing_matches_table_2). No
+    # white-noise level gives the paper's A / B mix (our A is the better
+    # estimated angle by 3.2x, the paper's by 1.9x); 1.3 px keeps all three
+    # within 2x. The estimator is told the same 1.3 px.
+    "paper": Sensing(1.3, 1.3, "Table 2's first-frame estimate errors (1.3 px white pixel noise)"),
+    # An ideal renderer: the measured RMS error of OpenCV centroids on
+    # MuJoCo-rendered discs (0.11 px at 15-30 cm, rounded up; README, "Image
+    # in the loop"); the estimator assumes 0.5 px, because that error is a
+    # perspective bias that persists frame to frame.
+    "ideal": Sensing(camera_mod.DEFAULT_PIXEL_SIGMA, camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA,
+                     "calibrated on ideal MuJoCo renders (0.12 px; estimator told 0.5 px)"),
+}
+#: The default preset of default_sim_config, jaxvs reproduce and jaxvs tune.
+DEFAULT_SENSING = "paper"
+
+
+def default_sim_config(law: str = "implicit", switch: str = "sat", *, sensing: str = DEFAULT_SENSING, **kwargs) -> SimConfig:
     """Paper camera, 8 cm target, default estimator, the given SMC law / switch
-    (other SimConfig fields as keywords, e.g. ``controller="pbvs"``)."""
-    estimator = kwargs.pop("estimator", None) or default_estimator_config()
+    and sensing preset (:data:`SENSING`: ``"paper"``, the default, or
+    ``"ideal"``), other SimConfig fields as keywords (e.g.
+    ``controller="pbvs"``; an explicit ``pixel_sigma`` or ``estimator``
+    overrides the preset's)."""
+    if not isinstance(sensing, str) or sensing not in SENSING:
+        raise ValueError(f"unknown sensing preset {sensing!r}; choose one of {tuple(SENSING)}")
+    preset = SENSING[sensing]
+    estimator = kwargs.pop("estimator", None) or default_estimator_config(pixel_sigma=preset.assumed_pixel_sigma)
     smc = kwargs.pop("smc", None) or SMCConfig(law=law, switch=switch)
+    kwargs.setdefault("pixel_sigma", preset.pixel_sigma)
     return SimConfig(estimator=estimator, smc=smc, **kwargs)
 
 
@@ -148,7 +189,8 @@ def default_sim_config(law: str = "implicit", switch: str = "sat", **kwargs) -> 
 class SimState:
     """q (6,) joints; estimator state; pending (max(latency, 1), 5) the
     commands computed but not yet executed (oldest first); pose_rate (6,) the relative-pose rate the last camera motion
-    caused (told to the KF); key; k the frame index."""
+    caused (told to the KF); key; k the frame index; e_true_prev (5,) last
+    frame's true error (for the true surface; 0 before the first frame)."""
 
     q: jax.Array
     estimator: cascade.EstimatorState
@@ -156,6 +198,7 @@ class SimState:
     pose_rate: jax.Array
     key: jax.Array
     k: jax.Array | int = 0
+    e_true_prev: jax.Array | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -163,10 +206,18 @@ class SimState:
 class Trace:
     """Per-step records (leading axis N): true_relative, est_pose (6) [m, rad];
     est_velocity (6) the target-motion estimate; e_true, e_est (5) errors on
-    (x, y, z, A, B) [m | rad]; S (5) the controller's surface [cm/s | deg/s];
-    u (5) command [m/s | rad/s]; limited (5) velocity limit active; V, V_dot
-    (5) per-axis Lyapunov function and its finite-difference rate; q, qdot
-    (6) joints; visible (n,) markers; measured (bool) KF update used."""
+    (x, y, z, A, B) [m | rad]; S (5) the paper's sliding surface
+    S = c (e_dot_hat + lambda e_hat) [cm/s | deg/s] from the estimated
+    relative velocity (the KF's target motion plus the motion the last
+    executed command caused), for every controller (PBVS: lambda = 1, for
+    reference); S_true (5) the same from the true error and its rate over
+    the last frame; S_control (5) the surface the law switched on (the
+    implicit law's post-command S(u)); u (5) command [m/s | rad/s]; limited
+    (5) bool: a limit changed the command this frame (switch saturation or
+    a velocity limit on that axis, the IK's joint-speed scaling or a joint
+    stopped at its position limit on every axis); V, V_dot (5) per-axis
+    Lyapunov function of S and its finite-difference rate; q, qdot (6)
+    joints; visible (n,) markers; measured (bool) KF update used."""
 
     true_relative: jax.Array
     est_pose: jax.Array
@@ -174,6 +225,8 @@ class Trace:
     e_true: jax.Array
     e_est: jax.Array
     S: jax.Array
+    S_true: jax.Array
+    S_control: jax.Array
     u: jax.Array
     limited: jax.Array
     V: jax.Array
@@ -271,7 +324,8 @@ def init_from_pixels(config: SimConfig, q, pixels, visible, key) -> SimState:
     dtype = q.dtype
     est = cascade.init(config.estimator, jnp.asarray(pixels, dtype), visible)
     pending = jnp.zeros((max(config.latency, 1), 5), dtype)
-    return SimState(q=q, estimator=est, pending=pending, pose_rate=jnp.zeros(6, dtype), key=key, k=jnp.int32(0))
+    return SimState(q=q, estimator=est, pending=pending, pose_rate=jnp.zeros(6, dtype), key=key, k=jnp.int32(0),
+                    e_true_prev=jnp.zeros(5, dtype))
 
 
 @full_precision
@@ -306,27 +360,41 @@ def step_from_pixels(gains: Gains, config: SimConfig, state: SimState, world_pos
     else:  # a FIFO of `latency` frames: execute the oldest, queue the new one
         u_apply, pending = state.pending[0], jnp.concatenate([state.pending[1:], u_now[None]])
     twist = _camera_twist(u_apply, est.pose[:3])
-    q_next, qdot, _ = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik)
+    q_next, qdot, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik)
+    robot_limited = (ik_info.speed_scale < 1.0) | jnp.any(ik_info.at_limit)
     # The camera motion the robot actually made (after speed / joint limits).
     J = geometric_jacobian(state.q)
     R = T_wc[:3, :3]
     realized = jnp.concatenate([R.T @ (J[:3] @ qdot), R.T @ (J[3:] @ qdot)])
     pose_rate = _pose_rate_from_twist(est.pose, realized)
+    e_true = error_from_pose(rel, config.desired_pose)
+    # The paper's surface S = c (e_dot + lambda e): estimated, from the KF's
+    # relative velocity (target motion + the last executed command's effect),
+    # and true, from the true error's rate over the last frame.
+    c = jnp.asarray(config.smc.surface_scale, dtype)
+    lam = gains.lambda_ if isinstance(gains, Gains) else jnp.ones(5, dtype)
+    S_paper = c * (v_target + state.pose_rate[:5] + lam * e_est)
+    e_prev = e_true if state.e_true_prev is None else state.e_true_prev
+    e_true_rate = jnp.where(state.k > 0, (e_true - e_prev) / config.dt, 0.0)
+    S_true = c * (e_true_rate + lam * e_true)
     record = dict(
         true_relative=rel,
         est_pose=est.pose,
         est_velocity=est.velocity,
-        e_true=error_from_pose(rel, config.desired_pose),
+        e_true=e_true,
         e_est=e_est,
-        S=out.S,
+        S=S_paper,
+        S_true=S_true,
+        S_control=out.S,
         u=u_apply,
-        limited=out.limited,
+        limited=out.limited | robot_limited,
         q=state.q,
         qdot=qdot,
         visible=visible,
         measured=est.measured,
     )
-    new_state = SimState(q=q_next, estimator=est_state, pending=pending, pose_rate=pose_rate, key=state.key, k=state.k + 1)
+    new_state = SimState(q=q_next, estimator=est_state, pending=pending, pose_rate=pose_rate, key=state.key, k=state.k + 1,
+                         e_true_prev=e_true)
     return new_state, record
 
 

@@ -24,6 +24,7 @@ __all__ = [
     "exp2",
     "exp2_schedule",
     "EXP2_MOVES",
+    "EXP2_TIMING",
     "static",
     "from_relative",
     "random_smooth",
@@ -120,18 +121,28 @@ EXP2_MOVES = (
 _AXIS_INDEX = {"x": 0, "y": 1, "z": 2, "A": 3, "B": 4}
 
 
+#: (start [s], duration [s]) of each EXP2_MOVES entry: a hand move is fast
+#: against the servo (0.25 s for 5-6 cm, 0.4 s for 17-28 deg: peak speeds
+#: of 0.45 m/s and 130 deg/s, 2-4x what Table-1 gains can command), so it
+#: completes before the servo follows and the relative error peaks at
+#: several cm, as in the paper's Fig. 11a (about -6 cm after the X move at
+#: 6 s, compensated in about 4 s). The second A move starts at 21.5 s.
+EXP2_TIMING = ((6.0, 0.12), (10.0, 0.12), (16.0, 0.12), (19.0, 0.3), (21.5, 0.3), (25.0, 0.3))
+
+
 def exp2_schedule(frame_rate: float = 30.0, duration: float = 35.0) -> np.ndarray:
     """The target's relative pose (N, 6) for Exp. II without tremor.
 
     Starting at the desired pose, each Table-3 move is a minimum-jerk motion
-    of the target: x, y, z over 2 s from their start; A +16.89 deg over
-    19-20.5 s then -27.75 deg over 20.5-23 s; B +22 deg over 25-27.5 s. The
-    paper's "time of tracking" is when the robot had caught up."""
+    of the target, timed by :data:`EXP2_TIMING`: x, y, z over 0.25 s from
+    their start; A +16.89 deg at 19 s and -27.75 deg at 21.5 s, B +22 deg at
+    25 s, each over 0.4 s. The paper's "time of tracking" is when the robot
+    had caught up. (Before the fidelity rework the moves took 1.5-2.5 s and
+    the fed-forward target-motion estimate hid them: a few mm of error.)"""
     t = np.arange(int(round(duration * frame_rate))) / frame_rate
     rel = np.tile(DESIRED_POSE, (t.size, 1))
-    timing = {0: (6.0, 2.0), 1: (10.0, 2.0), 2: (16.0, 2.0), 3: (19.0, 1.5), 4: (20.5, 2.5), 5: (25.0, 2.5)}
     for k, (axis, _, _, delta) in enumerate(EXP2_MOVES):
-        t0, d = timing[k]
+        t0, d = EXP2_TIMING[k]
         rel[:, _AXIS_INDEX[axis]] += delta * minimum_jerk(t, t0, d)
     return rel
 
