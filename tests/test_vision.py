@@ -140,7 +140,7 @@ def test_pixel_error_summary_on_known_errors(tmp_path):
 
 @pytest.fixture(scope="module")
 def exp1_runs():
-    cfg = default_sim_config(estimator=default_estimator_config(camera=CAMERA))
+    cfg = default_sim_config(sensing="ideal", estimator=default_estimator_config(camera=CAMERA))
     gains = paper_gains("sat")
     traj = scenarios.exp1(5.0)
     rendered = vision.rollout_rendered(gains, cfg, traj, jax.random.key(0))
@@ -164,7 +164,7 @@ def test_exp1_with_rendered_images_converges_like_the_analytic_loop(exp1_runs):
 
 
 def test_rendered_occlusion_hides_the_discs_and_unsupported_faults_raise():
-    cfg = default_sim_config(estimator=default_estimator_config(camera=CAMERA),
+    cfg = default_sim_config(sensing="ideal", estimator=default_estimator_config(camera=CAMERA),
                              faults=Faults(occlusion_start=10, occlusion_length=5, occluded_markers=1))
     traj = scenarios.exp1(1.0)
     run = vision.rollout_rendered(paper_gains("sat"), cfg, traj, jax.random.key(0))
@@ -172,13 +172,13 @@ def test_rendered_occlusion_hides_the_discs_and_unsupported_faults_raise():
     assert not vis[10:15, 0].any() and vis[10:15, 1:].all() and vis[:10].all() and vis[15:].all()
     np.testing.assert_array_equal(np.asarray(run.trace.visible), vis)
     assert np.isfinite(run.trace.est_pose).all()
-    bad = default_sim_config(estimator=default_estimator_config(camera=CAMERA), faults=Faults(outlier_prob=0.1))
+    bad = default_sim_config(sensing="ideal", estimator=default_estimator_config(camera=CAMERA), faults=Faults(outlier_prob=0.1))
     with pytest.raises(ValueError, match="outlier_prob"):
         vision.rollout_rendered(paper_gains("sat"), bad, traj, jax.random.key(0))
 
 
 def test_first_frame_without_every_marker_raises():
-    cfg = default_sim_config(estimator=default_estimator_config(camera=CAMERA))
+    cfg = default_sim_config(sensing="ideal", estimator=default_estimator_config(camera=CAMERA))
     traj = scenarios.static(np.array([0.16, 0.0, 0.22, 0.0, 0.0, 0.0]), 5)
     with pytest.raises(ValueError, match="first frame"):
         vision.rollout_rendered(paper_gains("sat"), cfg, traj, jax.random.key(0))

@@ -103,8 +103,8 @@ def build_mjcf(target_points=None, camera=None) -> str:
         "  <worldbody>",
         '    <light pos="0.3 0 1.5" dir="0 0 -1" directional="true"/>',
         f'    <geom name="floor" type="plane" pos="0 0 {rv2aj.TABLE_HEIGHT - 0.75:.6g}" size="2 2 0.01" rgba="0.5 0.5 0.5 1" contype="0" conaffinity="0"/>',
-        # The table the target lies on (its top at TABLE_HEIGHT, below the camera at HOME).
-        f'    <geom name="table" type="box" pos="0.3 0 {rv2aj.TABLE_HEIGHT - 0.01:.6g}" size="0.3 0.6 0.01" rgba="0.55 0.45 0.35 1" contype="0" conaffinity="0"/>',
+        # No table top is drawn at TABLE_HEIGHT: the pixel-noise calibration
+        # renders the target up to 60 cm below the camera, through it.
         # The gantry rail along GANTRY_AXIS (world y), under the carriage.
         f'    <geom name="rail" type="box" pos="0 0 -0.02" size="0.06 {rv2aj.GANTRY_TRAVEL + 0.1} 0.02" material="joint" contype="0" conaffinity="0"/>',
         '    <body name="carriage" pos="0 0 0">',

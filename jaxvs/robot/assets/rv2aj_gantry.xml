@@ -15,7 +15,6 @@
   <worldbody>
     <light pos="0.3 0 1.5" dir="0 0 -1" directional="true"/>
     <geom name="floor" type="plane" pos="0 0 -0.955" size="2 2 0.01" rgba="0.5 0.5 0.5 1" contype="0" conaffinity="0"/>
-    <geom name="table" type="box" pos="0.3 0 -0.215" size="0.3 0.6 0.01" rgba="0.55 0.45 0.35 1" contype="0" conaffinity="0"/>
     <geom name="rail" type="box" pos="0 0 -0.02" size="0.06 0.6 0.02" material="joint" contype="0" conaffinity="0"/>
     <body name="carriage" pos="0 0 0">
       <joint name="gantry" type="slide" axis="0 1 0" range="-0.5 0.5"/>
