@@ -386,11 +386,11 @@ def _cmd_reproduce(args) -> int:
         plots.plot_pose(trace, dt, out / f"exp1_{switch}_pose.png", desired=cfg.desired_pose, title=f"Exp. I, {switch}")
     gains = paper_gains("sat")
     cfg = _sim_config("sat", None, args.form)
-    trace = run(gains, cfg, S.exp2(jax.random.key(args.seed)), jax.random.key(args.seed))
+    exp2 = S.exp2(jax.random.key(args.seed))
+    trace = run(gains, cfg, exp2, jax.random.key(args.seed))
     tables["table3"] = _table3(trace, dt)
     other = "explicit" if args.form != "explicit" else "implicit"  # the paper's law next to the default
-    tables["table3_" + other] = _table3(run(gains, _sim_config("sat", None, other), S.exp2(jax.random.key(args.seed)),
-                                            jax.random.key(args.seed)), dt)
+    tables["table3_" + other] = _table3(run(gains, _sim_config("sat", None, other), exp2, jax.random.key(args.seed)), dt)
     plots.plot_pose(trace, dt, out / "exp2_pose.png", desired=cfg.desired_pose, title="Exp. II: estimated relative pose (Fig. 11)")
     plots.plot_surface_control_vdot(trace, dt, out / "exp2_S_u_Vdot.png", axes=("y", "B"), eps=gains.eps, title="Exp. II (Figs. 12-13)")
     atomic_write_json(out / "tables.json", jsonable(tables))

@@ -449,15 +449,9 @@ def test_pbvs_law_and_raw_parametrization():
     assert np.all(np.asarray(g2.lambda_0) >= np.asarray(g2.lambda_inf)) and np.all(np.asarray(g2.lambda_inf) >= 0)
 
 
-def _static_sampled_loop(gains, law, switch, e0, n=300, dt=1.0 / 30.0):
-    """The loop at 30 Hz on a static target: e_{k+1} = e_k + T u_k (float64)."""
-    cfg = C.SMCConfig(law=law, switch=switch)
-
-    def body(e, _):
-        u = C.smc_command(gains, cfg, e, jnp.zeros(5)).u
-        return e + dt * u, e
-
-    _, es = jax.lax.scan(body, jnp.asarray(e0, jnp.float64), None, length=n)
+def _static_sampled_loop(gains, law, switch, e0, n=300):
+    """The 30 Hz loop on a static target with exact estimates: e_{k+1} = e_k + T u_k."""
+    es, _ = _sampled_loop(gains, C.SMCConfig(law=law, switch=switch), e0, jax.random.key(0), n, 0.0, 0.0, jnp.zeros((n, 5)))
     return np.asarray(es)
 
 

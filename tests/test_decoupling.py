@@ -32,12 +32,12 @@ def _twists(q):
     return jax.vmap(one)(COMMAND * jnp.eye(5, dtype=q.dtype))
 
 
-def _realized(q, axis):
-    """Camera-frame twist [v_x, v_y, v_z, w_z, w_y, w_x] per unit command on ``axis`` (call under x64)."""
+def _realized(q):
+    """Camera-frame twists (5, 6) [v_x, v_y, v_z, w_z, w_y, w_x], row i per unit command on task axis i (call under x64)."""
     xi, scale = _twists(jnp.asarray(q, jnp.float64))
-    assert float(scale[axis]) == 1.0
-    xi = np.asarray(xi[axis])
-    return np.concatenate([xi[list(K.TASK_ROWS)], xi[[K.UNCONTROLLED_ROW]]]) / COMMAND
+    assert np.all(np.asarray(scale) == 1.0)
+    xi = np.asarray(xi)
+    return np.concatenate([xi[:, list(K.TASK_ROWS)], xi[:, [K.UNCONTROLLED_ROW]]], axis=1) / COMMAND
 
 
 @pytest.fixture(scope="module")
@@ -79,8 +79,9 @@ def test_unit_commands_move_one_axis_at_home_and_along_the_experiments(experimen
         worst_cross, worst_wx_tilted, worst_wx = 0.0, 0.0, 0.0
         for i, q in enumerate(configs):
             tilt = _tilt(q)
+            twists = _realized(q)
             for axis in range(5):
-                xi = _realized(q, axis)
+                xi = twists[axis]
                 np.testing.assert_allclose(xi[axis], 1.0, atol=1e-3)
                 cross = np.delete(np.abs(xi[:5]), axis).max()
                 worst_cross = max(worst_cross, cross)
@@ -121,7 +122,7 @@ def test_a_rotation_looking_down_turns_the_waist_and_keeps_the_wrist_aligned():
         q = np.asarray(q)
         assert abs(q[1] - rv2aj.HOME[1]) > 0.3  # the waist turned
         assert abs(q[5] - rv2aj.HOME[5]) < 0.01  # the wrist roll did not (0.6 deg of 23)
-        xi = _realized(q, 4)  # now a B command
+        xi = _realized(q)[4]  # now a B command
     assert np.delete(np.abs(xi), 4).max() < 0.01
 
 

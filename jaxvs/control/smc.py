@@ -424,24 +424,21 @@ def smc_command(
     if config.law == "implicit":
         a = v_t + gains.lambda_ * e
         u = implicit_law(a, gains.beta, gains.eps, c, config.switch)
-        saturated = jnp.abs(a) >= gains.beta + gains.eps / c
     elif config.law == "explicit":
         S_ctrl = sliding_surface(e, v_t, gains.lambda_, c)
         u = law1(S_ctrl, gains.beta, gains.eps, config.switch)
-        saturated = jnp.abs(S_ctrl) >= gains.eps
     elif config.law == "explicit-relative":
         if relative_velocity is None:
             raise ValueError("law 'explicit-relative' needs relative_velocity")
         S_ctrl = sliding_surface(e, relative_velocity, gains.lambda_, c)
         u = law1(S_ctrl, gains.beta, gains.eps, config.switch)
-        saturated = jnp.abs(S_ctrl) >= gains.eps
     else:  # law2: compensate the estimated target motion, switch with k = beta0
         e_ddot = jnp.zeros_like(e) if target_acceleration is None else jnp.asarray(target_acceleration)
         S_ctrl = sliding_surface(e, v_t, gains.lambda_, c)
         u = law2(S_ctrl, e_ddot, -v_t, gains.lambda_, gains.beta0, gains.eps, config.switch)
-        saturated = jnp.abs(S_ctrl) >= gains.eps
     u, limited = apply_velocity_limit(u, None if config.velocity_limit is None else jnp.asarray(config.velocity_limit))
     if config.switch == "sat":  # the switch at its bound (sign is always there; tanh / rational never)
+        saturated = jnp.abs(a) >= gains.beta + gains.eps / c if config.law == "implicit" else jnp.abs(S_ctrl) >= gains.eps
         limited = limited | saturated
     if config.law == "implicit":
         # The surface the implicit law solved for: S(u) = c (u + v_t + lambda e).

@@ -5,6 +5,8 @@ from . import rv2aj as rv2aj
 from .kinematics import (
     IKConfig as IKConfig,
     IKInfo as IKInfo,
+    UNCONTROLLED_ROW as UNCONTROLLED_ROW,
+    camera_jacobian as camera_jacobian,
     camera_pose as camera_pose,
     check_joints as check_joints,
     forward_kinematics as forward_kinematics,

@@ -25,10 +25,10 @@ import numpy as np
 from .. import camera as camera_mod
 from .. import geometry
 from .._validate import check_positive, check_shape, is_concrete
-from ..control import Gains, PBVSConfig, PBVSGains, SMCConfig, lyapunov, lyapunov_dot_fd, pbvs_command, smc_command
+from ..control import Gains, PBVSConfig, PBVSGains, SMCConfig, lyapunov, lyapunov_dot_fd, pbvs_command, sliding_surface, smc_command
 from ..estimation import EstimatorConfig, default_estimator_config
 from ..estimation import cascade
-from ..robot import IKConfig, geometric_jacobian, ik_step, rv2aj
+from ..robot import IKConfig, camera_jacobian, ik_step, rv2aj
 from ..robot.mjx import make_forward_kinematics
 from .scenarios import DESIRED_POSE, Trajectory
 from .._precision import full_precision
@@ -352,7 +352,8 @@ def step_from_pixels(gains: Gains, config: SimConfig, state: SimState, world_pos
     est_state, est = cascade.step(config.estimator, state.estimator, pixels, visible, control=state.pose_rate)
     e_est = error_from_pose(est.pose, config.desired_pose)
     v_target = est.velocity[:5]
-    out = command(gains, config, e_est, v_target, relative_velocity=v_target + state.pose_rate[:5],
+    relative_velocity = v_target + state.pose_rate[:5]  # the KF's e-dot: target motion + the last command's effect
+    out = command(gains, config, e_est, v_target, relative_velocity=relative_velocity,
                   target_acceleration=est.acceleration[:5])
     u_now = out.u
     if config.latency == 0:
@@ -363,20 +364,16 @@ def step_from_pixels(gains: Gains, config: SimConfig, state: SimState, world_pos
     q_next, qdot, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik)
     robot_limited = (ik_info.speed_scale < 1.0) | jnp.any(ik_info.at_limit)
     # The camera motion the robot actually made (after speed / joint limits).
-    J = geometric_jacobian(state.q)
-    R = T_wc[:3, :3]
-    realized = jnp.concatenate([R.T @ (J[:3] @ qdot), R.T @ (J[3:] @ qdot)])
+    realized = camera_jacobian(state.q) @ qdot
     pose_rate = _pose_rate_from_twist(est.pose, realized)
     e_true = error_from_pose(rel, config.desired_pose)
     # The paper's surface S = c (e_dot + lambda e): estimated, from the KF's
-    # relative velocity (target motion + the last executed command's effect),
-    # and true, from the true error's rate over the last frame.
+    # relative velocity, and true, from the true error's rate over the last frame.
     c = jnp.asarray(config.smc.surface_scale, dtype)
     lam = gains.lambda_ if isinstance(gains, Gains) else jnp.ones(5, dtype)
-    S_paper = c * (v_target + state.pose_rate[:5] + lam * e_est)
-    e_prev = e_true if state.e_true_prev is None else state.e_true_prev
-    e_true_rate = jnp.where(state.k > 0, (e_true - e_prev) / config.dt, 0.0)
-    S_true = c * (e_true_rate + lam * e_true)
+    S_paper = sliding_surface(e_est, relative_velocity, lam, c)
+    e_prev = e_true if state.e_true_prev is None else state.e_true_prev  # a SimState built without it
+    S_true = sliding_surface(e_true, jnp.where(state.k > 0, (e_true - e_prev) / config.dt, 0.0), lam, c)
     record = dict(
         true_relative=rel,
         est_pose=est.pose,

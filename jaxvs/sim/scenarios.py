@@ -122,8 +122,8 @@ _AXIS_INDEX = {"x": 0, "y": 1, "z": 2, "A": 3, "B": 4}
 
 
 #: (start [s], duration [s]) of each EXP2_MOVES entry: a hand move is fast
-#: against the servo (0.25 s for 5-6 cm, 0.4 s for 17-28 deg: peak speeds
-#: of 0.45 m/s and 130 deg/s, 2-4x what Table-1 gains can command), so it
+#: against the servo (0.12 s for 5-6 cm, 0.3 s for 17-28 deg: peak speeds of
+#: 0.8-0.9 m/s and 110-170 deg/s, 3-13x what Table-1 gains can command), so it
 #: completes before the servo follows and the relative error peaks at
 #: several cm, as in the paper's Fig. 11a (about -6 cm after the X move at
 #: 6 s, compensated in about 4 s). The second A move starts at 21.5 s.
@@ -134,9 +134,9 @@ def exp2_schedule(frame_rate: float = 30.0, duration: float = 35.0) -> np.ndarra
     """The target's relative pose (N, 6) for Exp. II without tremor.
 
     Starting at the desired pose, each Table-3 move is a minimum-jerk motion
-    of the target, timed by :data:`EXP2_TIMING`: x, y, z over 0.25 s from
+    of the target, timed by :data:`EXP2_TIMING`: x, y, z over 0.12 s from
     their start; A +16.89 deg at 19 s and -27.75 deg at 21.5 s, B +22 deg at
-    25 s, each over 0.4 s. The paper's "time of tracking" is when the robot
+    25 s, each over 0.3 s. The paper's "time of tracking" is when the robot
     had caught up. (Before the fidelity rework the moves took 1.5-2.5 s and
     the fed-forward target-motion estimate hid them: a few mm of error.)"""
     t = np.arange(int(round(duration * frame_rate))) / frame_rate
