@@ -90,14 +90,10 @@ def _trajectories(name: str, runs: int, seed: int, duration: float | None):
     return S.stack([S.random_smooth(k, n_steps) for k in keys])
 
 
-def _sim_config(switch: str, law: str | None, form: str | None, camera=None):
-    from .sim import default_sim_config
+def _sim_config(switch: str, law: str | None, form: str | None, camera=None, sensing: str | None = None):
+    from .sim import DEFAULT_SENSING, default_sim_config
 
-    kwargs = {}
-    if camera is not None:
-        from .estimation import default_estimator_config
-
-        kwargs["estimator"] = default_estimator_config(camera=camera)
+    kwargs = {"camera": camera, "sensing": sensing or DEFAULT_SENSING}
     if law == "pbvs":  # a PBVS gains file
         return default_sim_config(controller="pbvs", **kwargs)
     return default_sim_config(law=form or law or "implicit", switch=switch, **kwargs)
@@ -159,7 +155,9 @@ def _cmd_simulate(args) -> int:
     gains, switch, law, source = _gains(args)
     width, height = args.resolution
     camera = paper_camera(pixel_pitch=PAPER_PIXEL_PITCH * 640 / width, width=width, height=height)
-    cfg = _sim_config(switch, law, args.form, camera)
+    # Rendered images carry the renderer's own pixel error: the analytic run
+    # beside them uses the preset calibrated on those renders.
+    cfg = _sim_config(switch, law, args.form, camera, sensing="ideal" if args.render else None)
     traj = jax.tree_util.tree_map(lambda x: x[0], _trajectories(args.scenario, 1, args.seed, args.duration))
     key = jax.random.key(args.seed)
     out = Path(args.out)

@@ -136,3 +136,17 @@ def test_nan_in_gains_file_and_failed_write_keep_previous_file(tmp_path):
         io.save_gains(path, paper_gains("sat"), metrics={"rms": float("nan")})  # JSON refuses NaN
     assert path.read_text() == text  # the previous file is intact
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_cli_sim_config_follows_the_sensing_preset():
+    """The camera the CLI builds (--resolution) keeps the preset's pixel noise
+    and the estimator's assumed noise together; --render uses the preset
+    calibrated on rendered images."""
+    from jaxvs.camera import paper_camera
+    from jaxvs.sim import SENSING
+
+    for sensing in (None, "ideal"):
+        cfg = cli._sim_config("sat", None, None, paper_camera(), sensing=sensing)
+        preset = SENSING[sensing or "paper"]
+        assert float(cfg.pixel_sigma) == preset.pixel_sigma
+        assert float(cfg.estimator.pixel_sigma) == preset.assumed_pixel_sigma

@@ -169,16 +169,18 @@ SENSING = {
 DEFAULT_SENSING = "paper"
 
 
-def default_sim_config(law: str = "implicit", switch: str = "sat", *, sensing: str = DEFAULT_SENSING, **kwargs) -> SimConfig:
-    """Paper camera, 8 cm target, default estimator, the given SMC law / switch
-    and sensing preset (:data:`SENSING`: ``"paper"``, the default, or
-    ``"ideal"``), other SimConfig fields as keywords (e.g.
+def default_sim_config(law: str = "implicit", switch: str = "sat", *, sensing: str = DEFAULT_SENSING,
+                       camera=None, **kwargs) -> SimConfig:
+    """Paper camera (or ``camera``), 8 cm target, default estimator, the
+    given SMC law / switch and sensing preset (:data:`SENSING`: ``"paper"``,
+    the default, or ``"ideal"``), other SimConfig fields as keywords (e.g.
     ``controller="pbvs"``; an explicit ``pixel_sigma`` or ``estimator``
-    overrides the preset's)."""
+    overrides the preset's: an estimator passed in keeps its own assumed
+    pixel noise)."""
     if not isinstance(sensing, str) or sensing not in SENSING:
         raise ValueError(f"unknown sensing preset {sensing!r}; choose one of {tuple(SENSING)}")
     preset = SENSING[sensing]
-    estimator = kwargs.pop("estimator", None) or default_estimator_config(pixel_sigma=preset.assumed_pixel_sigma)
+    estimator = kwargs.pop("estimator", None) or default_estimator_config(camera=camera, pixel_sigma=preset.assumed_pixel_sigma)
     smc = kwargs.pop("smc", None) or SMCConfig(law=law, switch=switch)
     kwargs.setdefault("pixel_sigma", preset.pixel_sigma)
     return SimConfig(estimator=estimator, smc=smc, **kwargs)
