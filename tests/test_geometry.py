@@ -75,7 +75,9 @@ def test_rotvec_matches_opencv_rodrigues(v):
     np.testing.assert_allclose(R, ref, atol=1e-10)
     np.testing.assert_allclose(g.rotvec_to_matrix(back), R, atol=1e-6)
     ref_log, _ = cv2.Rodrigues(ref)
-    np.testing.assert_allclose(back, ref_log[:, 0], atol=1e-6)
+    # OpenCV's log map returns 0 where sin(theta) < 1e-5 (its own cut-off), so
+    # it is a reference to 1e-5 only; ours is checked to 1e-6 above through R.
+    np.testing.assert_allclose(back, ref_log[:, 0], atol=1e-5)
 
 
 def test_rotvec_near_pi():
