@@ -69,3 +69,195 @@ def jsonable(x):
     if isinstance(x, float) and not math.isfinite(x):
         return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
     return x
+
+
+#: Caps on the JSON files jaxvs reads (gains files, tune configs): a file
+#: written by hand or by another program gets a clear error, not a traceback.
+MAX_JSON_BYTES = 16 * 2**20
+MAX_JSON_DEPTH = 32
+MAX_INT_DIGITS = 20
+#: Largest magnitude of a number read from JSON (float32 holds 3.4e38;
+#: products of gains must stay finite too).
+MAX_JSON_NUMBER = 1e15
+
+
+def read_json(path, what: str):
+    """Parse the JSON file ``path`` with caps; every problem is a ValueError
+    starting with ``what`` and the path (FileNotFoundError if missing).
+
+    Refused: more than :data:`MAX_JSON_BYTES`, nesting deeper than
+    :data:`MAX_JSON_DEPTH`, an integer of more than :data:`MAX_INT_DIGITS`
+    digits, a number of magnitude above :data:`MAX_JSON_NUMBER` (or NaN /
+    Infinity), bytes that are not UTF-8."""
+    import math
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    if not path.is_file():
+        raise ValueError(f"{what} {path} is not a file")
+    size = path.stat().st_size
+    if size > MAX_JSON_BYTES:
+        raise ValueError(f"{what} {path} is {size} bytes; at most {MAX_JSON_BYTES} are read")
+
+    def fail(message):
+        raise ValueError(f"{what} {path}: {message}")
+
+    def parse_int(text):
+        if len(text.lstrip("-")) > MAX_INT_DIGITS:
+            fail(f"integer with {len(text.lstrip('-'))} digits (at most {MAX_INT_DIGITS})")
+        return int(text)
+
+    def parse_float(text):
+        value = float(text)
+        if not math.isfinite(value) or abs(value) > MAX_JSON_NUMBER:
+            fail(f"number {text[:30]} is out of range (magnitude at most {MAX_JSON_NUMBER:g})")
+        return value
+
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        fail(f"not UTF-8 text ({exc.reason} at byte {exc.start})")
+    except OSError as exc:
+        fail(f"cannot be read ({exc.strerror or exc})")
+    # Nesting depth from the brackets outside strings, before the parser
+    # recurses into it.
+    depth, deepest, in_str, escaped = 0, 0, False, False
+    for ch in text:
+        if in_str:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_str = False
+        elif ch == '"':
+            in_str = True
+        elif ch in "[{":
+            depth += 1
+            if depth > deepest:
+                deepest = depth
+                if deepest > MAX_JSON_DEPTH:
+                    fail(f"nested deeper than {MAX_JSON_DEPTH} levels")
+        elif ch in "]}":
+            depth -= 1
+    try:
+        data = json.loads(text, parse_int=parse_int, parse_float=parse_float,
+                          parse_constant=lambda c: fail(f"non-finite number {c}"))
+    except json.JSONDecodeError as exc:
+        fail(f"not valid JSON ({exc})")
+    except RecursionError:
+        fail(f"nested deeper than {MAX_JSON_DEPTH} levels")
+    _check_numbers(data, fail)
+    return data
+
+
+def _check_numbers(data, fail) -> None:
+    """Integers (parse_int caps their digits) must also fit MAX_JSON_NUMBER."""
+    stack = [("", data)]
+    while stack:
+        where, x = stack.pop()
+        if isinstance(x, dict):
+            stack.extend((f"{where}.{k}" if where else str(k), v) for k, v in x.items())
+        elif isinstance(x, list):
+            stack.extend((f"{where}[{i}]", v) for i, v in enumerate(x))
+        elif isinstance(x, int) and not isinstance(x, bool) and abs(x) > MAX_JSON_NUMBER:
+            fail(f"{where or 'value'}: number {x} is out of range (magnitude at most {MAX_JSON_NUMBER:g})")
+
+
+LOCK_NAME = ".jaxvs.lock"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    except (OverflowError, ValueError):
+        return False
+    return True
+
+
+def remove_stale_temp_files(folder) -> list:
+    """Delete the temp files an interrupted atomic write left in ``folder``
+    (``.NAME*.tmp``, see :func:`atomic_write_bytes`); call it under the
+    folder's lock. Returns the removed paths."""
+    removed = []
+    for p in Path(folder).glob(".*.tmp"):
+        try:
+            p.unlink()
+            removed.append(p)
+        except OSError:
+            pass
+    return removed
+
+
+class OutputLock:
+    """An exclusive lock on an output folder (``FOLDER/.jaxvs.lock`` holding
+    the owner's pid): a second run on the same folder is refused with a
+    ValueError naming the running process; a lock left by a process that no
+    longer exists (killed) is taken over. Entering also removes stale temp
+    files of killed writes. Use as a context manager."""
+
+    def __init__(self, folder, what: str = "jaxvs"):
+        self.folder = Path(folder)
+        self.path = self.folder / LOCK_NAME
+        self.what = what
+        self._held = False
+
+    def __enter__(self):
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                try:
+                    text = self.path.read_text().split()
+                    pid = int(text[0]) if text else -1
+                except (OSError, ValueError):
+                    pid = -1
+                if pid > 0 and pid != os.getpid() and _pid_alive(pid):
+                    raise ValueError(f"{self.folder} is in use by process {pid} ({' '.join(text[1:]) or 'jaxvs'}); "
+                                     f"wait for it to finish or use another output folder")
+                self.path.unlink(missing_ok=True)  # stale: its process is gone
+                continue
+            with os.fdopen(fd, "w") as f:
+                f.write(f"{os.getpid()} {self.what}\n")
+            self._held = True
+            remove_stale_temp_files(self.folder)
+            return self
+        raise ValueError(f"cannot take the lock {self.path}")
+
+    def __exit__(self, *exc):
+        if self._held:
+            self.path.unlink(missing_ok=True)
+            self._held = False
+        return False
+
+
+def check_writable_folder(folder, flag: str = "--out") -> Path:
+    """``folder`` as an output folder: created if missing; ValueError naming
+    ``flag`` if it is a file or cannot be written."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"{flag}: {folder} is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".write-test", suffix=".tmp")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        raise ValueError(f"{flag}: cannot write to {folder} ({exc.strerror or exc})") from None
+    return folder
+
+
+def check_writable_file(path, flag: str = "--out") -> Path:
+    """``path`` as an output file: ValueError naming ``flag`` if it is a
+    folder or its folder cannot be written."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{flag}: {path} is a folder; give a file name")
+    check_writable_folder(path.parent if str(path.parent) else Path("."), flag)
+    return path

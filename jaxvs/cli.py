@@ -8,11 +8,12 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from ._io_util import jsonable
+from ._io_util import OutputLock, check_writable_file, check_writable_folder, jsonable
 from .control import paper_gains
 
 
 _SCENARIO_CHOICES = ("exp1", "exp2", "random")
+_SENSING_CHOICES = ("paper", "ideal")  # jaxvs.sim.SENSING (kept here: no jax import to parse flags; tested equal)
 
 # Table 2 and Table 3 of the paper, for the reproduction report.
 PAPER_TABLE2 = {
@@ -31,6 +32,11 @@ PAPER_TABLE3 = {
 
 class CLIError(Exception):
     """A bad argument or file: printed as one line, exit status 2."""
+
+
+#: Exit status of ``jaxvs tune`` when the objective diverged (the best gains
+#: before it are exported); 2 is bad input, 0 success.
+EXIT_DIVERGED = 3
 
 
 def _positive_float(text):
@@ -57,7 +63,51 @@ def _int_at_least(minimum: int):
 
 
 _positive_int = _int_at_least(1)
-_nonnegative_int = _int_at_least(0)
+
+
+def _bounded_int(lo: int, hi: int):
+    at_least = _int_at_least(lo)
+
+    def parse(text):
+        v = at_least(text)
+        if v > hi:
+            raise argparse.ArgumentTypeError(f"must be at most {hi}, got {text[:40]}")
+        return v
+
+    return parse
+
+#: Seeds: 0 to 2**30 (derived seeds add offsets; JAX keys take 32-bit seeds
+#: without x64).
+MAX_SEED = 2**30
+#: Shortest and longest run a duration flag may ask for [s]: at least 2
+#: frames at 30 fps, at most an hour.
+MIN_DURATION, MAX_DURATION = 2.0 / 30.0, 3600.0
+#: Most runs one command may ask for.
+MAX_RUNS = 10**7
+
+
+def _seed(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text[:40]!r}")
+    if not 0 <= v <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_SEED}], got {text[:40]}")
+    return v
+
+
+def _duration(text):
+    v = _positive_float(text)
+    if not MIN_DURATION - 1e-9 <= v <= MAX_DURATION:
+        raise argparse.ArgumentTypeError(f"must be between {MIN_DURATION:.3f} s (2 frames at 30 fps) and {MAX_DURATION:g} s, got {text[:40]}")
+    return v
+
+
+def _runs(text):
+    v = _positive_int(text)
+    if v > MAX_RUNS:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_RUNS}, got {text[:40]}")
+    return v
 
 
 def _gains(args):
@@ -128,7 +178,7 @@ def _cmd_compare(args) -> int:
 
     smc = _load_typed(args.params, "--params", "Gains") if args.params else None
     pbvs = _load_typed(args.pbvs_params, "--pbvs-params", "PBVSGains") if args.pbvs_params else None
-    controllers = K.default_controllers(smc, pbvs, law=args.form or "implicit")
+    controllers = K.default_controllers(smc, pbvs, law=args.form or "implicit", sensing=args.sensing)
     d = args.duration
     scenarios = K.default_scenarios(args.runs, args.seed, exp1_duration=d or 5.0, exp2_duration=d or 35.0,
                                     random_duration=d or 10.0, exp2_runs=max(1, min(args.runs, 8)))
@@ -157,12 +207,14 @@ def _cmd_simulate(args) -> int:
     camera = paper_camera(pixel_pitch=PAPER_PIXEL_PITCH * 640 / width, width=width, height=height)
     # Rendered images carry the renderer's own pixel error: the analytic run
     # beside them uses the preset calibrated on those renders.
-    cfg = _sim_config(switch, law, args.form, camera, sensing="ideal" if args.render else None)
-    traj = jax.tree_util.tree_map(lambda x: x[0], _trajectories(args.scenario, 1, args.seed, args.duration))
-    key = jax.random.key(args.seed)
-    out = Path(args.out)
+    cfg = _sim_config(switch, law, args.form, camera, sensing=args.sensing or ("ideal" if args.render else None))
     if args.video and not args.render:
         raise CLIError("--video needs --render")
+    out = Path(args.out)
+    if args.video:
+        check_writable_file(args.video, "--video")
+    traj = jax.tree_util.tree_map(lambda x: x[0], _trajectories(args.scenario, 1, args.seed, args.duration))
+    key = jax.random.key(args.seed)
     analytic = jax.jit(rollout)(gains, cfg, traj, key)
     extra = {}
     if args.render:
@@ -270,7 +322,7 @@ def _cmd_faults(args) -> int:
     gains = {"Table 1 (sat)": paper_gains("sat")}
     if args.params:
         gains[f"tuned ({Path(args.params).name})"] = _load_typed(args.params, "--params", "Gains")
-    cfg = _sim_config("sat", None, args.form)
+    cfg = _sim_config("sat", None, args.form, sensing=args.sensing)
     report = R.robustness_report(gains, cfg, runs=args.runs, duration=args.duration or 5.0, seed=args.seed, faults=faults)
     out = Path(args.out)
     atomic_write_json(out, jsonable({"runs": args.runs, "seed": args.seed, "gains": list(gains), "report": report}))
@@ -293,7 +345,7 @@ def _cmd_evaluate(args) -> int:
     if args.pbvs_params:
         raise CLIError("--pbvs-params is used with --compare (pass a PBVS file alone with --params)")
     gains, switch, law, source = _gains(args)
-    cfg = _sim_config(switch, law, args.form)
+    cfg = _sim_config(switch, law, args.form, sensing=args.sensing)
     trajs = _trajectories(args.scenario, args.runs, args.seed, args.duration)
     keys = jax.random.split(jax.random.key(args.seed + 1), args.runs)
     res = evaluate(gains, cfg, trajs, keys)
@@ -305,7 +357,9 @@ def _cmd_evaluate(args) -> int:
     atomic_write_json(args.out, jsonable(payload))
     agg = res.aggregate
     kind = "PBVS" if cfg.controller == "pbvs" else f"{cfg.smc.law} {switch}"
-    print(f"{args.runs} runs of {args.scenario} ({kind}, {source}): {agg['n_valid']} valid, {agg['n_invalid']} flagged")
+    print(f"{args.runs} runs of {args.scenario} ({kind}, {source}): {agg['n_valid']} valid, {agg['n_invalid']} flagged "
+          f"({agg['n_diverged']} diverged or non-finite, {agg['n_target_lost']} target lost: no measurement in more than "
+          f"half the frames)")
     print("  axis        " + "".join(f"{a:>8}" for a in ("x", "y", "z", "A", "B")))
     for name, unit in (("rms_error", "cm|deg"), ("final_error", "cm|deg"), ("settling_time", "s"), ("chattering", "TV")):
         row = agg[name]
@@ -362,7 +416,7 @@ def _cmd_reproduce(args) -> int:
     k_final = int(round(0.5 / dt))
     for switch in ("sign", "sat"):
         gains = paper_gains(switch)
-        cfg = _sim_config(switch, None, args.form)
+        cfg = _sim_config(switch, None, args.form, sensing=args.sensing)
         trace = run(gains, cfg, S.exp1(5.0), jax.random.key(args.seed))
         m = jax.device_get(run_metrics(trace, gains, dt, cfg.smc.surface_scale))
         true0 = np.asarray(trace.true_relative[0])
@@ -383,12 +437,12 @@ def _cmd_reproduce(args) -> int:
         plots.plot_surface_control_vdot(trace, dt, out / f"exp1_{switch}_S_u_Vdot.png", eps=gains.eps, title=f"Exp. I, {args.form} {switch} law (Figs. {'5-7' if switch == 'sign' else '8-10'})")
         plots.plot_pose(trace, dt, out / f"exp1_{switch}_pose.png", desired=cfg.desired_pose, title=f"Exp. I, {switch}")
     gains = paper_gains("sat")
-    cfg = _sim_config("sat", None, args.form)
+    cfg = _sim_config("sat", None, args.form, sensing=args.sensing)
     exp2 = S.exp2(jax.random.key(args.seed))
     trace = run(gains, cfg, exp2, jax.random.key(args.seed))
     tables["table3"] = _table3(trace, dt)
     other = "explicit" if args.form != "explicit" else "implicit"  # the paper's law next to the default
-    tables["table3_" + other] = _table3(run(gains, _sim_config("sat", None, other), exp2, jax.random.key(args.seed)), dt)
+    tables["table3_" + other] = _table3(run(gains, _sim_config("sat", None, other, sensing=args.sensing), exp2, jax.random.key(args.seed)), dt)
     plots.plot_pose(trace, dt, out / "exp2_pose.png", desired=cfg.desired_pose, title="Exp. II: estimated relative pose (Fig. 11)")
     plots.plot_surface_control_vdot(trace, dt, out / "exp2_S_u_Vdot.png", axes=("y", "B"), eps=gains.eps, title="Exp. II (Figs. 12-13)")
     atomic_write_json(out / "tables.json", jsonable(tables))
@@ -435,7 +489,7 @@ def _cmd_reproduce(args) -> int:
     smc = _load_typed(args.params, "--params", "Gains") if args.params else None
     pbvs = _load_typed(args.pbvs_params, "--pbvs-params", "PBVSGains") if args.pbvs_params else None
     n = args.compare_runs
-    comparison = K.compare_controllers(K.default_controllers(smc, pbvs, law=args.form),
+    comparison = K.compare_controllers(K.default_controllers(smc, pbvs, law=args.form, sensing=args.sensing),
                                        K.default_scenarios(n, args.seed, exp2_runs=max(1, min(n, 4))))
     tables["comparison"] = comparison
     atomic_write_json(out / "tables.json", jsonable(tables))
@@ -456,7 +510,9 @@ def _cmd_reproduce(args) -> int:
 
 
 def _cmd_tune(args) -> int:
-    from tuning import TuneConfig, load_tune_config, run_tune
+    import json
+
+    from tuning import TuneConfig, config_hash, load_tune_config, run_tune
 
     if args.config:
         try:
@@ -465,11 +521,21 @@ def _cmd_tune(args) -> int:
             raise CLIError(f"--config: {exc}") from exc
     else:
         config = TuneConfig()
-    if args.controller:
-        import dataclasses
+    import dataclasses
 
+    if args.controller:
         config = dataclasses.replace(config, controller=args.controller)
-    run_tune(config, Path(args.out), resume=args.resume, progress=not args.quiet)
+    if args.sensing:
+        config = dataclasses.replace(config, sensing=args.sensing)
+    if args.check:
+        print(f"tune config OK (hash {config_hash(config)}); --out {args.out} is writable")
+        print(json.dumps(dataclasses.asdict(config), indent=2))
+        return 0
+    summary = run_tune(config, Path(args.out), resume=args.resume, progress=not args.quiet, force=args.force)
+    if summary.get("diverged"):
+        print(f"jaxvs tune: the objective or its gradient became non-finite at step {summary['steps_run']}; "
+              f"exported the best gains before it ({summary['gains_file']})", file=sys.stderr)
+        return EXIT_DIVERGED
     return 0
 
 
@@ -484,18 +550,30 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage dump): exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())[:2000]} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="jaxvs", description="Position-based visual servoing with sliding-mode control, in JAX.")
+    parser = _Parser(prog="jaxvs", description="Position-based visual servoing with sliding-mode control, in JAX.")
     parser.add_argument("--version", action="version", version=f"jaxvs {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    def sensing_flag(p, default_help="paper"):
+        p.add_argument("--sensing", choices=_SENSING_CHOICES, default=None,
+                       help=f"sensing preset: simulated pixel noise and the estimator's assumed noise (default {default_help})")
 
     def common(p, duration_help):
         p.add_argument("--scenario", choices=_SCENARIO_CHOICES, default="exp1", help="target trajectory (default exp1)")
         p.add_argument("--law", choices=("sign", "sat"), default=None, help="Table-1 switching function when no --params (default sat)")
         p.add_argument("--form", choices=("implicit", "explicit"), default=None, help="control-law form (default: the gains file's, else implicit)")
         p.add_argument("--params", help="gains file (jaxvs.gains JSON); default Table 1")
-        p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--duration", type=_positive_float, default=None, help=duration_help)
+        p.add_argument("--seed", type=_seed, default=0, help=f"random seed, 0 to {MAX_SEED} (default 0)")
+        p.add_argument("--duration", type=_duration, default=None, help=duration_help)
+        sensing_flag(p)
 
     p = sub.add_parser("simulate", help="one closed-loop run: trace (.npz), metrics and figures")
     common(p, "seconds (default: exp1 5, exp2 35, random 10)")
@@ -507,10 +585,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution", type=_resolution, default=(640, 480), metavar="WxH",
                    help="image size, same field of view as the paper lens (default 640x480; 320x240 renders 4x faster)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_simulate)
+    p.set_defaults(func=_cmd_simulate, out_kind="folder")
     p = sub.add_parser("evaluate", help="batched Monte Carlo evaluation in one jit call")
     common(p, "seconds per run (default: exp1 5, exp2 35, random 10)")
-    p.add_argument("--runs", type=_positive_int, default=64)
+    p.add_argument("--runs", type=_runs, default=64)
     p.add_argument("--out", default="metrics.json", help="output JSON")
     p.add_argument("--compare", action="store_true",
                    help="compare SMC (Table 1, and --params if given) with PBVS (ViSP-like constant and adaptive gains, "
@@ -520,33 +598,37 @@ def build_parser() -> argparse.ArgumentParser:
                    help="robustness report: Table-1 gains (and --params) under faults at increasing levels "
                         "(outliers frame_drops occlusion_burst one_marker_hidden latency focal_error mount_error "
                         "joint_speed fast_target; none or 'all': every one)")
-    p.set_defaults(func=_cmd_evaluate)
+    p.set_defaults(func=_cmd_evaluate, out_kind="file")
     p = sub.add_parser("tune", help="tune per-axis lambda, beta0, eps by gradient and export them")
     p.add_argument("--config", help="TuneConfig as JSON (its field names); default: the built-in config")
     p.add_argument("--out", default="runs/tune", help="output folder (tuned_gains.json, loss.png, ...)")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz (refused if it is another config's)")
+    p.add_argument("--force", action="store_true", help="overwrite a finished run's gains in OUT (default: refuse)")
+    p.add_argument("--check", action="store_true", help="validate the config and --out, print the config, and stop")
     p.add_argument("--controller", choices=("smc", "pbvs"), default=None,
                    help="tune the sliding-mode gains (default) or the classical PBVS gains")
+    sensing_flag(p, "the config's, paper")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_tune)
+    p.set_defaults(func=_cmd_tune, out_kind="folder")
     p = sub.add_parser("reproduce", help="the paper's Exp. I (sign, sat) and Exp. II with Table-1 gains")
     p.add_argument("--out", default="runs/reproduce", help="output folder")
     p.add_argument("--form", choices=("implicit", "explicit"), default="implicit")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help=f"random seed, 0 to {MAX_SEED} (default 0)")
     p.add_argument("--params", help="tuned SMC gains file to add to the controller comparison")
     p.add_argument("--pbvs-params", help="tuned PBVS gains file to add to the controller comparison")
-    p.add_argument("--compare-runs", type=_nonnegative_int, default=8,
+    p.add_argument("--compare-runs", type=_bounded_int(0, 10**5), default=8,
                    help="runs per scenario in the controller comparison (0: no comparison)")
-    p.set_defaults(func=_cmd_reproduce)
+    sensing_flag(p)
+    p.set_defaults(func=_cmd_reproduce, out_kind="folder")
     p = sub.add_parser("bench", help="throughput of the closed loop, estimator and tuner vs a NumPy + filterpy baseline")
     p.add_argument("--device", choices=("cpu", "gpu"), default="cpu")
     p.add_argument("--out", default="bench.json", help="output JSON (a scaling plot is written next to it, .png)")
-    p.add_argument("--batches", type=_positive_int, nargs="+", default=None,
+    p.add_argument("--batches", type=_bounded_int(1, 10**6), nargs="+", default=None,
                    help="closed-loop batch sizes (default cpu: 1 16 256 1024 4096; gpu: 1 ... 100000)")
-    p.add_argument("--steps", type=_positive_int, default=None, help="closed-loop steps per run (default cpu 150, gpu 1050)")
+    p.add_argument("--steps", type=_bounded_int(2, 10**5), default=None, help="closed-loop steps per run (default cpu 150, gpu 1050)")
     p.add_argument("--no-baseline", action="store_true", help="skip the NumPy + filterpy baseline")
     p.add_argument("--no-tuning", action="store_true", help="skip the tuner's steps/s")
-    p.set_defaults(func=_cmd_bench)
+    p.set_defaults(func=_cmd_bench, out_kind="file")
     return parser
 
 
@@ -556,11 +638,23 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         return 2
+    kind = getattr(args, "out_kind", None)
     try:
+        if kind == "folder":
+            check_writable_folder(args.out, "--out")
+            with OutputLock(args.out, f"jaxvs {args.command}"):
+                return int(args.func(args))
+        if kind == "file":
+            check_writable_file(args.out, "--out")
         return int(args.func(args))
-    except CLIError as exc:
-        print(f"jaxvs {args.command}: error: {exc}", file=sys.stderr)
+    except (CLIError, ValueError, OSError, OverflowError, RecursionError) as exc:
+        # Bad input, a file that cannot be read or written: one line, exit 2.
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"jaxvs {args.command}: error: {message[:2000]}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"jaxvs {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -14,8 +14,11 @@ A classical-PBVS gains file (``"controller": "pbvs"``) has instead
 ``"gains": {"lambda_0": [5], "lambda_inf": [5], "lambda_slope": [5]}`` and
 no switch, law or surface scale; a file without ``controller`` is an SMC file.
 
-Reading rejects unknown keys, a wrong schema or version, non-finite or
-non-positive gains, and any file where beta < phi + beta0 on some axis.
+Reading rejects unknown keys, a wrong schema or version, non-finite,
+non-positive or out-of-range gains (above ``MAX_GAIN``), booleans where
+numbers belong, files over the JSON caps of ``jaxvs._io_util.read_json``,
+and any file where beta < phi + beta0 on some axis. ``eps`` is read in the
+file's ``surface_scale`` and converted to the paper's.
 Writes are atomic (temp file + rename): an interrupted write leaves the
 previous file intact.
 """
@@ -29,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from ._io_util import atomic_write_json
+from ._io_util import atomic_write_json, read_json
 from .control import AXES, LAWS, PAPER_SURFACE_SCALE, SWITCHES, Gains, PBVSGains
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "save_gains", "load_gains", "read_gains_file", "UNITS"]
@@ -101,12 +104,7 @@ def _fail(path, message):
 def read_gains_file(path) -> dict:
     """Parse and validate a gains file; returns the JSON dict."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"gains file not found: {path}")
-    try:
-        data = json.loads(path.read_text(), parse_constant=lambda c: _fail(path, f"non-finite number {c}"))
-    except json.JSONDecodeError as exc:
-        _fail(path, f"not valid JSON ({exc})")
+    data = read_json(path, "gains file")
     if not isinstance(data, dict):
         _fail(path, "top level must be an object")
     unknown = set(data) - _REQUIRED - _OPTIONAL
@@ -130,8 +128,9 @@ def read_gains_file(path) -> dict:
         _fail(path, f"gains must have exactly the keys {list(_GAIN_KEYS)}")
     _gain_lists(path, gains, _GAIN_KEYS)
     scale = data["surface_scale"]
-    if not (isinstance(scale, list) and len(scale) == 5 and all(isinstance(x, (int, float)) and x > 0 for x in scale)):
-        _fail(path, f"surface_scale must be 5 positive numbers, got {scale!r}")
+    if not (isinstance(scale, list) and len(scale) == 5
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in scale)):
+        _fail(path, f"surface_scale must be 5 positive finite numbers, got {scale!r}")
     beta, phi, beta0 = (np.asarray(gains[k], dtype=float) for k in ("beta", "phi", "beta0"))
     if np.any(beta < phi + beta0):
         _fail(path, f"beta < phi + beta0 on axes {[AXES[i] for i in np.flatnonzero(beta < phi + beta0)]} (Lyapunov condition)")
@@ -143,10 +142,15 @@ def read_gains_file(path) -> dict:
 def _check_header(path, data):
     if data["schema"] != SCHEMA:
         _fail(path, f"schema must be {SCHEMA!r}, got {data['schema']!r}")
-    if data["schema_version"] != SCHEMA_VERSION:
+    if isinstance(data["schema_version"], bool) or data["schema_version"] != SCHEMA_VERSION:
         _fail(path, f"schema_version {data['schema_version']!r} is not supported (this jaxvs reads {SCHEMA_VERSION})")
     if data["axes"] != list(AXES):
         _fail(path, f"axes must be {list(AXES)}, got {data['axes']!r}")
+
+
+#: Largest gain magnitude a file may hold: products of gains and errors stay
+#: finite in float32 (a lambda of 1e300 would be inf).
+MAX_GAIN = 1e6
 
 
 def _gain_lists(path, gains, keys):
@@ -154,6 +158,8 @@ def _gain_lists(path, gains, keys):
         v = gains[k]
         if not (isinstance(v, list) and len(v) == 5 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
             _fail(path, f"gains.{k} must be 5 finite numbers, got {v!r}")
+        if any(abs(x) > MAX_GAIN for x in v):
+            _fail(path, f"gains.{k} must be at most {MAX_GAIN:g} in magnitude (float32-safe), got {v!r}")
 
 
 def _check_pbvs(path, data):
@@ -177,12 +183,20 @@ def _check_pbvs(path, data):
 
 def load_gains(path) -> Gains | PBVSGains:
     """The gains stored in a gains file (exact values): :class:`~jaxvs.control.Gains`,
-    or :class:`~jaxvs.control.PBVSGains` for a PBVS file."""
+    or :class:`~jaxvs.control.PBVSGains` for a PBVS file. The boundary
+    layer eps is converted from the file's ``surface_scale`` to the paper's
+    (:data:`~jaxvs.control.PAPER_SURFACE_SCALE`, the scale the loop uses):
+    eps_paper = eps_file * c_paper / c_file."""
     data = read_gains_file(path)
     g = data["gains"]
     if data.get("controller", "smc") == "pbvs":
         return PBVSGains(**{k: np.asarray(g[k], dtype=float) for k in _PBVS_GAIN_KEYS})
+    values = {k: np.asarray(g[k], dtype=float) for k in ("lambda_", "beta0", "eps", "phi", "margin")}
+    # eps is in surface units (|S| = c |e_dot + lambda e| < eps): a file
+    # written with another surface scale c' holds eps' = eps c' / c; the
+    # loop uses the paper's c, so convert (exact for the paper's scale).
+    values["eps"] = values["eps"] * (np.asarray(PAPER_SURFACE_SCALE, float) / np.asarray(data["surface_scale"], float))
     try:
-        return Gains(**{k: np.asarray(g[k], dtype=float) for k in ("lambda_", "beta0", "eps", "phi", "margin")})
+        return Gains(**values)
     except ValueError as exc:
         _fail(path, str(exc))

@@ -71,23 +71,25 @@ def test_evaluate_accepts_a_gains_file_and_rejects_bad_ones(tmp_path, capsys):
     assert "Lyapunov" in capsys.readouterr().err
 
 
-@pytest.mark.slow
 def test_reproduce_writes_tables_report_and_figures(tmp_path):
+    """The full reproduction, less the controller comparison (that is
+    ``compare_controllers``, tested in test_closed_loop.py)."""
     out = tmp_path / "repro"
-    assert cli.main(["reproduce", "--out", str(out), "--compare-runs", "1"]) == 0
+    assert cli.main(["reproduce", "--out", str(out), "--compare-runs", "0"]) == 0
     tables = json.loads((out / "tables.json").read_text())
-    comparison = tables["comparison"]
-    assert set(comparison) == {"exp1", "exp2", "random"}
-    assert set(comparison["exp1"]) == {"SMC (Table 1)", "PBVS (0.5)", "PBVS (4/0.4/30)"}
+    assert "comparison" not in tables
     assert set(tables["table2"]) == {"sign", "sat"}
     t2 = tables["table2"]["sat"]
     assert t2["initial_real"] == pytest.approx([9.0, 6.5, 28.0, -25.0, 0.0], abs=0.01)
     assert abs(t2["final_estimated"][2] - 18.0) < 0.5 and abs(t2["final_estimated"][0]) < 0.5
     assert set(tables["table3"]) == {"x", "y", "z", "A", "B"}
     for axis, row in tables["table3"].items():
-        assert row["tracked"] <= row["start"] + 5.0, axis
+        # The hand moves outrun the servo (peak errors of cm), and Table-1
+        # sat gains bring each axis back within 1.5 s of the paper's time.
+        assert isinstance(row["tracked"], (int, float)) and row["tracked"] <= cli.PAPER_TABLE3[axis]["tracked"] + 1.5, (axis, row)
+    assert tables["table3"]["x"]["peak_error"] < -2.0  # cm (paper: about -6)
     report = (out / "report.md").read_text()
-    assert "Table 2" in report and "Table 3" in report and "classical PBVS" in report
+    assert "Table 2" in report and "Table 3" in report and "explicit" in report
     for name in ("exp1_sign_S_u_Vdot.png", "exp1_sat_S_u_Vdot.png", "exp2_pose.png", "exp2_S_u_Vdot.png"):
         assert (out / name).stat().st_size > 10_000
 
@@ -150,3 +152,16 @@ def test_cli_sim_config_follows_the_sensing_preset():
         preset = SENSING[sensing or "paper"]
         assert float(cfg.pixel_sigma) == preset.pixel_sigma
         assert float(cfg.estimator.pixel_sigma) == preset.assumed_pixel_sigma
+
+
+def test_sensing_flag_names_the_presets():
+    from jaxvs.sim import SENSING
+
+    assert cli._SENSING_CHOICES == tuple(SENSING)
+    parser = cli.build_parser()
+    for command in ("simulate", "evaluate", "reproduce", "tune"):
+        assert parser.parse_args([command, "--sensing", "ideal"]).sensing == "ideal"
+        assert parser.parse_args([command]).sensing is None
+    with pytest.raises(SystemExit) as exc:
+        parser.parse_args(["evaluate", "--sensing", "webcam"])
+    assert exc.value.code == 2

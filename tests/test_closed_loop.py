@@ -118,7 +118,7 @@ def test_evaluate_256_equals_single_rollouts_and_compiles_once():
             one = single(jax.tree_util.tree_map(lambda x: x[i], trajs), keys[i])
             # evaluate accumulates the metrics in the scan; run_metrics works on
             # the stored trace: the two must agree on every metric.
-            for name in M.METRIC_NAMES + ("finite", "diverged"):
+            for name in M.METRIC_NAMES + ("finite", "diverged", "target_lost"):
                 np.testing.assert_allclose(res.per_run[name][i], np.asarray(one[name]), rtol=1e-7, atol=1e-9, err_msg=name)
 
 

@@ -9,7 +9,6 @@ import subprocess
 import sys
 import textwrap
 
-import pytest
 
 SCRIPT = textwrap.dedent(
     """
@@ -21,7 +20,7 @@ SCRIPT = textwrap.dedent(
     from tuning import TuneConfig
 
     jax.config.update("jax_enable_x64", True)
-    trajs = S.stack([S.random_smooth(k, 30) for k in jax.random.split(jax.random.key(0), 10)])
+    trajs = S.stack([S.random_smooth(k, 15) for k in jax.random.split(jax.random.key(0), 10)])
     trajs = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), trajs)
     keys = jax.random.split(jax.random.key(1), 10)
     g, cfg = C.paper_gains("sat"), sim.default_sim_config(desired_pose=S.DESIRED_POSE)
@@ -34,7 +33,7 @@ SCRIPT = textwrap.dedent(
     # (the code path tune() takes with devices=4): gradients all-reduced by XLA.
     from tuning._tune import make_train_step
     from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
-    config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=0.5, batch=4, steps=2)
+    config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=0.3, batch=4, steps=2)
     step, raw, opt, train, tkeys = make_train_step(config)
     r1, _, l1 = step(raw, opt, train, tkeys)
     r4, _, l4 = step(raw, opt, *shard_batch((train, tkeys), batch_mesh(4)))
@@ -45,7 +44,6 @@ SCRIPT = textwrap.dedent(
 )
 
 
-@pytest.mark.slow
 def test_four_host_devices_match_one_device():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env, timeout=900)

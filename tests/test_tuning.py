@@ -127,48 +127,10 @@ def test_pbvs_gains_tune_with_the_same_objective_and_export(tmp_path):
         io.load_gains(tmp_path / "bad.json")
 
 
-@pytest.mark.slow
-def test_kill_and_resume_gives_the_same_gains(tmp_path):
-    """Kill ``jaxvs tune`` (SIGKILL) right after its first checkpoint, resume it,
-    and compare with an uninterrupted run of the same config and seed."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    cfg = {"train_runs": 4, "val_runs": 2, "test_runs": 2, "duration": 0.5, "batch": 2, "steps": 10,
-           "validate_every": 2, "checkpoint_every": 2, "patience": 100}
-    (tmp_path / "cfg.json").write_text(json.dumps(cfg))
-    killed = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "jaxvs", "tune", "--config", str(tmp_path / "cfg.json"), "--out", str(killed), "--quiet"]
-    # A persistent compilation cache shared by the three processes: only the
-    # first one compiles.
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax_cache"),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
-    deadline = time.time() + 300
-    while not (killed / "checkpoint.npz").exists() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.05)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    step = int(np.load(killed / "checkpoint.npz")["step"])
-    assert 2 <= step < 10, step  # killed mid-run, with a complete checkpoint
-    assert not (killed / "tuned_gains.json").exists()
-    assert not list(killed.glob("*.tmp*"))  # atomic writes leave no partial files
-    assert subprocess.run(cmd + ["--resume"], capture_output=True, env=env).returncode == 0
-    straight = tmp_path / "straight"
-    assert subprocess.run(cmd[:-2] + [str(straight), "--quiet"], capture_output=True, env=env).returncode == 0
-    a = io.load_gains(killed / "tuned_gains.json")
-    b = io.load_gains(straight / "tuned_gains.json")
-    for k in ("lambda_", "beta0", "eps"):
-        np.testing.assert_allclose(np.asarray(getattr(a, k)), np.asarray(getattr(b, k)), rtol=1e-12)
-
-
 _json_values = st.recursive(st.none() | st.booleans() | st.integers(-5, 10**6) | st.floats(allow_nan=True) | st.text(max_size=8),
                             lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=8), c, max_size=3), max_leaves=6)
 _fields = ["train_runs", "val_runs", "test_runs", "duration", "batch", "steps", "learning_rate", "clip_norm", "validate_every",
-           "patience", "checkpoint_every", "seed", "phi", "law", "switch", "float64", "weights", "controller", "bogus"]
+           "patience", "checkpoint_every", "seed", "phi", "law", "switch", "float64", "weights", "controller", "sensing", "bogus"]
 
 
 @given(st.dictionaries(st.sampled_from(_fields), _json_values, min_size=1, max_size=4))

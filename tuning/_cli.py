@@ -12,7 +12,7 @@ import jax
 import numpy as np
 
 from jaxvs import io, plots, sim
-from jaxvs._io_util import jsonable
+from jaxvs._io_util import jsonable, read_json
 from jaxvs.sim import scenarios as S
 
 from ._tune import ObjectiveWeights, TuneConfig, config_hash, make_dataset, sim_config_for, tune
@@ -24,14 +24,7 @@ def load_tune_config(path) -> TuneConfig:
     """TuneConfig from a JSON file of its fields (``weights`` a nested object).
     Unknown keys and bad values raise ValueError naming them."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"tune config not found: {path}")
-    try:
-        data = json.loads(path.read_text(), parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"non-finite number {c}")))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"tune config {path} is not valid JSON ({exc})") from exc
-    except ValueError as exc:  # a non-finite number (NaN, Infinity)
-        raise ValueError(f"tune config {path}: {exc}") from exc
+    data = read_json(path, "tune config")
     if not isinstance(data, dict):
         raise ValueError(f"tune config {path}: top level must be an object")
     fields = {f.name for f in dataclasses.fields(TuneConfig)}
@@ -79,13 +72,27 @@ def _table(before, after, label="Table 1 (sat)") -> str:
     return "\n".join(lines)
 
 
-def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: bool = True) -> dict:
+def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: bool = True, force: bool = False) -> dict:
+    """Tune, evaluate on held-out runs, export ``OUT/tuned_gains.json`` with
+    the loss curve, an Exp. I before/after figure and ``tune_summary.json``;
+    returns the summary. A folder that already holds a finished run's gains
+    is refused unless ``resume`` (continue its checkpoint) or ``force``
+    (start afresh, overwriting). If the objective diverges (``summary["diverged"]``),
+    the best gains validated before it are exported."""
     import matplotlib.pyplot as plt
 
     from jaxvs._io_util import atomic_savefig, atomic_write_json
 
     out = Path(out)
+    if (out / "tuned_gains.json").exists() and not (resume or force):
+        raise ValueError(f"{out} already holds a tuned run (tuned_gains.json); pass --resume to continue it, "
+                         f"--force to overwrite it, or choose another --out")
+    if (out / "checkpoint.npz").exists() and not (resume or force):
+        raise ValueError(f"{out} holds the checkpoint of an unfinished run; pass --resume to continue it, "
+                         f"--force to start afresh, or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
+    if force and not resume:
+        (out / "checkpoint.npz").unlink(missing_ok=True)
     t0 = time.perf_counter()
     result = tune(config, checkpoint=out / "checkpoint.npz", resume=resume, progress=progress)
     test, test_keys = make_dataset(config.test_runs, config.seed + 2000, config.duration)
@@ -104,7 +111,8 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
                "table1": before, "tuned": after}
     gains_path = io.save_gains(out / "tuned_gains.json", result.gains, switch=config.switch, law=config.law,
                                metrics=jsonable(metrics), config_hash=config_hash(config),
-                               notes=f"jaxvs tune, {result.steps_run} steps, seed {config.seed}")
+                               notes=f"jaxvs tune, {result.steps_run} steps, seed {config.seed}"
+                                     + (" (stopped: the objective diverged; best gains before it)" if result.diverged else ""))
     # Loss curve.
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot(np.arange(1, len(result.history["train"]) + 1), result.history["train"], lw=1, label="training minibatch")
@@ -125,7 +133,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
               "tuned": run(result.gains, cfg32, S.exp1(5.0), jax.random.key(config.seed))}
     plots.plot_errors(traces, cfg32.dt, out / "exp1_before_after.png", title=f"Exp. I true error: {_start_label(config)} vs tuned")
     summary = {"config": dataclasses.asdict(config), "config_hash": config_hash(config), "steps_run": result.steps_run,
-               "stopped_early": result.stopped_early, "seconds": time.perf_counter() - t0, "metrics": jsonable(metrics),
+               "stopped_early": result.stopped_early, "diverged": result.diverged, "seconds": time.perf_counter() - t0, "metrics": jsonable(metrics),
                "gains_file": str(gains_path)}
     atomic_write_json(out / "tune_summary.json", summary)
     print()

@@ -44,6 +44,11 @@ class ObjectiveWeights:
     lyapunov: float = 0.01
 
 
+#: Largest seed a TuneConfig takes (the validation and test sets use seed +
+#: 1000 and + 2000; JAX keys take 32-bit seeds without x64).
+MAX_SEED = 2**30
+
+
 @dataclasses.dataclass(frozen=True)
 class TuneConfig:
     """Everything a tuning run depends on (hashed into the exported file).
@@ -58,6 +63,7 @@ class TuneConfig:
     ``controller="pbvs"`` tunes the classical PBVS gains (lambda_0,
     lambda_inf, lambda_slope from ViSP's adaptive defaults) with the same
     objective (no Lyapunov term: PBVS has no sliding surface) and budget.
+    ``sensing``: the sensing preset trained on (:data:`jaxvs.sim.SENSING`).
     ``devices``: shard each minibatch over that many local devices (the
     gradient's mean is all-reduced by XLA); None: the default device."""
 
@@ -80,6 +86,7 @@ class TuneConfig:
     controller: str = "smc"
     devices: int | None = None
     weights: ObjectiveWeights = ObjectiveWeights()
+    sensing: str = sim.DEFAULT_SENSING
 
     def __post_init__(self):
         for name in ("train_runs", "val_runs", "test_runs", "batch", "steps", "validate_every", "patience", "checkpoint_every"):
@@ -90,11 +97,16 @@ class TuneConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise ValueError(f"TuneConfig.{name} must be a positive finite number, got {v!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"TuneConfig.seed must be an integer >= 0, got {self.seed!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed <= MAX_SEED:
+            raise ValueError(f"TuneConfig.seed must be an integer in [0, {MAX_SEED}], got {self.seed!r}")
+        if round(self.duration * 30) < 2 or self.duration > 3600:
+            raise ValueError(f"TuneConfig.duration must give at least 2 frames at 30 fps and at most an hour, got {self.duration!r} s")
+        for name, most in (("train_runs", 10**6), ("val_runs", 10**6), ("test_runs", 10**6), ("steps", 10**6), ("batch", 10**6)):
+            if getattr(self, name) > most:
+                raise ValueError(f"TuneConfig.{name} must be at most {most}, got {getattr(self, name)!r}")
         if not isinstance(self.float64, bool):
             raise ValueError(f"TuneConfig.float64 must be true or false, got {self.float64!r}")
-        for name in ("law", "switch", "controller"):
+        for name in ("law", "switch", "controller", "sensing"):
             if not isinstance(getattr(self, name), str):
                 raise ValueError(f"TuneConfig.{name} must be a string, got {getattr(self, name)!r}")
         if not isinstance(self.weights, ObjectiveWeights):
@@ -109,6 +121,8 @@ class TuneConfig:
         C.SMCConfig(law=self.law, switch=self.switch)  # validates the names
         if self.controller not in sim.closed_loop.CONTROLLERS:
             raise ValueError(f"TuneConfig.controller must be one of {sim.closed_loop.CONTROLLERS}, got {self.controller!r}")
+        if self.sensing not in sim.SENSING:
+            raise ValueError(f"TuneConfig.sensing must be one of {tuple(sim.SENSING)}, got {self.sensing!r}")
 
 
 def config_hash(config: TuneConfig) -> str:
@@ -165,7 +179,7 @@ def initial_gains(config: "TuneConfig"):
 
 def sim_config_for(config: "TuneConfig", dtype=np.float32):
     return sim.default_sim_config(law=config.law, switch=config.switch, controller=config.controller,
-                                  desired_pose=S.DESIRED_POSE.astype(dtype))
+                                  sensing=config.sensing, desired_pose=S.DESIRED_POSE.astype(dtype))
 
 
 def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float):
@@ -190,14 +204,30 @@ class TuneResult:
     """gains: the best (by validation) physical gains; history: per-step
     training loss ("train"), (step, validation loss) pairs ("val") and
     (step, min over axes of beta - phi - beta0) at each validation
-    ("condition": the Lyapunov condition's slack, >= 0 throughout); steps_run;
-    stopped_early."""
+    ("condition": the Lyapunov condition's slack, >= 0 throughout); steps_run
+    (optimizer steps taken in all, resumed ones included); stopped_early
+    (patience ran out); diverged (the loss or the updated raw gains became
+    non-finite: the run stopped there, that step was discarded, and gains
+    are the best validated before it)."""
 
     gains: C.Gains
     initial_gains: C.Gains
     history: dict
     steps_run: int
     stopped_early: bool
+    diverged: bool = False
+
+
+def _finite(raw, phi) -> bool:
+    """Whether raw gains and the physical gains they map to are all finite."""
+    leaves = jax.tree_util.tree_leaves(raw)
+    if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves):
+        return False
+    try:
+        g = physical(jax.tree_util.tree_map(np.asarray, raw), phi)
+    except ValueError:  # the gains' own validation: a value overflowed
+        return False
+    return all(np.all(np.isfinite(np.asarray(getattr(g, f.name)))) for f in dataclasses.fields(g))
 
 
 def _condition_margin(raw, phi) -> float:
@@ -209,10 +239,28 @@ def _condition_margin(raw, phi) -> float:
     return float(np.min(np.asarray(g.beta) - (np.asarray(g.phi) + np.asarray(g.beta0))))
 
 
-def _save_checkpoint(path, step, raw, opt_state, best_raw, best_val, history, bad):
+CHECKPOINT_VERSION = 2
+
+
+def _checkpoint_identity(config: TuneConfig, template) -> dict:
+    """What a checkpoint must match to be resumed: the config (all but
+    ``devices``), the controller, and the tree structure and shapes of the
+    optimizer state."""
+    fields = dataclasses.asdict(config)
+    fields.pop("devices")
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    return {"config": fields, "controller": config.controller, "treedef": str(treedef),
+            "shapes": [list(np.shape(x)) for x in leaves]}
+
+
+def _save_checkpoint(path, identity, step, raw, opt_state, best_raw, best_val, history, bad, stopped):
     leaves = jax.tree_util.tree_leaves((raw, opt_state, best_raw))
+    if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves if np.issubdtype(np.asarray(x).dtype, np.floating)):
+        raise ValueError("refusing to checkpoint non-finite raw gains or optimizer state")
     arrays = {f"leaf{i}": np.asarray(x) for i, x in enumerate(leaves)}
-    arrays.update(step=np.asarray(step), best_val=np.asarray(best_val), bad=np.asarray(bad),
+    arrays.update(version=np.asarray(CHECKPOINT_VERSION), identity=np.asarray(json.dumps(identity, sort_keys=True)),
+                  config_hash=np.asarray(_hash_text(identity["config"])),
+                  step=np.asarray(step), best_val=np.asarray(best_val), bad=np.asarray(bad), stopped=np.asarray(bool(stopped)),
                   train_loss=np.asarray(history["train"], float), val_steps=np.asarray([s for s, _ in history["val"]], float),
                   val_loss=np.asarray([v for _, v in history["val"]], float),
                   cond_steps=np.asarray([s for s, _ in history.get("condition", [])], float),
@@ -220,16 +268,59 @@ def _save_checkpoint(path, step, raw, opt_state, best_raw, best_val, history, ba
     atomic_savez(path, **arrays)
 
 
-def _load_checkpoint(path, template):
-    with np.load(path, allow_pickle=False) as data:
-        treedef = jax.tree_util.tree_structure(template)
-        n = treedef.num_leaves
-        leaves = [jnp.asarray(data[f"leaf{i}"]) for i in range(n)]
-        raw, opt_state, best_raw = jax.tree_util.tree_unflatten(treedef, leaves)
-        history = {"train": data["train_loss"].tolist(), "val": list(zip(data["val_steps"].astype(int).tolist(), data["val_loss"].tolist()))}
-        if "cond_steps" in data:
-            history["condition"] = list(zip(data["cond_steps"].astype(int).tolist(), data["cond_margin"].tolist()))
-        return int(data["step"]), raw, opt_state, best_raw, float(data["best_val"]), history, int(data["bad"])
+def _hash_text(fields) -> str:
+    return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _differences(stored: dict, current: dict) -> list:
+    """Human-readable differences between two checkpoint identities."""
+    out = []
+    for key in sorted(set(stored["config"]) | set(current["config"])):
+        a, b = stored["config"].get(key, "<absent>"), current["config"].get(key, "<absent>")
+        if a != b:
+            out.append(f"{key}: checkpoint {a!r}, this run {b!r}")
+    for key in ("controller", "treedef", "shapes"):
+        if stored.get(key) != current.get(key) and not any(d.startswith("controller") for d in out):
+            out.append(f"{key} differs")
+    return out
+
+
+class _Refused(ValueError):
+    """A readable checkpoint that must not be resumed."""
+
+
+def _load_checkpoint(path, template, identity):
+    """(step, raw, opt_state, best_raw, best_val, history, bad, stopped) from
+    ``path``; ValueError naming the file if it is unreadable, of an older
+    format, or written by a run whose config or structure differs."""
+    import zipfile
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            files = set(data.files)
+            if "identity" not in files:
+                raise _Refused(f"checkpoint {path} has no config record (written by an older jaxvs or another program); "
+                                 f"start afresh without --resume or use another --out")
+            stored = json.loads(str(data["identity"]))
+            diff = _differences(stored, identity)
+            if diff:
+                raise _Refused(f"checkpoint {path} is from another run; " + "; ".join(diff[:4])
+                                 + ("; ..." if len(diff) > 4 else ""))
+            treedef = jax.tree_util.tree_structure(template)
+            leaves = [jnp.asarray(data[f"leaf{i}"]) for i in range(treedef.num_leaves)]
+            for leaf, ref in zip(leaves, jax.tree_util.tree_leaves(template)):
+                if np.shape(leaf) != np.shape(ref):
+                    raise _Refused(f"checkpoint {path}: a leaf has shape {np.shape(leaf)}, expected {np.shape(ref)}")
+            raw, opt_state, best_raw = jax.tree_util.tree_unflatten(treedef, leaves)
+            history = {"train": data["train_loss"].tolist(),
+                       "val": list(zip(data["val_steps"].astype(int).tolist(), data["val_loss"].tolist())),
+                       "condition": list(zip(data["cond_steps"].astype(int).tolist(), data["cond_margin"].tolist()))}
+            return (int(data["step"]), raw, opt_state, best_raw, float(data["best_val"]), history, int(data["bad"]),
+                    bool(data["stopped"]))
+    except _Refused:
+        raise
+    except (OSError, KeyError, EOFError, ValueError, zipfile.BadZipFile) as exc:  # truncated, a pickle, a missing array
+        raise ValueError(f"checkpoint {path} is unreadable ({type(exc).__name__}: {exc}); start afresh without --resume") from None
 
 
 def make_train_step(config: TuneConfig, initial: C.Gains | None = None):
@@ -261,6 +352,7 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
     """Run the gradient tuner; returns the best gains by validation objective."""
     from tqdm.auto import tqdm
 
+    mesh = None if config.devices is None else batch_mesh(config.devices)  # fails before any compile
     ctx = jax.enable_x64(True) if config.float64 else jax.enable_x64(False)
     with ctx:
         train_step, raw, opt_state, train, train_keys = make_train_step(config, initial)
@@ -271,40 +363,53 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         w, phi = config.weights, config.phi
 
         val_loss_fn = jax.jit(lambda r: objective(r, sim_config, val, val_keys, w, phi))
-        start, best_raw, best_val, history, bad = 0, raw, float(val_loss_fn(raw)), {"train": [], "val": []}, 0
-        history["val"].append((0, best_val))
+        identity = _checkpoint_identity(config, (raw, opt_state, raw))
+        start, stopped, diverged = 0, False, False
         if resume and checkpoint is not None and Path(checkpoint).is_file():
-            start, raw, opt_state, best_raw, best_val, history, bad = _load_checkpoint(checkpoint, (raw, opt_state, best_raw))
-        mesh = None if config.devices is None else batch_mesh(config.devices)
+            start, raw, opt_state, best_raw, best_val, history, bad, stopped = _load_checkpoint(
+                checkpoint, (raw, opt_state, raw), identity)
+        else:
+            best_raw, best_val, history, bad = raw, float(val_loss_fn(raw)), {"train": [], "val": [], "condition": []}, 0
+            history["val"].append((0, best_val))
+            if not np.isfinite(best_val):
+                raise ValueError(f"the objective of the starting gains is not finite ({best_val}); check the config")
         rng = np.random.default_rng(config.seed)
         batches = [rng.choice(config.train_runs, config.batch, replace=False) for _ in range(config.steps)]
-        stopped = False
-        bar = tqdm(range(start, config.steps), initial=start, total=config.steps, disable=not progress, desc="jaxvs tune", unit="step")
-        step = start
+        done = start  # optimizer steps taken
+        todo = range(start, config.steps) if not stopped else range(0)  # a finished run stays finished
+        bar = tqdm(todo, initial=start, total=config.steps, disable=not progress, desc="jaxvs tune", unit="step")
         for step in bar:
             idx = batches[step]
             sub, sub_keys = jax.tree_util.tree_map(lambda x: x[idx], train), train_keys[idx]
             if mesh is not None:
                 sub, sub_keys = shard_batch((sub, sub_keys), mesh)
-            raw, opt_state, loss = train_step(raw, opt_state, sub, sub_keys)
-            history["train"].append(float(loss))
+            new_raw, new_opt_state, loss = train_step(raw, opt_state, sub, sub_keys)
+            loss = float(loss)
+            if not (np.isfinite(loss) and _finite(new_raw, phi)):
+                diverged = True  # discard the step; keep the last finite iterate and the best validated gains
+                break
+            raw, opt_state, done = new_raw, new_opt_state, step + 1
+            history["train"].append(loss)
             if (step + 1) % config.validate_every == 0 or step + 1 == config.steps:
                 v = float(val_loss_fn(raw))
                 history["val"].append((step + 1, v))
-                history.setdefault("condition", []).append((step + 1, _condition_margin(raw, phi)))
-                if v < best_val:
+                history["condition"].append((step + 1, _condition_margin(raw, phi)))
+                if np.isfinite(v) and v < best_val:
                     best_val, best_raw, bad = v, raw, 0
                 else:
                     bad += 1
-                bar.set_postfix(loss=f"{float(loss):.3f}", val=f"{v:.3f}", best=f"{best_val:.3f}")
+                bar.set_postfix(loss=f"{loss:.3f}", val=f"{v:.3f}", best=f"{best_val:.3f}")
                 if bad >= config.patience:
                     stopped = True
             else:
-                bar.set_postfix(loss=f"{float(loss):.3f}", best=f"{best_val:.3f}")
+                bar.set_postfix(loss=f"{loss:.3f}", best=f"{best_val:.3f}")
             if checkpoint is not None and ((step + 1) % config.checkpoint_every == 0 or stopped or step + 1 == config.steps):
-                _save_checkpoint(checkpoint, step + 1, raw, opt_state, best_raw, best_val, history, bad)
+                _save_checkpoint(checkpoint, identity, step + 1, raw, opt_state, best_raw, best_val, history, bad, stopped)
             if stopped:
                 break
         bar.close()
+        if diverged and checkpoint is not None:  # the last finite state, so a resume does not redo the bad step blindly
+            _save_checkpoint(checkpoint, identity, done, raw, opt_state, best_raw, best_val, history, bad, True)
         best = _concrete(physical(jax.tree_util.tree_map(np.asarray, best_raw), phi))
-        return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=step + 1 if config.steps else 0, stopped_early=stopped)
+        return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=done, stopped_early=stopped and not diverged,
+                          diverged=diverged)

@@ -121,10 +121,13 @@ def default_estimator_config(camera: Camera | None = None, points_obj=None, **kw
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class EstimatorState:
-    """kf: the 18-state filter; frames_lost: consecutive frames without a measurement."""
+    """kf: the 18-state filter; frames_lost: consecutive frames without a
+    measurement; measured_once: whether any frame so far (the cold start
+    included) had a measurement (before that, the pose is a guess from no data)."""
 
     kf: KFState
     frames_lost: jax.Array
+    measured_once: jax.Array | bool = True
 
 
 @jax.tree_util.register_dataclass
@@ -213,7 +216,8 @@ def init(config: EstimatorConfig, first_pixels, visible=None, init_pose=None) ->
         jnp.diag(jnp.square(jnp.asarray(config.init_acceleration_std, dtype))),
     )
     mean = jnp.concatenate([x[:6], jnp.zeros(12, dtype)])
-    return EstimatorState(kf=KFState(mean=mean, cov=cov), frames_lost=jnp.asarray(0))
+    seen = jnp.sum(vis) >= config.min_features  # a cold start on fewer markers has no pose
+    return EstimatorState(kf=KFState(mean=mean, cov=cov), frames_lost=jnp.where(seen, 0, 1), measured_once=seen)
 
 
 @full_precision
@@ -261,7 +265,8 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     z = jnp.where(valid, z, pred.mean[:6])
     R = jnp.where(valid, R, jnp.eye(6, dtype=dtype))
     post, _ = kf_update(pred, z, R, valid=valid)
-    new_state = EstimatorState(kf=post, frames_lost=jnp.where(valid, 0, state.frames_lost + 1))
+    new_state = EstimatorState(kf=post, frames_lost=jnp.where(valid, 0, state.frames_lost + 1),
+                               measured_once=jnp.asarray(state.measured_once) | valid)
     est = Estimate(
         pose=post.mean[:6],
         velocity=post.mean[6:12],

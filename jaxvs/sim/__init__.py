@@ -12,3 +12,5 @@ from . import compare as compare
 from .closed_loop import Faults as Faults
 from .closed_loop import DEFAULT_SENSING as DEFAULT_SENSING, SENSING as SENSING, Sensing as Sensing
 from . import robustness as robustness
+from . import workspace as workspace
+from .workspace import check_reachable as check_reachable

@@ -33,11 +33,14 @@ from ..robot.mjx import make_forward_kinematics
 from .scenarios import DESIRED_POSE, Trajectory
 from .._precision import full_precision
 
-__all__ = ["Faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "init", "step_from_pixels", "init_from_pixels", "trace_from_records", "error_from_pose", "default_sim_config", "command", "CONTROLLERS"]
+__all__ = ["Faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "init", "step_from_pixels", "init_from_pixels", "trace_from_records", "error_from_pose", "camera_twist", "relative_pose", "default_sim_config", "command", "CONTROLLERS", "STOP_AFTER_LOST"]
 
 
 CONTROLLERS = ("smc", "pbvs")
 MAX_LATENCY = 10  # frames
+#: Default of SimConfig.stop_after_lost [frames]: 0.1 s at 30 fps without a
+#: measurement and the servo stops (a dropped frame or two does not).
+STOP_AFTER_LOST = 3
 
 
 @jax.tree_util.register_dataclass
@@ -99,10 +102,15 @@ def command(params, config: "SimConfig", e, v_target, *, relative_velocity=None,
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """Fixed settings of the loop. Data fields: estimator (camera, target,
-    filter noise), desired_pose (6,), pixel_sigma [px] (the simulated camera's
+    filter noise), desired_pose (6,) (the target in the camera frame the servo
+    drives to: in front of the camera and inside its image, see
+    :func:`jaxvs.sim.workspace.check_desired_pose`), pixel_sigma [px] (the simulated camera's
     noise), frame_drop_prob. Static: smc, ik, latency (0 to MAX_LATENCY
     frames between a command and its execution),
-    fk_backend ("dh" | "mjx")."""
+    fk_backend ("dh" | "mjx"), stop_after_lost (the safe stop: the controller
+    commands zero while the estimator has had no measurement for more than
+    this many consecutive frames, default :data:`STOP_AFTER_LOST`, and
+    before the target was ever measured; it resumes on the next measured frame)."""
 
     estimator: EstimatorConfig
     desired_pose: jax.Array = dataclasses.field(default_factory=lambda: DESIRED_POSE.astype(np.float32))
@@ -115,12 +123,20 @@ class SimConfig:
     faults: Faults = dataclasses.field(default_factory=Faults)
     controller: str = dataclasses.field(default="smc", metadata=dict(static=True))
     pbvs: PBVSConfig = dataclasses.field(default=PBVSConfig(), metadata=dict(static=True))
+    stop_after_lost: int = dataclasses.field(default=STOP_AFTER_LOST, metadata=dict(static=True))
 
     def __post_init__(self):
+        if isinstance(self.stop_after_lost, bool) or not isinstance(self.stop_after_lost, int) or self.stop_after_lost < 0:
+            raise ValueError(f"stop_after_lost must be an integer number of frames >= 0, got {self.stop_after_lost!r}")
         if self.controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {self.controller!r}; choose one of {CONTROLLERS}")
         if is_concrete(self.desired_pose):
             check_shape("desired_pose", self.desired_pose, (6,))
+            cam = self.estimator.camera
+            if all(is_concrete(v) for v in (cam.fx, cam.fy, cam.cx, cam.cy, self.estimator.points_obj)):
+                from .workspace import check_desired_pose  # workspace builds on this module
+
+                check_desired_pose(self.desired_pose, cam, self.estimator.points_obj)
         if is_concrete(self.pixel_sigma):
             check_positive("pixel_sigma", self.pixel_sigma, allow_zero=True)
         if is_concrete(self.frame_drop_prob) and not 0.0 <= float(np.asarray(self.frame_drop_prob)) < 1.0:
@@ -219,7 +235,9 @@ class Trace:
     a velocity limit on that axis, the IK's joint-speed scaling or a joint
     stopped at its position limit on every axis); V, V_dot (5) per-axis
     Lyapunov function of S and its finite-difference rate; q, qdot (6)
-    joints; visible (n,) markers; measured (bool) KF update used."""
+    joints; visible (n,) markers; measured (bool) KF update used; stopped
+    (bool) the safe stop held the command at zero this frame
+    (``SimConfig.stop_after_lost``)."""
 
     true_relative: jax.Array
     est_pose: jax.Array
@@ -237,6 +255,7 @@ class Trace:
     qdot: jax.Array
     visible: jax.Array
     measured: jax.Array
+    stopped: jax.Array | None = None
 
 
 def error_from_pose(pose, desired_pose):
@@ -249,13 +268,15 @@ def error_from_pose(pose, desired_pose):
     return jnp.concatenate([pose[:3] - desired_pose[:3], geometry.orientation_error(R, R_d)])
 
 
-def _relative_pose(T_wc, world_pose):
+def relative_pose(T_wc, world_pose):
+    """The target's pose (6,) in the camera frame for the camera pose T_wc (4, 4) and the target's world pose (6,)."""
     T_wt = geometry.pose_to_transform(world_pose)
     return geometry.transform_to_pose(geometry.invert(T_wc) @ T_wt)
 
 
-def _camera_twist(u, p_hat):
-    """Camera twist (6,) [nu, omega] in the camera frame for the command u (5,)."""
+def camera_twist(u, p_hat):
+    """Camera twist (6,) [nu, omega] in the camera frame for the command u (5,)
+    on (x, y, z, A, B) with the target at p_hat (3,) [m] (step 5 of the loop)."""
     omega = jnp.stack([jnp.zeros_like(u[0]), -u[4], -u[3]])
     nu = -u[:3] - jnp.cross(omega, p_hat)
     return jnp.concatenate([nu, omega])
@@ -309,7 +330,7 @@ def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
     dtype = jnp.asarray(trajectory.world_poses).dtype
     q = jnp.asarray(rv2aj.HOME if q0 is None else q0, dtype)
     k_obs, key = jax.random.split(key)
-    rel = _relative_pose(fk(q), trajectory.world_poses[0])
+    rel = relative_pose(fk(q), trajectory.world_poses[0])
     # The loop starts on the first frame in which the target is detected: that
     # frame is never dropped (a cold start without markers has no pose).
     pixels, visible = _observe(config, rel, k_obs, drop=False)
@@ -335,7 +356,7 @@ def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
     """One frame of the loop. Returns (state, per-step record dict)."""
     fk = make_forward_kinematics(config.fk_backend)
     key, k_obs = jax.random.split(state.key)
-    rel = _relative_pose(fk(state.q), world_pose)
+    rel = relative_pose(fk(state.q), world_pose)
     pixels, visible = _observe(config, rel, k_obs, k=state.k)
     return step_from_pixels(gains, config, dataclasses.replace(state, key=key), world_pose, pixels, visible)
 
@@ -348,7 +369,7 @@ def step_from_pixels(gains: Gains, config: SimConfig, state: SimState, world_pos
     pixels must be finite (their value is not used). Returns (state, record)."""
     fk = make_forward_kinematics(config.fk_backend)
     T_wc = fk(state.q)
-    rel = _relative_pose(T_wc, world_pose)
+    rel = relative_pose(T_wc, world_pose)
     dtype = state.q.dtype
     pixels, visible = jnp.asarray(pixels, dtype), jnp.asarray(visible, bool)
     est_state, est = cascade.step(config.estimator, state.estimator, pixels, visible, control=state.pose_rate)
@@ -357,13 +378,19 @@ def step_from_pixels(gains: Gains, config: SimConfig, state: SimState, world_pos
     relative_velocity = v_target + state.pose_rate[:5]  # the KF's e-dot: target motion + the last command's effect
     out = command(gains, config, e_est, v_target, relative_velocity=relative_velocity,
                   target_acceleration=est.acceleration[:5])
-    u_now = out.u
+    # The safe stop: no motion on a pose that was never measured or is too old.
+    blind = ~jnp.asarray(est_state.measured_once) | (est_state.frames_lost > config.stop_after_lost)
+    u_now = jnp.where(blind, 0.0, out.u)
     if config.latency == 0:
         u_apply, pending = u_now, state.pending
     else:  # a FIFO of `latency` frames: execute the oldest, queue the new one
         u_apply, pending = state.pending[0], jnp.concatenate([state.pending[1:], u_now[None]])
-    twist = _camera_twist(u_apply, est.pose[:3])
+        # A stop overrides the queue: nothing computed before the loss runs after it.
+        u_apply, pending = jnp.where(blind, 0.0, u_apply), jnp.where(blind, 0.0, pending)
+    twist = camera_twist(u_apply, est.pose[:3])
     q_next, qdot, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik)
+    # Stopped, the robot holds still (no null-space motion either).
+    q_next, qdot = jnp.where(blind, state.q, q_next), jnp.where(blind, 0.0, qdot)
     robot_limited = (ik_info.speed_scale < 1.0) | jnp.any(ik_info.at_limit)
     # The camera motion the robot actually made (after speed / joint limits).
     realized = camera_jacobian(state.q) @ qdot
@@ -391,6 +418,7 @@ def step_from_pixels(gains: Gains, config: SimConfig, state: SimState, world_pos
         qdot=qdot,
         visible=visible,
         measured=est.measured,
+        stopped=blind,
     )
     new_state = SimState(q=q_next, estimator=est_state, pending=pending, pose_rate=pose_rate, key=state.key, k=state.k + 1,
                          e_true_prev=e_true)

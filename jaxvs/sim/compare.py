@@ -2,7 +2,8 @@
 
 Every controller runs through :func:`jaxvs.sim.evaluate` on identical
 (trajectory, key) batches, so differences come from the controller alone.
-A run succeeds when it is valid (finite, not diverged) and its final true
+A run succeeds when it is valid (finite, not diverged, the target
+measured in at least half the frames) and its final true
 error is inside the settle tolerance on every axis.
 """
 
@@ -42,6 +43,7 @@ def summarize(res, metrics_config: MetricsConfig = MetricsConfig()) -> dict:
         "peak_velocity": float(np.mean(np.max(np.asarray(pr["peak_velocity"], float)[valid], -1))),
         "n_runs": int(valid.size),
         "n_valid": int(valid.sum()),
+        "n_target_lost": int(res.aggregate.get("n_target_lost", 0)),
     }
 
 
@@ -112,14 +114,16 @@ def plot_comparison(result: dict, path):
     return out
 
 
-def default_controllers(smc_tuned=None, pbvs_tuned=None, law: str = "implicit") -> dict:
+def default_controllers(smc_tuned=None, pbvs_tuned=None, law: str = "implicit", sensing: str | None = None) -> dict:
     """Table-1 SMC, ViSP-like PBVS (constant 0.5, adaptive 4/0.4/30), and the
-    tuned gains if given, each with its SimConfig."""
+    tuned gains if given, each with its SimConfig (``sensing`` preset,
+    default :data:`~jaxvs.sim.DEFAULT_SENSING`)."""
     from ..control import VISP_ADAPTIVE, VISP_CONSTANT, paper_gains
-    from .closed_loop import default_sim_config
+    from .closed_loop import DEFAULT_SENSING, default_sim_config
 
-    smc_cfg = default_sim_config(law=law, switch="sat")
-    pbvs_cfg = default_sim_config(controller="pbvs")
+    sensing = sensing or DEFAULT_SENSING
+    smc_cfg = default_sim_config(law=law, switch="sat", sensing=sensing)
+    pbvs_cfg = default_sim_config(controller="pbvs", sensing=sensing)
     out = {"SMC (Table 1)": (paper_gains("sat"), smc_cfg)}
     if smc_tuned is not None:
         out["SMC (tuned)"] = (smc_tuned, smc_cfg)

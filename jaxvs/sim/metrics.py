@@ -27,11 +27,19 @@ class MetricsConfig:
     rest of the run to count as settled (default 0.5 cm, 1.5 deg on A, 2 deg
     on B: the Exp. I acceptance bounds); final_window [s]: the final error is
     the mean |e| over this last window; diverge_threshold [m | rad]: a run
-    whose true error exceeds it is flagged as diverged."""
+    whose true error exceeds it is flagged as diverged; max_lost_fraction: a
+    run whose estimator had no measurement in more than this fraction of
+    its frames (a target never measured: all of them) is flagged as
+    target_lost: its numbers say nothing about the servo."""
 
     settle_tolerance: tuple = (0.5, 0.5, 0.5, 1.5, 2.0)
     final_window: float = 0.5
     diverge_threshold: float = 1.0
+    max_lost_fraction: float = 0.5
+
+    def __post_init__(self):
+        if isinstance(self.max_lost_fraction, bool) or not 0.0 <= float(self.max_lost_fraction) <= 1.0:
+            raise ValueError(f"MetricsConfig.max_lost_fraction must be in [0, 1], got {self.max_lost_fraction!r}")
 
 
 METRIC_NAMES = (
@@ -62,7 +70,8 @@ def run_metrics(trace, gains: Gains, dt: float, surface_scale, config: MetricsCo
     (total variation of u [m/s | rad/s]), lyapunov_violation (fraction of
     samples outside the layer violating eq. 15), peak_velocity |u| max,
     frames_lost (scalar), joint_limit_margin (scalar, min distance of any
-    joint to a limit [m | rad]), finite / diverged (scalar bools). For
+    joint to a limit [m | rad]), finite / diverged / target_lost (scalar
+    bools; target_lost: frames_lost > max_lost_fraction of the run). For
     PBVS gains (no sliding surface) reaching_time and lyapunov_violation are NaN."""
     scale = jnp.asarray(REPORT_SCALE, trace.e_true.dtype)
     err = jnp.abs(trace.e_true) * scale
@@ -97,4 +106,5 @@ def run_metrics(trace, gains: Gains, dt: float, surface_scale, config: MetricsCo
         joint_limit_margin=margin,
         finite=finite,
         diverged=diverged,
+        target_lost=jnp.sum(~trace.measured) > config.max_lost_fraction * n,
     )

@@ -13,6 +13,8 @@ from ..robot import rv2aj
 from .closed_loop import SimConfig, init, rollout, step
 from .metrics import METRIC_NAMES, REPORT_SCALE, MetricsConfig, run_metrics
 from .scenarios import Trajectory
+from .workspace import check_reachable
+from .._validate import is_concrete
 from .._precision import full_precision
 
 __all__ = ["EvalResult", "evaluate", "trace_count", "rollout_metrics", "batch_mesh", "shard_batch"]
@@ -27,9 +29,11 @@ def trace_count() -> int:
 
 @dataclasses.dataclass(frozen=True)
 class EvalResult:
-    """per_run: metric -> array (B, ...); valid (B,) bool: finite and not
-    diverged; aggregate: metric -> mean over valid runs (per axis), with
-    ``n_runs``, ``n_valid``, ``n_invalid`` and the settled fraction."""
+    """per_run: metric -> array (B, ...); valid (B,) bool: finite, not
+    diverged and the target not lost (``MetricsConfig.max_lost_fraction``);
+    aggregate: metric -> mean over valid runs (per axis), with ``n_runs``,
+    ``n_valid``, ``n_invalid`` (= ``n_diverged``: non-finite or diverged,
+    plus ``n_target_lost``: too few measured frames) and the settled fraction."""
 
     per_run: dict
     valid: np.ndarray
@@ -120,6 +124,7 @@ def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Tr
         joint_limit_margin=a["margin"],
         finite=a["finite"],
         diverged=a["diverged"],
+        target_lost=a["lost"] > metrics_config.max_lost_fraction * n,
     )
 
 
@@ -169,7 +174,8 @@ def shard_batch(tree, mesh):
 
 @full_precision
 def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Trajectory, keys, *,
-             metrics_config: MetricsConfig = MetricsConfig(), streaming: bool = True, devices=None) -> EvalResult:
+             metrics_config: MetricsConfig = MetricsConfig(), streaming: bool = True, devices=None,
+             check_reach: bool = True) -> EvalResult:
     """Roll out every (trajectory, key) pair in one jit-compiled, vmapped call.
 
     trajectories: a batched :class:`Trajectory` (world_poses (B, N, 6)), or
@@ -186,7 +192,11 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
     devices with ``NamedSharding`` (XLA's SPMD partitioner runs each shard
     where it lives; nothing is shared across runs, so results equal the
     one-device run); a batch that does not divide evenly is padded with
-    copies of the last run, which are dropped from the result."""
+    copies of the last run, which are dropped from the result.
+    ``check_reach`` (default) first checks that the robot can bring the
+    target to ``config.desired_pose`` at the frames that bound the batch
+    (:func:`jaxvs.sim.workspace.check_reachable`; ValueError naming
+    ``trajectories`` otherwise)."""
     wp = np.shape(trajectories.world_poses)
     if len(wp) not in (2, 3) or wp[-1] != 6:
         raise ValueError(f"trajectories.world_poses must have shape (B, N, 6) or (N, 6) (one trajectory for every key), got {wp}")
@@ -194,6 +204,8 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
     if keys.ndim != 1 or (len(wp) == 3 and keys.shape[0] != wp[0]):
         raise ValueError(f"keys must be a (B,) array with one key per trajectory: got shape {keys.shape} for batch {wp[:1]}")
     n_runs = keys.shape[0]
+    if check_reach and is_concrete(trajectories.world_poses) and is_concrete(config.desired_pose):
+        check_reachable(trajectories, config.desired_pose, name="trajectories")
     if devices is not None:
         mesh = batch_mesh(devices)
         n_dev = mesh.devices.size
@@ -209,8 +221,11 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
     per_run = jax.device_get(_batched_jit(params, config, trajectories, keys, metrics_config=metrics_config,
                                           streaming=bool(streaming)))
     per_run = {k: np.asarray(v)[:n_runs] for k, v in per_run.items()}
-    valid = np.asarray(per_run["finite"]) & ~np.asarray(per_run["diverged"])
-    aggregate = {"n_runs": int(valid.size), "n_valid": int(valid.sum()), "n_invalid": int((~valid).sum())}
+    diverged = ~np.asarray(per_run["finite"]) | np.asarray(per_run["diverged"])
+    lost = np.asarray(per_run["target_lost"]) & ~diverged
+    valid = ~diverged & ~lost
+    aggregate = {"n_runs": int(valid.size), "n_valid": int(valid.sum()), "n_invalid": int((~valid).sum()),
+                 "n_diverged": int(diverged.sum()), "n_target_lost": int(lost.sum())}
     for name in METRIC_NAMES:
         values = np.asarray(per_run[name], dtype=float)[valid]
         if values.size and np.all(np.isnan(values)):  # a metric that does not apply (PBVS: no surface)

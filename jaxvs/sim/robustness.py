@@ -2,7 +2,8 @@
 
 Every (fault, level) runs the same random smooth trajectories and noise
 seeds through :func:`jaxvs.sim.evaluate`; only the fault changes. A run
-succeeds when it is valid (finite, not diverged) and its final true error is
+succeeds when it is valid (finite, not diverged, the target measured
+in at least half the frames) and its final true error is
 inside the settle tolerance on every axis. The "fast_target" fault moves the
 target beyond the Lyapunov bound phi on purpose (peak speed 0.8 x the given
 multiple of phi), to show where the guarantees stop.

@@ -1,0 +1,299 @@
+"""Reliability at the edges: one-line errors (exit 2) at the CLI boundary,
+checkpoints that cannot mix runs, divergence, output-folder locks, fuzzing."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from jaxvs import cli, io
+from jaxvs import control as C
+from jaxvs._io_util import LOCK_NAME, MAX_JSON_DEPTH, OutputLock, read_json
+from tuning import TuneConfig, run_tune, tune
+
+TINY = {"train_runs": 2, "val_runs": 1, "test_runs": 1, "duration": 0.2, "batch": 1, "steps": 6,
+        "validate_every": 1, "checkpoint_every": 1, "patience": 100}
+
+
+def _one_line_error(capsys, code, expected=2):
+    err = capsys.readouterr().err.strip()
+    assert code == expected, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+def _config(tmp_path, **fields):
+    path = tmp_path / f"cfg{len(list(tmp_path.glob('cfg*.json')))}.json"
+    path.write_text(json.dumps({**TINY, **fields}))
+    return str(path)
+
+
+# ---------------------------------------------------------------- files and flags
+
+
+def test_json_caps_give_one_line_errors(tmp_path, capsys):
+    gains = tmp_path / "g.json"
+    io.save_gains(gains, C.paper_gains())
+    good = json.loads(gains.read_text())
+    cases = {
+        "digits": gains.read_text().replace('"schema_version": 1', '"schema_version": ' + "9" * 400),
+        "nested deeper": '{"notes": ' + "[" * 100_000 + "]" * 100_000 + "}",
+        "out of range": json.dumps(good).replace('"surface_scale": [', '"surface_scale": [1e999, ', 1),
+    }
+    for match, text in cases.items():
+        gains.write_text(text)
+        with pytest.raises(ValueError, match=match):
+            io.load_gains(gains)
+        code = cli.main(["evaluate", "--params", str(gains), "--out", str(tmp_path / "m.json")])
+        assert match.split()[0] in _one_line_error(capsys, code)
+    cfg = tmp_path / "deep.json"
+    cfg.write_text("[" * (MAX_JSON_DEPTH + 1) + "]" * (MAX_JSON_DEPTH + 1))
+    with pytest.raises(ValueError, match="nested deeper"):
+        read_json(cfg, "tune config")
+    cfg.write_text('{"seed": ' + "1" * 25 + "}")
+    assert "digits" in _one_line_error(capsys, cli.main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t")]))
+
+
+@pytest.mark.parametrize("mutate, match", [
+    (lambda d: d.__setitem__("schema_version", True), "schema_version"),
+    (lambda d: d.__setitem__("surface_scale", [True] * 5), "surface_scale"),
+    (lambda d: d["gains"].__setitem__("lambda_", [1e300] * 5), "at most"),
+    (lambda d: d["gains"].__setitem__("eps", [True, 1, 1, 1, 1]), "gains.eps"),
+])
+def test_gains_file_values_are_checked(tmp_path, mutate, match):
+    path = tmp_path / "g.json"
+    io.save_gains(path, C.paper_gains())
+    data = json.loads(path.read_text())
+    mutate(data)
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=match):
+        io.load_gains(path)
+
+
+def test_surface_scale_of_a_gains_file_is_applied(tmp_path):
+    """eps is in surface units: a file written at scale 1 (SI surface) holds
+    eps / c, and loads back as the same boundary layer in the paper's units."""
+    g = C.paper_gains("sat")
+    c = np.asarray(C.PAPER_SURFACE_SCALE)
+    si = C.Gains(lambda_=g.lambda_, beta0=g.beta0, eps=np.asarray(g.eps) / c, phi=g.phi, margin=g.margin)
+    io.save_gains(tmp_path / "si.json", si, surface_scale=[1.0] * 5)
+    back = io.load_gains(tmp_path / "si.json")
+    np.testing.assert_allclose(np.asarray(back.eps), np.asarray(g.eps), rtol=1e-12)
+    io.save_gains(tmp_path / "paper.json", g)
+    np.testing.assert_array_equal(np.asarray(io.load_gains(tmp_path / "paper.json").eps), np.asarray(g.eps))  # exact
+
+
+def test_bad_flags_and_outputs_fail_before_any_compute(tmp_path, capsys):
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("x")
+    cases = [
+        (["tune", "--config", _config(tmp_path), "--out", str(a_file)], "is a file"),
+        (["tune", "--config", _config(tmp_path), "--out", str(a_file / "sub")], "cannot write"),
+        (["simulate", "--out", str(a_file)], "is a file"),
+        (["evaluate", "--out", str(tmp_path)], "is a folder"),
+        (["tune", "--config", _config(tmp_path, duration=0.01), "--out", str(tmp_path / "t1")], "duration"),
+        (["tune", "--config", _config(tmp_path, seed=2**64), "--out", str(tmp_path / "t2")], "seed"),
+        (["tune", "--config", _config(tmp_path, devices=5), "--out", str(tmp_path / "t3")], "devices"),
+    ]
+    for argv, match in cases:
+        assert match in _one_line_error(capsys, cli.main(argv)), argv
+    for argv in (["evaluate", "--seed", "9" * 23], ["evaluate", "--duration", "0.01"], ["evaluate", "--runs", "0"],
+                 ["bench", "--steps", "1"]):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(argv)
+        assert exc.value.code == 2
+        assert "Traceback" not in capsys.readouterr().err
+
+
+_json = st.recursive(st.none() | st.booleans() | st.integers(-10**30, 10**30) | st.floats(allow_nan=True)
+                     | st.text(max_size=6), lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=6), c, max_size=3),
+                     max_leaves=5)
+
+
+@settings(max_examples=40)
+@given(st.dictionaries(st.sampled_from(sorted(TINY) + ["seed", "phi", "law", "switch", "controller", "sensing", "devices",
+                                                       "float64", "weights", "learning_rate", "bogus"]), _json, max_size=3))
+def test_fuzzed_tune_configs_exit_0_or_2_with_one_line(tmp_path_factory, data):
+    d = tmp_path_factory.mktemp("fuzz")
+    (d / "cfg.json").write_text(json.dumps({**TINY, **data}, allow_nan=True))
+    import contextlib
+    import io as _io
+
+    err = _io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(_io.StringIO()):
+        code = cli.main(["tune", "--config", str(d / "cfg.json"), "--out", str(d / "out"), "--check"])
+    assert code in (0, 2)
+    text = err.getvalue().strip()
+    assert "Traceback" not in text and (code == 0 or len(text.splitlines()) == 1)
+
+
+# ---------------------------------------------------------------- tuning runs
+
+
+@pytest.fixture(scope="module")
+def tuned(tmp_path_factory):
+    """One tiny finished tuning run (6 steps), shared by the checkpoint tests
+    and the kill-and-resume test."""
+    out = tmp_path_factory.mktemp("tuned") / "run"
+    cfg_path = tmp_path_factory.mktemp("cfg") / "cfg.json"
+    cfg_path.write_text(json.dumps(TINY))
+    assert cli.main(["tune", "--config", str(cfg_path), "--out", str(out), "--quiet"]) == 0
+    return out, cfg_path
+
+
+def test_resume_refuses_another_runs_checkpoint(tuned, capsys, tmp_path):
+    out, cfg = tuned
+    before = (out / "tuned_gains.json").read_bytes()
+    err = _one_line_error(capsys, cli.main(["tune", "--controller", "pbvs", "--config", str(cfg), "--out", str(out), "--resume"]))
+    assert "another run" in err and "controller" in err
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({**TINY, "seed": 7, "learning_rate": 0.3}))
+    err = _one_line_error(capsys, cli.main(["tune", "--config", str(other), "--out", str(out), "--resume"]))
+    assert "seed: checkpoint 0, this run 7" in err and "learning_rate" in err
+    # A plain rerun does not overwrite the finished run's gains.
+    err = _one_line_error(capsys, cli.main(["tune", "--config", str(cfg), "--out", str(out)]))
+    assert "--force" in err
+    assert (out / "tuned_gains.json").read_bytes() == before
+
+
+def test_resuming_a_finished_run_changes_nothing(tuned):
+    out, cfg = tuned
+    from tuning import load_tune_config
+
+    config = load_tune_config(cfg)
+    first = json.loads((out / "tune_summary.json").read_text())
+    again = tune(config, checkpoint=out / "checkpoint.npz", resume=True, progress=False)
+    assert again.steps_run == first["steps_run"] == TINY["steps"]
+    g = io.load_gains(out / "tuned_gains.json")
+    np.testing.assert_allclose(np.asarray(again.gains.lambda_), np.asarray(g.lambda_), rtol=1e-12)
+
+
+def test_kill_and_resume_gives_the_same_gains(tuned, tmp_path, jax_cache_env):
+    """Kill ``jaxvs tune`` (SIGKILL) right after its first checkpoint, resume
+    it, and compare with the uninterrupted run of the same config and seed."""
+    import signal
+    import time
+
+    straight, cfg = tuned
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "jaxvs", "tune", "--config", str(cfg), "--out", str(killed), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=jax_cache_env)
+    deadline = time.time() + 600
+    while not (killed / "checkpoint.npz").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.005)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    step = int(np.load(killed / "checkpoint.npz")["step"])
+    assert 1 <= step < TINY["steps"], step  # killed mid-run, with a complete checkpoint
+    assert not (killed / "tuned_gains.json").exists()
+    assert not list(killed.glob("*.tmp*"))  # atomic writes leave no partial files
+    assert (killed / LOCK_NAME).exists()  # the killed process's lock, stale now
+    resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=jax_cache_env)  # its compiles cached
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    a = io.load_gains(killed / "tuned_gains.json")
+    b = io.load_gains(straight / "tuned_gains.json")
+    for k in ("lambda_", "beta0", "eps"):
+        np.testing.assert_allclose(np.asarray(getattr(a, k)), np.asarray(getattr(b, k)), rtol=1e-12)
+    assert json.loads((killed / "tune_summary.json").read_text())["steps_run"] == TINY["steps"]
+
+
+@pytest.mark.parametrize("damage, match", [
+    (lambda p: p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2]), "unreadable"),
+    (lambda p: np.savez(p, step=np.asarray(1)), "no config record"),
+    (lambda p: p.write_bytes(b"\x80\x04\x95" + b"pickle" * 10), "unreadable"),
+])
+def test_damaged_checkpoints_are_refused(tuned, tmp_path, capsys, damage, match):
+    out, cfg = tuned
+    copy = tmp_path / "run"
+    copy.mkdir()
+    ck = copy / "checkpoint.npz"
+    ck.write_bytes((out / "checkpoint.npz").read_bytes())
+    damage(ck)
+    err = _one_line_error(capsys, cli.main(["tune", "--config", str(cfg), "--out", str(copy), "--resume"]))
+    assert match in err
+
+
+def test_divergence_keeps_the_best_gains_and_exits_3(tmp_path, capsys):
+    cfg = _config(tmp_path, learning_rate=1e6, clip_norm=1e6)
+    out = tmp_path / "run"
+    code = cli.main(["tune", "--config", cfg, "--out", str(out), "--quiet"])
+    captured = capsys.readouterr()
+    assert code == cli.EXIT_DIVERGED, captured.err
+    assert "non-finite" in captured.err
+    g = io.load_gains(out / "tuned_gains.json")  # the best validated gains: the start, here
+    np.testing.assert_allclose(np.asarray(g.lambda_), np.asarray(C.paper_gains().lambda_), rtol=1e-9)
+    summary = json.loads((out / "tune_summary.json").read_text())
+    assert summary["diverged"] is True and summary["steps_run"] == 0
+    ck = np.load(out / "checkpoint.npz")
+    assert all(np.all(np.isfinite(ck[k])) for k in ck.files if k.startswith("leaf") and ck[k].dtype.kind == "f")
+
+
+# ---------------------------------------------------------------- output folders
+
+
+def test_a_running_process_holds_the_output_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (out / LOCK_NAME).write_text(f"{sleeper.pid} jaxvs tune\n")
+        err = _one_line_error(capsys, cli.main(["tune", "--config", _config(tmp_path), "--out", str(out), "--check"]))
+        assert f"in use by process {sleeper.pid}" in err
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    # Its process gone, the lock is stale: taken over, and the stale temp files of killed writes removed.
+    (out / ".tuned_gains.json.abc.tmp").write_bytes(b"partial")
+    with OutputLock(out):
+        assert not (out / ".tuned_gains.json.abc.tmp").exists()
+        assert (out / LOCK_NAME).read_text().split()[0] == str(os.getpid())
+    assert not (out / LOCK_NAME).exists()
+
+
+def test_force_overwrites_a_finished_run(tuned, tmp_path):
+    out, cfg = tuned
+    copy = tmp_path / "run"
+    copy.mkdir()
+    for name in ("tuned_gains.json", "checkpoint.npz"):
+        (copy / name).write_bytes((out / name).read_bytes())
+    summary = run_tune(TuneConfig(**TINY), copy, progress=False, force=True)
+    assert summary["steps_run"] == TINY["steps"]
+
+
+_bad_numbers = st.one_of(st.integers(max_value=-1).map(str), st.integers(min_value=2**30 + 1).map(str),
+                         st.sampled_from(["nan", "inf", "-inf", "", "1e999", "0x10", "1.5.2", "9" * 400, "0", "-0.0"]),
+                         st.text(max_size=6).filter(lambda t: _not_a_number(t)))
+
+
+def _not_a_number(text):
+    try:
+        float(text)
+    except ValueError:
+        return True
+    return False
+
+
+@settings(max_examples=60)
+@given(st.sampled_from([("evaluate", "--seed"), ("evaluate", "--runs"), ("evaluate", "--duration"), ("simulate", "--seed"),
+                        ("simulate", "--duration"), ("reproduce", "--seed"), ("reproduce", "--compare-runs"),
+                        ("bench", "--steps"), ("bench", "--batches")]), _bad_numbers)
+def test_fuzzed_numeric_flags_exit_2_before_running(flag, value):
+    """Out-of-range, non-finite or non-numeric flag values are argparse
+    errors (exit 2, one line), never a traceback or a run."""
+    import contextlib
+    import io as _io
+
+    command, name = flag
+    if name == "--compare-runs" and value in ("0", "-0.0") or (name != "--duration" and value == "0" and name == "--seed"):
+        return  # valid values: 0 runs / seed 0
+    err = _io.StringIO()
+    with contextlib.redirect_stderr(err), pytest.raises(SystemExit) as exc:
+        cli.main([command, f"{name}={value}"])
+    assert exc.value.code == 2
+    text = err.getvalue()
+    assert "Traceback" not in text and "error:" in text and len(text.strip().splitlines()) == 1
