@@ -194,9 +194,10 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
     one-device run); a batch that does not divide evenly is padded with
     copies of the last run, which are dropped from the result.
     ``check_reach`` (default) first checks that the robot can bring the
-    target to ``config.desired_pose`` at the frames that bound the batch
-    (:func:`jaxvs.sim.workspace.check_reachable`; ValueError naming
-    ``trajectories`` otherwise)."""
+    target of each run's first frame to ``config.desired_pose``
+    (:func:`jaxvs.sim.workspace.check_reachable` on the starts; ValueError
+    naming ``trajectories`` otherwise; call ``check_reachable`` on the whole
+    trajectory for the frames that bound it)."""
     wp = np.shape(trajectories.world_poses)
     if len(wp) not in (2, 3) or wp[-1] != 6:
         raise ValueError(f"trajectories.world_poses must have shape (B, N, 6) or (N, 6) (one trajectory for every key), got {wp}")
@@ -205,7 +206,12 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
         raise ValueError(f"keys must be a (B,) array with one key per trajectory: got shape {keys.shape} for batch {wp[:1]}")
     n_runs = keys.shape[0]
     if check_reach and is_concrete(trajectories.world_poses) and is_concrete(config.desired_pose):
-        check_reachable(trajectories, config.desired_pose, name="trajectories")
+        # Each run's start: a target the robot cannot bring to the desired
+        # pose at all is bad input. (Later frames of a random trajectory may
+        # pass the edge of the workspace; that is a run the metrics judge.)
+        starts = np.asarray(trajectories.world_poses)[..., :1, :]
+        check_reachable(Trajectory(world_poses=starts, initial_relative=trajectories.initial_relative), config.desired_pose,
+                        name="trajectories")
     if devices is not None:
         mesh = batch_mesh(devices)
         n_dev = mesh.devices.size

@@ -34,8 +34,14 @@ __all__ = ["MIN_DEPTH", "IMAGE_MARGIN", "REACH_TOLERANCE", "check_desired_pose",
 MIN_DEPTH = 0.05
 #: Margin to the image border at the desired pose, as a fraction of the image size.
 IMAGE_MARGIN = 0.05
-#: Largest residual error on (x, y, z) [m] and (A, B) [rad] that still counts as reached.
-REACH_TOLERANCE = (1e-3, 1e-3, 1e-3, np.deg2rad(0.2), np.deg2rad(0.2))
+#: Largest residual error on (x, y, z) [m] and (A, B) [rad] that still counts
+#: as within reach: beyond 10 cm / 20 deg the trajectory is out of the
+#: robot's reach and refused as bad input. A frame the loop's IK gets to
+#: within that (a joint at its limit near the edge of the workspace) makes a
+#: run that may miss its tolerance, which the metrics report. Reachable
+#: frames are reached to < 1e-4; jaxvs's own random trajectories come within
+#: 4.8 cm of their worst frame (J3 at HOME is 5 deg from its limit).
+REACH_TOLERANCE = (0.10, 0.10, 0.10, np.deg2rad(20.0), np.deg2rad(20.0))
 #: Frames of a batch the reach check solves (the first frames and the
 #: extremes of each world coordinate over the batch): one compile.
 _REACH_FRAMES = 16
