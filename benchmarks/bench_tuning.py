@@ -28,7 +28,7 @@ from jax.flatten_util import ravel_pytree
 from jaxvs import control as C
 from jaxvs import sim
 from jaxvs.sim import scenarios as S
-from tuning import TuneConfig, gradient_free, make_dataset, objective, tune
+from tuning import TuneConfig, gradient_free, make_dataset, objective, objective_jit, tune
 
 from ._common import RESULTS, machine_info, write_json
 
@@ -37,7 +37,7 @@ def _held_out_objective(gains, config):
     with jax.enable_x64(True):
         cfg = sim.default_sim_config(law=config.law, switch=config.switch, desired_pose=S.DESIRED_POSE)
         test, keys = make_dataset(config.test_runs, config.seed + 2000, config.duration, np.float64)
-        return float(jax.jit(lambda r: objective(r, cfg, test, keys, config.weights, config.phi))(gains.to_raw()))
+        return float(objective_jit(gains.to_raw(), cfg, test, keys, config.weights, config.phi))
 
 
 def _gradient_precision(config, runs=8):

@@ -7,6 +7,7 @@ from ._tune import (
     config_hash as config_hash,
     make_dataset as make_dataset,
     objective as objective,
+    objective_jit as objective_jit,
     tune as tune,
 )
 from ._cli import load_tune_config as load_tune_config, run_tune as run_tune

@@ -100,12 +100,14 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     after = _held_out(result.gains, config, test, test_keys)
     # Held-out objective, same weights, both gain sets (float64 as in training).
     with jax.enable_x64(config.float64):
-        from ._tune import objective
+        from ._tune import objective_jit
 
         dtype = np.float64 if config.float64 else np.float32
         cfg = sim_config_for(config, dtype)
         t64 = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), test)
-        obj = jax.jit(lambda g: objective(g.to_raw(), cfg, t64, test_keys, config.weights, config.phi))
+
+        def obj(g):
+            return objective_jit(g.to_raw(), cfg, t64, test_keys, config.weights, config.phi)
         obj_before, obj_after = float(obj(result.initial_gains)), float(obj(result.gains))
     metrics = {"held_out_runs": config.test_runs, "objective": {"table1": obj_before, "tuned": obj_after},
                "table1": before, "tuned": after}

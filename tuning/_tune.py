@@ -23,7 +23,7 @@ from jaxvs.sim import scenarios as S
 from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
 from jaxvs.sim.metrics import REPORT_SCALE
 
-__all__ = ["ObjectiveWeights", "TuneConfig", "objective", "make_dataset", "tune", "TuneResult", "config_hash"]
+__all__ = ["ObjectiveWeights", "TuneConfig", "objective", "objective_jit", "make_dataset", "tune", "TuneResult", "config_hash"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -329,22 +329,45 @@ def make_train_step(config: TuneConfig, initial: C.Gains | None = None):
     ``train_step(raw, opt_state, trajs, keys) -> (raw, opt_state, loss)``.
     Call inside ``jax.enable_x64(config.float64)``."""
     dtype = np.float64 if config.float64 else np.float32
-    sim_config = sim_config_for(config, dtype)
     train, train_keys = make_dataset(config.train_runs, config.seed, config.duration, dtype)
     initial = initial_gains(config) if initial is None else initial
     raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), initial.to_raw())
-    schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps, alpha=0.1)
-    opt = optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(schedule))
+    opt = _optimizer(config)
     opt_state = opt.init(raw)
-    w, phi = config.weights, config.phi
+    return _train_step_for(config), raw, opt_state, train, train_keys
 
-    @jax.jit
-    def train_step(raw, opt_state, trajs, keys):
-        loss, grads = jax.value_and_grad(objective)(raw, sim_config, trajs, keys, w, phi)
-        updates, opt_state = opt.update(grads, opt_state, raw)
-        return optax.apply_updates(raw, updates), opt_state, loss
 
-    return train_step, raw, opt_state, train, train_keys
+def _optimizer(config: TuneConfig):
+    schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps, alpha=0.1)
+    return optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(schedule))
+
+
+#: One jitted optimizer step per distinct (simulation, objective, optimizer)
+#: setting: a second tune() of the same setting (another seed, dataset or
+#: start) reuses its compile instead of tracing a new closure.
+_TRAIN_STEPS: dict = {}
+
+
+def _train_step_for(config: TuneConfig):
+    dtype = np.float64 if config.float64 else np.float32
+    key = (config.law, config.switch, config.controller, config.sensing, config.float64, config.weights, config.phi,
+           config.learning_rate, config.clip_norm, config.steps)
+    if key not in _TRAIN_STEPS:
+        sim_config, opt, w, phi = sim_config_for(config, dtype), _optimizer(config), config.weights, config.phi
+
+        @jax.jit
+        def train_step(raw, opt_state, trajs, keys):
+            loss, grads = jax.value_and_grad(objective)(raw, sim_config, trajs, keys, w, phi)
+            updates, opt_state = opt.update(grads, opt_state, raw)
+            return optax.apply_updates(raw, updates), opt_state, loss
+
+        _TRAIN_STEPS[key] = train_step
+    return _TRAIN_STEPS[key]
+
+
+#: The batch objective, jitted once: weights and phi static, the rest data.
+objective_jit = jax.jit(lambda raw, sim_config, trajectories, keys, weights, phi:
+                        objective(raw, sim_config, trajectories, keys, weights, phi), static_argnums=(4, 5))
 
 
 def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = None, resume: bool = False,
@@ -362,7 +385,8 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         val, val_keys = make_dataset(config.val_runs, config.seed + 1000, config.duration, dtype)
         w, phi = config.weights, config.phi
 
-        val_loss_fn = jax.jit(lambda r: objective(r, sim_config, val, val_keys, w, phi))
+        def val_loss_fn(r):
+            return objective_jit(r, sim_config, val, val_keys, w, phi)
         identity = _checkpoint_identity(config, (raw, opt_state, raw))
         start, stopped, diverged = 0, False, False
         if resume and checkpoint is not None and Path(checkpoint).is_file():
