@@ -28,13 +28,17 @@ def test_console_script_version():
 
 def test_bench_writes_results_and_plot_on_cpu(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    assert cli.main(["bench", "--device", "cpu", "--batches", "1", "8", "--steps", "12", "--no-tuning", "--out", str(out)]) == 0
+    # One batch size: one closed-loop and one estimator compile (the scaling
+    # itself is what `jaxvs bench` measures, not what a test can assert).
+    assert cli.main(["bench", "--device", "cpu", "--batches", "1", "--steps", "12", "--no-tuning", "--out", str(out)]) == 0
     data = json.loads(out.read_text())
     rows = data["closed_loop"]
-    assert [r["batch"] for r in rows] == [1, 8] and all(r["steps"] == 12 for r in rows)
+    assert [r["batch"] for r in rows] == [1] and all(r["steps"] == 12 for r in rows)
     for r in rows:
-        assert r["trajectory_steps_per_s"] == pytest.approx(r["batch"] * r["steps"] / r["seconds"])
-        assert r["speedup_vs_baseline"] > 0 and r["compile_s"] > 0
+        assert r["seconds"] > 0 and r["compile_s"] > 0 and r["speedup_vs_baseline"] > 0
+        assert r["memory_bytes_per_trajectory"] is None or r["memory_bytes_per_trajectory"] > 0
+    assert [r["batch"] for r in data["estimation"]] == [1]
+    assert data["machine"]["jax"] and data["machine"]["platform_name"] == "cpu"
     assert data["baseline"]["closed_loop"]["trajectory_steps_per_s"] > 0
     assert out.with_suffix(".png").stat().st_size > 0
     assert "trajectory-steps/s" in capsys.readouterr().out

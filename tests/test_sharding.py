@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
 
 SCRIPT = textwrap.dedent(
     """
