@@ -1,7 +1,7 @@
 """Where the loop can go: a desired pose the camera can see, targets the robot can reach.
 
-Both are checked where values enter (``SimConfig``, :func:`jaxvs.sim.evaluate`,
-the CLI), so a goal the servo could never meet is an error naming the
+Both are checked where values enter (``SimConfig``; :func:`jaxvs.sim.evaluate`
+on each run's start), so a goal the servo could never meet is an error naming the
 argument, not a run that silently fails.
 
 * :func:`check_desired_pose`: at ``desired_pose`` every marker lies at least
@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import camera as camera_mod
 from .. import geometry
 from ..robot import IKConfig, ik_step, rv2aj
 from ..robot.kinematics import TASK_ROWS, forward_kinematics
@@ -58,15 +59,12 @@ def check_desired_pose(desired_pose, camera, points_obj, *, name: str = "desired
     pose = np.asarray(desired_pose, dtype=float)
     if pose.shape != (6,) or not np.all(np.isfinite(pose)):
         raise ValueError(f"{name} must be 6 finite numbers [x, y, z (m), roll, pitch, yaw (rad)], got {desired_pose!r}")
-    T = np.asarray(geometry.pose_to_transform(pose), float)
-    pts = np.asarray(points_obj, float) @ T[:3, :3].T + T[:3, 3]
+    pts = np.asarray(geometry.transform_points(geometry.pose_to_transform(pose), np.asarray(points_obj, float)))
     depth = pts[:, 2]
     if np.min(depth) < MIN_DEPTH:
         raise ValueError(f"{name} puts the target behind or too close to the camera: the nearest marker is at depth "
                          f"{np.min(depth):.3f} m (at least {MIN_DEPTH} m in front, +z is the optical axis)")
-    fx, fy, cx, cy = (float(np.asarray(v)) for v in (camera.fx, camera.fy, camera.cx, camera.cy))
-    u = fx * pts[:, 0] / depth + cx
-    v = fy * pts[:, 1] / depth + cy
+    u, v = np.asarray(camera_mod.project_points(camera, pts)[0]).T
     mu, mv = IMAGE_MARGIN * camera.width, IMAGE_MARGIN * camera.height
     outside = (u < mu) | (u > camera.width - mu) | (v < mv) | (v > camera.height - mv)
     if np.any(outside):
