@@ -30,7 +30,7 @@ DT = 1.0 / 30.0
 def bench_jax(batch: int, steps: int) -> dict:
     cfg = sim.default_sim_config()
     gains = C.paper_gains("sat")
-    trajs = S.stack([S.random_smooth(k, steps) for k in jax.random.split(jax.random.key(0), batch)])
+    trajs = S.random_smooth_batch(jax.random.split(jax.random.key(0), batch), steps)
     keys = jax.random.split(jax.random.key(1), batch)
     f = jax.jit(jax.vmap(lambda t, k: sim.rollout(gains, cfg, t, k).e_true[-1]))
     t0 = time.perf_counter()

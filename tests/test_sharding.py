@@ -21,7 +21,7 @@ SCRIPT = textwrap.dedent(
     from tuning import TuneConfig
 
     jax.config.update("jax_enable_x64", True)
-    trajs = S.stack([S.random_smooth(k, 15) for k in jax.random.split(jax.random.key(0), 10)])
+    trajs = S.random_smooth_batch(jax.random.split(jax.random.key(0), 10), 15)
     trajs = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), trajs)
     keys = jax.random.split(jax.random.key(1), 10)
     g, cfg = C.paper_gains("sat"), sim.default_sim_config(desired_pose=S.DESIRED_POSE)

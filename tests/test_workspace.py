@@ -42,7 +42,7 @@ def test_desired_poses_in_view_are_accepted():
 
 
 def test_built_in_scenarios_are_reachable():
-    for traj in (S.exp1(2.0), S.exp2(), S.stack([S.random_smooth(k, 120) for k in jax.random.split(jax.random.key(3), 6)])):
+    for traj in (S.exp1(2.0), S.exp2(), S.random_smooth_batch(jax.random.split(jax.random.key(3), 6), 120)):
         W.check_reachable(traj)
         _, residual = W.reach(traj)
         assert np.all(np.abs(residual) < 1e-4)

@@ -142,11 +142,11 @@ def default_scenarios(runs: int = 16, seed: int = 0, *, exp1_duration: float = 5
 
     k1, k2, k3, k_tremor, k_traj = jax.random.split(jax.random.key(seed), 5)
     n2 = runs if exp2_runs is None else exp2_runs
-    rnd = [S.random_smooth(k, int(round(random_duration * 30))) for k in jax.random.split(k_traj, runs)]
     return {
         "exp1": (S.stack([S.exp1(exp1_duration)] * runs), jax.random.split(k1, runs)),
         "exp2": (S.stack([S.exp2(k, duration=exp2_duration) for k in jax.random.split(k_tremor, n2)]), jax.random.split(k2, n2)),
-        "random": (S.stack(rnd), jax.random.split(k3, runs)),
+        "random": (S.random_smooth_batch(jax.random.split(k_traj, runs), int(round(random_duration * 30))),
+                   jax.random.split(k3, runs)),
     }
 
 

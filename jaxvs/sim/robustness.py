@@ -79,7 +79,7 @@ def robustness_report(gains: dict, base_config: SimConfig, *, runs: int = 16, du
         if speed not in trajs:
             # The same waypoints reached `speed` times faster (segments of 2 s / speed,
             # step limit scaled alike): peak target speed up to 0.8 * speed * phi.
-            trajs[speed] = S.stack([S.random_smooth(k, n, phi=0.1 * speed, segment=2.0 / speed) for k in traj_keys])
+            trajs[speed] = S.random_smooth_batch(traj_keys, n, phi=0.1 * speed, segment=2.0 / speed)
         return trajs[speed]
 
     out = {}

@@ -9,6 +9,7 @@ the robot at its home configuration.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -28,6 +29,7 @@ __all__ = [
     "static",
     "from_relative",
     "random_smooth",
+    "random_smooth_batch",
     "hand_tremor",
     "minimum_jerk",
     "stack",
@@ -58,7 +60,8 @@ class Trajectory:
 
 
 def _home_camera():
-    return np.asarray(forward_kinematics(jnp.asarray(rv2aj.HOME, jnp.float32)), dtype=np.float64)
+    with jax.ensure_compile_time_eval():
+        return np.asarray(forward_kinematics(jnp.asarray(rv2aj.HOME, jnp.float32)), dtype=np.float64)
 
 
 def from_relative(relative_poses) -> Trajectory:
@@ -169,25 +172,68 @@ def random_smooth(key, n_steps: int, *, frame_rate: float = 30.0, phi: float = 0
     between them, within +-``excursion`` of the desired pose), each step
     limited so the peak speed 1.875 |delta| / segment stays below 0.8 phi
     [m/s | rad/s] and the peak acceleration below 5.77 |delta| / segment^2,
-    so the target never outruns the Lyapunov bound. Optional hand tremor."""
+    so the target never outruns the Lyapunov bound. Optional hand tremor.
+    For many trajectories use :func:`random_smooth_batch` (the same
+    trajectories, built in one call)."""
+    keys = jnp.asarray(key)[None]
+    batch = random_smooth_batch(keys, n_steps, frame_rate=frame_rate, phi=phi, segment=segment,
+                                initial_offset=initial_offset, excursion=excursion, tremor=tremor)
+    return jax.tree_util.tree_map(lambda x: x[0], batch)
+
+
+def random_smooth_batch(keys, n_steps: int, *, frame_rate: float = 30.0, phi: float = 0.1, segment: float = 2.0,
+                        initial_offset=(0.06, 0.05, 0.06, 0.35, 0.2, 0.05), excursion=(0.04, 0.04, 0.04, 0.25, 0.2, 0.0),
+                        tremor: bool = True) -> Trajectory:
+    """B :func:`random_smooth` trajectories, one per key of ``keys`` (B,)
+    (``jax.random.split(key, B)``), in one jitted call: no Python loop over
+    the batch (1e5 trajectories of 300 frames in seconds, against 25 ms per
+    trajectory built one by one). Trajectory arrays get a leading axis B;
+    trajectory i equals ``random_smooth(keys[i], ...)`` exactly."""
     check_int("n_steps", n_steps, minimum=2)
     check_positive("phi", phi)
-    k_off, k_way, k_trem = jax.random.split(key, 3)
+    check_positive("segment", segment)
+    check_positive("frame_rate", frame_rate)
+    keys = jnp.asarray(keys)
+    if not jnp.issubdtype(keys.dtype, jax.dtypes.prng_key) or keys.ndim != 1:
+        raise ValueError(f"keys must be a 1-d array of JAX PRNG keys (jax.random.split(key, B)), got {keys.dtype}{keys.shape}")
+    for name, v in (("initial_offset", initial_offset), ("excursion", excursion)):
+        check_shape(name, np.asarray(v), (6,))
+        if not np.all(np.isfinite(np.asarray(v, float))) or np.any(np.asarray(v, float) < 0):
+            raise ValueError(f"{name} must be 6 finite numbers >= 0, got {v!r}")
+    world, initial = _random_smooth_jit(keys, int(n_steps), float(frame_rate), float(phi), float(segment),
+                                        tuple(float(v) for v in initial_offset), tuple(float(v) for v in excursion),
+                                        bool(tremor))
+    return Trajectory(world_poses=np.asarray(world, np.float32), initial_relative=np.asarray(initial, np.float32))
+
+
+@functools.partial(jax.jit, static_argnums=tuple(range(1, 8)))
+def _random_smooth_jit(keys, n_steps, frame_rate, phi, segment, initial_offset, excursion, tremor):
     t = np.arange(n_steps) / frame_rate
     n_seg = int(np.ceil(t[-1] / segment)) + 1
-    offset = np.asarray(jax.random.uniform(k_off, (6,), minval=-1.0, maxval=1.0)) * np.asarray(initial_offset)
-    offset[2] = 0.5 * (offset[2] + initial_offset[2]) * 2.0  # depth offset in [0, 2 * initial_offset_z]
-    way = np.asarray(jax.random.uniform(k_way, (n_seg, 6), minval=-1.0, maxval=1.0)) * np.asarray(excursion)
     max_step = 0.8 * phi * segment / 1.875
-    rel = np.tile(DESIRED_POSE + offset, (n_steps, 1))
-    prev = np.zeros(6)
-    for i in range(n_seg):
-        step = np.clip(way[i] - prev, -max_step, max_step)
-        rel += step * minimum_jerk(t, (i + 0.5) * segment, segment)[:, None]
-        prev = prev + step
-    if tremor:
-        rel = rel + np.asarray(hand_tremor(k_trem, n_steps, frame_rate), np.float64)
-    return from_relative(rel)
+    dtype = jnp.result_type(float)  # float32, or float64 under jax_enable_x64 (the draws too, as one by one)
+    profiles = jnp.asarray(np.stack([minimum_jerk(t, (i + 0.5) * segment, segment) for i in range(n_seg)]), dtype)
+    T_wc = jnp.asarray(_home_camera(), dtype)
+    init_off, exc = jnp.asarray(initial_offset, dtype), jnp.asarray(excursion, dtype)
+
+    def one(key):
+        k_off, k_way, k_trem = jax.random.split(key, 3)
+        offset = jax.random.uniform(k_off, (6,), minval=-1.0, maxval=1.0) * init_off
+        offset = offset.at[2].set(offset[2] + init_off[2])  # depth offset in [0, 2 * initial_offset_z]
+        way = jax.random.uniform(k_way, (n_seg, 6), minval=-1.0, maxval=1.0) * exc
+
+        def clipped(prev, w):  # each waypoint step limited to max_step per axis
+            step = jnp.clip(w - prev, -max_step, max_step)
+            return prev + step, step
+
+        _, steps = jax.lax.scan(clipped, jnp.zeros(6, dtype), way)
+        rel = jnp.asarray(DESIRED_POSE, dtype) + offset + profiles.T @ steps
+        if tremor:
+            rel = rel + hand_tremor(k_trem, n_steps, frame_rate)
+        world = geometry.transform_to_pose(T_wc @ geometry.pose_to_transform(rel))
+        return world, rel[0]
+
+    return jax.vmap(one)(keys)
 
 
 def stack(trajectories) -> Trajectory:
