@@ -211,6 +211,51 @@ def test_uko_fixed_iterations_equal_while_loop_at_convergence():
     assert 1 < int(a.iterations) < 50
 
 
+@pytest.mark.parametrize("params", [ukf.UKFParams(), ukf.UKFParams(alpha=0.7, beta=2.0, kappa=1.0)])
+def test_pose_uko_equals_the_12_state_uko(params):
+    """The 6-state UKO (13 sigma points) against the 12-state form (25) on
+    priors that do not correlate pose and velocity: broad and informed,
+    all markers or one hidden, fixed iterations and the while loop (float64)."""
+    c = cam.paper_camera()
+    pts = cam.default_target()
+    rng = np.random.default_rng(4)
+    converged = 0
+
+    def jitted(fn, tol, iters):  # one compile per form and mode
+        return jax.jit(lambda pix, vis, prior, P: fn(c, pts, pix, prior, P, init=prior, visible=vis, pixel_sigma=1.0,
+                                                     max_iters=iters, tol=tol, params=params))
+
+    forms = {(tol, it): (jitted(E.uko_iterate, tol, it), jitted(E.uko_iterate_pose, tol, it)) for tol, it in ((None, 5), (1e-10, 30))}
+    with jax.enable_x64(True):
+        for trial in range(4):
+            pose = np.array([0.03, -0.02, 0.22, 0.2, -0.15, 0.1]) * rng.uniform(-1, 1, 6) + [0, 0, 0.2, 0, 0, 0]
+            pix = np.asarray(cam.project(c, jnp.asarray(pose), pts)[0], np.float64) + rng.normal(0, 1.0, (4, 2))
+            vis = np.array([True, True, True, trial % 2 == 0])
+            prior_pose = pose + rng.normal(0, [0.01, 0.01, 0.01, 0.05, 0.05, 0.05])
+            A = rng.normal(size=(6, 6))
+            P6 = (A @ A.T) * 1e-4 + np.diag([1e-4] * 3 + [1e-2] * 3) if trial >= 2 else np.asarray(E.broad_prior(dtype=jnp.float64))[:6, :6]
+            P12 = np.zeros((12, 12))
+            P12[:6, :6], P12[6:, 6:] = P6, np.diag(rng.uniform(0.1, 2.0, 6))
+            prior12 = np.concatenate([prior_pose, rng.normal(0, 0.1, 6)])
+            for (tol, iters), (f12, f6) in forms.items():
+                x12, cov12, it12 = f12(pix, vis, prior12, P12)
+                x6, cov6, it6 = f6(pix, vis, prior_pose, P6)
+                if tol is not None and int(it12) == iters:
+                    # 3 markers and a broad prior: the mirror ambiguity keeps the
+                    # iterate wandering, and 30 iterations amplify rounding
+                    # (measured 6e-8 apart); compare runs that converged.
+                    continue
+                converged += tol is not None
+                np.testing.assert_allclose(np.asarray(x6), np.asarray(x12[:6]), atol=1e-10)
+                np.testing.assert_allclose(np.asarray(cov6), np.asarray(cov12[:6, :6]), rtol=1e-7, atol=1e-14)
+                np.testing.assert_allclose(np.asarray(x12[6:]), prior12[6:], atol=1e-12)  # velocity: its prior
+                np.testing.assert_allclose(np.asarray(cov12[6:, 6:]), P12[6:, 6:], atol=1e-12)
+                assert int(it6) == int(it12)
+    assert converged == 3
+    with pytest.raises(ValueError, match="prior_cov"):
+        E.uko_iterate_pose(c, pts, pix, prior_pose, P12)
+
+
 def test_uko_bad_input():
     c = cam.paper_camera()
     with pytest.raises(ValueError, match="pixels"):

@@ -14,4 +14,11 @@ from .cascade import (
 )
 from .kf import KFState as KFState
 from .ukf import UKFParams as UKFParams
-from .uko import UKOResult as UKOResult, initial_guess as initial_guess, uko_estimate as uko_estimate
+from .uko import (
+    UKOResult as UKOResult,
+    broad_prior as broad_prior,
+    initial_guess as initial_guess,
+    uko_estimate as uko_estimate,
+    uko_iterate as uko_iterate,
+    uko_iterate_pose as uko_iterate_pose,
+)

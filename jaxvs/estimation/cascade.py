@@ -25,7 +25,7 @@ from .._validate import check_int, check_positive, check_shape, is_concrete
 from ..camera import Camera
 from .kf import KFState, ca_process_noise, ca_transition, kf_predict, kf_update, pose_residual
 from .ukf import UKFParams, sigma_points, symmetrize, unscented_transform
-from .uko import DEFAULT_SPREAD, _measure, broad_prior, initial_guess, uko_iterate
+from .uko import DEFAULT_SPREAD, _measure, broad_prior, initial_guess, uko_iterate_pose
 from .._precision import full_precision
 
 __all__ = ["EstimatorConfig", "EstimatorState", "Estimate", "init", "step", "default_estimator_config"]
@@ -181,15 +181,18 @@ def gate_features(config, pixels, visible, pred_mean, pred_cov):
     return visible & (d2 <= config.gate), d2
 
 
-def _uko(config, pixels, visible, prior_mean, init, iters, tol, dtype, prior_cov=None):
+def _uko(config, pixels, visible, prior_pose, iters, tol, dtype, prior_cov=None):
+    """The pose UKO (6 states, :func:`~jaxvs.estimation.uko.uko_iterate_pose`):
+    the cascade's priors never correlate pose and velocity, so the 12-state
+    form's velocity block would come back unchanged. Returns (pose, cov (6, 6), iterations)."""
     clean = jnp.where(visible[:, None], jnp.asarray(pixels, dtype), 0.0)
-    x, P, it = uko_iterate(
-        config.camera, config.points_obj, clean, prior_mean, broad_prior(dtype=dtype) if prior_cov is None else prior_cov,
+    cov = broad_prior(dtype=dtype)[:6, :6] if prior_cov is None else prior_cov
+    return uko_iterate_pose(
+        config.camera, config.points_obj, clean, prior_pose, cov,
         visible=visible,
-        pixel_sigma=config.pixel_sigma, init=init, max_iters=iters, tol=tol,
+        pixel_sigma=config.pixel_sigma, init=prior_pose, max_iters=iters, tol=tol,
         params=config.ukf_params, spread=config.uko_spread,
     )
-    return x, P, it
 
 
 @full_precision
@@ -206,8 +209,7 @@ def init(config: EstimatorConfig, first_pixels, visible=None, init_pose=None) ->
     else:
         check_shape("init_pose", init_pose, (6,))
         guess = jnp.asarray(init_pose, dtype)
-    prior = jnp.concatenate([guess, jnp.zeros(6, dtype)])
-    x, P, _ = _uko(config, first_pixels, vis, prior, prior, config.init_iters, None, dtype)
+    x, P, _ = _uko(config, first_pixels, vis, guess, config.init_iters, None, dtype)
     floor = jnp.square(jnp.asarray(config.r_floor_std, dtype))
     pose_cov = symmetrize(P[:6, :6]) + jnp.diag(floor)
     cov = jax.scipy.linalg.block_diag(
@@ -230,8 +232,6 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     F = ca_transition(config.dt, dtype)
     Q = ca_process_noise(config.dt, jnp.asarray(config.jerk_std, dtype))
     pred = kf_predict(state.kf, F, Q, config.dt, control)
-    rel_velocity = pred.mean[6:12] if control is None else pred.mean[6:12] + jnp.asarray(control, dtype)
-    prior = jnp.concatenate([pred.mean[:6], rel_velocity])
     if config.gate is not None:
         _, d2 = gate_features(config, pixels, vis, pred.mean[:6], pred.cov[:6, :6])
         # Reject markers beyond the gate, but always keep the min_features
@@ -253,10 +253,10 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     # random runs with one marker hidden from frame 5 on: 13-15 of 32 runs
     # diverged with the broad prior, 0 with this one.
     n_pts = np.shape(config.points_obj)[0]
-    broad = broad_prior(dtype=dtype)
-    informed = broad.at[:6, :6].set(4.0 * symmetrize(pred.cov[:6, :6]) + 1e-8 * jnp.eye(6, dtype=dtype))
+    broad = broad_prior(dtype=dtype)[:6, :6]
+    informed = 4.0 * symmetrize(pred.cov[:6, :6]) + 1e-8 * jnp.eye(6, dtype=dtype)
     prior_cov = jnp.where(jnp.sum(vis) < n_pts, informed, broad)
-    x, P, iters = _uko(config, pixels, vis, prior, prior, config.uko_iters, config.uko_tol, dtype, prior_cov)
+    x, P, iters = _uko(config, pixels, vis, pred.mean[:6], config.uko_iters, config.uko_tol, dtype, prior_cov)
     n_visible = jnp.sum(vis)
     # Keep the measured angles on the prediction's branch: no 2 pi jumps.
     z = pred.mean[:6] + pose_residual(x[:6], pred.mean[:6])

@@ -22,6 +22,7 @@ __all__ = [
     "UKFParams",
     "sigma_weights",
     "sigma_points",
+    "sigma_points_from_factor",
     "unscented_transform",
     "safe_cholesky",
     "symmetrize",
@@ -81,10 +82,15 @@ def safe_cholesky(P, floor=None):
 
 def sigma_points(mean, cov, params: UKFParams = UKFParams()):
     """Merwe sigma points (2n+1, n): mean, mean +- gamma * columns of chol(cov)."""
+    return sigma_points_from_factor(mean, safe_cholesky(cov), params)
+
+
+def sigma_points_from_factor(mean, L, params: UKFParams = UKFParams()):
+    """:func:`sigma_points` from a lower Cholesky factor L (n, n) of the
+    covariance (for a caller that needs L again: one factorization)."""
     mean = jnp.asarray(mean)
     n = mean.shape[-1]
     _, _, gamma = sigma_weights(n, params)
-    L = safe_cholesky(cov)
     offsets = gamma * jnp.swapaxes(L, -1, -2)  # rows = columns of L
     return jnp.concatenate([mean[None], mean[None] + offsets, mean[None] - offsets], axis=0)
 

@@ -31,13 +31,14 @@ from .._validate import check_int, check_shape
 from .._validate import is_concrete
 from ..geometry import matrix_to_euler, pose_to_transform, transform_points, wrap_angle
 from .. import _linalg
-from .ukf import UKFParams, masked_innovation_cov, safe_cholesky, sigma_points, sigma_weights, symmetrize
+from .ukf import UKFParams, masked_innovation_cov, safe_cholesky, sigma_points, sigma_points_from_factor, sigma_weights, symmetrize
 from .._precision import full_precision
 
 __all__ = [
     "UKOResult",
     "uko_estimate",
     "uko_iterate",
+    "uko_iterate_pose",
     "initial_guess",
     "cv_transition",
     "cv_process_noise",
@@ -135,14 +136,14 @@ def _iteration(h, z, mask, R, prior_mean, prior_cov, params, spread):
 
     def body(x_i, P_i):
         P_lin = (spread * spread) * P_i
-        sig = sigma_points(x_i, P_lin, params)
+        L = safe_cholesky(P_lin)  # once: the sigma points and the regression share it
+        sig = sigma_points_from_factor(x_i, L, params)
         zs = jax.vmap(h)(sig)
         z_bar = wm @ zs
         dz = zs - z_bar
         dx = sig - x_i
         Pzz = (wc[:, None] * dz).T @ dz
         Pxz = (wc[:, None] * dx).T @ dz
-        L = safe_cholesky(P_lin)
         H = _linalg.cho_solve(L, Pxz).T  # statistical linearization (m, n)
         omega = symmetrize(Pzz - H @ P_lin @ H.T)  # linearization error
         S = H @ prior_cov @ H.T + omega + R
@@ -187,7 +188,56 @@ def uko_iterate(
     ``tol=None`` runs exactly ``max_iters`` iterations (differentiable end to
     end); otherwise a ``lax.while_loop`` stops once the step norm < tol.
     Returns (mean (12,), cov (12, 12), iterations).
+
+    With a prior that does not correlate pose and velocity (every prior the
+    cascade builds) use :func:`uko_iterate_pose`: the same estimate on 13
+    sigma points instead of 25.
     """
+    return _iterate(camera, points_obj, pixels, prior_mean, prior_cov, 12, params, visible=visible,
+                    pixel_sigma=pixel_sigma, init=init, max_iters=max_iters, tol=tol, spread=spread)
+
+
+@full_precision
+def uko_iterate_pose(
+    camera,
+    points_obj,
+    pixels,
+    prior_mean,
+    prior_cov,
+    *,
+    visible=None,
+    pixel_sigma=camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA,
+    init=None,
+    max_iters: int = DEFAULT_MAX_ITERS,
+    tol: float | None = DEFAULT_TOL,
+    params: UKFParams = UKFParams(),
+    spread: float = DEFAULT_SPREAD,
+):
+    """The UKO on the 6 pose states: prior_mean (6,), prior_cov (6, 6),
+    ``init`` (6,); returns (pose (6,), cov (6, 6), iterations).
+
+    Equal to :func:`uko_iterate` on the 12-state prior [pose, velocity] with
+    a velocity block uncorrelated to the pose (``params`` are the 12-state
+    form's). Within a frame the measurement does not see the velocity: its
+    12 sigma points (x_i +- gamma columns of the velocity factor) project to
+    h(x_i) in pairs, so they add nothing to the regression and only
+    reweight the central point; the velocity posterior is its prior. The
+    6-state form with kappa + 6 has the same gamma^2 = alpha^2 (12 + kappa),
+    the same outer weights 1 / (2 gamma^2) and a central weight equal to the
+    12-state central point plus its 12 velocity points, so the two agree
+    to float rounding (tests/test_estimation.py) on 13 sigma points and 6x6
+    factorizations instead of 25 and 12x12."""
+    pose_params = dataclasses.replace(params, kappa=params.kappa + 6)
+    return _iterate(camera, points_obj, pixels, prior_mean, prior_cov, 6, pose_params, visible=visible,
+                    pixel_sigma=pixel_sigma, init=init, max_iters=max_iters, tol=tol, spread=spread)
+
+
+def _iterate(camera, points_obj, pixels, prior_mean, prior_cov, n_state, params, *, visible, pixel_sigma, init,
+             max_iters, tol, spread):
+    check_shape("prior_mean", prior_mean, (n_state,))
+    check_shape("prior_cov", prior_cov, (n_state, n_state))
+    if init is not None:
+        check_shape("init", init, (n_state,))
     points_obj = jnp.asarray(points_obj)
     n_pts = points_obj.shape[0]
     dtype = jnp.result_type(prior_mean, float)
@@ -199,7 +249,7 @@ def uko_iterate(
     R = jnp.eye(2 * n_pts, dtype=dtype) * jnp.square(jnp.asarray(pixel_sigma, dtype))
     body = _iteration(_measure(camera, points_obj), z, mask, R, prior_mean, prior_cov, params, spread)
     x0 = prior_mean if init is None else jnp.asarray(init, dtype)
-    spread = jnp.square(_SPREAD_CAP.astype(dtype))
+    spread = jnp.square(_SPREAD_CAP[:n_state].astype(dtype))
     P0 = jnp.diag(jnp.minimum(jnp.diagonal(prior_cov), spread))
 
     if tol is None:
@@ -332,11 +382,18 @@ def uko_estimate(
         init_pose = initial_guess(camera, points_obj, pixels, visible)
     check_shape("init_pose", init_pose, (6,))
     dtype = jnp.result_type(jnp.asarray(pixels), float)
-    mean = jnp.concatenate([jnp.asarray(init_pose, dtype), jnp.zeros(6, dtype)])
-    cov = broad_prior(dtype=dtype) if prior_cov is None else jnp.asarray(prior_cov, dtype)
-    if cov.shape == (6, 6):
-        cov = jax.scipy.linalg.block_diag(cov, broad_prior(dtype=dtype)[6:, 6:])
+    broad = broad_prior(dtype=dtype)
+    cov = broad[:6, :6] if prior_cov is None else jnp.asarray(prior_cov, dtype)
+    if cov.shape == (6, 6):  # velocity uncorrelated with the pose: the 6-state form, same estimate
+        pose, P6, iters = uko_iterate_pose(
+            camera, points_obj, pixels, jnp.asarray(init_pose, dtype), cov, visible=visible, pixel_sigma=pixel_sigma,
+            max_iters=max_iters, tol=tol, params=params,
+        )
+        x = jnp.concatenate([pose, jnp.zeros(6, dtype)])
+        P = jax.scipy.linalg.block_diag(P6, broad[6:, 6:])
+        return UKOResult(pose=pose, cov=P6, iterations=iters, state=x, state_cov=P)
     check_shape("prior_cov", cov, (12, 12))
+    mean = jnp.concatenate([jnp.asarray(init_pose, dtype), jnp.zeros(6, dtype)])
     x, P, iters = uko_iterate(
         camera, points_obj, pixels, mean, cov, visible=visible, pixel_sigma=pixel_sigma,
         max_iters=max_iters, tol=tol, params=params,

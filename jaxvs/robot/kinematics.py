@@ -104,10 +104,11 @@ def camera_pose(q):
     return transform_to_pose(forward_kinematics(q))
 
 
-def geometric_jacobian(q):
+def geometric_jacobian(q, frames=None):
     """J (6, 6) with [v; w] = J q_dot: camera-origin velocity and angular
-    velocity, both in world coordinates."""
-    F = link_frames(q)
+    velocity, both in world coordinates. ``frames``: :func:`link_frames` (q)
+    if the caller has them already."""
+    F = link_frames(q) if frames is None else frames
     p_cam = F[-1, :3, 3]
     cols = [jnp.concatenate([jnp.asarray(rv2aj.GANTRY_AXIS, F.dtype), jnp.zeros(3, F.dtype)])]  # the carriage
     for i in range(5):
@@ -116,12 +117,14 @@ def geometric_jacobian(q):
     return jnp.stack(cols, axis=-1)
 
 
-def camera_jacobian(q):
+def camera_jacobian(q, frames=None):
     """J_cam (6, 6) with [nu; omega] = J_cam q_dot in the camera frame:
-    rows v_x, v_y, v_z, w_x, w_y, w_z [m/s, rad/s]."""
-    F = link_frames(q)
+    rows v_x, v_y, v_z, w_x, w_y, w_z [m/s, rad/s]. ``frames``:
+    :func:`link_frames` (q) if the caller has them already (the loop
+    evaluates the chain once per frame)."""
+    F = link_frames(q) if frames is None else frames
     R = F[-1, :3, :3]
-    J = geometric_jacobian(q)
+    J = geometric_jacobian(q, F)
     return jnp.concatenate([R.T @ J[:3], R.T @ J[3:]], axis=0)
 
 
@@ -190,19 +193,20 @@ class IKInfo:
     uncontrolled_rate: jax.Array = 0.0
 
 
-def ik_step(q, twist, dt: float, config: IKConfig = IKConfig()):
+def ik_step(q, twist, dt: float, config: IKConfig = IKConfig(), *, camera_jac=None):
     """One resolved-rate step: joint rates for a camera-frame task twist (5,).
 
     q_dot = J^T (J J^T + lambda^2 I)^-1 twist + (I - J# J) y, with the
     null-space part y chosen as in :class:`IKConfig` (w_x = 0, wrist roll
     aligned, joints away from their limits), then uniformly scaled so no
     joint exceeds its speed limit, then each joint's step clamped so it
-    never leaves its position limits.
+    never leaves its position limits. ``camera_jac``: :func:`camera_jacobian`
+    (q) if the caller has it already.
     Returns (q_next (6,), q_dot (6,), :class:`IKInfo`)."""
     q = jnp.asarray(q)
     dtype = jnp.result_type(q, float)
     twist = jnp.asarray(twist, dtype)
-    J_cam = camera_jacobian(q)
+    J_cam = camera_jacobian(q) if camera_jac is None else jnp.asarray(camera_jac, dtype)
     J = J_cam[jnp.array(TASK_ROWS)]
     c_x = J_cam[UNCONTROLLED_ROW]
     JJt = J @ J.T

@@ -29,6 +29,7 @@ from ..control import Gains, PBVSConfig, PBVSGains, SMCConfig, lyapunov, lyapuno
 from ..estimation import EstimatorConfig, default_estimator_config
 from ..estimation import cascade
 from ..robot import IKConfig, camera_jacobian, ik_step, rv2aj
+from ..robot.kinematics import link_frames
 from ..robot.mjx import make_forward_kinematics
 from .scenarios import DESIRED_POSE, Trajectory
 from .._precision import full_precision
@@ -351,14 +352,23 @@ def init_from_pixels(config: SimConfig, q, pixels, visible, key) -> SimState:
                     e_true_prev=jnp.zeros(5, dtype))
 
 
+def _kinematics(config: SimConfig, q):
+    """(T_world_camera (4, 4), camera Jacobian (6, 6)) at q: the DH chain
+    evaluated once for both (the MJX backend gives T, the DH chain J)."""
+    if config.fk_backend == "dh":
+        frames = link_frames(q)
+        return frames[-1], camera_jacobian(q, frames)
+    return make_forward_kinematics(config.fk_backend)(q), camera_jacobian(q)
+
+
 @full_precision
 def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
     """One frame of the loop. Returns (state, per-step record dict)."""
-    fk = make_forward_kinematics(config.fk_backend)
     key, k_obs = jax.random.split(state.key)
-    rel = relative_pose(fk(state.q), world_pose)
+    T_wc, J_cam = _kinematics(config, state.q)
+    rel = relative_pose(T_wc, world_pose)
     pixels, visible = _observe(config, rel, k_obs, k=state.k)
-    return step_from_pixels(gains, config, dataclasses.replace(state, key=key), world_pose, pixels, visible)
+    return _step_from_pixels(gains, config, dataclasses.replace(state, key=key), world_pose, pixels, visible, rel, J_cam)
 
 
 @full_precision
@@ -367,9 +377,11 @@ def step_from_pixels(gains: Gains, config: SimConfig, state: SimState, world_pos
     ``pixels`` (n, 2) [px] with ``visible`` (n,) bool: the loop's frame
     after the camera, for features from a real or rendered image. Masked
     pixels must be finite (their value is not used). Returns (state, record)."""
-    fk = make_forward_kinematics(config.fk_backend)
-    T_wc = fk(state.q)
-    rel = relative_pose(T_wc, world_pose)
+    T_wc, J_cam = _kinematics(config, state.q)
+    return _step_from_pixels(gains, config, state, world_pose, pixels, visible, relative_pose(T_wc, world_pose), J_cam)
+
+
+def _step_from_pixels(gains, config, state, world_pose, pixels, visible, rel, J_cam):
     dtype = state.q.dtype
     pixels, visible = jnp.asarray(pixels, dtype), jnp.asarray(visible, bool)
     est_state, est = cascade.step(config.estimator, state.estimator, pixels, visible, control=state.pose_rate)
@@ -388,12 +400,12 @@ def step_from_pixels(gains: Gains, config: SimConfig, state: SimState, world_pos
         # A stop overrides the queue: nothing computed before the loss runs after it.
         u_apply, pending = jnp.where(blind, 0.0, u_apply), jnp.where(blind, 0.0, pending)
     twist = camera_twist(u_apply, est.pose[:3])
-    q_next, qdot, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik)
+    q_next, qdot, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik, camera_jac=J_cam)
     # Stopped, the robot holds still (no null-space motion either).
     q_next, qdot = jnp.where(blind, state.q, q_next), jnp.where(blind, 0.0, qdot)
     robot_limited = (ik_info.speed_scale < 1.0) | jnp.any(ik_info.at_limit)
     # The camera motion the robot actually made (after speed / joint limits).
-    realized = camera_jacobian(state.q) @ qdot
+    realized = J_cam @ qdot
     pose_rate = _pose_rate_from_twist(est.pose, realized)
     e_true = error_from_pose(rel, config.desired_pose)
     # The paper's surface S = c (e_dot + lambda e): estimated, from the KF's
