@@ -137,7 +137,7 @@ def _trajectories(name: str, runs: int, seed: int, duration: float | None):
     if name == "exp2":
         return S.stack([S.exp2(k, duration=duration or 35.0) for k in keys])
     n_steps = int(round((duration or 10.0) * 30))
-    return S.stack([S.random_smooth(k, n_steps) for k in keys])
+    return S.random_smooth_batch(keys, n_steps)
 
 
 def _sim_config(switch: str, law: str | None, form: str | None, camera=None, sensing: str | None = None):
@@ -348,7 +348,7 @@ def _cmd_evaluate(args) -> int:
     cfg = _sim_config(switch, law, args.form, sensing=args.sensing)
     trajs = _trajectories(args.scenario, args.runs, args.seed, args.duration)
     keys = jax.random.split(jax.random.key(args.seed + 1), args.runs)
-    res = evaluate(gains, cfg, trajs, keys)
+    res = evaluate(gains, cfg, trajs, keys, chunk_size=args.chunk_size, progress=not args.quiet)
     payload = {
         "scenario": args.scenario, "runs": args.runs, "seed": args.seed, "gains": source,
         "controller": cfg.controller, "law": cfg.smc.law, "switch": switch, "aggregate": res.aggregate,
@@ -598,6 +598,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="robustness report: Table-1 gains (and --params) under faults at increasing levels "
                         "(outliers frame_drops occlusion_burst one_marker_hidden latency focal_error mount_error "
                         "joint_speed fast_target; none or 'all': every one)")
+    p.add_argument("--chunk-size", type=_bounded_int(1, 10**6), default=None, metavar="RUNS",
+                   help="runs per compiled call (default: as many as fit in a quarter of the device memory; "
+                        "on CPU at most 4096); a large evaluation prints its plan and a progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate, out_kind="file")
     p = sub.add_parser("tune", help="tune per-axis lambda, beta0, eps by gradient and export them")
     p.add_argument("--config", help="TuneConfig as JSON (its field names); default: the built-in config")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -17,7 +18,7 @@ from .workspace import check_reachable
 from .._validate import is_concrete
 from .._precision import full_precision
 
-__all__ = ["EvalResult", "evaluate", "trace_count", "rollout_metrics", "batch_mesh", "shard_batch"]
+__all__ = ["EvalResult", "evaluate", "trace_count", "rollout_metrics", "batch_mesh", "shard_batch", "chunk_runs", "run_memory_bytes"]
 
 _TRACES = {"evaluate": 0}
 
@@ -172,10 +173,83 @@ def shard_batch(tree, mesh):
     return jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), tree)
 
 
+def _run_chunk(params, config, trajectories, keys, batched, size, mesh, metrics_config, streaming):
+    """Metrics (numpy, one row per run) of up to ``size`` runs, padded to
+    ``size`` with copies of the last run (dropped again), on ``mesh``."""
+    n = keys.shape[0]
+    pad = size - n
+    if pad:
+        padder = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])  # noqa: E731
+        keys = padder(keys)
+        if batched:
+            trajectories = jax.tree_util.tree_map(padder, trajectories)
+    if mesh is not None:
+        keys = shard_batch(keys, mesh)
+        if batched:
+            trajectories = shard_batch(trajectories, mesh)
+    out = jax.device_get(_batched_jit(params, config, trajectories, keys, metrics_config=metrics_config,
+                                      streaming=bool(streaming)))
+    return {k: np.asarray(v)[:n] for k, v in out.items()}
+
+
+#: Device memory of one run, measured from XLA's memory analysis of the
+#: compiled batch (temporaries + arguments + outputs, float32, 2 CPU cores):
+#: about 10 KiB plus, per frame, 24 B of trajectory and 24 B of streaming
+#: state (or 184 B of stored trace with ``streaming=False``). The chunk rule
+#: budgets twice that.
+_RUN_BYTES_FIXED = 16 * 1024
+_FRAME_BYTES = {True: 48, False: 208}
+#: On CPU throughput is flat from batch ~64 up, so chunks stay small enough
+#: for a progress bar that moves.
+_CPU_MAX_CHUNK = 4096
+
+
+def run_memory_bytes(n_steps: int, streaming: bool = True) -> int:
+    """Estimated device memory [bytes] of one run of ``n_steps`` frames in a batch (twice the measured size)."""
+    return 2 * (_RUN_BYTES_FIXED + _FRAME_BYTES[bool(streaming)] * int(n_steps))
+
+
+def chunk_runs(n_runs: int, n_steps: int, *, streaming: bool = True, devices=None, chunk_size: int | None = None,
+               memory_fraction: float = 0.25) -> int:
+    """Runs per compiled call of :func:`evaluate`: ``chunk_size`` if given,
+    else as many as fit in ``memory_fraction`` of the smallest device's
+    memory (``memory_stats()["bytes_limit"]`` on a GPU; the host's physical
+    memory on CPU, where chunks are also capped at 4096 runs) by
+    :func:`run_memory_bytes`; a multiple of the device count, at most the
+    batch (rounded up to that multiple)."""
+    devices = list(jax.devices()[:1] if devices is None else devices)
+    n_dev = len(devices)
+    whole = -(-int(n_runs) // n_dev) * n_dev
+    if chunk_size is not None:
+        if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+            raise ValueError(f"chunk_size must be a positive integer number of runs, got {chunk_size!r}")
+        if chunk_size % n_dev:
+            raise ValueError(f"chunk_size must be a multiple of the {n_dev} devices, got {chunk_size}")
+        return int(min(chunk_size, whole))
+    limits = []
+    for d in devices:
+        stats = None
+        try:
+            stats = d.memory_stats()
+        except Exception:  # noqa: BLE001 - backends without memory stats
+            stats = None
+        if stats and stats.get("bytes_limit"):
+            limits.append(int(stats["bytes_limit"]))
+    cpu = not limits
+    if cpu:
+        import os
+
+        limits = [os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")]
+    per_device = max(1, int(memory_fraction * min(limits)) // run_memory_bytes(n_steps, streaming))
+    if cpu:
+        per_device = min(per_device, _CPU_MAX_CHUNK)
+    return int(min(per_device * n_dev, whole))
+
+
 @full_precision
 def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Trajectory, keys, *,
              metrics_config: MetricsConfig = MetricsConfig(), streaming: bool = True, devices=None,
-             check_reach: bool = True) -> EvalResult:
+             check_reach: bool = True, chunk_size: int | None = None, progress: bool = False) -> EvalResult:
     """Roll out every (trajectory, key) pair in one jit-compiled, vmapped call.
 
     trajectories: a batched :class:`Trajectory` (world_poses (B, N, 6)), or
@@ -197,7 +271,13 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
     target of each run's first frame to ``config.desired_pose``
     (:func:`jaxvs.sim.workspace.check_reachable` on the starts; ValueError
     naming ``trajectories`` otherwise; call ``check_reachable`` on the whole
-    trajectory for the frames that bound it)."""
+    trajectory for the frames that bound it).
+
+    Large batches run in chunks of equal shape (one compile; the last chunk
+    padded): ``chunk_size`` runs per call, or by default as many as fit in a
+    quarter of the device memory (:func:`chunk_runs`; on CPU at most 4096).
+    The results equal one call's (tested). ``progress`` prints the chunk
+    plan and its memory estimate, then a progress bar with the time left."""
     wp = np.shape(trajectories.world_poses)
     if len(wp) not in (2, 3) or wp[-1] != 6:
         raise ValueError(f"trajectories.world_poses must have shape (B, N, 6) or (N, 6) (one trajectory for every key), got {wp}")
@@ -205,6 +285,8 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
     if keys.ndim != 1 or (len(wp) == 3 and keys.shape[0] != wp[0]):
         raise ValueError(f"keys must be a (B,) array with one key per trajectory: got shape {keys.shape} for batch {wp[:1]}")
     n_runs = keys.shape[0]
+    if n_runs == 0:
+        raise ValueError("keys must hold at least one run (one PRNG key per run), got 0")
     if check_reach and is_concrete(trajectories.world_poses) and is_concrete(config.desired_pose):
         # Each run's start: a target the robot cannot bring to the desired
         # pose at all is bad input. (Later frames of a random trajectory may
@@ -212,21 +294,30 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
         starts = np.asarray(trajectories.world_poses)[..., :1, :]
         check_reachable(Trajectory(world_poses=starts, initial_relative=trajectories.initial_relative), config.desired_pose,
                         name="trajectories")
-    if devices is not None:
-        mesh = batch_mesh(devices)
-        n_dev = mesh.devices.size
-        pad = (-n_runs) % n_dev
-        if pad:
-            padder = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])  # noqa: E731
-            keys = padder(keys)
-            if len(wp) == 3:
-                trajectories = jax.tree_util.tree_map(padder, trajectories)
-        keys = shard_batch(keys, mesh)
-        if len(wp) == 3:
-            trajectories = shard_batch(trajectories, mesh)
-    per_run = jax.device_get(_batched_jit(params, config, trajectories, keys, metrics_config=metrics_config,
-                                          streaming=bool(streaming)))
-    per_run = {k: np.asarray(v)[:n_runs] for k, v in per_run.items()}
+    mesh = None if devices is None else batch_mesh(devices)
+    n_dev = 1 if mesh is None else mesh.devices.size
+    chunk = chunk_runs(n_runs, wp[-2], streaming=streaming, devices=None if mesh is None else list(mesh.devices.flat),
+                       chunk_size=chunk_size)
+    batched = len(wp) == 3
+    chunk_starts = range(0, n_runs, chunk)
+    if progress and (len(chunk_starts) > 1 or n_runs >= 1000):
+        mb = run_memory_bytes(wp[-2], streaming) * chunk / 2**20
+        print(f"evaluate: {n_runs} runs x {wp[-2]} frames in {len(chunk_starts)} chunk(s) of {chunk} runs "
+              f"(about {mb:.0f} MiB of device memory each); the first chunk compiles, then the bar shows the time left",
+              file=sys.stderr, flush=True)
+    from tqdm.auto import tqdm
+
+    parts = []
+    with tqdm(total=n_runs, disable=not (progress and len(chunk_starts) > 1), desc="evaluate", unit="run") as bar:
+        for start in chunk_starts:
+            stop = min(start + chunk, n_runs)
+            sub_keys = keys[start:stop]
+            sub_trajs = jax.tree_util.tree_map(lambda x: x[start:stop], trajectories) if batched else trajectories
+            # Every chunk has the same shape (the last padded): one compile.
+            size = chunk if len(chunk_starts) > 1 else -(-n_runs // n_dev) * n_dev
+            parts.append(_run_chunk(params, config, sub_trajs, sub_keys, batched, size, mesh, metrics_config, streaming))
+            bar.update(stop - start)
+    per_run = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     diverged = ~np.asarray(per_run["finite"]) | np.asarray(per_run["diverged"])
     lost = np.asarray(per_run["target_lost"]) & ~diverged
     valid = ~diverged & ~lost
