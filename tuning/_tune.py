@@ -137,7 +137,7 @@ def make_dataset(n: int, seed: int, duration: float, dtype=np.float32):
     """n random smooth trajectories and n noise keys from ``seed``."""
     k_traj, k_noise = jax.random.split(jax.random.key(seed))
     steps = int(round(duration * 30))
-    trajs = S.stack([S.random_smooth(k, steps) for k in jax.random.split(k_traj, n)])
+    trajs = S.random_smooth_batch(jax.random.split(k_traj, n), steps)
     trajs = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), trajs)
     return trajs, jax.random.split(k_noise, n)
 
@@ -337,32 +337,48 @@ def make_train_step(config: TuneConfig, initial: C.Gains | None = None):
     return _train_step_for(config), raw, opt_state, train, train_keys
 
 
-def _optimizer(config: TuneConfig):
-    schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps, alpha=0.1)
-    return optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(schedule))
+def _optimizer(config: TuneConfig, hyper=None):
+    """Adam on a cosine-decayed learning rate (to 0.1 of ``learning_rate`` at
+    ``steps``; optax's ``cosine_decay_schedule``, written out so that the
+    rate, the step count and ``clip_norm`` can be traced values: ``hyper``,
+    from :func:`_hyper`) after clipping the gradient's global norm."""
+    lr, clip, steps = _hyper(config) if hyper is None else hyper
+
+    def schedule(count):
+        t = jnp.minimum(count, steps)
+        return lr * (0.9 * (0.5 * (1.0 + jnp.cos(jnp.pi * t / steps))) + 0.1)
+
+    return optax.chain(optax.clip_by_global_norm(clip), optax.adam(schedule))
 
 
-#: One jitted optimizer step per distinct (simulation, objective, optimizer)
-#: setting: a second tune() of the same setting (another seed, dataset or
-#: start) reuses its compile instead of tracing a new closure.
+def _hyper(config: TuneConfig):
+    """The optimizer's settings as arrays (data of the jitted step, not constants of it)."""
+    dtype = np.float64 if config.float64 else np.float32
+    return (np.asarray(config.learning_rate, dtype), np.asarray(config.clip_norm, dtype), np.asarray(config.steps, dtype))
+
+
+#: One jitted optimizer step per distinct (simulation, objective) setting;
+#: the optimizer's learning rate, clip norm and step count are arguments, so
+#: another seed, dataset, start or optimizer setting reuses the compile
+#: (a learning-rate sweep compiles once).
 _TRAIN_STEPS: dict = {}
 
 
 def _train_step_for(config: TuneConfig):
     dtype = np.float64 if config.float64 else np.float32
-    key = (config.law, config.switch, config.controller, config.sensing, config.float64, config.weights, config.phi,
-           config.learning_rate, config.clip_norm, config.steps)
+    key = (config.law, config.switch, config.controller, config.sensing, config.float64, config.weights, config.phi)
     if key not in _TRAIN_STEPS:
-        sim_config, opt, w, phi = sim_config_for(config, dtype), _optimizer(config), config.weights, config.phi
+        sim_config, w, phi = sim_config_for(config, dtype), config.weights, config.phi
 
         @jax.jit
-        def train_step(raw, opt_state, trajs, keys):
+        def train_step(raw, opt_state, trajs, keys, hyper):
             loss, grads = jax.value_and_grad(objective)(raw, sim_config, trajs, keys, w, phi)
-            updates, opt_state = opt.update(grads, opt_state, raw)
+            updates, opt_state = _optimizer(config, hyper).update(grads, opt_state, raw)
             return optax.apply_updates(raw, updates), opt_state, loss
 
         _TRAIN_STEPS[key] = train_step
-    return _TRAIN_STEPS[key]
+    jitted, hyper = _TRAIN_STEPS[key], _hyper(config)
+    return lambda raw, opt_state, trajs, keys: jitted(raw, opt_state, trajs, keys, hyper)
 
 
 #: The batch objective, jitted once: weights and phi static, the rest data.
