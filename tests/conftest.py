@@ -1,23 +1,30 @@
+import atexit
 import os
+import shutil
+import tempfile
 
 # Keep tests deterministic and light on the 2-core CI machine.
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+# One persistent compilation cache for the test session: made by the pytest
+# process that starts first (the xdist controller), inherited by the workers,
+# the notebooks' kernels and the CLI subprocesses, and removed at its exit.
+# A program compiled again (after a module's clear_caches, in another
+# worker, a subprocess or a notebook) is read back instead of compiled.
+# Programs that compile in under a second are not written. JAX writes an
+# entry in place, without a lock; an entry read while it is being written
+# (or left partial by a killed process) fails to load, and JAX then warns
+# and compiles. A cache the user set (JAX_COMPILATION_CACHE_DIR) is used as is.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="jaxvs-test-cache-")
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+    os.environ.update(JAX_COMPILATION_CACHE_DIR=_cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
 
 import hypothesis
 import pytest
 
 hypothesis.settings.register_profile("ci", deadline=None, max_examples=60, derandomize=True)
 hypothesis.settings.load_profile("ci")
-
-
-@pytest.fixture
-def jax_cache_env(tmp_path):
-    """The environment for test subprocesses that run the same program: a
-    persistent compilation cache of their own (a fresh folder), so only the
-    first of them compiles. (The pytest process itself does not use one: in
-    a long session a cache write segfaulted once in jaxlib 0.10.2.)"""
-    return dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax_cache"),
-                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
 
 
 @pytest.fixture(autouse=True, scope="module")

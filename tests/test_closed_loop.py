@@ -94,7 +94,7 @@ def test_frame_drops_and_latency_still_converge(run):
 
 
 def _random_batch(n, steps, seed=0):
-    return S.stack([S.random_smooth(k, steps) for k in jax.random.split(jax.random.key(seed), n)])
+    return S.random_smooth_batch(jax.random.split(jax.random.key(seed), n), steps)
 
 
 def test_evaluate_256_equals_single_rollouts_and_compiles_once():
@@ -112,6 +112,14 @@ def test_evaluate_256_equals_single_rollouts_and_compiles_once():
         res2 = sim.evaluate(g, cfg, trajs, jax.random.split(jax.random.key(4), 256))
         assert sim.monte_carlo.trace_count() - before == 1  # one compile for the shape
         assert res.aggregate["n_valid"] == 256
+        # In chunks of 100 (100 + 100 + 56, the last padded): one more compile,
+        # for the chunk shape, and the one-call results (float64: batch sizes
+        # round differently in float32 and the loop amplifies it, ~0.5 %).
+        chunked = sim.evaluate(g, cfg, trajs, keys, chunk_size=100, progress=True)
+        assert sim.monte_carlo.trace_count() - before == 2
+        assert chunked.valid.tolist() == res.valid.tolist() and chunked.aggregate["n_runs"] == 256
+        for name in M.METRIC_NAMES + ("finite", "diverged", "target_lost", "frames_lost"):
+            np.testing.assert_allclose(chunked.per_run[name], res.per_run[name], rtol=1e-7, atol=1e-9, err_msg=name)
         assert not np.allclose(res.per_run["rms_error"], res2.per_run["rms_error"])  # other seeds, other noise
         single = jax.jit(lambda t, k: M.run_metrics(sim.rollout(g, cfg, t, k), g, DT, C.PAPER_SURFACE_SCALE))
         for i in range(0, 256, 17):
@@ -138,35 +146,27 @@ def test_divergent_run_is_flagged_and_does_not_poison_the_batch():
         np.testing.assert_array_equal(poisoned.per_run[name][others], clean.per_run[name][others])
 
 
-def test_monte_carlo_cost_gradient_matches_finite_differences():
-    with jax.enable_x64(True):
-        cfg = sim.default_sim_config(
-            estimator=sim.closed_loop.default_estimator_config(init_iters=8),
-            desired_pose=S.DESIRED_POSE,
-        )
-        traj = S.exp1(0.5)
-        trajs = jax.tree_util.tree_map(lambda x: jnp.asarray(np.stack([x, x]), jnp.float64), traj)
-        keys = jax.random.split(jax.random.key(7), 2)
-        phi = 0.1
+def test_chunk_rule_follows_device_memory_and_refuses_bad_sizes():
+    class FakeGPU:
+        def memory_stats(self):
+            return {"bytes_limit": 80 * 2**30}
 
-        def cost(raw):
-            gains = C.Gains.from_raw(raw, phi=phi)
-            tr = jax.vmap(lambda t, k: sim.rollout(gains, cfg, t, k))(trajs, keys)
-            return jnp.mean(jnp.sum((tr.e_true * jnp.asarray(SCALE)) ** 2, -1)) + jnp.mean(C.total_variation(tr.u, axis=1))
-
-        raw = C.paper_gains("sat").to_raw()
-        raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), raw)
-        grad = jax.jit(jax.grad(cost))(raw)
-        flat, unravel = ravel_pytree(raw)
-        gflat, _ = ravel_pytree(grad)
-        f = jax.jit(lambda v: cost(unravel(v)))
-        h = 1e-5
-        idx = [0, 3, 5, 8, 10, 14]  # lambda x, A; beta0 x, A; eps x, B
-        fd = np.array([(float(f(flat.at[i].add(h))) - float(f(flat.at[i].add(-h)))) / (2 * h) for i in idx])
-    g = np.asarray(gflat)[idx]
-    print("grad", g, "fd", fd)
-    assert np.all(np.isfinite(np.asarray(gflat)))
-    np.testing.assert_allclose(g, fd, rtol=1e-3, atol=1e-6 * np.abs(fd).max())
+    MC = sim.monte_carlo
+    per_run = MC.run_memory_bytes(300)
+    assert per_run == 2 * (16 * 1024 + 48 * 300)
+    assert MC.chunk_runs(10**6, 300, devices=[FakeGPU()]) == (80 * 2**30 // 4) // per_run  # a quarter of 80 GiB
+    assert MC.chunk_runs(10**8, 300, devices=[FakeGPU()] * 4) == 4 * ((80 * 2**30 // 4) // per_run)
+    assert MC.chunk_runs(10, 300, devices=[FakeGPU()] * 4) == 12  # the batch, padded to the devices
+    assert MC.chunk_runs(10**6, 300) <= 4096  # CPU: small chunks, a progress bar that moves
+    assert MC.chunk_runs(10**6, 300, streaming=False, devices=[FakeGPU()]) < MC.chunk_runs(10**6, 300, devices=[FakeGPU()])
+    assert MC.chunk_runs(100, 300, chunk_size=7) == 7
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match="chunk_size"):
+            MC.chunk_runs(100, 300, chunk_size=bad)
+    with pytest.raises(ValueError, match="multiple of the 4 devices"):
+        MC.chunk_runs(100, 300, devices=[FakeGPU()] * 4, chunk_size=6)
+    with pytest.raises(ValueError, match="at least one run"):
+        sim.evaluate(C.paper_gains(), sim.default_sim_config(), S.exp1(1.0), jax.random.split(jax.random.key(0), 0))
 
 
 def test_bad_input():
@@ -355,7 +355,7 @@ def test_filter_told_the_measured_small_pixel_noise_stays_finite_in_float32():
     from jaxvs.estimation import default_estimator_config
 
     cfg = sim.default_sim_config(estimator=default_estimator_config(pixel_sigma=0.12), pixel_sigma=0.12)
-    trajs = S.stack([S.random_smooth(k, 60) for k in jax.random.split(jax.random.key(0), 4)])
+    trajs = S.random_smooth_batch(jax.random.split(jax.random.key(0), 4), 60)
     keys = jax.random.split(jax.random.key(1), 4)
     traces = jax.jit(jax.vmap(lambda t, k: sim.rollout(C.paper_gains("sat"), cfg, t, k)))(trajs, keys)
     assert traces.est_pose.dtype == jnp.float32

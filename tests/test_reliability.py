@@ -173,16 +173,19 @@ def test_resuming_a_finished_run_changes_nothing(tuned):
     np.testing.assert_allclose(np.asarray(again.gains.lambda_), np.asarray(g.lambda_), rtol=1e-12)
 
 
-def test_kill_and_resume_gives_the_same_gains(tuned, tmp_path, jax_cache_env):
+def test_kill_and_resume_gives_the_same_gains(tuned, tmp_path):
     """Kill ``jaxvs tune`` (SIGKILL) right after its first checkpoint, resume
-    it, and compare with the uninterrupted run of the same config and seed."""
+    it, and compare with the uninterrupted run of the same config and seed.
+    Both subprocesses read this process's compilation cache (conftest), which
+    the ``tuned`` run filled with the same programs; an entry a killed write
+    left partial would only be recompiled (JAX warns on unreadable entries)."""
     import signal
     import time
 
     straight, cfg = tuned
     killed = tmp_path / "killed"
     cmd = [sys.executable, "-m", "jaxvs", "tune", "--config", str(cfg), "--out", str(killed), "--quiet"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=jax_cache_env)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 600
     while not (killed / "checkpoint.npz").exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.005)
@@ -193,7 +196,7 @@ def test_kill_and_resume_gives_the_same_gains(tuned, tmp_path, jax_cache_env):
     assert not (killed / "tuned_gains.json").exists()
     assert not list(killed.glob("*.tmp*"))  # atomic writes leave no partial files
     assert (killed / LOCK_NAME).exists()  # the killed process's lock, stale now
-    resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=jax_cache_env)  # its compiles cached
+    resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     a = io.load_gains(killed / "tuned_gains.json")
     b = io.load_gains(straight / "tuned_gains.json")
