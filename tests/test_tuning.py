@@ -1,5 +1,6 @@
 """Gain tuning: objective gradient vs finite differences, constraint by construction, config files."""
 
+import dataclasses
 import json
 
 import jax
@@ -68,6 +69,22 @@ def test_short_tuning_run_improves_validation_and_keeps_constraint(tmp_path):
     # Resuming a finished run does no further steps and returns the same gains.
     again = tune(config, checkpoint=tmp_path / "ck.npz", resume=True, progress=False)
     np.testing.assert_allclose(np.asarray(again.gains.lambda_), np.asarray(res.gains.lambda_), rtol=1e-12)
+    # The optimizer settings are data of the one compiled step: another
+    # learning rate reuses it and changes the update; the AOT form (what
+    # `jaxvs bench` times) takes them as its fifth argument.
+    from tuning._tune import make_train_step
+
+    with jax.enable_x64(True):
+        step, raw, opt, train, keys = make_train_step(config)
+        other, *_ = make_train_step(dataclasses.replace(config, learning_rate=0.3, steps=9))
+        sub = jax.tree_util.tree_map(lambda x: x[:2], train)
+        r1, _, l1 = step(raw, opt, sub, keys[:2])
+        r2, _, l2 = other(raw, opt, sub, keys[:2])
+        assert other.jitted is step.jitted and float(l1) == float(l2)
+        d1, d2 = (np.asarray(r.lambda_) - np.asarray(raw.lambda_) for r in (r1, r2))
+        np.testing.assert_allclose(d2, 3.0 * d1, rtol=1e-9)  # Adam's first step: the rate times sign(g)
+        r3, _, l3 = step.lower(raw, opt, sub, keys[:2]).compile()(raw, opt, sub, keys[:2], step.hyper)
+        np.testing.assert_array_equal(np.asarray(r3.lambda_), np.asarray(r1.lambda_))
 
 
 def test_tune_config_files(tmp_path, capsys):

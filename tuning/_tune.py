@@ -377,8 +377,24 @@ def _train_step_for(config: TuneConfig):
             return optax.apply_updates(raw, updates), opt_state, loss
 
         _TRAIN_STEPS[key] = train_step
-    jitted, hyper = _TRAIN_STEPS[key], _hyper(config)
-    return lambda raw, opt_state, trajs, keys: jitted(raw, opt_state, trajs, keys, hyper)
+    return TrainStep(_TRAIN_STEPS[key], _hyper(config))
+
+
+class TrainStep:
+    """``step(raw, opt_state, trajs, keys) -> (raw, opt_state, loss)``: the
+    jitted optimizer step (``jitted``, shared by every config of the same
+    simulation setting) with this config's optimizer settings (``hyper``:
+    learning rate, clip norm, step count) bound. ``lower(...)`` lowers the
+    shared program; its compiled form takes ``hyper`` as a fifth argument."""
+
+    def __init__(self, jitted, hyper):
+        self.jitted, self.hyper = jitted, hyper
+
+    def __call__(self, raw, opt_state, trajs, keys):
+        return self.jitted(raw, opt_state, trajs, keys, self.hyper)
+
+    def lower(self, raw, opt_state, trajs, keys):
+        return self.jitted.lower(raw, opt_state, trajs, keys, self.hyper)
 
 
 #: The batch objective, jitted once: weights and phi static, the rest data.
