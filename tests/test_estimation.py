@@ -6,7 +6,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
-from jax.flatten_util import ravel_pytree
 from scipy.spatial.transform import Rotation
 
 from jaxvs import camera as cam

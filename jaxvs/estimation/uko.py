@@ -31,7 +31,7 @@ from .._validate import check_int, check_shape
 from .._validate import is_concrete
 from ..geometry import matrix_to_euler, pose_to_transform, transform_points, wrap_angle
 from .. import _linalg
-from .ukf import UKFParams, masked_innovation_cov, safe_cholesky, sigma_points, sigma_points_from_factor, sigma_weights, symmetrize
+from .ukf import UKFParams, masked_innovation_cov, safe_cholesky, sigma_points_from_factor, sigma_weights, symmetrize
 from .._precision import full_precision
 
 __all__ = [
