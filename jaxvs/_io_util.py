@@ -36,6 +36,17 @@ def atomic_write_json(path, payload) -> Path:
     return atomic_write_text(path, json.dumps(payload, indent=2, allow_nan=False) + "\n")
 
 
+def new_figure(nrows: int = 1, ncols: int = 1, *, figsize, **subplot_kw):
+    """(figure, axes) like ``plt.subplots``, without pyplot: a
+    ``matplotlib.figure.Figure`` that only ever writes files, so making one
+    neither switches the user's backend (a notebook's inline figures stay)
+    nor registers a window."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(nrows, ncols, **subplot_kw)
+
+
 def atomic_savefig(fig, path, **kwargs) -> Path:
     import io
 

@@ -1,16 +1,17 @@
-"""Paper-style figures of a closed-loop trace (matplotlib, Agg)."""
+"""Paper-style figures of a closed-loop trace, written to files.
+
+The figures are ``matplotlib.figure.Figure`` objects made without pyplot
+(:func:`jaxvs._io_util.new_figure`): importing or calling this module never
+changes the matplotlib backend, so a notebook's own ``plt.show()`` keeps
+working next to it."""
 
 from __future__ import annotations
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ._io_util import atomic_savefig  # noqa: E402
-from .control import AXES  # noqa: E402
-from .sim.metrics import REPORT_SCALE  # noqa: E402
+from ._io_util import atomic_savefig, new_figure
+from .control import AXES
+from .sim.metrics import REPORT_SCALE
 
 __all__ = ["plot_surface_control_vdot", "plot_pose", "plot_errors"]
 
@@ -27,7 +28,6 @@ def _finish(fig, axes, path, title):
         fig.suptitle(title)
     fig.tight_layout()
     atomic_savefig(fig, path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -35,7 +35,7 @@ def plot_surface_control_vdot(trace, dt: float, path, *, axes=("x", "A"), eps=No
     """Figs. 5-10 of the paper: S, control u and V-dot for the chosen axes."""
     idx = [AXES.index(a) for a in axes]
     t = np.arange(np.shape(trace.S)[0]) * dt
-    fig, grid = plt.subplots(3, len(idx), figsize=(5 * len(idx), 7), sharex=True, squeeze=False)
+    fig, grid = new_figure(3, len(idx), figsize=(5 * len(idx), 7), sharex=True, squeeze=False)
     for col, i in enumerate(idx):
         grid[0, col].plot(t, np.asarray(trace.S)[:, i], lw=1)
         if eps is not None:
@@ -55,7 +55,7 @@ def plot_pose(trace, dt: float, path, *, desired=None, title: str = ""):
     """Fig. 11: estimated and true relative pose on the 5 axes (cm, deg)."""
     t = np.arange(np.shape(trace.est_pose)[0]) * dt
     scale = REPORT_SCALE
-    fig, grid = plt.subplots(5, 1, figsize=(8, 10), sharex=True)
+    fig, grid = new_figure(5, 1, figsize=(8, 10), sharex=True)
     for i, ax in enumerate(grid):
         ax.plot(t, np.asarray(trace.true_relative)[:, i] * scale[i], lw=1, label="true")
         ax.plot(t, np.asarray(trace.est_pose)[:, i] * scale[i], lw=1, label="UKO+KF estimate", alpha=0.8)
@@ -69,7 +69,7 @@ def plot_pose(trace, dt: float, path, *, desired=None, title: str = ""):
 
 def plot_errors(traces: dict, dt: float, path, *, title: str = ""):
     """True error per axis for several labelled traces (e.g. Table-1 vs tuned)."""
-    fig, grid = plt.subplots(5, 1, figsize=(8, 10), sharex=True)
+    fig, grid = new_figure(5, 1, figsize=(8, 10), sharex=True)
     for label, trace in traces.items():
         e = np.asarray(trace.e_true) * REPORT_SCALE
         t = np.arange(e.shape[0]) * dt

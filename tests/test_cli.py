@@ -1,4 +1,5 @@
 import json
+import os
 import subprocess
 import sys
 
@@ -169,3 +170,50 @@ def test_sensing_flag_names_the_presets():
     with pytest.raises(SystemExit) as exc:
         parser.parse_args(["evaluate", "--sensing", "webcam"])
     assert exc.value.code == 2
+
+
+def test_figures_leave_the_users_matplotlib_backend_alone(tmp_path):
+    """A notebook's backend (inline) must survive jaxvs writing figures:
+    jaxvs.plots once switched every process to Agg at import, so a
+    notebook's plt.show() after it displayed nothing. Checked in a fresh
+    interpreter with the pdf backend selected first."""
+    import textwrap
+
+    script = textwrap.dedent(f"""
+        import matplotlib
+        matplotlib.use("pdf")
+        import matplotlib.pyplot as plt
+        import numpy as np, types
+        from jaxvs import plots
+        from jaxvs.bench import plot_scaling
+        trace = types.SimpleNamespace(e_true=np.zeros((30, 5)), true_relative=np.zeros((30, 6)), est_pose=np.zeros((30, 6)))
+        plots.plot_errors({{"a": trace}}, 1 / 30, r"{tmp_path / 'e.png'}")
+        plots.plot_pose(trace, 1 / 30, r"{tmp_path / 'p.png'}")
+        plot_scaling({{"closed_loop": [{{"batch": 1, "trajectory_steps_per_s": 10.0, "steps": 5}}],
+                      "machine": {{"device_kind": "cpu"}}, "device": "cpu"}}, r"{tmp_path / 's.png'}")
+        print(matplotlib.get_backend(), len(plt.get_fignums()))
+    """)
+    env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split() == ["pdf", "0"]  # backend kept, no pyplot figure left open
+    for name in ("e.png", "p.png", "s.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_progress_bar_uses_the_widget_only_with_ipywidgets(monkeypatch):
+    import tqdm.auto
+    import tqdm.std
+
+    from jaxvs._progress import progress_bar
+
+    monkeypatch.setitem(sys.modules, "ipywidgets", None)  # not installed: import raises ImportError
+    bar = progress_bar(range(3), disable=True)
+    assert type(bar) is tqdm.std.tqdm
+    bar.close()
+    import types
+
+    monkeypatch.setitem(sys.modules, "ipywidgets", types.ModuleType("ipywidgets"))
+    bar = progress_bar(range(3), disable=True)
+    assert type(bar) is tqdm.auto.tqdm
+    bar.close()

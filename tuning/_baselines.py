@@ -70,7 +70,7 @@ def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int
     (training trajectories used, validation objective) pairs, and
     ``steps_run`` counts rounds.
     """
-    from tqdm.auto import tqdm
+    from jaxvs._progress import progress_bar as tqdm
 
     if method not in BASELINE_METHODS:
         raise ValueError(f"method must be one of {BASELINE_METHODS}, got {method!r}")

@@ -79,9 +79,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     is refused unless ``resume`` (continue its checkpoint) or ``force``
     (start afresh, overwriting). If the objective diverges (``summary["diverged"]``),
     the best gains validated before it are exported."""
-    import matplotlib.pyplot as plt
-
-    from jaxvs._io_util import atomic_savefig, atomic_write_json
+    from jaxvs._io_util import atomic_savefig, atomic_write_json, new_figure
 
     out = Path(out)
     if (out / "tuned_gains.json").exists() and not (resume or force):
@@ -116,7 +114,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
                                notes=f"jaxvs tune, {result.steps_run} steps, seed {config.seed}"
                                      + (" (stopped: the objective diverged; best gains before it)" if result.diverged else ""))
     # Loss curve.
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = new_figure(figsize=(7, 4))
     ax.plot(np.arange(1, len(result.history["train"]) + 1), result.history["train"], lw=1, label="training minibatch")
     vs, vl = zip(*result.history["val"])
     ax.plot(vs, vl, "o-", label="validation")
@@ -127,7 +125,6 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     ax.legend()
     fig.tight_layout()
     atomic_savefig(fig, out / "loss.png", dpi=110)
-    plt.close(fig)
     # Before / after on Exp. I.
     cfg32 = sim_config_for(config)
     run = jax.jit(sim.rollout)

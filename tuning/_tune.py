@@ -405,7 +405,7 @@ objective_jit = jax.jit(lambda raw, sim_config, trajectories, keys, weights, phi
 def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = None, resume: bool = False,
          progress: bool = True, initial: C.Gains | None = None) -> TuneResult:
     """Run the gradient tuner; returns the best gains by validation objective."""
-    from tqdm.auto import tqdm
+    from jaxvs._progress import progress_bar as tqdm
 
     mesh = None if config.devices is None else batch_mesh(config.devices)  # fails before any compile
     ctx = jax.enable_x64(True) if config.float64 else jax.enable_x64(False)

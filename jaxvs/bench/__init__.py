@@ -138,15 +138,10 @@ def bench_tuning(device, steps: int = 5) -> dict:
 
 
 def plot_scaling(result: dict, path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    from .._io_util import atomic_savefig
+    from .._io_util import atomic_savefig, new_figure
 
     rows = result["closed_loop"]
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    fig, ax = new_figure(figsize=(6.5, 4.2))
     ax.loglog([r["batch"] for r in rows], [r["trajectory_steps_per_s"] for r in rows], "o-",
               label=f"jaxvs ({result['machine']['device_kind'] or result['device']})")
     base = result.get("baseline", {}).get("closed_loop")
@@ -158,9 +153,7 @@ def plot_scaling(result: dict, path) -> Path:
     ax.grid(alpha=0.3, which="both")
     ax.legend()
     fig.tight_layout()
-    out = atomic_savefig(fig, path, dpi=110)
-    plt.close(fig)
-    return out
+    return atomic_savefig(fig, path, dpi=110)
 
 
 def run(device: str = "cpu", out=None, *, batches=None, steps: int | None = None, baseline: bool = True,

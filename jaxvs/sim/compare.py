@@ -89,15 +89,13 @@ def format_comparison(result: dict) -> str:
 
 def plot_comparison(result: dict, path):
     """Grouped bars: RMS position, RMS angle, chattering and success per scenario."""
-    import matplotlib.pyplot as plt
-
-    from .._io_util import atomic_savefig
+    from .._io_util import atomic_savefig, new_figure
 
     metrics = (("rms_position_cm", "RMS position [cm]"), ("rms_angle_deg", "RMS angle [deg]"),
                ("chattering", "chattering, sum TV(u)"), ("success_rate", "success rate"))
     scen = list(result)
     ctrls = list(next(iter(result.values())))
-    fig, axes = plt.subplots(1, len(metrics), figsize=(4.0 * len(metrics), 3.8))
+    fig, axes = new_figure(1, len(metrics), figsize=(4.0 * len(metrics), 3.8))
     width = 0.8 / len(ctrls)
     for ax, (key, label) in zip(axes, metrics):
         for j, c in enumerate(ctrls):
@@ -110,7 +108,6 @@ def plot_comparison(result: dict, path):
     axes[0].legend(fontsize=8)
     fig.tight_layout()
     out = atomic_savefig(fig, path, dpi=110)
-    plt.close(fig)
     return out
 
 

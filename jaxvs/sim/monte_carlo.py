@@ -305,7 +305,7 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
         print(f"evaluate: {n_runs} runs x {wp[-2]} frames in {len(chunk_starts)} chunk(s) of {chunk} runs "
               f"(about {mb:.0f} MiB of device memory each); the first chunk compiles, then the bar shows the time left",
               file=sys.stderr, flush=True)
-    from tqdm.auto import tqdm
+    from .._progress import progress_bar as tqdm
 
     parts = []
     with tqdm(total=n_runs, disable=not (progress and len(chunk_starts) > 1), desc="evaluate", unit="run") as bar:

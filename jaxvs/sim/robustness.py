@@ -61,7 +61,7 @@ def robustness_report(gains: dict, base_config: SimConfig, *, runs: int = 16, du
                       faults=None, metrics_config: MetricsConfig = MetricsConfig(), progress: bool = True) -> dict:
     """{fault: {level: {gains name: summary}}} for the gains sets ``gains``
     (name -> Gains) over ``faults`` (default every entry of FAULT_LEVELS)."""
-    from tqdm.auto import tqdm
+    from .._progress import progress_bar as tqdm
 
     faults = list(FAULT_LEVELS) if faults is None else list(faults)
     unknown = [f for f in faults if f not in FAULT_LEVELS]
@@ -107,14 +107,12 @@ def format_robustness(report: dict) -> str:
 
 
 def plot_robustness(report: dict, path):
-    import matplotlib.pyplot as plt
-
-    from .._io_util import atomic_savefig
+    from .._io_util import atomic_savefig, new_figure
 
     faults = list(report)
     cols = 3
     rows = int(np.ceil(len(faults) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False)
+    fig, axes = new_figure(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False)
     for ax, fault in zip(axes.flat, faults):
         levels = list(report[fault])
         for name in next(iter(report[fault].values())):
@@ -127,5 +125,4 @@ def plot_robustness(report: dict, path):
     axes.flat[0].legend(fontsize=8)
     fig.tight_layout()
     out = atomic_savefig(fig, path, dpi=100)
-    plt.close(fig)
     return out

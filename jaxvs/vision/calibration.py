@@ -120,14 +120,13 @@ def summarize_pixel_error(result, depth_bins=(0.12, 0.15, 0.2, 0.3, 0.45, 0.6), 
 def plot_pixel_error(result, path, *, sigma_model: float | None = None, title: str = ""):
     """Histogram of the per-coordinate error (with the model's Gaussian) and
     the error against marker depth."""
-    import matplotlib.pyplot as plt
-
-    from ..plots import _finish  # Agg backend, grid, title, atomic write
+    from .._io_util import new_figure
+    from ..plots import _finish  # grid, title, atomic write
 
     ok = np.asarray(result["detected"])
     e = np.asarray(result["error"])[ok]
     depth = np.asarray(result["depth"])[ok]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (a, b) = new_figure(1, 2, figsize=(11, 4))
     lim = max(float(np.percentile(np.abs(e), 99.5)) * 1.3, 3.0 * (sigma_model or 0.0), 1e-3)
     bins = np.linspace(-lim, lim, 61)
     a.hist(e[:, 0], bins, alpha=0.6, density=True, label="u")

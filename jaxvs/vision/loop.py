@@ -99,7 +99,7 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
     dtype = world.dtype
     bar = None
     if progress:
-        from tqdm.auto import tqdm
+        from .._progress import progress_bar as tqdm
 
         bar = tqdm(total=world.shape[0], desc="rendered loop", unit="frame")
     try:
