@@ -171,6 +171,9 @@ def test_chunk_rule_follows_device_memory_and_refuses_bad_sizes():
 def test_bad_input():
     with pytest.raises(ValueError, match="scenario"):
         S.make("exp3")
+    with pytest.raises(ValueError, match="at least one frame"):  # was an IndexError from inside init
+        sim.rollout(C.paper_gains(), sim.default_sim_config(),
+                    S.Trajectory(world_poses=np.zeros((0, 6), np.float32), initial_relative=S.EXP1_INITIAL), jax.random.key(0))
     with pytest.raises(ValueError, match="latency"):
         sim.default_sim_config(latency=11)
     with pytest.raises(ValueError, match="frame_drop_prob"):

@@ -442,6 +442,8 @@ def rollout(params: Gains, config: SimConfig, trajectory: Trajectory, key) -> Tr
     """Run the loop over the whole trajectory (one ``lax.scan``); pure in
     (params, config, trajectory, key). Batch with ``jax.vmap``."""
     check_shape("trajectory.world_poses", trajectory.world_poses, (None, 6))
+    if np.shape(trajectory.world_poses)[0] < 1:
+        raise ValueError("trajectory.world_poses must hold at least one frame, got 0")
     state = init(config, trajectory, key)
     _, rec = jax.lax.scan(lambda s, wp: step(params, config, s, wp), state, trajectory.world_poses)
     return trace_from_records(config, rec)
