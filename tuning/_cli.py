@@ -104,9 +104,17 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
         cfg = sim_config_for(config, dtype)
         t64 = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), test)
 
+        n, step = config.test_runs, config.val_runs
+        # The objective is a mean over runs: in validation-sized chunks it
+        # is the same number (float rounding) and reuses the validation's
+        # compiled program instead of compiling one for the held-out shape.
+        chunks = [(i, i + step) for i in range(0, n, step)] if step and n % step == 0 else [(0, n)]
+
         def obj(g):
-            return objective_jit(g.to_raw(), cfg, t64, test_keys, config.weights, config.phi)
-        obj_before, obj_after = float(obj(result.initial_gains)), float(obj(result.gains))
+            parts = [float(objective_jit(g.to_raw(), cfg, jax.tree_util.tree_map(lambda x: x[a:b], t64), test_keys[a:b],
+                                         config.weights, config.phi)) for a, b in chunks]
+            return sum(parts) / len(parts)
+        obj_before, obj_after = obj(result.initial_gains), obj(result.gains)
     metrics = {"held_out_runs": config.test_runs, "objective": {"table1": obj_before, "tuned": obj_after},
                "table1": before, "tuned": after}
     gains_path = io.save_gains(out / "tuned_gains.json", result.gains, switch=config.switch, law=config.law,
