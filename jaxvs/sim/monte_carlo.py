@@ -295,7 +295,6 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
         check_reachable(Trajectory(world_poses=starts, initial_relative=trajectories.initial_relative), config.desired_pose,
                         name="trajectories")
     mesh = None if devices is None else batch_mesh(devices)
-    n_dev = 1 if mesh is None else mesh.devices.size
     chunk = chunk_runs(n_runs, wp[-2], streaming=streaming, devices=None if mesh is None else list(mesh.devices.flat),
                        chunk_size=chunk_size)
     batched = len(wp) == 3
@@ -313,9 +312,9 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
             stop = min(start + chunk, n_runs)
             sub_keys = keys[start:stop]
             sub_trajs = jax.tree_util.tree_map(lambda x: x[start:stop], trajectories) if batched else trajectories
-            # Every chunk has the same shape (the last padded): one compile.
-            size = chunk if len(chunk_starts) > 1 else -(-n_runs // n_dev) * n_dev
-            parts.append(_run_chunk(params, config, sub_trajs, sub_keys, batched, size, mesh, metrics_config, streaming))
+            # Every chunk has the same shape (the last padded, as is a single
+            # chunk to the device count, by chunk_runs): one compile.
+            parts.append(_run_chunk(params, config, sub_trajs, sub_keys, batched, chunk, mesh, metrics_config, streaming))
             bar.update(stop - start)
     per_run = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     diverged = ~np.asarray(per_run["finite"]) | np.asarray(per_run["diverged"])

@@ -188,7 +188,8 @@ def random_smooth_batch(keys, n_steps: int, *, frame_rate: float = 30.0, phi: fl
     (``jax.random.split(key, B)``), in one jitted call: no Python loop over
     the batch (1e5 trajectories of 300 frames in seconds, against 25 ms per
     trajectory built one by one). Trajectory arrays get a leading axis B;
-    trajectory i equals ``random_smooth(keys[i], ...)`` exactly."""
+    trajectory i equals ``random_smooth(keys[i], ...)`` to float32 rounding
+    (XLA vectorizes a batch of one differently; tests/test_scenarios.py)."""
     check_int("n_steps", n_steps, minimum=2)
     check_positive("phi", phi)
     check_positive("segment", segment)
