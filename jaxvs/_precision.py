@@ -15,6 +15,8 @@ import functools
 import os
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 _CHOICES = ("highest", "high", "default")
 _env = os.environ.get("JAXVS_MATMUL_PRECISION", "highest").strip().lower()
@@ -38,3 +40,29 @@ def full_precision(fn):
             return fn(*args, **kwargs)
 
     return wrapper
+
+
+def default_float():
+    """The active default float dtype: float32, or float64 under ``jax_enable_x64``."""
+    return jnp.result_type(float)
+
+
+def as_default_float(tree):
+    """``tree`` with every floating-point array leaf cast to :func:`default_float`.
+
+    The loop's carry takes its dtype from the inputs; under ``jax_enable_x64``
+    a float32 trajectory next to float64 constants (NumPy defaults, the
+    estimator's noise levels) would change dtype inside the scan. The public
+    entry points cast their inputs once, so float64 just works and float32
+    stays float32. NumPy leaves stay NumPy (host values), Python scalars
+    and integer, boolean and key leaves are left alone."""
+    dtype = default_float()
+
+    def cast(x):
+        if isinstance(x, np.ndarray | np.floating):
+            return np.asarray(x, dtype) if np.issubdtype(x.dtype, np.floating) and x.dtype != dtype else x
+        if isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jnp.floating) and x.dtype != dtype:
+            return x.astype(dtype)
+        return x
+
+    return jax.tree_util.tree_map(cast, tree)

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import geometry
+from ._pytree import pytree_dataclass
 from ._validate import check_finite, check_int, check_positive, check_shape, is_concrete
 
 __all__ = [
@@ -64,7 +65,7 @@ DEFAULT_Z_MIN = 0.01
 DEFAULT_TARGET_SIDE = 0.08
 
 
-@jax.tree_util.register_dataclass
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Camera:
     """Pinhole intrinsics [px]; ``width``/``height`` [px] are static (shapes, bounds).
@@ -81,8 +82,8 @@ class Camera:
     height: int = dataclasses.field(default=480, metadata=dict(static=True))
 
     def __post_init__(self):
-        # Pytree unflattening passes tracers or placeholders: validate only
-        # concrete numbers, which is every construction by a user.
+        # Runs when user code builds a Camera (jaxvs._pytree: never on pytree
+        # unflatten); a Camera built inside jit holds tracers, not checked.
         for name in ("fx", "fy", "cx", "cy"):
             value = getattr(self, name)
             if is_concrete(value):

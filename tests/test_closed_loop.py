@@ -24,6 +24,44 @@ def _final(trace, seconds=0.5):
     return np.abs(np.asarray(trace.e_true)[-k:]).mean(0) * SCALE
 
 
+def _numpy_metrics(tr, g, dt, c, cfg=M.MetricsConfig()):
+    """The metrics of a stored trace, written out in NumPy from their definitions."""
+    from jaxvs.robot import rv2aj
+
+    err = np.abs(np.asarray(tr.e_true, float)) * SCALE
+    n = err.shape[0]
+    outside = err > np.asarray(cfg.settle_tolerance)
+    last_out = np.array([np.flatnonzero(col).max() if col.any() else -1 for col in outside.T])
+    settle = np.where(last_out + 1 >= n, np.inf, (last_out + 1) * dt)
+    S, u, q = (np.asarray(x, float) for x in (tr.S, tr.u, tr.q))
+    inside = np.abs(S) <= np.asarray(g.eps)
+    reach = np.array([np.argmax(col) * dt if col.any() else np.inf for col in inside.T])
+    V_dot = np.gradient(0.5 * S**2, dt, axis=0)
+    layer_out = np.abs(S) >= np.asarray(g.eps)
+    viol = layer_out & (V_dot > -np.asarray(c) * np.asarray(g.lambda_) * np.asarray(g.beta0) * np.abs(S))
+    window = max(1, int(round(cfg.final_window / dt)))
+    return dict(settling_time=settle, rms_error=np.sqrt((err**2).mean(0)), final_error=err[-window:].mean(0),
+                reaching_time=reach, chattering=np.abs(np.diff(u, axis=0)).sum(0),
+                lyapunov_violation=np.where(layer_out.sum(0) > 0, viol.sum(0) / np.maximum(layer_out.sum(0), 1), 0.0),
+                peak_velocity=np.abs(u).max(0), frames_lost=(~np.asarray(tr.measured)).sum(),
+                joint_limit_margin=np.minimum(q - rv2aj.LOWER_LIMITS, rv2aj.UPPER_LIMITS - q).min())
+
+
+def test_metrics_match_their_numpy_definitions(run):
+    """run_metrics (the accumulator that the streaming evaluation also runs)
+    against the metrics written out in NumPy on the same stored traces: the
+    implicit law, and the explicit one (chattering, V-dot violations)."""
+    g = C.paper_gains("sat")
+    for law in ("implicit", "explicit"):
+        tr = run(g, sim.default_sim_config(law=law), S.exp1(5.0), jax.random.key(0))
+        ours = jax.device_get(M.run_metrics(tr, g, DT, C.PAPER_SURFACE_SCALE))
+        ref = _numpy_metrics(tr, g, DT, C.PAPER_SURFACE_SCALE)
+        for name, value in ref.items():
+            np.testing.assert_allclose(ours[name], value, rtol=2e-5, atol=1e-6, err_msg=f"{law} {name}")
+        if law == "explicit":
+            assert np.asarray(ref["lyapunov_violation"]).max() > 0 and np.isfinite(ref["reaching_time"]).any()
+
+
 def test_exp1_sat_converges_and_reports_settling(run):
     traj = S.exp1(5.0)
     g = C.paper_gains("sat")

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._pytree import pytree_dataclass
 from .._validate import is_concrete
 from .smc import AXES, N_AXES, SMCOutput, _per_axis, apply_velocity_limit, softplus_inverse
 
@@ -42,7 +43,7 @@ class RawPBVSGains:
     slope: jax.Array
 
 
-@jax.tree_util.register_dataclass
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class PBVSGains:
     """Per-axis PBVS gains over (x, y, z, A, B), each (5,) [1/s]:
@@ -59,8 +60,8 @@ class PBVSGains:
             return
         for name, value in values.items():
             arr = np.asarray(value, dtype=float)
-            if arr.shape != (N_AXES,):
-                raise ValueError(f"PBVSGains.{name} must have shape (5,) (axes {AXES}), got {arr.shape}")
+            if arr.shape[-1:] != (N_AXES,):
+                raise ValueError(f"PBVSGains.{name} must have shape (5,) or (..., 5) (axes {AXES}), got {arr.shape}")
             if not np.all(np.isfinite(arr)) or np.any(arr < 0):
                 raise ValueError(f"PBVSGains.{name} must be finite and >= 0, got {arr}")
         if np.any(np.asarray(self.lambda_inf, float) <= 0):

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._pytree import pytree_dataclass
 from .._validate import check_choice, is_concrete
 
 __all__ = [
@@ -88,7 +89,7 @@ class RawGains:
     eps: jax.Array
 
 
-@jax.tree_util.register_dataclass
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Gains:
     """Physical per-axis SMC gains over (x, y, z, A, B), each (5,).
@@ -99,6 +100,12 @@ class Gains:
     [m/s | rad/s] (fixed, never tuned); margin >= 0 extra switching gain
     [m/s | rad/s]. The switching gain is ``beta = phi + beta0 + margin``, so
     the Lyapunov condition beta >= phi + beta0 holds by construction.
+
+    A plain pytree: the checks (shape (..., 5), finite, lambda_ / eps /
+    beta0 > 0, phi / margin >= 0) run when user code builds one, never when
+    JAX rebuilds it, so ``jax.grad`` with respect to Gains, ``tree_map``
+    and batches (leaves (B, 5), e.g. stacked with ``tree_map(jnp.stack, ...)``
+    and ``vmap``-ed over) work; tracers are not checked.
     """
 
     lambda_: jax.Array
@@ -113,8 +120,8 @@ class Gains:
             return  # tracers or placeholders from pytree unflattening
         for name, value in values.items():
             arr = np.asarray(value, dtype=float)
-            if arr.shape != (N_AXES,):
-                raise ValueError(f"Gains.{name} must have shape (5,) (axes {AXES}), got {arr.shape}")
+            if arr.shape[-1:] != (N_AXES,):
+                raise ValueError(f"Gains.{name} must have shape (5,) or (..., 5) (axes {AXES}), got {arr.shape}")
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"Gains.{name} must be finite, got {arr}")
         for name in ("lambda_", "eps", "beta0"):

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import camera as camera_mod
+from .._pytree import pytree_dataclass
 from .._validate import check_int, check_positive, check_shape, is_concrete
 from ..camera import Camera
 from .kf import KFState, ca_process_noise, ca_transition, kf_predict, kf_update, pose_residual
@@ -35,7 +36,7 @@ __all__ = ["EstimatorConfig", "EstimatorState", "Estimate", "init", "step", "def
 GATE_CHI2_2DOF_999 = 13.815510557964274
 
 
-@jax.tree_util.register_dataclass
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class EstimatorConfig:
     """Estimator settings. Data fields are pytree leaves (differentiable);

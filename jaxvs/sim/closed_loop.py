@@ -24,6 +24,7 @@ import numpy as np
 
 from .. import camera as camera_mod
 from .. import geometry
+from .._pytree import pytree_dataclass
 from .._validate import check_positive, check_shape, is_concrete
 from ..control import Gains, PBVSConfig, PBVSGains, SMCConfig, lyapunov, lyapunov_dot_fd, pbvs_command, sliding_surface, smc_command
 from ..estimation import EstimatorConfig, default_estimator_config
@@ -32,7 +33,7 @@ from ..robot import IKConfig, camera_jacobian, ik_step, rv2aj
 from ..robot.kinematics import link_frames
 from ..robot.mjx import make_forward_kinematics
 from .scenarios import DESIRED_POSE, Trajectory
-from .._precision import full_precision
+from .._precision import as_default_float, full_precision
 
 __all__ = ["Faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "init", "step_from_pixels", "init_from_pixels", "trace_from_records", "error_from_pose", "camera_twist", "relative_pose", "default_sim_config", "command", "CONTROLLERS", "STOP_AFTER_LOST"]
 
@@ -44,7 +45,7 @@ MAX_LATENCY = 10  # frames
 STOP_AFTER_LOST = 3
 
 
-@jax.tree_util.register_dataclass
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Faults:
     """Faults and model mismatch of the simulated camera (all data fields, so
@@ -58,7 +59,9 @@ class Faults:
     real fx, fy are (1 + focal_error) times the model's (calibration error);
     mount_error (6,) [m, rad]: the real camera sits at this pose (x, y, z,
     roll, pitch, yaw) in the modelled camera frame (hand-eye error). The
-    estimator and controller keep using the model."""
+    estimator and controller keep using the model. A plain pytree (checks
+    run when user code builds one, not on tree operations): a batch stacks
+    one value per run on every field (mount_error (B, 6)) and is vmapped over."""
 
     outlier_prob: jax.Array | float = 0.0
     outlier_min_px: jax.Array | float = 20.0
@@ -78,12 +81,15 @@ class Faults:
             if not is_concrete(v):
                 continue
             arr = np.asarray(v, dtype=float)
-            if arr.ndim != 0 or not np.isfinite(arr) or arr < lo or (hi is not None and arr > hi):
-                raise ValueError(f"Faults.{name} must be a finite scalar in [{lo}, {hi if hi is not None else 'inf'}], got {v!r}")
-        if is_concrete(self.outlier_min_px) and is_concrete(self.outlier_max_px) and float(self.outlier_max_px) < float(self.outlier_min_px):
+            if not np.all(np.isfinite(arr)) or np.any(arr < lo) or (hi is not None and np.any(arr > hi)):
+                raise ValueError(f"Faults.{name} must be finite and in [{lo}, {hi if hi is not None else 'inf'}] "
+                                 f"(a scalar, or one value per run of a batch), got {v!r}")
+        if (is_concrete(self.outlier_min_px) and is_concrete(self.outlier_max_px)
+                and np.any(np.asarray(self.outlier_max_px, float) < np.asarray(self.outlier_min_px, float))):
             raise ValueError("Faults.outlier_max_px must be >= outlier_min_px")
         if is_concrete(self.mount_error):
-            check_shape("Faults.mount_error", self.mount_error, (6,))
+            if np.shape(self.mount_error)[-1:] != (6,):
+                raise ValueError(f"Faults.mount_error must have shape (6,) or (B, 6), got {np.shape(self.mount_error)}")
             if not np.all(np.isfinite(np.asarray(self.mount_error, float))):
                 raise ValueError("Faults.mount_error must be finite")
 
@@ -99,7 +105,7 @@ def command(params, config: "SimConfig", e, v_target, *, relative_velocity=None,
     return law(params, sub, e, v_target, relative_velocity=relative_velocity, target_acceleration=target_acceleration)
 
 
-@jax.tree_util.register_dataclass
+@pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """Fixed settings of the loop. Data fields: estimator (camera, target,
@@ -137,7 +143,8 @@ class SimConfig:
             if all(is_concrete(v) for v in (cam.fx, cam.fy, cam.cx, cam.cy, self.estimator.points_obj)):
                 from .workspace import check_desired_pose  # workspace builds on this module
 
-                check_desired_pose(self.desired_pose, cam, self.estimator.points_obj)
+                with jax.ensure_compile_time_eval():  # a SimConfig built (with concrete values) inside a jit trace
+                    check_desired_pose(self.desired_pose, cam, self.estimator.points_obj)
         if is_concrete(self.pixel_sigma):
             check_positive("pixel_sigma", self.pixel_sigma, allow_zero=True)
         if is_concrete(self.frame_drop_prob) and not 0.0 <= float(np.asarray(self.frame_drop_prob)) < 1.0:
@@ -326,7 +333,9 @@ def _observe(config: SimConfig, rel_pose, key, drop: bool = True, k=0):
 
 @full_precision
 def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
-    """Robot at HOME (or q0), estimator cold-started on the first frame (never dropped)."""
+    """Robot at HOME (or q0), estimator cold-started on the first frame (never dropped).
+    Float inputs are cast to the default dtype (float64 under ``jax_enable_x64``)."""
+    config, trajectory = as_default_float((config, trajectory))
     fk = make_forward_kinematics(config.fk_backend)
     dtype = jnp.asarray(trajectory.world_poses).dtype
     q = jnp.asarray(rv2aj.HOME if q0 is None else q0, dtype)
@@ -440,10 +449,14 @@ def _step_from_pixels(gains, config, state, world_pose, pixels, visible, rel, J_
 @full_precision
 def rollout(params: Gains, config: SimConfig, trajectory: Trajectory, key) -> Trace:
     """Run the loop over the whole trajectory (one ``lax.scan``); pure in
-    (params, config, trajectory, key). Batch with ``jax.vmap``."""
+    (params, config, trajectory, key). Batch with ``jax.vmap``. Float inputs
+    are cast to the default dtype: float32, or float64 under
+    ``jax_enable_x64`` (then the whole loop runs in float64)."""
     check_shape("trajectory.world_poses", trajectory.world_poses, (None, 6))
-    if np.shape(trajectory.world_poses)[0] < 1:
-        raise ValueError("trajectory.world_poses must hold at least one frame, got 0")
+    if np.shape(trajectory.world_poses)[0] < 2:
+        raise ValueError("trajectory.world_poses must hold at least one frame, and 2 for the trace's Lyapunov rate "
+                         f"(a finite difference), got {np.shape(trajectory.world_poses)[0]}")
+    params, config, trajectory = as_default_float((params, config, trajectory))
     state = init(config, trajectory, key)
     _, rec = jax.lax.scan(lambda s, wp: step(params, config, s, wp), state, trajectory.world_poses)
     return trace_from_records(config, rec)

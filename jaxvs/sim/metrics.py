@@ -7,13 +7,15 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..control import Gains, PBVSGains, check_lyapunov, total_variation
+from ..control import PBVSGains, lyapunov_bound
 from ..robot import rv2aj
 
-__all__ = ["MetricsConfig", "run_metrics", "REPORT_SCALE", "METRIC_NAMES"]
+__all__ = ["MetricsConfig", "run_metrics", "metrics_init", "metrics_update", "metrics_finalize", "has_surface",
+           "REPORT_SCALE", "METRIC_NAMES"]
 
 #: SI -> report units per axis: cm on x, y, z; degrees on A, B.
 REPORT_SCALE = np.array([100.0, 100.0, 100.0, 180.0 / np.pi, 180.0 / np.pi])
@@ -55,56 +57,123 @@ METRIC_NAMES = (
 )
 
 
-def _first_true_time(mask, dt):
-    """Time of the first True along axis 0 (per column); inf if none."""
-    n = mask.shape[0]
-    idx = jnp.argmax(mask, axis=0)
-    return jnp.where(jnp.any(mask, axis=0), idx * dt, jnp.inf)
+def has_surface(params) -> bool:
+    """Whether a controller's parameters define a sliding surface (SMC: eps,
+    lambda_, beta0); PBVS has none, so its reaching and Lyapunov metrics are NaN."""
+    return not isinstance(params, PBVSGains) and all(hasattr(params, n) for n in ("eps", "lambda_", "beta0"))
 
 
-def run_metrics(trace, gains: Gains, dt: float, surface_scale, config: MetricsConfig = MetricsConfig()) -> dict:
-    """A dict of per-run metrics (each (5,) per axis unless noted).
+def _window(dt: float, config: MetricsConfig) -> int:
+    return max(1, int(round(config.final_window / dt)))
+
+
+def metrics_init(n_steps: int, dtype=jnp.float32) -> dict:
+    """The metric accumulator before the first frame of an ``n_steps`` run:
+    sums, running min / max, last-outside and first-inside indices and the two
+    previous surfaces (for the central-difference V-dot). O(1) in the horizon."""
+    z5, i5 = jnp.zeros(5, dtype), jnp.zeros(5, jnp.int32)
+    return dict(k=jnp.int32(0), sq=z5, final=z5, last_out=i5 - 1, reach=i5 + n_steps, tv=z5, u1=z5, peak=z5, S1=z5, S2=z5,
+                n_out=i5, n_viol=i5, lost=jnp.int32(0), margin=jnp.asarray(jnp.inf, dtype), finite=jnp.bool_(True),
+                diverged=jnp.bool_(False))
+
+
+def _lyapunov_sample(params, S, V_dot, c, sliding):
+    """(outside the layer, violating eq. 15) per axis for one sample."""
+    if not sliding:
+        return jnp.zeros(5, jnp.int32), jnp.zeros(5, jnp.int32)
+    outside = jnp.abs(S) >= params.eps
+    violated = outside & (V_dot > lyapunov_bound(S, params.lambda_, params.beta0, c))
+    return outside.astype(jnp.int32), violated.astype(jnp.int32)
+
+
+def metrics_update(acc: dict, record, params, *, n_steps: int, dt: float, surface_scale,
+                   config: MetricsConfig = MetricsConfig()) -> dict:
+    """The accumulator after one more frame. ``record``: a mapping with the
+    frame's e_true (5,), S (5,), u (5,), measured (bool) and q (joints), as the
+    loop's step returns it or a :class:`Trace` row holds it."""
+    e_true, S, u, q = (jnp.asarray(record[n]) for n in ("e_true", "S", "u", "q"))
+    dtype = acc["sq"].dtype
+    scale = jnp.asarray(REPORT_SCALE, dtype)
+    tol = jnp.asarray(config.settle_tolerance, dtype)
+    c = jnp.asarray(surface_scale, dtype)
+    lo, hi = jnp.asarray(rv2aj.LOWER_LIMITS, dtype), jnp.asarray(rv2aj.UPPER_LIMITS, dtype)
+    sliding = has_surface(params)
+    n, k = n_steps, acc["k"]
+    err = jnp.abs(e_true) * scale
+    V, V1, V2 = 0.5 * S**2, 0.5 * acc["S1"] ** 2, 0.5 * acc["S2"] ** 2
+    # V-dot of the previous sample (k - 1): one-sided at 0, central after (jnp.gradient's rule).
+    vdot_prev = jnp.where(k == 1, (V - V1) / dt, (V - V2) / (2 * dt))
+    o, v = _lyapunov_sample(params, acc["S1"], vdot_prev, c, sliding)
+    check = k >= 1
+    return dict(
+        k=k + 1,
+        sq=acc["sq"] + err**2,
+        final=acc["final"] + jnp.where(k >= n - _window(dt, config), err, 0.0),
+        last_out=jnp.where(err > tol, k, acc["last_out"]),
+        reach=jnp.where((jnp.abs(S) <= params.eps) & (acc["reach"] == n), k, acc["reach"]) if sliding else acc["reach"],
+        tv=acc["tv"] + jnp.where(check, jnp.abs(u - acc["u1"]), 0.0),
+        u1=u,
+        peak=jnp.maximum(acc["peak"], jnp.abs(u)),
+        S1=S,
+        S2=acc["S1"],
+        n_out=acc["n_out"] + jnp.where(check, o, 0),
+        n_viol=acc["n_viol"] + jnp.where(check, v, 0),
+        lost=acc["lost"] + (~jnp.asarray(record["measured"], bool)).astype(jnp.int32),
+        margin=jnp.minimum(acc["margin"], jnp.min(jnp.minimum(q - lo, hi - q))),
+        finite=acc["finite"] & jnp.all(jnp.isfinite(e_true)) & jnp.all(jnp.isfinite(u)) & jnp.all(jnp.isfinite(q)),
+        diverged=acc["diverged"] | jnp.any(jnp.abs(e_true) > config.diverge_threshold),
+    )
+
+
+def metrics_finalize(acc: dict, params, *, n_steps: int, dt: float, surface_scale,
+                     config: MetricsConfig = MetricsConfig()) -> dict:
+    """The per-run metrics (see :func:`run_metrics`) from the accumulator after the last frame."""
+    n = n_steps
+    dtype = acc["sq"].dtype
+    sliding = has_surface(params)
+    c = jnp.asarray(surface_scale, dtype)
+    # The last sample's V-dot is one-sided.
+    o, v = _lyapunov_sample(params, acc["S1"], (0.5 * acc["S1"] ** 2 - 0.5 * acc["S2"] ** 2) / dt, c, sliding)
+    n_out, n_viol = acc["n_out"] + o, acc["n_viol"] + v
+    settle_idx = acc["last_out"] + 1
+    nan5 = jnp.full(5, jnp.nan, dtype)
+    return dict(
+        settling_time=jnp.where(settle_idx >= n, jnp.inf, settle_idx * dt),
+        rms_error=jnp.sqrt(acc["sq"] / n),
+        final_error=acc["final"] / min(_window(dt, config), n),
+        reaching_time=jnp.where(acc["reach"] < n, acc["reach"] * dt, jnp.inf) if sliding else nan5,
+        chattering=acc["tv"],
+        lyapunov_violation=jnp.where(n_out > 0, n_viol / jnp.maximum(n_out, 1), 0.0) if sliding else nan5,
+        peak_velocity=acc["peak"],
+        frames_lost=acc["lost"],
+        joint_limit_margin=acc["margin"],
+        finite=acc["finite"],
+        diverged=acc["diverged"],
+        target_lost=acc["lost"] > config.max_lost_fraction * n,
+    )
+
+
+def run_metrics(trace, gains, dt: float, surface_scale, config: MetricsConfig = MetricsConfig()) -> dict:
+    """A dict of per-run metrics (each (5,) per axis unless noted) of a stored
+    :class:`~jaxvs.sim.closed_loop.Trace`: the accumulator
+    (:func:`metrics_init`, :func:`metrics_update`, :func:`metrics_finalize`)
+    run over its frames, the same definition the streaming evaluation
+    (:func:`jaxvs.sim.monte_carlo.rollout_metrics`) updates inside the loop.
 
     settling_time [s] (inf if never settled), rms_error and final_error
     [cm | deg], reaching_time [s] of |S| <= eps (inf if never), chattering
     (total variation of u [m/s | rad/s]), lyapunov_violation (fraction of
-    samples outside the layer violating eq. 15), peak_velocity |u| max,
-    frames_lost (scalar), joint_limit_margin (scalar, min distance of any
-    joint to a limit [m | rad]), finite / diverged / target_lost (scalar
-    bools; target_lost: frames_lost > max_lost_fraction of the run). For
-    PBVS gains (no sliding surface) reaching_time and lyapunov_violation are NaN."""
-    scale = jnp.asarray(REPORT_SCALE, trace.e_true.dtype)
-    err = jnp.abs(trace.e_true) * scale
-    n = err.shape[0]
-    tol = jnp.asarray(config.settle_tolerance, err.dtype)
-    outside = err > tol
-    # Settled at k if no sample from k on is outside: last outside index + 1.
-    any_out = jnp.any(outside, axis=0)
-    last_out = n - 1 - jnp.argmax(outside[::-1], axis=0)
-    settle_idx = jnp.where(any_out, last_out + 1, 0)
-    settling = jnp.where(settle_idx >= n, jnp.inf, settle_idx * dt)
-    window = max(1, int(round(config.final_window / dt)))
-    if isinstance(gains, PBVSGains):  # no sliding surface: these do not apply
-        reach = jnp.full((5,), jnp.nan, err.dtype)
-        lyap_fraction = jnp.full((5,), jnp.nan, err.dtype)
-    else:
-        reach = _first_true_time(jnp.abs(trace.S) <= gains.eps, dt)
-        lyap_fraction = check_lyapunov(trace.S, trace.V_dot, gains, surface_scale).fraction
-    lo, hi = jnp.asarray(rv2aj.LOWER_LIMITS, trace.q.dtype), jnp.asarray(rv2aj.UPPER_LIMITS, trace.q.dtype)
-    margin = jnp.min(jnp.minimum(trace.q - lo, hi - trace.q))
-    finite = jnp.all(jnp.isfinite(trace.e_true)) & jnp.all(jnp.isfinite(trace.u)) & jnp.all(jnp.isfinite(trace.q))
-    diverged = jnp.any(jnp.abs(trace.e_true) > config.diverge_threshold)
-    return dict(
-        settling_time=settling,
-        rms_error=jnp.sqrt(jnp.mean(err**2, axis=0)),
-        final_error=jnp.mean(err[-window:], axis=0),
-        reaching_time=reach,
-        chattering=total_variation(trace.u),
-        lyapunov_violation=lyap_fraction,
-        peak_velocity=jnp.max(jnp.abs(trace.u), axis=0),
-        frames_lost=jnp.sum(~trace.measured),
-        joint_limit_margin=margin,
-        finite=finite,
-        diverged=diverged,
-        target_lost=jnp.sum(~trace.measured) > config.max_lost_fraction * n,
-    )
+    samples outside the layer violating eq. 15, with the central-difference
+    V-dot of S), peak_velocity |u| max, frames_lost (scalar),
+    joint_limit_margin (scalar, min distance of any joint to a limit
+    [m | rad]), finite / diverged / target_lost (scalar bools; target_lost:
+    frames_lost > max_lost_fraction of the run). For PBVS gains (no sliding
+    surface) reaching_time and lyapunov_violation are NaN."""
+    n = int(np.shape(trace.e_true)[0])
+    if n < 2:
+        raise ValueError(f"trace must hold at least 2 frames for the metrics, got {n}")
+    kw = dict(n_steps=n, dt=dt, surface_scale=surface_scale, config=config)
+    records = {name: getattr(trace, name) for name in ("e_true", "S", "u", "measured", "q")}
+    acc, _ = jax.lax.scan(lambda a, r: (metrics_update(a, r, gains, **kw), None),
+                          metrics_init(n, jnp.asarray(trace.e_true).dtype), records)
+    return metrics_finalize(acc, gains, **kw)

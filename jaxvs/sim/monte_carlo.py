@@ -9,14 +9,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..control import Gains, PBVSGains, lyapunov_bound
-from ..robot import rv2aj
+from ..control import Gains, PBVSGains
 from .closed_loop import SimConfig, init, rollout, step
-from .metrics import METRIC_NAMES, REPORT_SCALE, MetricsConfig, run_metrics
+from .metrics import METRIC_NAMES, MetricsConfig, metrics_finalize, metrics_init, metrics_update, run_metrics
 from .scenarios import Trajectory
 from .workspace import check_reachable
 from .._validate import is_concrete
-from .._precision import full_precision
+from .._precision import as_default_float, full_precision
 
 __all__ = ["EvalResult", "evaluate", "trace_count", "rollout_metrics", "batch_mesh", "shard_batch", "chunk_runs", "run_memory_bytes"]
 
@@ -46,103 +45,42 @@ def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Tr
                     metrics_config: MetricsConfig = MetricsConfig()) -> dict:
     """``run_metrics(rollout(...))`` without storing the trace.
 
-    The metrics are accumulated in the scan's carry (sums, running min / max,
-    last-outside and first-inside indices, the two previous surfaces for the
-    central-difference V-dot), so memory per run is O(1) in the horizon
+    The metrics are accumulated in the scan's carry (the accumulator of
+    :mod:`jaxvs.sim.metrics`: :func:`~jaxvs.sim.metrics.metrics_update` per
+    frame, the one definition :func:`~jaxvs.sim.metrics.run_metrics` also
+    runs over a stored trace), so memory per run is O(1) in the horizon
     instead of ~80 floats per step; this is what makes 10^5 x 10^3-step
-    batches fit on one GPU. Equal to the trace-based metrics up to the order
-    of floating-point sums (tested)."""
+    batches fit on one GPU."""
     n = int(np.shape(trajectory.world_poses)[0])
     if n < 2:
         raise ValueError(f"trajectory must have at least 2 steps for the metrics, got {n}")
-    dt = config.dt
+    params, config, trajectory = as_default_float((params, config, trajectory))
     state = init(config, trajectory, key)
-    dtype = state.q.dtype
-    scale = jnp.asarray(REPORT_SCALE, dtype)
-    tol = jnp.asarray(metrics_config.settle_tolerance, dtype)
-    window = max(1, int(round(metrics_config.final_window / dt)))
-    c = jnp.asarray(config.smc.surface_scale, dtype)
-    lo, hi = jnp.asarray(rv2aj.LOWER_LIMITS, dtype), jnp.asarray(rv2aj.UPPER_LIMITS, dtype)
-    z5, i5 = jnp.zeros(5, dtype), jnp.zeros(5, jnp.int32)
-
-    sliding = not isinstance(params, PBVSGains)  # PBVS: no surface, no Lyapunov / reaching metrics
-
-    def lyap_sample(S_j, V_dot_j):
-        if not sliding:
-            return jnp.zeros(5, jnp.int32), jnp.zeros(5, jnp.int32)
-        outside = jnp.abs(S_j) >= params.eps
-        violated = outside & (V_dot_j > lyapunov_bound(S_j, params.lambda_, params.beta0, c))
-        return outside.astype(jnp.int32), violated.astype(jnp.int32)
+    kw = dict(n_steps=n, dt=config.dt, surface_scale=config.smc.surface_scale, config=metrics_config)
 
     def body(carry, world_pose):
-        st, a = carry
+        st, acc = carry
         st, rec = step(params, config, st, world_pose)
-        k = a["k"]
-        err = jnp.abs(rec["e_true"]) * scale
-        S, u = rec["S"], rec["u"]
-        V, V1, V2 = 0.5 * S**2, 0.5 * a["S1"] ** 2, 0.5 * a["S2"] ** 2
-        # V-dot of the previous sample (k - 1): one-sided at 0, central after.
-        vdot_prev = jnp.where(k == 1, (V - V1) / dt, (V - V2) / (2 * dt))
-        o, v = lyap_sample(a["S1"], vdot_prev)
-        check = k >= 1
-        a = dict(
-            k=k + 1,
-            sq=a["sq"] + err**2,
-            final=a["final"] + jnp.where(k >= n - window, err, 0.0),
-            last_out=jnp.where(err > tol, k, a["last_out"]),
-            reach=jnp.where((jnp.abs(S) <= params.eps) & (a["reach"] == n), k, a["reach"]) if sliding else a["reach"],
-            tv=a["tv"] + jnp.where(check, jnp.abs(u - a["u1"]), 0.0),
-            u1=u,
-            peak=jnp.maximum(a["peak"], jnp.abs(u)),
-            S1=S,
-            S2=a["S1"],
-            n_out=a["n_out"] + jnp.where(check, o, 0),
-            n_viol=a["n_viol"] + jnp.where(check, v, 0),
-            lost=a["lost"] + (~rec["measured"]).astype(jnp.int32),
-            margin=jnp.minimum(a["margin"], jnp.min(jnp.minimum(rec["q"] - lo, hi - rec["q"]))),
-            finite=a["finite"] & jnp.all(jnp.isfinite(rec["e_true"])) & jnp.all(jnp.isfinite(u)) & jnp.all(jnp.isfinite(rec["q"])),
-            diverged=a["diverged"] | jnp.any(jnp.abs(rec["e_true"]) > metrics_config.diverge_threshold),
-        )
-        return (st, a), None
+        return (st, metrics_update(acc, rec, params, **kw)), None
 
-    acc = dict(k=jnp.int32(0), sq=z5, final=z5, last_out=i5 - 1, reach=i5 + n, tv=z5, u1=z5, peak=z5, S1=z5, S2=z5,
-               n_out=i5, n_viol=i5, lost=jnp.int32(0), margin=jnp.asarray(jnp.inf, dtype), finite=jnp.bool_(True),
-               diverged=jnp.bool_(False))
-    (_, a), _ = jax.lax.scan(body, (state, acc), trajectory.world_poses)
-    # The last sample's V-dot is one-sided.
-    o, v = lyap_sample(a["S1"], (0.5 * a["S1"] ** 2 - 0.5 * a["S2"] ** 2) / dt)
-    n_out, n_viol = a["n_out"] + o, a["n_viol"] + v
-    settle_idx = a["last_out"] + 1
-    return dict(
-        settling_time=jnp.where(settle_idx >= n, jnp.inf, settle_idx * dt),
-        rms_error=jnp.sqrt(a["sq"] / n),
-        final_error=a["final"] / window,
-        reaching_time=jnp.where(a["reach"] < n, a["reach"] * dt, jnp.inf) if sliding else jnp.full(5, jnp.nan, dtype),
-        chattering=a["tv"],
-        lyapunov_violation=jnp.where(n_out > 0, n_viol / jnp.maximum(n_out, 1), 0.0) if sliding else jnp.full(5, jnp.nan, dtype),
-        peak_velocity=a["peak"],
-        frames_lost=a["lost"],
-        joint_limit_margin=a["margin"],
-        finite=a["finite"],
-        diverged=a["diverged"],
-        target_lost=a["lost"] > metrics_config.max_lost_fraction * n,
-    )
+    (_, acc), _ = jax.lax.scan(body, (state, metrics_init(n, state.q.dtype)), trajectory.world_poses)
+    return metrics_finalize(acc, params, **kw)
 
 
-def _batched(params, config, trajectories, keys, metrics_config, streaming=True):
+def _batched(params, config, trajectories, keys, metrics_config, streaming=True, params_batched=False):
     _TRACES["evaluate"] += 1  # runs at trace time only
 
-    def one(traj, key):
+    def one(p, traj, key):
         if streaming:
-            return rollout_metrics(params, config, traj, key, metrics_config)
-        trace = rollout(params, config, traj, key)
-        return run_metrics(trace, params, config.dt, config.smc.surface_scale, metrics_config)
+            return rollout_metrics(p, config, traj, key, metrics_config)
+        trace = rollout(p, config, traj, key)
+        return run_metrics(trace, p, config.dt, config.smc.surface_scale, metrics_config)
 
     shared = jnp.ndim(trajectories.world_poses) == 2  # one trajectory, many seeds
-    return jax.vmap(one, in_axes=(None if shared else 0, 0))(trajectories, keys)
+    return jax.vmap(one, in_axes=(0 if params_batched else None, None if shared else 0, 0))(params, trajectories, keys)
 
 
-_batched_jit = jax.jit(_batched, static_argnames=("metrics_config", "streaming"))
+_batched_jit = jax.jit(_batched, static_argnames=("metrics_config", "streaming", "params_batched"))
 
 
 def batch_mesh(devices=None):
@@ -173,7 +111,7 @@ def shard_batch(tree, mesh):
     return jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), tree)
 
 
-def _run_chunk(params, config, trajectories, keys, batched, size, mesh, metrics_config, streaming):
+def _run_chunk(params, config, trajectories, keys, batched, size, mesh, metrics_config, streaming, params_batched=False):
     """Metrics (numpy, one row per run) of up to ``size`` runs, padded to
     ``size`` with copies of the last run (dropped again), on ``mesh``."""
     n = keys.shape[0]
@@ -183,12 +121,16 @@ def _run_chunk(params, config, trajectories, keys, batched, size, mesh, metrics_
         keys = padder(keys)
         if batched:
             trajectories = jax.tree_util.tree_map(padder, trajectories)
+        if params_batched:
+            params = jax.tree_util.tree_map(padder, params)
     if mesh is not None:
         keys = shard_batch(keys, mesh)
         if batched:
             trajectories = shard_batch(trajectories, mesh)
+        if params_batched:
+            params = shard_batch(params, mesh)
     out = jax.device_get(_batched_jit(params, config, trajectories, keys, metrics_config=metrics_config,
-                                      streaming=bool(streaming)))
+                                      streaming=bool(streaming), params_batched=bool(params_batched)))
     return {k: np.asarray(v)[:n] for k, v in out.items()}
 
 
@@ -246,10 +188,24 @@ def chunk_runs(n_runs: int, n_steps: int, *, streaming: bool = True, devices=Non
     return int(min(per_device * n_dev, whole))
 
 
+def _params_batched(params, params_batched, n_runs) -> bool:
+    """Whether ``params`` holds one parameter set per run (checked against the B runs)."""
+    leaves = jax.tree_util.tree_leaves(params)
+    if params_batched is None:
+        params_batched = isinstance(params, (Gains, PBVSGains)) and bool(leaves) and all(np.ndim(x) == 2 for x in leaves)
+    if params_batched:
+        sizes = {np.shape(x)[0] if np.ndim(x) else None for x in leaves}
+        if sizes != {n_runs}:
+            raise ValueError(f"params: a batch of parameter sets needs a leading axis of {n_runs} (one per run) on every leaf, "
+                             f"got leading sizes {sorted(sizes, key=str)}")
+    return bool(params_batched)
+
+
 @full_precision
 def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Trajectory, keys, *,
              metrics_config: MetricsConfig = MetricsConfig(), streaming: bool = True, devices=None,
-             check_reach: bool = True, chunk_size: int | None = None, progress: bool = False) -> EvalResult:
+             check_reach: bool = True, chunk_size: int | None = None, progress: bool = False,
+             params_batched: bool | None = None) -> EvalResult:
     """Roll out every (trajectory, key) pair in one jit-compiled, vmapped call.
 
     trajectories: a batched :class:`Trajectory` (world_poses (B, N, 6)), or
@@ -277,16 +233,27 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
     padded): ``chunk_size`` runs per call, or by default as many as fit in a
     quarter of the device memory (:func:`chunk_runs`; on CPU at most 4096).
     The results equal one call's (tested). ``progress`` prints the chunk
-    plan and its memory estimate, then a progress bar with the time left."""
+    plan and its memory estimate, then a progress bar with the time left.
+
+    ``params`` is one parameter set for every run, or a batch of them (every
+    leaf with a leading axis B, e.g. ``Gains`` with (B, 5) leaves stacked by
+    ``jax.tree_util.tree_map(lambda *x: jnp.stack(x), *gains_list)``): run b
+    then uses ``params[b]`` (with trajectory b or the shared one, and key b).
+    ``params_batched`` says which; by default a ``Gains`` / ``PBVSGains``
+    with 2-D leaves is a batch."""
     wp = np.shape(trajectories.world_poses)
     if len(wp) not in (2, 3) or wp[-1] != 6:
         raise ValueError(f"trajectories.world_poses must have shape (B, N, 6) or (N, 6) (one trajectory for every key), got {wp}")
     keys = jnp.asarray(keys)
+    if keys.ndim == 2 and keys.dtype == jnp.uint32 and keys.shape[-1] == 2:  # raw jax.random.PRNGKey keys
+        keys = jax.random.wrap_key_data(keys)
     if keys.ndim != 1 or (len(wp) == 3 and keys.shape[0] != wp[0]):
         raise ValueError(f"keys must be a (B,) array with one key per trajectory: got shape {keys.shape} for batch {wp[:1]}")
     n_runs = keys.shape[0]
     if n_runs == 0:
         raise ValueError("keys must hold at least one run (one PRNG key per run), got 0")
+    params_batched = _params_batched(params, params_batched, n_runs)
+    params, config, trajectories = as_default_float((params, config, trajectories))
     if check_reach and is_concrete(trajectories.world_poses) and is_concrete(config.desired_pose):
         # Each run's start: a target the robot cannot bring to the desired
         # pose at all is bad input. (Later frames of a random trajectory may
@@ -312,9 +279,11 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
             stop = min(start + chunk, n_runs)
             sub_keys = keys[start:stop]
             sub_trajs = jax.tree_util.tree_map(lambda x: x[start:stop], trajectories) if batched else trajectories
+            sub_params = jax.tree_util.tree_map(lambda x: x[start:stop], params) if params_batched else params
             # Every chunk has the same shape (the last padded, as is a single
             # chunk to the device count, by chunk_runs): one compile.
-            parts.append(_run_chunk(params, config, sub_trajs, sub_keys, batched, chunk, mesh, metrics_config, streaming))
+            parts.append(_run_chunk(sub_params, config, sub_trajs, sub_keys, batched, chunk, mesh, metrics_config, streaming,
+                                    params_batched))
             bar.update(stop - start)
     per_run = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     diverged = ~np.asarray(per_run["finite"]) | np.asarray(per_run["diverged"])
