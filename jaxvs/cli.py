@@ -110,6 +110,47 @@ def _runs(text):
     return v
 
 
+_FORMS = ("implicit", "explicit")
+_SWITCH_CHOICES = ("sign", "sat")
+
+
+class _Once(argparse.Action):
+    """Store a value once: the same setting given twice (``--law`` and its
+    alias ``--form``, or ``--switch`` and the old ``--law sign|sat``) with
+    different values is an error naming both flags."""
+
+    def _store(self, parser, namespace, dest, value, option_string):
+        given = getattr(namespace, "_given", None) or {}
+        previous = given.get(dest)
+        if previous is not None and previous[1] != value:
+            parser.error(f"argument {option_string} {value}: conflicts with {previous[0]} {previous[1]}")
+        given[dest] = (option_string, value)
+        namespace._given = given
+        setattr(namespace, dest, value)
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        self._store(parser, namespace, self.dest, value, option_string)
+
+
+class _LawAction(_Once):
+    """``--law``: the control-law form, as the API's ``law=`` (implicit |
+    explicit). Its old meaning, the switching function (``--law sign|sat``,
+    now ``--switch``), still works."""
+
+    def __init__(self, *args, allow_switch: bool = True, **kwargs):
+        self.allow_switch = allow_switch
+        super().__init__(*args, **kwargs)
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        if value in _FORMS:
+            self._store(parser, namespace, "form", value, option_string)
+        elif value in _SWITCH_CHOICES and self.allow_switch:
+            self._store(parser, namespace, "switch", value, option_string)
+        else:
+            extra = " (sign and sat, the old meaning of --law, are --switch)" if self.allow_switch else ""
+            parser.error(f"argument --law: invalid choice {value!r}; choose implicit or explicit{extra}")
+
+
 def _gains(args):
     from . import io
 
@@ -122,7 +163,7 @@ def _gains(args):
         if meta.get("controller") == "pbvs":
             return gains, "sat", "pbvs", str(args.params)
         return gains, meta["switch"], meta["law"], str(args.params)
-    switch = getattr(args, "law", None) or "sat"
+    switch = getattr(args, "switch", None) or "sat"
     return paper_gains(switch), switch, None, f"Table 1 ({switch})"
 
 
@@ -560,16 +601,30 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="jaxvs", description="Position-based visual servoing with sliding-mode control, in JAX.")
     parser.add_argument("--version", action="version", version=f"jaxvs {__version__}")
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help="do not use JAX's persistent compilation cache (default: on, in $JAXVS_CACHE_DIR or "
+                             "~/.cache/jaxvs/xla; JAXVS_COMPILE_CACHE=0 also turns it off)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     def sensing_flag(p, default_help="paper"):
         p.add_argument("--sensing", choices=_SENSING_CHOICES, default=None,
                        help=f"sensing preset: simulated pixel noise and the estimator's assumed noise (default {default_help})")
 
-    def common(p, duration_help):
-        p.add_argument("--scenario", choices=_SCENARIO_CHOICES, default="exp1", help="target trajectory (default exp1)")
-        p.add_argument("--law", choices=("sign", "sat"), default=None, help="Table-1 switching function when no --params (default sat)")
-        p.add_argument("--form", choices=("implicit", "explicit"), default=None, help="control-law form (default: the gains file's, else implicit)")
+    def law_flags(p, allow_switch=True):
+        p.add_argument("--law", action=_LawAction, allow_switch=allow_switch, dest="form", default=None,
+                       metavar="{implicit,explicit}",
+                       help="control-law form, the API's law= (default: the gains file's, else implicit)"
+                            + ("; the old --law sign|sat still sets --switch" if allow_switch else ""))
+        p.add_argument("--form", choices=_FORMS, action=_Once, default=None, help="old name of --law")
+        p.add_argument("--no-compile-cache", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+
+    def common(p, duration_help, scenario_default="exp1"):
+        p.add_argument("--scenario", choices=_SCENARIO_CHOICES, default=None,
+                       help=f"target trajectory (default {scenario_default})")
+        p.set_defaults(scenario_default=scenario_default)
+        law_flags(p)
+        p.add_argument("--switch", choices=_SWITCH_CHOICES, action=_Once, default=None,
+                       help="Table-1 switching function when no --params (the API's switch=; default sat)")
         p.add_argument("--params", help="gains file (jaxvs.gains JSON); default Table 1")
         p.add_argument("--seed", type=_seed, default=0, help=f"random seed, 0 to {MAX_SEED} (default 0)")
         p.add_argument("--duration", type=_duration, default=None, help=duration_help)
@@ -587,7 +642,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_simulate, out_kind="folder")
     p = sub.add_parser("evaluate", help="batched Monte Carlo evaluation in one jit call")
-    common(p, "seconds per run (default: exp1 5, exp2 35, random 10)")
+    common(p, "seconds per run (default: exp1 5, exp2 35, random 10)", scenario_default="random")
     p.add_argument("--runs", type=_runs, default=64)
     p.add_argument("--out", default="metrics.json", help="output JSON")
     p.add_argument("--compare", action="store_true",
@@ -611,12 +666,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check", action="store_true", help="validate the config and --out, print the config, and stop")
     p.add_argument("--controller", choices=("smc", "pbvs"), default=None,
                    help="tune the sliding-mode gains (default) or the classical PBVS gains")
+    p.add_argument("--no-compile-cache", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     sensing_flag(p, "the config's, paper")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_tune, out_kind="folder")
     p = sub.add_parser("reproduce", help="the paper's Exp. I (sign, sat) and Exp. II with Table-1 gains")
     p.add_argument("--out", default="runs/reproduce", help="output folder")
-    p.add_argument("--form", choices=("implicit", "explicit"), default="implicit")
+    law_flags(p, allow_switch=False)  # both switches are run
     p.add_argument("--seed", type=_seed, default=0, help=f"random seed, 0 to {MAX_SEED} (default 0)")
     p.add_argument("--params", help="tuned SMC gains file to add to the controller comparison")
     p.add_argument("--pbvs-params", help="tuned PBVS gains file to add to the controller comparison")
@@ -644,6 +700,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     kind = getattr(args, "out_kind", None)
     try:
+        _resolve_defaults(args)
+    except CLIError as exc:
+        print(f"jaxvs {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    compiles = args.command in _COMPILING_COMMANDS
+    if compiles:
+        _compile_setup(args)
+    try:
         if kind == "folder":
             check_writable_folder(args.out, "--out")
             with OutputLock(args.out, f"jaxvs {args.command}"):
@@ -659,6 +723,65 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"jaxvs {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if compiles:
+            from .compilation import report_compiles
+
+            report_compiles(False)
+
+
+def _exp2_cut_warning(duration: float | None, flag_context: str) -> None:
+    """Warn when --duration ends Exp. II before some of its moves (the paper's 35 s run has all six)."""
+    if duration is None:
+        return
+    from .sim.scenarios import EXP2_MOVES
+
+    starts = sorted({(axis, t0) for axis, t0, _, _ in EXP2_MOVES}, key=lambda m: m[1])
+    last_tracked = max(t1 for _, _, t1, _ in EXP2_MOVES)
+    seen = [m for m in starts if m[1] < duration]
+    if not seen:
+        print(f"jaxvs: warning: --duration {duration:g} s ends Exp. II{flag_context} before its first move "
+              f"({starts[0][0]} at {starts[0][1]:g} s): those runs hold a still target", file=sys.stderr)
+    elif duration < last_tracked:
+        cut = ", ".join(f"{a} at {t:g} s" for a, t in starts if t >= duration) or "none"
+        print(f"jaxvs: warning: --duration {duration:g} s cuts Exp. II{flag_context} short (the paper tracks its last move "
+              f"until {last_tracked:g} s); moves not run: {cut}", file=sys.stderr)
+
+
+def _resolve_defaults(args) -> None:
+    """Defaults that depend on other flags, and flags a mode would ignore."""
+    if hasattr(args, "scenario_default"):
+        given = args.scenario is not None
+        if args.command == "evaluate" and (args.compare or args.faults is not None):
+            mode = "--compare (exp1, exp2 and random runs)" if args.compare else "--faults (exp1 runs)"
+            for flag, value in (("--scenario", args.scenario), ("--switch", args.switch)):
+                if value is not None:
+                    raise CLIError(f"{flag} is not used by {mode}; leave it out")
+            if args.compare:
+                _exp2_cut_warning(args.duration, " (the --compare scenario)")
+        args.scenario = args.scenario if given else args.scenario_default
+        if args.scenario == "exp2" and not (args.command == "evaluate" and (args.compare or args.faults is not None)):
+            _exp2_cut_warning(args.duration, "")
+    if args.command == "reproduce":
+        args.form = args.form or "implicit"
+
+
+#: Commands that compile the loop (bench is left out: it measures compile time).
+_COMPILING_COMMANDS = ("simulate", "evaluate", "tune", "reproduce")
+
+
+def _compile_setup(args) -> None:
+    """The persistent compilation cache (unless --no-compile-cache or
+    JAXVS_COMPILE_CACHE=0) and "compiling ..." lines (unless --quiet)."""
+    from . import compilation
+
+    if not (args.no_compile_cache or compilation.cache_disabled_by_env()):
+        try:
+            compilation.enable_cache()
+        except ValueError as exc:  # an unwritable cache folder must not stop the run
+            print(f"jaxvs {args.command}: warning: {exc}; running without the compile cache", file=sys.stderr)
+    if not getattr(args, "quiet", False):
+        compilation.report_compiles()
 
 
 if __name__ == "__main__":  # pragma: no cover

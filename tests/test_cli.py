@@ -217,3 +217,73 @@ def test_progress_bar_uses_the_widget_only_with_ipywidgets(monkeypatch):
     bar = progress_bar(range(3), disable=True)
     assert type(bar) is tqdm.auto.tqdm
     bar.close()
+
+
+def test_flags_are_named_as_the_api_and_old_flags_still_work(capsys):
+    """--law is the API's law= (the form), --switch the API's switch=; the old
+    --law sign|sat and --form keep working; two flags for one setting that
+    disagree, and flags a mode ignores, are errors naming them."""
+    parser = cli.build_parser()
+
+    def parsed(*argv):
+        args = parser.parse_args(list(argv))
+        cli._resolve_defaults(args)
+        return args
+
+    a = parsed("simulate", "--law", "explicit", "--switch", "sign")
+    assert (a.form, a.switch, a.scenario) == ("explicit", "sign", "exp1")
+    a = parsed("simulate", "--law", "sign", "--form", "explicit")  # the old spelling of the same run
+    assert (a.form, a.switch) == ("explicit", "sign")
+    assert parsed("evaluate").scenario == "random"  # a Monte Carlo over random trajectories by default
+    assert parsed("evaluate", "--scenario", "exp1").scenario == "exp1"
+    assert parsed("reproduce").form == "implicit" and parsed("reproduce", "--law", "explicit").form == "explicit"
+    for argv, match in ((["evaluate", "--switch", "sat", "--law", "sign"], "--law sign: conflicts with --switch sat"),
+                        (["simulate", "--form", "explicit", "--law", "implicit"], "--law implicit: conflicts with --form explicit"),
+                        (["evaluate", "--law", "tanh"], "choose implicit or explicit"),
+                        (["reproduce", "--law", "sat"], "choose implicit or explicit")):
+        with pytest.raises(SystemExit) as exc:  # argparse's exit, status 2, one line
+            cli.main(argv)
+        assert exc.value.code == 2 and match in capsys.readouterr().err
+    for argv, flag in ((["evaluate", "--compare", "--scenario", "exp2"], "--scenario is not used by --compare"),
+                       (["evaluate", "--faults", "--switch", "sign"], "--switch is not used by --faults")):
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err
+        assert flag in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_duration_that_cuts_exp2_short_is_flagged(capsys):
+    parser = cli.build_parser()
+    for argv, needle in ((["evaluate", "--compare", "--duration", "4"], "before its first move (x at 6 s)"),
+                         (["simulate", "--scenario", "exp2", "--duration", "12"], "moves not run: z at 16 s, A at 19 s, B at 25 s"),
+                         (["evaluate", "--scenario", "exp2"], None), (["simulate", "--duration", "4"], None)):
+        cli._resolve_defaults(parser.parse_args(argv))
+        err = capsys.readouterr().err
+        assert (needle in err) if needle else err == "", (argv, err)
+
+
+def test_compile_cache_and_compile_lines(tmp_path):
+    """jaxvs.compilation in a fresh interpreter: the cache folder fills with the
+    compiled program, a second process reads it back, and the reporter says
+    so on the stream it is given."""
+    import textwrap
+
+    script = textwrap.dedent(f"""
+        import io, jax, jax.numpy as jnp
+        from jaxvs import compilation
+        print(compilation.enable_cache(r"{tmp_path / 'cache'}", min_compile_time_s=0))
+        out = io.StringIO()
+        compilation.report_compiles(stream=out, after_s=0.0, min_report_s=0.0)
+        jax.jit(lambda x: jnp.sin(x) @ x.T)(jnp.ones((3, 3))).block_until_ready()
+        compilation.report_compiles(False)
+        jax.jit(lambda x: x + 1)(1.0)
+        print(out.getvalue().strip().splitlines()[-1])
+    """)
+    env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "JAXVS_CACHE_DIR")}
+    first = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300)
+    assert first.returncode == 0, first.stderr[-2000:]
+    lines = first.stdout.splitlines()
+    assert lines[0] == str(tmp_path / "cache") and lines[-1].startswith("jaxvs: compiled <lambda> in ")
+    assert any((tmp_path / "cache").iterdir())
+    second = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300)
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert second.stdout.splitlines()[-1].startswith("jaxvs: loaded <lambda> from the compile cache")
