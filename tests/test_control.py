@@ -182,21 +182,32 @@ def test_sign_law_lyapunov_decrease_and_reaching_time(d_params, S0):
     np.testing.assert_allclose(fd[sl], Vdot[sl], atol=0.02 * np.abs(Vdot[sl]).max() + 1e-9)
 
 
-def test_bound_fails_when_beta_below_phi():
-    """With beta < phi, a disturbance d = lambda phi sign(S) defeats the law."""
+def test_check_lyapunov_flags_a_target_faster_than_phi():
+    """jaxvs' law 1 against the worst-case disturbance d = lambda * D * sign(S):
+    within the gains' bound (D = 0.8 phi) V decreases at the eq.-15 rate and
+    check_lyapunov finds no violation; a target faster than the law's beta
+    (D = 0.5 > beta = 0.3) makes |S| grow and check_lyapunov flags every
+    sample outside the layer."""
+    g = C.Gains.create(lambda_=2.0, beta0=0.2, eps=0.1, phi=0.1)
+    dt, n = 1e-3, 3000
     with jax.enable_x64(True):
-        phi, beta, lam = 0.5, 0.3, 2.0
-        S, dt = 1.0, 1e-3
-        Vdots = []
-        for _ in range(1000):
-            u = -beta * np.sign(S)
-            S_dot = lam * phi * np.sign(S) + lam * u
-            Vdots.append(S * S_dot)
-            S += dt * S_dot
-        g_bad_beta0 = 0.1  # the decrease rate such a gain set would claim
-        bound = -lam * g_bad_beta0 * abs(S)
-    assert min(Vdots) > 0.0 > bound  # V grows: no decrease, let alone the bound
-    assert S > 1.0
+        def run(D):
+            def step(S, _):
+                S_dot = g.lambda_ * D * jnp.sign(S) + g.lambda_ * C.law1(S, g.beta, g.eps, "sign")
+                return S + dt * S_dot, S
+
+            _, S = jax.lax.scan(step, jnp.full(5, 1.0), None, length=n)
+            return S, C.lyapunov_dot_fd(S, dt)
+
+        S_ok, Vd_ok = run(0.8 * g.phi[0])
+        S_bad, Vd_bad = run(0.5)
+        ok = C.check_lyapunov(S_ok, Vd_ok, g, SI, layer=False)
+        bad = C.check_lyapunov(S_bad, Vd_bad, g, SI, layer=False)
+    before = np.abs(np.asarray(S_ok)) > 2 * float(g.lambda_[0] * g.beta[0]) * dt  # outside the Euler chattering band
+    assert np.asarray(ok.violated)[before].sum() == 0
+    assert float(np.abs(np.asarray(S_ok)[-1, 0])) < 0.01  # S = 0 reached within the bound |S0| / (lambda beta0) = 2.5 s
+    assert np.all(np.asarray(bad.fraction) > 0.99) and np.all(np.asarray(bad.first_index) <= 1)
+    np.testing.assert_allclose(np.asarray(S_bad)[-1], 1.0 + 2.0 * (0.5 - 0.3) * (n - 1) * dt, rtol=1e-9)  # S-dot = lambda (D - beta)
 
 
 @given(disturbance_params)

@@ -137,8 +137,12 @@ def test_kf_matches_paper_matrices():
     np.testing.assert_allclose(Fp, np.kron(np.eye(6), block), atol=1e-7)
     C = np.asarray(kf.observation_matrix())
     np.testing.assert_array_equal(C[:, kf.PAPER_ORDER], kf.paper_observation_matrix())
-    # The paper's printed j = 4i - 3 would select states 1, 5, 9, 13, 17, 21 (21 > 18).
-    assert 4 * 6 - 3 > 18
+    # The paper's printed j = 4i - 3 would select states 1, 5, 9, ..., 21 of 18.
+    # With the typo fixed, the paper's C on the paper-ordered state and
+    # jaxvs' C on its own order both read the pose and nothing else.
+    x = np.arange(1.0, 19.0)  # pose 1..6, velocity 7..12, acceleration 13..18 (jaxvs order)
+    np.testing.assert_array_equal(kf.paper_observation_matrix() @ x[kf.PAPER_ORDER], x[:6])
+    np.testing.assert_array_equal(C @ x, x[:6])
 
 
 def test_kf_wraps_angle_innovation():
