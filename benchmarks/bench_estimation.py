@@ -19,13 +19,13 @@ from jaxvs import camera as cam
 from jaxvs import estimation as E
 
 from ._common import RESULTS, best_of, machine_info, write_json
-from jaxvs.bench._baseline import _poses, estimation_baseline as bench_filterpy
+from jaxvs.bench._baseline import baseline_poses, estimation_baseline as bench_filterpy
 
 DT = 1.0 / 30.0
 
 
 def bench_jax(batch: int, n_frames: int, cfg) -> dict:
-    poses = jnp.asarray(_poses(n_frames), jnp.float32)
+    poses = jnp.asarray(baseline_poses(n_frames), jnp.float32)
     pix, vis = jax.vmap(lambda p: cam.project(cfg.camera, p, cfg.points_obj))(poses)
     keys = jax.random.split(jax.random.key(0), batch)
     noisy = jax.vmap(lambda k: pix + 0.5 * jax.random.normal(k, pix.shape))(keys)  # (B, N, 4, 2)

@@ -59,3 +59,25 @@ def check_int(name: str, value, *, minimum: int | None = None) -> None:
         raise ValueError(f"{name} must be an integer, got {value!r}")
     if minimum is not None and value < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {value}")
+
+
+#: The paper's 5 task axes (jaxvs.control.AXES; kept here so the control
+#: modules and the loaders share one per-axis check).
+TASK_AXES = ("x", "y", "z", "A", "B")
+
+
+def per_axis(name: str, value):
+    """``value`` as per-axis values (..., 5) over :data:`TASK_AXES`: a scalar
+    is broadcast; concrete inputs become float64 NumPy (exported values stay
+    exact: Table 1's 0.13 stays 0.13), traced inputs stay JAX arrays.
+    ValueError naming ``name`` for any other shape."""
+    import jax.numpy as jnp
+
+    n = len(TASK_AXES)
+    concrete = is_concrete(value) or (isinstance(value, (list, tuple)) and all(is_concrete(v) for v in value))
+    arr = np.asarray(value, dtype=float) if concrete else jnp.asarray(value)
+    if arr.ndim == 0:
+        arr = np.full((n,), arr) if isinstance(arr, np.ndarray) else jnp.broadcast_to(arr, (n,))
+    if arr.shape[-1:] != (n,):
+        raise ValueError(f"{name} must be a scalar or have shape (5,) (axes {TASK_AXES}), got {arr.shape}")
+    return arr

@@ -3,7 +3,7 @@
 Schema ``jaxvs.gains`` version 1::
 
     {"schema": "jaxvs.gains", "schema_version": 1, "jaxvs_version": "...",
-     "axes": ["x", "y", "z", "A", "B"],
+     "controller": "smc", "axes": ["x", "y", "z", "A", "B"],
      "gains": {"lambda_": [5], "beta0": [5], "eps": [5], "phi": [5],
                "margin": [5], "beta": [5]},
      "units": {...}, "surface_scale": [5], "switch": "sat", "law": "implicit",
@@ -12,7 +12,8 @@ Schema ``jaxvs.gains`` version 1::
 
 A classical-PBVS gains file (``"controller": "pbvs"``) has instead
 ``"gains": {"lambda_0": [5], "lambda_inf": [5], "lambda_slope": [5]}`` and
-no switch, law or surface scale; a file without ``controller`` is an SMC file.
+no switch, law or surface scale. Files name their controller; a file without
+``controller`` (written before it was recorded) is an SMC file.
 
 Reading rejects unknown keys, a wrong schema or version, non-finite,
 non-positive or out-of-range gains (above ``MAX_GAIN``), booleans where
@@ -72,6 +73,9 @@ def save_gains(path, gains: Gains, *, switch: str = "sat", law: str = "implicit"
         return atomic_write_json(path, payload)
     if not isinstance(gains, Gains):
         raise ValueError(f"gains must be Gains or PBVSGains, got {type(gains).__name__}")
+    if any(np.shape(getattr(gains, k)) != (len(AXES),) for k in ("lambda_", "beta0", "eps", "phi", "margin")):
+        raise ValueError(f"gains must be one gains set with (5,) leaves, got shapes "
+                         f"{[np.shape(getattr(gains, k)) for k in ('lambda_', 'beta0', 'eps', 'phi', 'margin')]}")
     if switch not in SWITCHES:
         raise ValueError(f"unknown switch {switch!r}; choose one of {SWITCHES}")
     if law not in LAWS:
@@ -81,6 +85,7 @@ def save_gains(path, gains: Gains, *, switch: str = "sat", law: str = "implicit"
         "schema": SCHEMA,
         "schema_version": SCHEMA_VERSION,
         "jaxvs_version": __version__,
+        "controller": "smc",
         "axes": list(AXES),
         "gains": {k: [float(v) for v in g[k]] for k in _GAIN_KEYS},
         "units": UNITS,

@@ -13,14 +13,14 @@ from ._io_util import atomic_savefig, new_figure
 from .control import AXES
 from .sim.metrics import REPORT_SCALE
 
-__all__ = ["plot_surface_control_vdot", "plot_pose", "plot_errors"]
+__all__ = ["plot_surface_control_vdot", "plot_pose", "plot_errors", "finish_figure"]
 
 _UNITS = ("cm", "cm", "cm", "deg", "deg")
 _S_UNITS = ("cm/s", "cm/s", "cm/s", "deg/s", "deg/s")
 _U_UNITS = ("m/s", "m/s", "m/s", "rad/s", "rad/s")
 
 
-def _finish(fig, axes, path, title):
+def finish_figure(fig, axes, path, title):
     """Grid, title, layout; write the PNG atomically and close the figure."""
     for ax in np.ravel(axes):
         ax.grid(alpha=0.3)
@@ -48,7 +48,7 @@ def plot_surface_control_vdot(trace, dt: float, path, *, axes=("x", "A"), eps=No
         grid[2, col].plot(t, np.asarray(trace.V_dot)[:, i], lw=1, color="C2")
         grid[2, col].set_ylabel("dV/dt")
         grid[2, col].set_xlabel("time [s]")
-    return _finish(fig, grid, path, title)
+    return finish_figure(fig, grid, path, title)
 
 
 def plot_pose(trace, dt: float, path, *, desired=None, title: str = ""):
@@ -64,7 +64,7 @@ def plot_pose(trace, dt: float, path, *, desired=None, title: str = ""):
         ax.set_ylabel(f"{AXES[i]} [{_UNITS[i]}]")
     grid[0].legend(loc="upper right", fontsize=8)
     grid[-1].set_xlabel("time [s]")
-    return _finish(fig, grid, path, title)
+    return finish_figure(fig, grid, path, title)
 
 
 def plot_errors(traces: dict, dt: float, path, *, title: str = ""):
@@ -79,4 +79,4 @@ def plot_errors(traces: dict, dt: float, path, *, title: str = ""):
         ax.set_ylabel(f"e_{AXES[i]} [{_UNITS[i]}]")
     grid[0].legend(fontsize=8)
     grid[-1].set_xlabel("time [s]")
-    return _finish(fig, grid, path, title)
+    return finish_figure(fig, grid, path, title)

@@ -87,6 +87,50 @@ def test_short_tuning_run_improves_validation_and_keeps_constraint(tmp_path):
         np.testing.assert_array_equal(np.asarray(r3.lambda_), np.asarray(r1.lambda_))
 
 
+def _tracking_only(trace, gains, sim_config):
+    """A user's objective: mean squared true error [cm^2], nothing else."""
+    return jnp.mean(jnp.sum(trace.e_true**2, -1)) * 1e4
+
+
+def test_tune_takes_an_optax_optimizer_a_custom_objective_and_callbacks():
+    import optax
+
+    from tuning._tune import objective_jit, sim_config_for
+
+    config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=5, validate_every=2)
+    seen = []
+
+    def stop_at_3(info):
+        seen.append(info)
+        return info.step == 3
+
+    lr = 2e-3
+    res = tune(config, progress=False, optimizer=optax.sgd(lr), run_objective=_tracking_only, callbacks=[stop_at_3, print])
+    assert [i.step for i in seen] == [1, 2, 3] and res.steps_run == 3 and res.stopped_early
+    assert seen[0].val_loss is None and seen[1].val_loss == res.history["val"][1][1]
+    # The first step is SGD on the custom objective: raw1 = raw0 - lr * g. Its
+    # direction d = (raw0 - raw1) / lr is the gradient, so the objective's
+    # central difference along d is |d|^2 (forward passes only).
+    with jax.enable_x64(True):
+        raw0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), C.paper_gains("sat").to_raw())
+        train, keys = make_dataset(config.train_runs, config.seed, config.duration, np.float64)
+        idx = np.random.default_rng(config.seed).choice(config.train_runs, config.batch, replace=False)
+        sub, sub_keys = jax.tree_util.tree_map(lambda x: x[idx], train), keys[idx]
+        cfg = sim_config_for(config, np.float64)
+        f = lambda r: float(objective_jit(r, cfg, sub, sub_keys, config.weights, config.phi, _tracking_only))  # noqa: E731
+        d = jax.tree_util.tree_map(lambda a, b: (a - b) / lr, raw0, seen[0].raw)
+        flat_d, unravel = ravel_pytree(d)
+        flat0, _ = ravel_pytree(raw0)
+        h = 1e-4 / float(jnp.linalg.norm(flat_d))
+        fd = (f(unravel(flat0 + h * flat_d)) - f(unravel(flat0 - h * flat_d))) / (2 * h)
+        assert abs(seen[0].loss - f(raw0)) <= 1e-10 * abs(f(raw0))
+    np.testing.assert_allclose(fd, float(flat_d @ flat_d), rtol=1e-4)
+    for kwargs, match in ((dict(optimizer="adam"), "optimizer must be an optax"), (dict(callbacks=[None]), "callbacks\\[0\\]"),
+                          (dict(run_objective=3.0), "run_objective must be a function")):
+        with pytest.raises(ValueError, match=match):
+            tune(config, progress=False, **kwargs)
+
+
 def test_tune_config_files(tmp_path, capsys):
     good = tmp_path / "good.json"
     good.write_text(json.dumps({"steps": 3, "weights": {"tracking": 2.0}}))

@@ -4,6 +4,7 @@ from ._tune import (
     ObjectiveWeights as ObjectiveWeights,
     TuneConfig as TuneConfig,
     TuneResult as TuneResult,
+    TuneStep as TuneStep,
     config_hash as config_hash,
     make_dataset as make_dataset,
     objective as objective,

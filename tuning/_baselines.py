@@ -27,7 +27,7 @@ from jaxvs import control as C
 from jaxvs import sim
 from jaxvs.sim import scenarios as S
 
-from ._tune import TuneConfig, TuneResult, _concrete, initial_gains, make_dataset, objective, physical, sim_config_for
+from ._tune import TuneConfig, TuneResult, concrete_gains, initial_gains, make_dataset, objective, physical, sim_config_for
 
 __all__ = ["gradient_free", "BASELINE_METHODS"]
 
@@ -132,5 +132,5 @@ def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int
                 best_val, best_x = v, pick
             bar.set_postfix(round_best=f"{np.min(losses):.3f}", val=f"{v:.3f}", best=f"{best_val:.3f}")
         bar.close()
-        best = _concrete(physical(unflat(jnp.asarray(best_x, dtype)), phi))
+        best = concrete_gains(physical(unflat(jnp.asarray(best_x, dtype)), phi))
     return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=rounds, stopped_early=False)

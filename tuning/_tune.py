@@ -23,7 +23,7 @@ from jaxvs.sim import scenarios as S
 from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
 from jaxvs.sim.metrics import REPORT_SCALE
 
-__all__ = ["ObjectiveWeights", "TuneConfig", "objective", "objective_jit", "make_dataset", "tune", "TuneResult", "config_hash"]
+__all__ = ["ObjectiveWeights", "TuneConfig", "objective", "objective_jit", "make_dataset", "tune", "TuneResult", "TuneStep", "config_hash", "concrete_gains"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,7 +146,7 @@ _TOL = np.array([0.5, 0.5, 0.5, 1.5, 2.0])  # cm, deg
 U_REF = 0.23  # [m/s | rad/s], fixed normalization of command terms
 
 
-def _run_objective(trace, gains, weights: ObjectiveWeights, dt, scale):
+def _run_objective(trace, gains, weights: ObjectiveWeights, dt, scale, has_surface=True):
     e = trace.e_true * jnp.asarray(REPORT_SCALE / _TOL, trace.e_true.dtype)  # in tolerances
     n = e.shape[0]
     t = jnp.arange(n, dtype=e.dtype) / n
@@ -155,7 +155,7 @@ def _run_objective(trace, gains, weights: ObjectiveWeights, dt, scale):
     tv = jnp.sum(jnp.abs(jnp.diff(trace.u, axis=0)), 0) / (n * dt)  # per second
     chattering = jnp.sum(tv) / U_REF
     effort = jnp.mean(jnp.sum((trace.u / U_REF) ** 2, -1))
-    if isinstance(gains, C.PBVSGains):
+    if not has_surface:
         lyap = 0.0  # no sliding surface, no Lyapunov bound to violate
     else:
         bound = C.lyapunov_bound(trace.S, gains.lambda_, gains.beta0, scale)
@@ -165,38 +165,51 @@ def _run_objective(trace, gains, weights: ObjectiveWeights, dt, scale):
             + weights.effort * effort + weights.lyapunov * lyap)
 
 
-def physical(raw, phi: float):
-    """Physical gains from raw ones: Gains for RawGains, PBVSGains for RawPBVSGains."""
+def physical(raw, phi: float, controller=None):
+    """Physical gains from raw ones: ``controller.from_raw(raw, phi=phi)``, or
+    without a controller Gains for RawGains, PBVSGains for RawPBVSGains."""
+    if controller is not None:
+        return controller.from_raw(raw, phi=phi)
     if isinstance(raw, C.RawPBVSGains):
         return C.PBVSGains.from_raw(raw)
     return C.Gains.from_raw(raw, phi=phi)
 
 
-def initial_gains(config: "TuneConfig"):
-    """Where tuning starts: Table 1 (SMC) or ViSP's adaptive gain (PBVS)."""
+def initial_gains(config: "TuneConfig", controller=None):
+    """Where tuning starts: Table 1 (SMC), ViSP's adaptive gain (PBVS), or a
+    controller object's ``initial_params()``."""
+    if controller is not None:
+        return controller.initial_params()
     return C.VISP_ADAPTIVE if config.controller == "pbvs" else C.paper_gains(config.switch)
 
 
-def sim_config_for(config: "TuneConfig", dtype=np.float32):
-    return sim.default_sim_config(law=config.law, switch=config.switch, controller=config.controller,
+def sim_config_for(config: "TuneConfig", dtype=np.float32, controller=None):
+    return sim.default_sim_config(law=config.law, switch=config.switch,
+                                  controller=config.controller if controller is None else controller,
                                   sensing=config.sensing, desired_pose=S.DESIRED_POSE.astype(dtype))
 
 
-def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float):
+def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float, run_objective=None):
     """Mean objective over a batch of (trajectory, key) runs for raw gains
-    (:class:`~jaxvs.control.RawGains`, or RawPBVSGains with a PBVS sim_config)."""
-    gains = physical(raw, phi)
+    (:class:`~jaxvs.control.RawGains`, or RawPBVSGains with a PBVS sim_config).
+    ``run_objective(trace, gains, sim_config) -> scalar``, if given, replaces
+    the weighted default for each run (``weights`` is then unused)."""
+    controller = sim.closed_loop.controller_of(sim_config)
+    gains = controller.from_raw(raw, phi=phi)
     scale = jnp.asarray(sim_config.smc.surface_scale)
 
     def one(traj, key):
-        return _run_objective(sim.rollout(gains, sim_config, traj, key), gains, weights, sim_config.dt, scale)
+        trace = sim.rollout(gains, sim_config, traj, key)
+        if run_objective is not None:
+            return jnp.asarray(run_objective(trace, gains, sim_config)).reshape(())
+        return _run_objective(trace, gains, weights, sim_config.dt, scale, controller.has_surface)
 
     return jnp.mean(jax.vmap(one)(trajectories, keys))
 
 
-def _concrete(gains):
-    """The same gains with float64 NumPy leaves (exact export)."""
-    return type(gains)(**{f.name: np.asarray(getattr(gains, f.name), np.float64) for f in dataclasses.fields(gains)})
+def concrete_gains(gains):
+    """The same gains (any parameter pytree) with float64 NumPy leaves (exact export)."""
+    return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), gains)
 
 
 @dataclasses.dataclass
@@ -218,23 +231,23 @@ class TuneResult:
     diverged: bool = False
 
 
-def _finite(raw, phi) -> bool:
+def _finite(raw, phi, controller=None) -> bool:
     """Whether raw gains and the physical gains they map to are all finite."""
     leaves = jax.tree_util.tree_leaves(raw)
     if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves):
         return False
     try:
-        g = physical(jax.tree_util.tree_map(np.asarray, raw), phi)
+        g = physical(jax.tree_util.tree_map(np.asarray, raw), phi, controller)
     except ValueError:  # the gains' own validation: a value overflowed
         return False
-    return all(np.all(np.isfinite(np.asarray(getattr(g, f.name)))) for f in dataclasses.fields(g))
+    return all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(g))
 
 
-def _condition_margin(raw, phi) -> float:
+def _condition_margin(raw, phi, controller=None) -> float:
     """min over axes of beta - (phi + beta0) for the current iterate (>= 0 by
-    construction; NaN for PBVS gains, which have no such condition)."""
-    g = physical(raw, phi)
-    if isinstance(g, C.PBVSGains):
+    construction; NaN for gains without that condition, PBVS's)."""
+    g = physical(raw, phi, controller)
+    if not isinstance(g, C.Gains):
         return float("nan")
     return float(np.min(np.asarray(g.beta) - (np.asarray(g.phi) + np.asarray(g.beta0))))
 
@@ -323,18 +336,22 @@ def _load_checkpoint(path, template, identity):
         raise ValueError(f"checkpoint {path} is unreadable ({type(exc).__name__}: {exc}); start afresh without --resume") from None
 
 
-def make_train_step(config: TuneConfig, initial: C.Gains | None = None):
+def make_train_step(config: TuneConfig, initial: C.Gains | None = None, *, optimizer=None, run_objective=None,
+                    controller=None):
     """The jitted optimizer step and its starting point: returns
     ``(train_step, raw, opt_state, train, train_keys)`` where
     ``train_step(raw, opt_state, trajs, keys) -> (raw, opt_state, loss)``.
+    ``optimizer`` (an ``optax.GradientTransformation``) replaces the
+    config's Adam; ``run_objective`` the weighted objective (see :func:`tune`).
     Call inside ``jax.enable_x64(config.float64)``."""
     dtype = np.float64 if config.float64 else np.float32
     train, train_keys = make_dataset(config.train_runs, config.seed, config.duration, dtype)
-    initial = initial_gains(config) if initial is None else initial
-    raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), initial.to_raw())
-    opt = _optimizer(config)
+    initial = initial_gains(config, controller) if initial is None else initial
+    to_raw = initial.to_raw if controller is None else (lambda: controller.to_raw(initial))
+    raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), to_raw())
+    opt = _optimizer(config) if optimizer is None else optimizer
     opt_state = opt.init(raw)
-    return _train_step_for(config), raw, opt_state, train, train_keys
+    return _train_step_for(config, optimizer, run_objective, controller), raw, opt_state, train, train_keys
 
 
 def _optimizer(config: TuneConfig, hyper=None):
@@ -364,16 +381,18 @@ def _hyper(config: TuneConfig):
 _TRAIN_STEPS: dict = {}
 
 
-def _train_step_for(config: TuneConfig):
+def _train_step_for(config: TuneConfig, optimizer=None, run_objective=None, controller=None):
     dtype = np.float64 if config.float64 else np.float32
-    key = (config.law, config.switch, config.controller, config.sensing, config.float64, config.weights, config.phi)
+    key = (config.law, config.switch, config.controller if controller is None else controller, config.sensing,
+           config.float64, config.weights, config.phi, optimizer, run_objective)
     if key not in _TRAIN_STEPS:
-        sim_config, w, phi = sim_config_for(config, dtype), config.weights, config.phi
+        sim_config, w, phi = sim_config_for(config, dtype, controller), config.weights, config.phi
 
         @jax.jit
         def train_step(raw, opt_state, trajs, keys, hyper):
-            loss, grads = jax.value_and_grad(objective)(raw, sim_config, trajs, keys, w, phi)
-            updates, opt_state = _optimizer(config, hyper).update(grads, opt_state, raw)
+            loss, grads = jax.value_and_grad(objective)(raw, sim_config, trajs, keys, w, phi, run_objective)
+            opt = _optimizer(config, hyper) if optimizer is None else optimizer
+            updates, opt_state = opt.update(grads, opt_state, raw)
             return optax.apply_updates(raw, updates), opt_state, loss
 
         _TRAIN_STEPS[key] = train_step
@@ -397,29 +416,84 @@ class TrainStep:
         return self.jitted.lower(raw, opt_state, trajs, keys, self.hyper)
 
 
-#: The batch objective, jitted once: weights and phi static, the rest data.
-objective_jit = jax.jit(lambda raw, sim_config, trajectories, keys, weights, phi:
-                        objective(raw, sim_config, trajectories, keys, weights, phi), static_argnums=(4, 5))
+#: The batch objective, jitted once: weights, phi and run_objective static, the rest data.
+objective_jit = jax.jit(lambda raw, sim_config, trajectories, keys, weights, phi, run_objective=None:
+                        objective(raw, sim_config, trajectories, keys, weights, phi, run_objective), static_argnums=(4, 5, 6))
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneStep:
+    """What a :func:`tune` callback sees after each optimizer step: step (1,
+    2, ...), loss (the training minibatch's objective before the step),
+    val_loss (the validation objective after it, on validation steps; else
+    None), best_val, gains (the physical gains after the step, NumPy) and
+    raw (the optimizer's parameters)."""
+
+    step: int
+    loss: float
+    val_loss: float | None
+    best_val: float
+    gains: object
+    raw: object
+
+
+def _check_hooks(optimizer, run_objective, callbacks):
+    if optimizer is not None and not (callable(getattr(optimizer, "init", None)) and callable(getattr(optimizer, "update", None))):
+        raise ValueError(f"optimizer must be an optax.GradientTransformation (with init and update), got {type(optimizer).__name__}")
+    if run_objective is not None and not callable(run_objective):
+        raise ValueError(f"run_objective must be a function (trace, gains, sim_config) -> scalar, got {type(run_objective).__name__}")
+    callbacks = tuple(callbacks or ())
+    for i, cb in enumerate(callbacks):
+        if not callable(cb):
+            raise ValueError(f"callbacks[{i}] must be callable (called with a TuneStep; return True to stop), got {type(cb).__name__}")
+    return callbacks
+
+
+def _hook_name(fn) -> str | None:
+    return None if fn is None else f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', type(fn).__name__)}"
 
 
 def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = None, resume: bool = False,
-         progress: bool = True, initial: C.Gains | None = None) -> TuneResult:
-    """Run the gradient tuner; returns the best gains by validation objective."""
+         progress: bool = True, initial: C.Gains | None = None, optimizer=None, run_objective=None,
+         callbacks=(), controller=None) -> TuneResult:
+    """Run the gradient tuner; returns the best gains by validation objective.
+
+    The tuner as a library: ``optimizer``, any ``optax.GradientTransformation``
+    (default: the config's Adam with global-norm clipping and a cosine
+    schedule), updates the raw parameters; ``run_objective(trace, gains,
+    sim_config) -> scalar`` replaces the weighted objective of one run (the
+    batch mean is minimized, on training and validation runs; it must be
+    differentiable in the gains and hashable, e.g. a module-level function);
+    each of ``callbacks`` is called with a :class:`TuneStep` after every step
+    (logging, plotting, early stop: a callback that returns True ends the
+    run, as patience does); ``controller``, an object implementing
+    :class:`jaxvs.control.Controller`, replaces ``config.controller`` (the
+    tuner moves its ``to_raw`` parameters and starts from ``initial`` or its
+    ``initial_params()``). ``TuneConfig`` keeps working as before."""
     from jaxvs._progress import progress_bar as tqdm
 
+    callbacks = _check_hooks(optimizer, run_objective, callbacks)
+    if controller is not None:
+        C.check_controller(controller)
     mesh = None if config.devices is None else batch_mesh(config.devices)  # fails before any compile
     ctx = jax.enable_x64(True) if config.float64 else jax.enable_x64(False)
     with ctx:
-        train_step, raw, opt_state, train, train_keys = make_train_step(config, initial)
-        initial = initial_gains(config) if initial is None else initial
+        train_step, raw, opt_state, train, train_keys = make_train_step(config, initial, optimizer=optimizer,
+                                                                         run_objective=run_objective, controller=controller)
+        initial = initial_gains(config, controller) if initial is None else initial
         dtype = np.float64 if config.float64 else np.float32
-        sim_config = sim_config_for(config, dtype)
+        sim_config = sim_config_for(config, dtype, controller)
         val, val_keys = make_dataset(config.val_runs, config.seed + 1000, config.duration, dtype)
         w, phi = config.weights, config.phi
 
         def val_loss_fn(r):
-            return objective_jit(r, sim_config, val, val_keys, w, phi)
+            return objective_jit(r, sim_config, val, val_keys, w, phi, run_objective)
         identity = _checkpoint_identity(config, (raw, opt_state, raw))
+        if optimizer is not None or run_objective is not None or controller is not None:  # a resume must use the same hooks
+            identity["config"] = dict(identity["config"], optimizer=None if optimizer is None else "custom",
+                                      run_objective=_hook_name(run_objective))
+            if controller is not None:
+                identity["controller"] = identity["config"]["controller"] = controller.name
         start, stopped, diverged = 0, False, False
         if resume and checkpoint is not None and Path(checkpoint).is_file():
             start, raw, opt_state, best_raw, best_val, history, bad, stopped = _load_checkpoint(
@@ -441,15 +515,16 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
                 sub, sub_keys = shard_batch((sub, sub_keys), mesh)
             new_raw, new_opt_state, loss = train_step(raw, opt_state, sub, sub_keys)
             loss = float(loss)
-            if not (np.isfinite(loss) and _finite(new_raw, phi)):
+            if not (np.isfinite(loss) and _finite(new_raw, phi, controller)):
                 diverged = True  # discard the step; keep the last finite iterate and the best validated gains
                 break
             raw, opt_state, done = new_raw, new_opt_state, step + 1
             history["train"].append(loss)
+            v = None
             if (step + 1) % config.validate_every == 0 or step + 1 == config.steps:
                 v = float(val_loss_fn(raw))
                 history["val"].append((step + 1, v))
-                history["condition"].append((step + 1, _condition_margin(raw, phi)))
+                history["condition"].append((step + 1, _condition_margin(raw, phi, controller)))
                 if np.isfinite(v) and v < best_val:
                     best_val, best_raw, bad = v, raw, 0
                 else:
@@ -459,6 +534,11 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
                     stopped = True
             else:
                 bar.set_postfix(loss=f"{loss:.3f}", best=f"{best_val:.3f}")
+            if callbacks:
+                info = TuneStep(step=step + 1, loss=loss, val_loss=v, best_val=best_val,
+                                gains=concrete_gains(physical(jax.tree_util.tree_map(np.asarray, raw), phi, controller)), raw=raw)
+                if any([cb(info) is True for cb in callbacks]):  # every callback sees the step
+                    stopped = True
             if checkpoint is not None and ((step + 1) % config.checkpoint_every == 0 or stopped or step + 1 == config.steps):
                 _save_checkpoint(checkpoint, identity, step + 1, raw, opt_state, best_raw, best_val, history, bad, stopped)
             if stopped:
@@ -466,6 +546,6 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         bar.close()
         if diverged and checkpoint is not None:  # the last finite state, so a resume does not redo the bad step blindly
             _save_checkpoint(checkpoint, identity, done, raw, opt_state, best_raw, best_val, history, bad, True)
-        best = _concrete(physical(jax.tree_util.tree_map(np.asarray, best_raw), phi))
+        best = concrete_gains(physical(jax.tree_util.tree_map(np.asarray, best_raw), phi, controller))
         return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=done, stopped_early=stopped and not diverged,
                           diverged=diverged)

@@ -74,7 +74,7 @@ def bench_closed_loop(batch: int, steps: int, device, repeats: int = 3, streamin
     traj = jax.device_put(jax.tree_util.tree_map(lambda x: jnp.asarray(x[:steps] if np.ndim(x) == 2 else x), traj), device)
     keys = jax.device_put(jax.random.split(jax.random.key(1), batch), device)
     t0 = time.perf_counter()
-    compiled = mc._batched_jit.lower(gains, cfg, traj, keys, metrics_config=sim.MetricsConfig(), streaming=streaming).compile()
+    compiled = mc.lower_evaluate(gains, cfg, traj, keys, streaming=streaming).compile()
     compile_s = time.perf_counter() - t0
     fn = lambda: compiled(gains, cfg, traj, keys)  # noqa: E731
     jax.block_until_ready(fn())  # warm-up (first run)
@@ -88,10 +88,10 @@ def bench_closed_loop(batch: int, steps: int, device, repeats: int = 3, streamin
 def bench_estimation(batch: int, frames: int, device, repeats: int = 3) -> dict:
     from .. import camera as cam
     from .. import estimation as E
-    from ._baseline import _poses
+    from ._baseline import baseline_poses
 
     cfg = E.default_estimator_config()
-    poses = jnp.asarray(_poses(frames), jnp.float32)
+    poses = jnp.asarray(baseline_poses(frames), jnp.float32)
     pix, vis = jax.vmap(lambda p: cam.project(cfg.camera, p, cfg.points_obj))(poses)
     keys = jax.random.split(jax.random.key(0), batch)
     noisy = jax.device_put(jax.vmap(lambda k: pix + 0.5 * jax.random.normal(k, pix.shape))(keys), device)

@@ -29,7 +29,7 @@ def require_filterpy():
         raise ImportError("the NumPy + filterpy baseline needs filterpy: pip install filterpy (or pip install -e '.[test]')") from exc
 
 
-def _poses(n_frames: int) -> np.ndarray:
+def baseline_poses(n_frames: int) -> np.ndarray:
     t = np.arange(n_frames) * DT
     return np.array([0, 0, 0.22, 0, 0, 0]) + np.array([0.03, 0.02, 0.02, 0.2, 0.15, 0.1]) * np.sin(0.5 * t[:, None])
 
@@ -149,7 +149,7 @@ def closed_loop_baseline(n_traj: int, steps: int) -> dict:
 
 def estimation_baseline(n_frames: int) -> dict:
     """filterpy UKF (12 states, 1 pass) + KF (18 states) per frame; frame updates per second."""
-    poses = _poses(n_frames)
+    poses = baseline_poses(n_frames)
     ukf, kf, hx = _filters(poses[0])
     ukf.P = np.diag([0.01] * 3 + [0.1] * 3 + [0.3] * 6)
     rng = np.random.default_rng(0)

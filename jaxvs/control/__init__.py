@@ -54,3 +54,11 @@ from .pbvs import (
     adaptive_gain as adaptive_gain,
     pbvs_command as pbvs_command,
 )
+from .protocol import (
+    BUILTIN_CONTROLLERS as BUILTIN_CONTROLLERS,
+    PBVS as PBVS,
+    SMC as SMC,
+    Controller as Controller,
+    ControlOutput as ControlOutput,
+    check_controller as check_controller,
+)

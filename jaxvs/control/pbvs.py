@@ -25,8 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._pytree import pytree_dataclass
-from .._validate import is_concrete
-from .smc import AXES, N_AXES, SMCOutput, _per_axis, apply_velocity_limit, softplus_inverse
+from .._validate import is_concrete, per_axis
+from .smc import AXES, N_AXES, SMCOutput, apply_velocity_limit, softplus_inverse
 
 __all__ = ["PBVSGains", "RawPBVSGains", "PBVSConfig", "pbvs_command", "adaptive_gain", "VISP_CONSTANT", "VISP_ADAPTIVE"]
 
@@ -72,14 +72,14 @@ class PBVSGains:
     @classmethod
     def constant(cls, lambda_) -> "PBVSGains":
         """A constant gain (ViSP's ``setLambda(lambda_)``)."""
-        lam = _per_axis("lambda_", lambda_)
+        lam = per_axis("lambda_", lambda_)
         return cls(lambda_0=lam, lambda_inf=lam, lambda_slope=np.zeros(N_AXES))
 
     @classmethod
     def adaptive(cls, lambda_0, lambda_inf, lambda_slope) -> "PBVSGains":
         """ViSP's ``vpAdaptiveGain(lambda_0, lambda_inf, lambda_slope)``."""
-        return cls(lambda_0=_per_axis("lambda_0", lambda_0), lambda_inf=_per_axis("lambda_inf", lambda_inf),
-                   lambda_slope=_per_axis("lambda_slope", lambda_slope))
+        return cls(lambda_0=per_axis("lambda_0", lambda_0), lambda_inf=per_axis("lambda_inf", lambda_inf),
+                   lambda_slope=per_axis("lambda_slope", lambda_slope))
 
     @property
     def is_constant(self) -> bool:

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._pytree import pytree_dataclass
-from .._validate import check_choice, is_concrete
+from .._validate import TASK_AXES, check_choice, is_concrete, per_axis
 
 __all__ = [
     "PAPER_SURFACE_SCALE",
@@ -50,7 +50,7 @@ __all__ = [
 ]
 
 #: The paper's 5 task axes: translations x, y, z; A (about z), B (about y).
-AXES = ("x", "y", "z", "A", "B")
+AXES = TASK_AXES
 N_AXES = 5
 #: Default lower bound of beta0 in the raw parametrization [m/s or rad/s].
 BETA0_MIN = 1e-3
@@ -60,18 +60,6 @@ def softplus_inverse(y):
     """x with softplus(x) = y for y > 0 (stable for small and large y)."""
     y = jnp.asarray(y)
     return y + jnp.log(-jnp.expm1(-y))
-
-
-def _per_axis(name, value):
-    # Concrete inputs stay float64 NumPy so exported values are exact
-    # (Table 1's 0.13 stays 0.13); traced inputs stay JAX arrays.
-    concrete = is_concrete(value) or (isinstance(value, (list, tuple)) and all(is_concrete(v) for v in value))
-    arr = np.asarray(value, dtype=float) if concrete else jnp.asarray(value)
-    if arr.ndim == 0:
-        arr = np.full((N_AXES,), arr) if isinstance(arr, np.ndarray) else jnp.broadcast_to(arr, (N_AXES,))
-    if arr.shape[-1:] != (N_AXES,):
-        raise ValueError(f"{name} must be a scalar or have shape (5,) (axes {AXES}), got {arr.shape}")
-    return arr
 
 
 @jax.tree_util.register_dataclass
@@ -139,10 +127,10 @@ class Gains:
         condition of eq. 13-15) or if lambda_/eps/beta0 are not positive.
         """
         lambda_, beta0, eps, phi, margin = (
-            _per_axis(n, v) for n, v in zip(("lambda_", "beta0", "eps", "phi", "margin"), (lambda_, beta0, eps, phi, margin))
+            per_axis(n, v) for n, v in zip(("lambda_", "beta0", "eps", "phi", "margin"), (lambda_, beta0, eps, phi, margin))
         )
         if beta is not None:
-            beta = _per_axis("beta", beta)
+            beta = per_axis("beta", beta)
             if is_concrete(beta) and is_concrete(phi) and is_concrete(beta0):
                 gap = np.asarray(beta, dtype=float) - (np.asarray(phi, dtype=float) + np.asarray(beta0, dtype=float))
                 if np.any(gap < -1e-12):
@@ -173,8 +161,8 @@ class Gains:
     @classmethod
     def from_raw(cls, raw: RawGains, phi, margin=0.0, beta0_min: float = BETA0_MIN) -> "Gains":
         """Physical gains from any real raw values: always valid, beta >= phi + beta0."""
-        phi = _per_axis("phi", phi)
-        margin = _per_axis("margin", margin)
+        phi = per_axis("phi", phi)
+        margin = per_axis("margin", margin)
         return cls(
             lambda_=jax.nn.softplus(raw.lambda_),
             beta0=beta0_min + jax.nn.softplus(raw.beta0),

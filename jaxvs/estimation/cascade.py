@@ -26,7 +26,7 @@ from .._validate import check_int, check_positive, check_shape, is_concrete
 from ..camera import Camera
 from .kf import KFState, ca_process_noise, ca_transition, kf_predict, kf_update, pose_residual
 from .ukf import UKFParams, sigma_points, symmetrize, unscented_transform
-from .uko import DEFAULT_SPREAD, _measure, broad_prior, initial_guess, uko_iterate_pose
+from .uko import DEFAULT_SPREAD, broad_prior, measurement_function, initial_guess, uko_iterate_pose
 from .._precision import full_precision
 
 __all__ = ["EstimatorConfig", "EstimatorState", "Estimate", "init", "step", "default_estimator_config"]
@@ -167,7 +167,7 @@ def gate_features(config, pixels, visible, pred_mean, pred_cov):
     """(kept (n,) bool, d2 (n,)): visible markers whose pixel innovation
     against the predicted pose (mean, cov (6, 6)) is inside the gate."""
     dtype = pred_mean.dtype
-    h = _measure(config.camera, config.points_obj)
+    h = measurement_function(config.camera, config.points_obj)
     n6 = 6
     pts = sigma_points(pred_mean, symmetrize(pred_cov), config.ukf_params)
     z_sig = jax.vmap(h)(pts)  # (13, 2n)

@@ -35,6 +35,7 @@ from .ukf import UKFParams, masked_innovation_cov, safe_cholesky, sigma_points_f
 from .._precision import full_precision
 
 __all__ = [
+    "measurement_function",
     "UKOResult",
     "uko_estimate",
     "uko_iterate",
@@ -103,7 +104,8 @@ def broad_prior(pose_std=(0.2, 0.2, 0.2, 1.0, 1.0, 1.0), velocity_std=1.0, dtype
     return jnp.diag(std**2)
 
 
-def _measure(camera, points_obj):
+def measurement_function(camera, points_obj):
+    """h(state) -> the markers' pixels (2n,) for a state whose first 6 entries are the pose."""
     def h(state):
         pts = transform_points(pose_to_transform(state[:6]), points_obj)
         pix, _ = camera_mod.project_points(camera, pts)
@@ -247,7 +249,7 @@ def _iterate(camera, points_obj, pixels, prior_mean, prior_cov, n_state, params,
     vis = jnp.ones((n_pts,), bool) if visible is None else jnp.asarray(visible, bool)
     mask = jnp.repeat(vis, 2)
     R = jnp.eye(2 * n_pts, dtype=dtype) * jnp.square(jnp.asarray(pixel_sigma, dtype))
-    body = _iteration(_measure(camera, points_obj), z, mask, R, prior_mean, prior_cov, params, spread)
+    body = _iteration(measurement_function(camera, points_obj), z, mask, R, prior_mean, prior_cov, params, spread)
     x0 = prior_mean if init is None else jnp.asarray(init, dtype)
     spread = jnp.square(_SPREAD_CAP[:n_state].astype(dtype))
     P0 = jnp.diag(jnp.minimum(jnp.diagonal(prior_cov), spread))

@@ -26,16 +26,18 @@ from .. import camera as camera_mod
 from .. import geometry
 from .._pytree import pytree_dataclass
 from .._validate import check_positive, check_shape, is_concrete
-from ..control import Gains, PBVSConfig, PBVSGains, SMCConfig, lyapunov, lyapunov_dot_fd, pbvs_command, sliding_surface, smc_command
+from ..control import PBVS, SMC, Controller, Gains, PBVSConfig, SMCConfig, check_controller, lyapunov, lyapunov_dot_fd, sliding_surface
 from ..estimation import EstimatorConfig, default_estimator_config
 from ..estimation import cascade
 from ..robot import IKConfig, camera_jacobian, ik_step, rv2aj
 from ..robot.kinematics import link_frames
 from ..robot.mjx import make_forward_kinematics
+from . import sensor
 from .scenarios import DESIRED_POSE, Trajectory
+from .sensor import Faults
 from .._precision import as_default_float, full_precision
 
-__all__ = ["Faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "init", "step_from_pixels", "init_from_pixels", "trace_from_records", "error_from_pose", "camera_twist", "relative_pose", "default_sim_config", "command", "CONTROLLERS", "STOP_AFTER_LOST"]
+__all__ = ["Faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "sense", "estimate", "control", "actuate", "Sensed", "Estimated", "Commanded", "StepRecord", "init", "step_from_pixels", "init_from_pixels", "trace_from_records", "error_from_pose", "camera_twist", "relative_pose", "default_sim_config", "command", "controller_of", "CONTROLLERS", "STOP_AFTER_LOST"]
 
 
 CONTROLLERS = ("smc", "pbvs")
@@ -45,64 +47,20 @@ MAX_LATENCY = 10  # frames
 STOP_AFTER_LOST = 3
 
 
-@pytree_dataclass
-@dataclasses.dataclass(frozen=True)
-class Faults:
-    """Faults and model mismatch of the simulated camera (all data fields, so
-    a batch of fault levels is a vmap over this pytree; the defaults are no fault).
-
-    outlier_prob: per marker and frame, probability that the detected pixel
-    jumps by a uniform ``outlier_min_px``..``outlier_max_px`` in a random
-    direction (a wrong blob). occlusion_start / occlusion_length [frames],
-    occluded_markers: the first ``occluded_markers`` markers are hidden for
-    that stretch (all of them: a burst of lost frames). focal_error: the
-    real fx, fy are (1 + focal_error) times the model's (calibration error);
-    mount_error (6,) [m, rad]: the real camera sits at this pose (x, y, z,
-    roll, pitch, yaw) in the modelled camera frame (hand-eye error). The
-    estimator and controller keep using the model. A plain pytree (checks
-    run when user code builds one, not on tree operations): a batch stacks
-    one value per run on every field (mount_error (B, 6)) and is vmapped over."""
-
-    outlier_prob: jax.Array | float = 0.0
-    outlier_min_px: jax.Array | float = 20.0
-    outlier_max_px: jax.Array | float = 100.0
-    occlusion_start: jax.Array | int = 0
-    occlusion_length: jax.Array | int = 0
-    occluded_markers: jax.Array | int = 0
-    focal_error: jax.Array | float = 0.0
-    mount_error: jax.Array = dataclasses.field(default_factory=lambda: np.zeros(6, np.float32))
-
-    def __post_init__(self):
-        checks = (("outlier_prob", 0.0, 1.0), ("outlier_min_px", 0.0, None), ("outlier_max_px", 0.0, None),
-                  ("occlusion_start", 0, None), ("occlusion_length", 0, None), ("occluded_markers", 0, None),
-                  ("focal_error", -0.5, 0.5))
-        for name, lo, hi in checks:
-            v = getattr(self, name)
-            if not is_concrete(v):
-                continue
-            arr = np.asarray(v, dtype=float)
-            if not np.all(np.isfinite(arr)) or np.any(arr < lo) or (hi is not None and np.any(arr > hi)):
-                raise ValueError(f"Faults.{name} must be finite and in [{lo}, {hi if hi is not None else 'inf'}] "
-                                 f"(a scalar, or one value per run of a batch), got {v!r}")
-        if (is_concrete(self.outlier_min_px) and is_concrete(self.outlier_max_px)
-                and np.any(np.asarray(self.outlier_max_px, float) < np.asarray(self.outlier_min_px, float))):
-            raise ValueError("Faults.outlier_max_px must be >= outlier_min_px")
-        if is_concrete(self.mount_error):
-            if np.shape(self.mount_error)[-1:] != (6,):
-                raise ValueError(f"Faults.mount_error must have shape (6,) or (B, 6), got {np.shape(self.mount_error)}")
-            if not np.all(np.isfinite(np.asarray(self.mount_error, float))):
-                raise ValueError("Faults.mount_error must be finite")
+def controller_of(config: "SimConfig") -> Controller:
+    """The loop's controller object: ``config.controller`` itself, or for the
+    names ``"smc"`` / ``"pbvs"`` the built-in :class:`~jaxvs.control.SMC`
+    (with ``config.smc``) / :class:`~jaxvs.control.PBVS` (``config.pbvs``)."""
+    c = config.controller
+    if isinstance(c, str):
+        return SMC(config.smc) if c == "smc" else PBVS(config.pbvs)
+    return c
 
 
 def command(params, config: "SimConfig", e, v_target, *, relative_velocity=None, target_acceleration=None):
-    """The configured controller's command (an SMCOutput): the SMC law for
-    ``controller="smc"`` (params: Gains), PBVS for ``"pbvs"`` (PBVSGains)."""
-    expected = PBVSGains if config.controller == "pbvs" else Gains
-    if not isinstance(params, expected):
-        raise ValueError(f"controller {config.controller!r} needs {expected.__name__} params, got {type(params).__name__}")
-    law = pbvs_command if config.controller == "pbvs" else smc_command
-    sub = config.pbvs if config.controller == "pbvs" else config.smc
-    return law(params, sub, e, v_target, relative_velocity=relative_velocity, target_acceleration=target_acceleration)
+    """The configured controller's command (a :class:`~jaxvs.control.ControlOutput`)."""
+    return controller_of(config).command(params, e, v_target, relative_velocity=relative_velocity,
+                                         target_acceleration=target_acceleration)
 
 
 @pytree_dataclass
@@ -112,7 +70,9 @@ class SimConfig:
     filter noise), desired_pose (6,) (the target in the camera frame the servo
     drives to: in front of the camera and inside its image, see
     :func:`jaxvs.sim.workspace.check_desired_pose`), pixel_sigma [px] (the simulated camera's
-    noise), frame_drop_prob. Static: smc, ik, latency (0 to MAX_LATENCY
+    noise), frame_drop_prob. Static: controller ("smc" or "pbvs", the
+    built-in laws with the ``smc`` / ``pbvs`` settings, or any object that
+    implements :class:`jaxvs.control.Controller`), smc, ik, latency (0 to MAX_LATENCY
     frames between a command and its execution),
     fk_backend ("dh" | "mjx"), stop_after_lost (the safe stop: the controller
     commands zero while the estimator has had no measurement for more than
@@ -128,15 +88,19 @@ class SimConfig:
     latency: int = dataclasses.field(default=0, metadata=dict(static=True))
     fk_backend: str = dataclasses.field(default="dh", metadata=dict(static=True))
     faults: Faults = dataclasses.field(default_factory=Faults)
-    controller: str = dataclasses.field(default="smc", metadata=dict(static=True))
+    controller: str | Controller = dataclasses.field(default="smc", metadata=dict(static=True))
     pbvs: PBVSConfig = dataclasses.field(default=PBVSConfig(), metadata=dict(static=True))
     stop_after_lost: int = dataclasses.field(default=STOP_AFTER_LOST, metadata=dict(static=True))
 
     def __post_init__(self):
         if isinstance(self.stop_after_lost, bool) or not isinstance(self.stop_after_lost, int) or self.stop_after_lost < 0:
             raise ValueError(f"stop_after_lost must be an integer number of frames >= 0, got {self.stop_after_lost!r}")
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"unknown controller {self.controller!r}; choose one of {CONTROLLERS}")
+        if isinstance(self.controller, str):
+            if self.controller not in CONTROLLERS:
+                raise ValueError(f"unknown controller {self.controller!r}; choose one of {CONTROLLERS} or pass a "
+                                 f"controller object (jaxvs.control.Controller)")
+        else:
+            check_controller(self.controller)
         if is_concrete(self.desired_pose):
             check_shape("desired_pose", self.desired_pose, (6,))
             cam = self.estimator.camera
@@ -301,34 +265,10 @@ def _pose_rate_from_twist(pose_hat, twist):
     return jnp.concatenate([-nu - jnp.cross(omega, p), euler_rate])
 
 
-def _true_camera(config: SimConfig):
-    cam, f = config.estimator.camera, config.faults
-    scale = 1.0 + jnp.asarray(f.focal_error)
-    return dataclasses.replace(cam, fx=cam.fx * scale, fy=cam.fy * scale)
-
-
 def _observe(config: SimConfig, rel_pose, key, drop: bool = True, k=0):
-    """Pixels and visibility of the markers seen by the real camera (model
-    camera + faults) at relative pose ``rel_pose`` of the modelled camera."""
-    k_noise, k_drop = jax.random.split(key)
-    k_out, k_mag, k_dir = jax.random.split(jax.random.fold_in(key, 1), 3)  # fault draws: the noise stream is unchanged
-    f = config.faults
-    T_real = geometry.pose_to_transform(jnp.asarray(f.mount_error, rel_pose.dtype))  # real camera in model camera
-    T_rel = geometry.invert(T_real) @ geometry.pose_to_transform(rel_pose)
-    pixels, visible = camera_mod.project_points(
-        _true_camera(config), geometry.transform_points(T_rel, config.estimator.points_obj))
-    pixels = pixels + config.pixel_sigma * jax.random.normal(k_noise, pixels.shape, pixels.dtype)
-    n = pixels.shape[0]
-    if not drop:  # the cold-start frame: a clean detection (no drop, no outlier)
-        return pixels, visible
-    jump = jax.random.uniform(k_out, (n,)) < f.outlier_prob
-    mag = jax.random.uniform(k_mag, (n,), pixels.dtype, f.outlier_min_px, f.outlier_max_px)
-    ang = jax.random.uniform(k_dir, (n,), pixels.dtype, 0.0, 2 * np.pi)
-    pixels = pixels + jnp.where(jump, mag, 0.0)[:, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
-    occluded = (k >= f.occlusion_start) & (k < f.occlusion_start + f.occlusion_length) & (jnp.arange(n) < f.occluded_markers)
-    visible = visible & ~occluded
-    dropped = jax.random.uniform(k_drop) < config.frame_drop_prob
-    return pixels, visible & ~dropped
+    """The simulated camera (:func:`jaxvs.sim.sensor.observe`) with this config's sensor settings."""
+    return sensor.observe(config.estimator.camera, config.estimator.points_obj, config.faults, config.pixel_sigma,
+                          config.frame_drop_prob, rel_pose, key, drop=drop, k=k)
 
 
 @full_precision
@@ -370,36 +310,115 @@ def _kinematics(config: SimConfig, q):
     return make_forward_kinematics(config.fk_backend)(q), camera_jacobian(q)
 
 
-@full_precision
-def step(gains: Gains, config: SimConfig, state: SimState, world_pose):
-    """One frame of the loop. Returns (state, per-step record dict)."""
+@pytree_dataclass
+@dataclasses.dataclass(frozen=True)
+class Sensed:
+    """What the camera gave this frame (:func:`sense`): pixels (n, 2) [px] and
+    visible (n,) bool of the markers; true_relative (6,) the target's true pose
+    in the (modelled) camera frame; camera_jacobian (6, 6) at the current
+    joints; key: the PRNG key the next frame starts from."""
+
+    pixels: jax.Array
+    visible: jax.Array
+    true_relative: jax.Array
+    camera_jacobian: jax.Array
+    key: jax.Array
+
+
+@pytree_dataclass
+@dataclasses.dataclass(frozen=True)
+class Estimated:
+    """The estimator after this frame (:func:`estimate`): state (the cascade's
+    new state) and output (pose, velocity, acceleration, measured)."""
+
+    state: cascade.EstimatorState
+    output: cascade.Estimate
+
+
+@pytree_dataclass
+@dataclasses.dataclass(frozen=True)
+class Commanded:
+    """The controller's decision this frame (:func:`control`): e_est (5,) the
+    estimated error; v_target (5,) the target motion; relative_velocity (5,)
+    the KF's e-dot; law (the law's SMCOutput: command, surface, limited);
+    stopped (bool: the safe stop); u (5,) the command executed now (after
+    latency and the stop) and pending (the latency queue after this frame)."""
+
+    e_est: jax.Array
+    v_target: jax.Array
+    relative_velocity: jax.Array
+    law: object
+    stopped: jax.Array
+    u: jax.Array
+    pending: jax.Array
+
+
+@pytree_dataclass
+@dataclasses.dataclass(frozen=True)
+class StepRecord:
+    """One frame's record: the fields of :class:`Trace` but V and V_dot
+    (stacked over the frames by ``lax.scan``). Read as ``record.u`` or, as
+    the dict ``step`` used to return, ``record["u"]`` (``keys()``,
+    ``dict(record)`` too)."""
+
+    true_relative: jax.Array
+    est_pose: jax.Array
+    est_velocity: jax.Array
+    e_true: jax.Array
+    e_est: jax.Array
+    S: jax.Array
+    S_true: jax.Array
+    S_control: jax.Array
+    u: jax.Array
+    limited: jax.Array
+    q: jax.Array
+    qdot: jax.Array
+    visible: jax.Array
+    measured: jax.Array
+    stopped: jax.Array
+
+    def keys(self):
+        return tuple(f.name for f in dataclasses.fields(self))
+
+    def __iter__(self):
+        return iter(self.keys())
+
+    def __getitem__(self, name: str):
+        if name not in self.keys():
+            raise KeyError(name)
+        return getattr(self, name)
+
+
+def sense(config: SimConfig, state: SimState, world_pose) -> Sensed:
+    """Steps 1-2 of the frame: the true relative pose from the robot's joints
+    (forward kinematics, once) and the target's ``world_pose`` (6,), then the
+    simulated camera (:mod:`jaxvs.sim.sensor`: noise, faults, drops)."""
     key, k_obs = jax.random.split(state.key)
     T_wc, J_cam = _kinematics(config, state.q)
     rel = relative_pose(T_wc, world_pose)
     pixels, visible = _observe(config, rel, k_obs, k=state.k)
-    return _step_from_pixels(gains, config, dataclasses.replace(state, key=key), world_pose, pixels, visible, rel, J_cam)
+    return Sensed(pixels=pixels, visible=visible, true_relative=rel, camera_jacobian=J_cam, key=key)
 
 
-@full_precision
-def step_from_pixels(gains: Gains, config: SimConfig, state: SimState, world_pose, pixels, visible):
-    """Steps 3-6 of one frame (estimate, control, robot) on measured
-    ``pixels`` (n, 2) [px] with ``visible`` (n,) bool: the loop's frame
-    after the camera, for features from a real or rendered image. Masked
-    pixels must be finite (their value is not used). Returns (state, record)."""
-    T_wc, J_cam = _kinematics(config, state.q)
-    return _step_from_pixels(gains, config, state, world_pose, pixels, visible, relative_pose(T_wc, world_pose), J_cam)
-
-
-def _step_from_pixels(gains, config, state, world_pose, pixels, visible, rel, J_cam):
+def estimate(config: SimConfig, state: SimState, sensed: Sensed) -> Estimated:
+    """Step 3: the UKO -> KF cascade on the frame's pixels, told the pose rate
+    the last executed command caused."""
     dtype = state.q.dtype
-    pixels, visible = jnp.asarray(pixels, dtype), jnp.asarray(visible, bool)
+    pixels, visible = jnp.asarray(sensed.pixels, dtype), jnp.asarray(sensed.visible, bool)
     est_state, est = cascade.step(config.estimator, state.estimator, pixels, visible, control=state.pose_rate)
+    return Estimated(state=est_state, output=est)
+
+
+def control(params, config: SimConfig, state: SimState, estimated: Estimated) -> Commanded:
+    """Step 4: the error, the configured law's command, the safe stop (no
+    motion on a pose never measured or older than ``config.stop_after_lost``
+    frames) and the latency queue."""
+    est_state, est = estimated.state, estimated.output
     e_est = error_from_pose(est.pose, config.desired_pose)
     v_target = est.velocity[:5]
     relative_velocity = v_target + state.pose_rate[:5]  # the KF's e-dot: target motion + the last command's effect
-    out = command(gains, config, e_est, v_target, relative_velocity=relative_velocity,
+    out = command(params, config, e_est, v_target, relative_velocity=relative_velocity,
                   target_acceleration=est.acceleration[:5])
-    # The safe stop: no motion on a pose that was never measured or is too old.
     blind = ~jnp.asarray(est_state.measured_once) | (est_state.frames_lost > config.stop_after_lost)
     u_now = jnp.where(blind, 0.0, out.u)
     if config.latency == 0:
@@ -408,42 +427,77 @@ def _step_from_pixels(gains, config, state, world_pose, pixels, visible, rel, J_
         u_apply, pending = state.pending[0], jnp.concatenate([state.pending[1:], u_now[None]])
         # A stop overrides the queue: nothing computed before the loss runs after it.
         u_apply, pending = jnp.where(blind, 0.0, u_apply), jnp.where(blind, 0.0, pending)
-    twist = camera_twist(u_apply, est.pose[:3])
+    return Commanded(e_est=e_est, v_target=v_target, relative_velocity=relative_velocity, law=out, stopped=blind,
+                     u=u_apply, pending=pending)
+
+
+def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimated: Estimated,
+            commanded: Commanded) -> tuple[SimState, StepRecord]:
+    """Steps 5-6: the camera twist of the command, one resolved-rate IK step
+    (the robot holds still while stopped), the motion the robot really made
+    (told to the KF next frame); then the frame's record. Returns (state, record)."""
+    dtype = state.q.dtype
+    est, J_cam, blind = estimated.output, sensed.camera_jacobian, commanded.stopped
+    twist = camera_twist(commanded.u, est.pose[:3])
     q_next, qdot, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik, camera_jac=J_cam)
     # Stopped, the robot holds still (no null-space motion either).
     q_next, qdot = jnp.where(blind, state.q, q_next), jnp.where(blind, 0.0, qdot)
     robot_limited = (ik_info.speed_scale < 1.0) | jnp.any(ik_info.at_limit)
     # The camera motion the robot actually made (after speed / joint limits).
-    realized = J_cam @ qdot
-    pose_rate = _pose_rate_from_twist(est.pose, realized)
+    pose_rate = _pose_rate_from_twist(est.pose, J_cam @ qdot)
+    rel = sensed.true_relative
     e_true = error_from_pose(rel, config.desired_pose)
     # The paper's surface S = c (e_dot + lambda e): estimated, from the KF's
     # relative velocity, and true, from the true error's rate over the last frame.
     c = jnp.asarray(config.smc.surface_scale, dtype)
-    lam = gains.lambda_ if isinstance(gains, Gains) else jnp.ones(5, dtype)
-    S_paper = sliding_surface(e_est, relative_velocity, lam, c)
+    lam = jnp.asarray(params.lambda_, dtype) if controller_of(config).has_surface else jnp.ones(5, dtype)
+    S_paper = sliding_surface(commanded.e_est, commanded.relative_velocity, lam, c)
     e_prev = e_true if state.e_true_prev is None else state.e_true_prev  # a SimState built without it
     S_true = sliding_surface(e_true, jnp.where(state.k > 0, (e_true - e_prev) / config.dt, 0.0), lam, c)
-    record = dict(
+    record = StepRecord(
         true_relative=rel,
         est_pose=est.pose,
         est_velocity=est.velocity,
         e_true=e_true,
-        e_est=e_est,
+        e_est=commanded.e_est,
         S=S_paper,
         S_true=S_true,
-        S_control=out.S,
-        u=u_apply,
-        limited=out.limited | robot_limited,
+        S_control=commanded.law.S,
+        u=commanded.u,
+        limited=commanded.law.limited | robot_limited,
         q=state.q,
         qdot=qdot,
-        visible=visible,
+        visible=jnp.asarray(sensed.visible, bool),
         measured=est.measured,
         stopped=blind,
     )
-    new_state = SimState(q=q_next, estimator=est_state, pending=pending, pose_rate=pose_rate, key=state.key, k=state.k + 1,
-                         e_true_prev=e_true)
+    new_state = SimState(q=q_next, estimator=estimated.state, pending=commanded.pending, pose_rate=pose_rate,
+                         key=sensed.key, k=state.k + 1, e_true_prev=e_true)
     return new_state, record
+
+
+@full_precision
+def step(params, config: SimConfig, state: SimState, world_pose):
+    """One frame of the loop: sense, estimate, control, actuate. Returns
+    (state, :class:`StepRecord`)."""
+    sensed = sense(config, state, world_pose)
+    estimated = estimate(config, state, sensed)
+    commanded = control(params, config, state, estimated)
+    return actuate(params, config, state, sensed, estimated, commanded)
+
+
+@full_precision
+def step_from_pixels(params, config: SimConfig, state: SimState, world_pose, pixels, visible):
+    """Steps 3-6 of one frame (estimate, control, robot) on measured
+    ``pixels`` (n, 2) [px] with ``visible`` (n,) bool: the loop's frame
+    after the camera, for features from a real or rendered image. Masked
+    pixels must be finite (their value is not used). Returns (state, record)."""
+    T_wc, J_cam = _kinematics(config, state.q)
+    sensed = Sensed(pixels=pixels, visible=visible, true_relative=relative_pose(T_wc, world_pose), camera_jacobian=J_cam,
+                    key=state.key)
+    estimated = estimate(config, state, sensed)
+    commanded = control(params, config, state, estimated)
+    return actuate(params, config, state, sensed, estimated, commanded)
 
 
 @full_precision
@@ -462,6 +516,7 @@ def rollout(params: Gains, config: SimConfig, trajectory: Trajectory, key) -> Tr
     return trace_from_records(config, rec)
 
 
-def trace_from_records(config: SimConfig, records: dict) -> Trace:
-    """A :class:`Trace` from stacked per-step records (leading axis N): adds V, V-dot."""
-    return Trace(V=lyapunov(records["S"]), V_dot=lyapunov_dot_fd(records["S"], config.dt), **records)
+def trace_from_records(config: SimConfig, records) -> Trace:
+    """A :class:`Trace` from stacked per-step records (a :class:`StepRecord` or
+    dict, leading axis N): adds V, V-dot."""
+    return Trace(V=lyapunov(records["S"]), V_dot=lyapunov_dot_fd(records["S"], config.dt), **dict(records))

@@ -17,7 +17,7 @@ from .workspace import check_reachable
 from .._validate import is_concrete
 from .._precision import as_default_float, full_precision
 
-__all__ = ["EvalResult", "evaluate", "trace_count", "rollout_metrics", "batch_mesh", "shard_batch", "chunk_runs", "run_memory_bytes"]
+__all__ = ["EvalResult", "evaluate", "trace_count", "rollout_metrics", "batch_mesh", "shard_batch", "chunk_runs", "run_memory_bytes", "lower_evaluate"]
 
 _TRACES = {"evaluate": 0}
 
@@ -81,6 +81,16 @@ def _batched(params, config, trajectories, keys, metrics_config, streaming=True,
 
 
 _batched_jit = jax.jit(_batched, static_argnames=("metrics_config", "streaming", "params_batched"))
+
+
+def lower_evaluate(params, config: SimConfig, trajectories: Trajectory, keys, *,
+                   metrics_config: MetricsConfig = MetricsConfig(), streaming: bool = True, params_batched: bool = False):
+    """The program :func:`evaluate` runs on one chunk, lowered for these
+    arguments' shapes (a ``jax.stages.Lowered``: ``.compile()`` it, then call
+    it with ``(params, config, trajectories, keys)``; its ``cost_analysis`` and
+    ``memory_analysis`` are XLA's). For benchmarks and profiling."""
+    return _batched_jit.lower(params, config, trajectories, keys, metrics_config=metrics_config,
+                              streaming=bool(streaming), params_batched=bool(params_batched))
 
 
 def batch_mesh(devices=None):

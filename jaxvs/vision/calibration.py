@@ -121,7 +121,7 @@ def plot_pixel_error(result, path, *, sigma_model: float | None = None, title: s
     """Histogram of the per-coordinate error (with the model's Gaussian) and
     the error against marker depth."""
     from .._io_util import new_figure
-    from ..plots import _finish  # grid, title, atomic write
+    from ..plots import finish_figure  # grid, title, atomic write
 
     ok = np.asarray(result["detected"])
     e = np.asarray(result["error"])[ok]
@@ -141,4 +141,4 @@ def plot_pixel_error(result, path, *, sigma_model: float | None = None, title: s
     b.scatter(depth * 100, np.hypot(e[:, 0], e[:, 1]), s=4, alpha=0.5)
     b.set_xlabel("marker depth [cm]")
     b.set_ylabel("|error| [px]")
-    return _finish(fig, (a, b), path, title)
+    return finish_figure(fig, (a, b), path, title)
