@@ -143,9 +143,15 @@ def project_points(camera: Camera, points_cam, *, z_min: float = DEFAULT_Z_MIN):
 def project(camera: Camera, pose6, points_obj, *, z_min: float = DEFAULT_Z_MIN):
     """Pixels of the object points seen from the camera (eq. 1-3).
 
-    pose6: (6,) object pose in the camera frame [X, Y, Z, roll, pitch, yaw]
-    [m, rad]; points_obj: (n, 3) [m] in the object frame.
+    pose6: (6,) object pose in the camera frame: X, Y, Z [m], roll, pitch,
+    yaw [rad]; points_obj: (n, 3) [m] in the object frame.
     Returns (pixels (n, 2) [px], visible (n,) bool). Batch with ``jax.vmap``.
+
+    >>> import numpy as np
+    >>> cam = paper_camera()  # fx = fy = -375 px, principal point (320, 240)
+    >>> px, vis = project(cam, np.array([0.0, 0.0, 0.25, 0.0, 0.0, 0.0]), np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]]))
+    >>> np.asarray(px).round(2).tolist(), np.asarray(vis).tolist()  # 1 cm at 25 cm: 15 px (the paper's sign convention)
+    ([[320.0, 240.0], [305.0, 240.0]], [True, True])
     """
     check_shape("pose6", pose6, (6,))
     check_shape("points_obj", points_obj, (None, 3))

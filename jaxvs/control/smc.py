@@ -125,6 +125,14 @@ class Gains:
 
         Raises ValueError if ``beta < phi + beta0`` on any axis (the Lyapunov
         condition of eq. 13-15) or if lambda_/eps/beta0 are not positive.
+
+        >>> g = Gains.create(lambda_=2.0, beta0=0.1, eps=0.5, phi=0.1, beta=0.3)
+        >>> g.margin.round(12).tolist()  # beta - phi - beta0
+        [0.1, 0.1, 0.1, 0.1, 0.1]
+        >>> Gains.create(lambda_=2.0, beta0=0.1, eps=0.5, phi=0.1, beta=0.15)
+        Traceback (most recent call last):
+        ...
+        ValueError: beta must satisfy beta >= phi + beta0 on every axis (Lyapunov condition); beta - (phi + beta0) = [-0.05 -0.05 -0.05 -0.05 -0.05]
         """
         lambda_, beta0, eps, phi, margin = (
             per_axis(n, v) for n, v in zip(("lambda_", "beta0", "eps", "phi", "margin"), (lambda_, beta0, eps, phi, margin))
@@ -185,6 +193,12 @@ def paper_gains(switch: str = "sat") -> Gains:
     ignores eps; it is set to the sat values so the gains are complete.
     ``"sat"``: phi = 0.1, beta0 = 0.13, lambda = 1 (beta = 0.23),
     eps_x = eps_y = eps_z = 0.5 (cm/s), eps_A = eps_B = 0.38 (deg/s).
+
+    >>> g = paper_gains("sat")
+    >>> [round(float(b), 2) for b in g.beta]  # beta = phi + beta0 (+ margin 0)
+    [0.23, 0.23, 0.23, 0.23, 0.23]
+    >>> g.eps.tolist()
+    [0.5, 0.5, 0.5, 0.38, 0.38]
     """
     check_choice("switch", switch, ("sign", "sat"))
     eps = np.array([0.5, 0.5, 0.5, 0.38, 0.38])

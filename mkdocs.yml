@@ -1,0 +1,51 @@
+site_name: jaxvs
+site_description: Position-based visual servoing with sliding-mode control, in JAX
+repo_url: https://github.com/jaxvs/jaxvs
+docs_dir: docs
+strict: true
+theme:
+  name: material
+  features: [navigation.sections, content.code.copy]
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Notebooks:
+      - Reproduce the paper: notebooks/01_reproduce_paper.ipynb
+      - Monte Carlo: notebooks/02_monte_carlo.ipynb
+      - Tune the gains: notebooks/03_tune_gains.ipynb
+  - API reference:
+      - jaxvs.sim (the loop, evaluation, metrics): api/sim.md
+      - jaxvs.control (SMC, PBVS, controllers): api/control.md
+      - jaxvs.estimation (UKO, KF, cascade): api/estimation.md
+      - jaxvs.camera and jaxvs.geometry: api/camera.md
+      - jaxvs.robot: api/robot.md
+      - jaxvs.vision (rendered images): api/vision.md
+      - tuning (jaxvs tune): api/tuning.md
+      - files, CLI, compile cache: api/io.md
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: null
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            filters: ["!^_"]
+  - mkdocs-jupyter:
+      execute: false
+      include: ["notebooks/*.ipynb"]
+      include_source: true
+markdown_extensions:
+  - admonition
+  - pymdownx.highlight
+  - pymdownx.superfences
+  - toc:
+      permalink: true
+exclude_docs: |
+  build.py
+  images/render_exp1_frames.jpg
+not_in_nav: |
+  images/*

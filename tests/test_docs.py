@@ -1,0 +1,84 @@
+"""The docs: the notebooks run and every plotting cell shows its figure, the
+getting-started page's examples and the docstring examples run, and the
+site (API reference, pages, executed notebooks) builds with mkdocs --strict."""
+
+import doctest
+import importlib
+import importlib.util
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _build_module():
+    spec = importlib.util.spec_from_file_location("jaxvs_docs_build", ROOT / "docs" / "build.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def executed(tmp_path_factory):
+    """The three notebooks, executed once (in parallel kernels) for both the image count and the site."""
+    return _build_module().execute_notebooks(ROOT / "notebooks", tmp_path_factory.mktemp("notebooks"))
+
+
+_PLOTTING = re.compile(r"\bplt\.|\bImage\(|\.plot\(|\bplots\.plot_")
+
+
+def test_every_plotting_cell_of_every_notebook_shows_an_image(executed):
+    import nbformat
+
+    assert [p.name for p in executed] == ["01_reproduce_paper.ipynb", "02_monte_carlo.ipynb", "03_tune_gains.ipynb"]
+    total = 0
+    for path in executed:
+        nb = nbformat.read(path, as_version=4)
+        for i, cell in enumerate(nb.cells):
+            if cell.cell_type != "code" or not _PLOTTING.search(cell.source):
+                continue
+            images = [o for o in cell.outputs if "image/png" in o.get("data", {})]
+            errors = [o for o in cell.outputs if o.get("output_type") == "error"]
+            assert not errors and images, f"{path.name} cell {i} shows no figure:\n{cell.source[:300]}"
+            total += len(images)
+    assert total >= 7  # the three notebooks show 7 figures today
+
+
+def test_getting_started_examples_run(capsys):
+    """Every ```python block of docs/getting-started.md, in order, in one namespace."""
+    text = (ROOT / "docs" / "getting-started.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert len(blocks) >= 4
+    namespace = {}
+    for i, block in enumerate(blocks):
+        exec(compile(block, f"getting-started.md block {i}", "exec"), namespace)  # noqa: S102
+    out = capsys.readouterr().out
+    assert "(60, 5)" in out
+    assert namespace["per_set"].per_run["chattering"].shape == (4, 5) and len(namespace["log"]) == 2
+
+
+def test_docstring_examples_run():
+    """Every jaxvs module with a >>> example runs it (a broken example fails here)."""
+    found = 0
+    for path in sorted((ROOT / "jaxvs").rglob("*.py")):
+        if ">>>" not in path.read_text():
+            continue
+        name = ".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+        result = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+        assert result.failed == 0, name
+        found += result.attempted
+    assert found >= 8
+
+
+def test_site_builds_strict_with_api_reference_and_notebooks(executed, tmp_path):
+    site = _build_module().build(tmp_path / "site", notebooks=executed)
+    api = (site / "api" / "sim" / "index.html").read_text()
+    for name in ("jaxvs.sim.closed_loop.rollout", "jaxvs.sim.monte_carlo.evaluate", "jaxvs.sim.metrics.metrics_update"):
+        assert f'id="{name}"' in api, name
+    assert 'id="jaxvs.control.protocol.Controller"' in (site / "api" / "control" / "index.html").read_text()
+    for nb in ("01_reproduce_paper", "02_monte_carlo", "03_tune_gains"):
+        page = (site / "notebooks" / nb / "index.html").read_text()
+        assert "data:image/png;base64" in page, nb  # the executed figures, embedded
+    assert "PDFeedforward" in (site / "getting-started" / "index.html").read_text()
