@@ -11,6 +11,9 @@ from . import __version__
 from ._io_util import OutputLock, check_writable_file, check_writable_folder, jsonable
 from .control import paper_gains
 
+#: The paper's camera rate [frames/s]: jaxvs.camera.PAPER_FRAME_RATE (kept here: no jax import to parse flags).
+PAPER_FRAME_RATE = 30.0
+
 
 _SCENARIO_CHOICES = ("exp1", "exp2", "random")
 _SENSING_CHOICES = ("paper", "ideal")  # jaxvs.sim.SENSING (kept here: no jax import to parse flags; tested equal)
@@ -81,7 +84,7 @@ def _bounded_int(lo: int, hi: int):
 MAX_SEED = 2**30
 #: Shortest and longest run a duration flag may ask for [s]: at least 2
 #: frames at 30 fps, at most an hour.
-MIN_DURATION, MAX_DURATION = 2.0 / 30.0, 3600.0
+MIN_DURATION, MAX_DURATION = 2.0 / PAPER_FRAME_RATE, 3600.0
 #: Most runs one command may ask for.
 MAX_RUNS = 10**7
 
@@ -177,7 +180,7 @@ def _trajectories(name: str, runs: int, seed: int, duration: float | None):
         return S.stack([S.exp1(duration or 5.0)] * runs)
     if name == "exp2":
         return S.stack([S.exp2(k, duration=duration or 35.0) for k in keys])
-    n_steps = int(round((duration or 10.0) * 30))
+    n_steps = int(round((duration or 10.0) * PAPER_FRAME_RATE))
     return S.random_smooth_batch(keys, n_steps)
 
 
@@ -451,7 +454,7 @@ def _cmd_reproduce(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     run = jax.jit(rollout)
-    dt = 1.0 / 30.0
+    dt = 1.0 / PAPER_FRAME_RATE
     tables = {"form": args.form, "table2": {}, "table3": None, "paper": {"table2": PAPER_TABLE2, "table3": PAPER_TABLE3}}
     report = [f"# jaxvs reproduction of the paper's experiments ({args.form} law, seed {args.seed})", ""]
     k_final = int(round(0.5 / dt))

@@ -26,7 +26,6 @@ previous file intact.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 

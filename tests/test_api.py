@@ -64,3 +64,6 @@ def test_moved_names_keep_their_old_import_paths():
     from jaxvs._validate import per_axis
 
     assert smc.AXES == ("x", "y", "z", "A", "B") and per_axis("beta", 0.5).shape == (5,)
+    from jaxvs import camera, cli
+
+    assert cli.PAPER_FRAME_RATE == camera.PAPER_FRAME_RATE and sim.default_sim_config().dt == 1.0 / camera.PAPER_FRAME_RATE

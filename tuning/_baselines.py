@@ -24,8 +24,6 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from jaxvs import control as C
-from jaxvs import sim
-from jaxvs.sim import scenarios as S
 
 from ._tune import TuneConfig, TuneResult, concrete_gains, initial_gains, make_dataset, objective, physical, sim_config_for
 

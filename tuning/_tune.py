@@ -19,6 +19,7 @@ import optax
 from jaxvs import control as C
 from jaxvs import sim
 from jaxvs._io_util import atomic_savez
+from jaxvs.camera import PAPER_FRAME_RATE
 from jaxvs.sim import scenarios as S
 from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
 from jaxvs.sim.metrics import REPORT_SCALE
@@ -99,7 +100,7 @@ class TuneConfig:
                 raise ValueError(f"TuneConfig.{name} must be a positive finite number, got {v!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed <= MAX_SEED:
             raise ValueError(f"TuneConfig.seed must be an integer in [0, {MAX_SEED}], got {self.seed!r}")
-        if round(self.duration * 30) < 2 or self.duration > 3600:
+        if round(self.duration * PAPER_FRAME_RATE) < 2 or self.duration > 3600:
             raise ValueError(f"TuneConfig.duration must give at least 2 frames at 30 fps and at most an hour, got {self.duration!r} s")
         for name, most in (("train_runs", 10**6), ("val_runs", 10**6), ("test_runs", 10**6), ("steps", 10**6), ("batch", 10**6)):
             if getattr(self, name) > most:
@@ -136,7 +137,7 @@ def config_hash(config: TuneConfig) -> str:
 def make_dataset(n: int, seed: int, duration: float, dtype=np.float32):
     """n random smooth trajectories and n noise keys from ``seed``."""
     k_traj, k_noise = jax.random.split(jax.random.key(seed))
-    steps = int(round(duration * 30))
+    steps = int(round(duration * PAPER_FRAME_RATE))
     trajs = S.random_smooth_batch(jax.random.split(k_traj, n), steps)
     trajs = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), trajs)
     return trajs, jax.random.split(k_noise, n)

@@ -21,6 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..camera import PAPER_FRAME_RATE
+
 __all__ = ["run", "DEFAULT_BATCHES", "plot_scaling"]
 
 DEFAULT_BATCHES = {"cpu": (1, 16, 256, 1024, 4096), "gpu": (1, 100, 1_000, 10_000, 30_000, 100_000)}
@@ -70,7 +72,7 @@ def bench_closed_loop(batch: int, steps: int, device, repeats: int = 3, streamin
 
     cfg = sim.default_sim_config()
     gains = C.paper_gains("sat")
-    traj = S.exp2(duration=steps / 30.0)
+    traj = S.exp2(duration=steps / PAPER_FRAME_RATE)
     traj = jax.device_put(jax.tree_util.tree_map(lambda x: jnp.asarray(x[:steps] if np.ndim(x) == 2 else x), traj), device)
     keys = jax.device_put(jax.random.split(jax.random.key(1), batch), device)
     t0 = time.perf_counter()
@@ -132,9 +134,9 @@ def bench_tuning(device, steps: int = 5) -> dict:
             raw, opt_state, loss = compiled(raw, opt_state, sub, k, step.hyper)
         jax.block_until_ready(loss)
         dt = (time.perf_counter() - t0) / steps
-    return {"batch": config.batch, "horizon_steps": int(round(config.duration * 30)), "float64": config.float64,
+    return {"batch": config.batch, "horizon_steps": int(round(config.duration * PAPER_FRAME_RATE)), "float64": config.float64,
             "compile_s": compile_s, "seconds_per_step": dt, "optimizer_steps_per_s": 1.0 / dt,
-            "trajectory_steps_per_s_with_gradient": config.batch * round(config.duration * 30) / dt}
+            "trajectory_steps_per_s_with_gradient": config.batch * round(config.duration * PAPER_FRAME_RATE) / dt}
 
 
 def plot_scaling(result: dict, path) -> Path:

@@ -19,7 +19,7 @@ from ..estimation import kf as kfm
 from ..robot import rv2aj
 from ..sim import scenarios as S
 
-DT = 1.0 / 30.0
+DT = 1.0 / cam.PAPER_FRAME_RATE
 
 
 def require_filterpy():

@@ -219,7 +219,7 @@ def ik_step(q, twist, dt: float, config: IKConfig = IKConfig(), *, camera_jac=No
     qdot_task = J.T @ _linalg.cho_solve(L, twist)
     # Null space: descend the weighted joint-limit cost.
     lower, upper = jnp.asarray(rv2aj.LOWER_LIMITS, dtype), jnp.asarray(rv2aj.UPPER_LIMITS, dtype)
-    mid, span = 0.5 * (lower + upper), upper - lower
+    span = upper - lower
     weights = jnp.asarray(config.joint_weights, dtype)
     # H = -sum w log(4 (q - lo)(hi - q) / span^2): 0 at mid-range, steep near a limit.
     d_lo = jnp.maximum(q - lower, 1e-6 * span)

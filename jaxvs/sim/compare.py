@@ -13,10 +13,12 @@ from __future__ import annotations
 import jax
 import numpy as np
 
+from ..camera import PAPER_FRAME_RATE
 from .closed_loop import SimConfig
 from .metrics import MetricsConfig
 from .monte_carlo import evaluate
 from .scenarios import Trajectory
+from ..reports import format_comparison, plot_comparison  # moved to jaxvs.reports; kept importable here
 
 __all__ = ["compare_controllers", "format_comparison", "plot_comparison", "summarize", "COMPARISON_COLUMNS"]
 
@@ -73,44 +75,6 @@ def compare_controllers(controllers: dict, scenarios: dict, *, metrics_config: M
     return out
 
 
-def format_comparison(result: dict) -> str:
-    """A plain-text table: one block per scenario, one row per controller."""
-    head = f"{'controller':<24}{'success':>9}{'settle [s]':>12}{'RMS pos [cm]':>14}{'RMS ang [deg]':>15}{'chatter':>10}{'peak |u|':>10}"
-    lines = []
-    for sname, rows in result.items():
-        n = next(iter(rows.values()))["n_runs"]
-        lines += [f"{sname} ({n} runs, same seeds for every controller)", head]
-        for cname, r in rows.items():
-            lines.append(f"{cname:<24}{r['success_rate']:>9.0%}{r['settling_time_worst']:>12.2f}{r['rms_position_cm']:>14.3f}"
-                         f"{r['rms_angle_deg']:>15.3f}{r['chattering']:>10.3f}{r['peak_velocity']:>10.3f}")
-        lines.append("")
-    return "\n".join(lines).rstrip() + "\n"
-
-
-def plot_comparison(result: dict, path):
-    """Grouped bars: RMS position, RMS angle, chattering and success per scenario."""
-    from .._io_util import atomic_savefig, new_figure
-
-    metrics = (("rms_position_cm", "RMS position [cm]"), ("rms_angle_deg", "RMS angle [deg]"),
-               ("chattering", "chattering, sum TV(u)"), ("success_rate", "success rate"))
-    scen = list(result)
-    ctrls = list(next(iter(result.values())))
-    fig, axes = new_figure(1, len(metrics), figsize=(4.0 * len(metrics), 3.8))
-    width = 0.8 / len(ctrls)
-    for ax, (key, label) in zip(axes, metrics):
-        for j, c in enumerate(ctrls):
-            vals = [result[s][c][key] for s in scen]
-            ax.bar(np.arange(len(scen)) + j * width, vals, width, label=c)
-        ax.set_xticks(np.arange(len(scen)) + 0.4 - width / 2)
-        ax.set_xticklabels(scen)
-        ax.set_title(label)
-        ax.grid(alpha=0.3, axis="y")
-    axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    out = atomic_savefig(fig, path, dpi=110)
-    return out
-
-
 def default_controllers(smc_tuned=None, pbvs_tuned=None, law: str = "implicit", sensing: str | None = None) -> dict:
     """Table-1 SMC, ViSP-like PBVS (constant 0.5, adaptive 4/0.4/30), and the
     tuned gains if given, each with its SimConfig (``sensing`` preset,
@@ -142,7 +106,7 @@ def default_scenarios(runs: int = 16, seed: int = 0, *, exp1_duration: float = 5
     return {
         "exp1": (S.stack([S.exp1(exp1_duration)] * runs), jax.random.split(k1, runs)),
         "exp2": (S.stack([S.exp2(k, duration=exp2_duration) for k in jax.random.split(k_tremor, n2)]), jax.random.split(k2, n2)),
-        "random": (S.random_smooth_batch(jax.random.split(k_traj, runs), int(round(random_duration * 30))),
+        "random": (S.random_smooth_batch(jax.random.split(k_traj, runs), int(round(random_duration * PAPER_FRAME_RATE))),
                    jax.random.split(k3, runs)),
     }
 

@@ -22,6 +22,7 @@ from .closed_loop import Faults, SimConfig
 from .compare import summarize
 from .metrics import MetricsConfig
 from .monte_carlo import evaluate
+from ..reports import format_robustness, plot_robustness  # moved to jaxvs.reports; kept importable here
 
 __all__ = ["FAULT_LEVELS", "robustness_report", "format_robustness", "plot_robustness"]
 
@@ -69,7 +70,7 @@ def robustness_report(gains: dict, base_config: SimConfig, *, runs: int = 16, du
         raise ValueError(f"unknown faults {unknown}; choose from {list(FAULT_LEVELS)}")
     if not gains:
         raise ValueError("robustness_report needs at least one gains set")
-    n = int(round(duration * 30))
+    n = int(round(duration / base_config.dt))
     k_traj, k_noise = jax.random.split(jax.random.key(seed))
     traj_keys = jax.random.split(k_traj, runs)
     keys = jax.random.split(k_noise, runs)
@@ -92,37 +93,4 @@ def robustness_report(gains: dict, base_config: SimConfig, *, runs: int = 16, du
         out.setdefault(fault, {})[label] = {
             name: _summary(evaluate(g, cfg, trajectories(speed), keys, metrics_config=metrics_config), metrics_config)
             for name, g in gains.items()}
-    return out
-
-
-def format_robustness(report: dict) -> str:
-    names = list(next(iter(next(iter(report.values())).values())))
-    head = f"{'fault':<18}{'level':<14}" + "".join(f"{n[:22]:>24}" for n in names)
-    lines = ["success rate | RMS position [cm] | Lyapunov-violation fraction, per gains set", head]
-    for fault, levels in report.items():
-        for label, rows in levels.items():
-            cells = "".join(f"{r['success_rate']:>6.0%} {r['rms_position_cm']:>7.2f} {r['lyapunov_violation']:>7.3f}  " for r in rows.values())
-            lines.append(f"{fault:<18}{label:<14}" + cells)
-    return "\n".join(lines) + "\n"
-
-
-def plot_robustness(report: dict, path):
-    from .._io_util import atomic_savefig, new_figure
-
-    faults = list(report)
-    cols = 3
-    rows = int(np.ceil(len(faults) / cols))
-    fig, axes = new_figure(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False)
-    for ax, fault in zip(axes.flat, faults):
-        levels = list(report[fault])
-        for name in next(iter(report[fault].values())):
-            ax.plot(levels, [report[fault][lv][name]["rms_position_cm"] for lv in levels], "o-", label=name)
-        ax.set_title(fault)
-        ax.set_ylabel("RMS position [cm]")
-        ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(faults):]:
-        ax.axis("off")
-    axes.flat[0].legend(fontsize=8)
-    fig.tight_layout()
-    out = atomic_savefig(fig, path, dpi=100)
     return out

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import geometry
+from ..camera import PAPER_FRAME_RATE
 from .._validate import check_choice, check_int, check_positive, check_shape
 from ..robot import forward_kinematics, rv2aj
 
@@ -83,7 +84,7 @@ def static(relative_pose, n_steps: int) -> Trajectory:
     return from_relative(np.tile(np.asarray(relative_pose, np.float64), (n_steps, 1)))
 
 
-def exp1(duration: float = 5.0, frame_rate: float = 30.0) -> Trajectory:
+def exp1(duration: float = 5.0, frame_rate: float = PAPER_FRAME_RATE) -> Trajectory:
     """The paper's Exp. I (visual regulation): a static target starting at
     X 9 cm, Y 6.5 cm, Z 28 cm, A -25 deg, B 0; the loop must bring it to
     :data:`DESIRED_POSE`."""
@@ -97,7 +98,7 @@ def minimum_jerk(t, t0, duration):
     return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
 
 
-def hand_tremor(key, n_steps: int, frame_rate: float = 30.0, amplitude=(5e-4, 5e-4, 5e-4, 0.003, 0.003, 0.003)):
+def hand_tremor(key, n_steps: int, frame_rate: float = PAPER_FRAME_RATE, amplitude=(5e-4, 5e-4, 5e-4, 0.003, 0.003, 0.003)):
     """Physiological hand tremor (N, 6) [m, rad]: a sum of 8 random sinusoids
     per axis at 4-12 Hz (below the 15 Hz Nyquist of a 30 fps camera) with
     RMS ``amplitude`` per axis."""
@@ -133,7 +134,7 @@ _AXIS_INDEX = {"x": 0, "y": 1, "z": 2, "A": 3, "B": 4}
 EXP2_TIMING = ((6.0, 0.12), (10.0, 0.12), (16.0, 0.12), (19.0, 0.3), (21.5, 0.3), (25.0, 0.3))
 
 
-def exp2_schedule(frame_rate: float = 30.0, duration: float = 35.0) -> np.ndarray:
+def exp2_schedule(frame_rate: float = PAPER_FRAME_RATE, duration: float = 35.0) -> np.ndarray:
     """The target's relative pose (N, 6) for Exp. II without tremor.
 
     Starting at the desired pose, each Table-3 move is a minimum-jerk motion
@@ -150,7 +151,7 @@ def exp2_schedule(frame_rate: float = 30.0, duration: float = 35.0) -> np.ndarra
     return rel
 
 
-def exp2(key=None, duration: float = 35.0, frame_rate: float = 30.0, tremor: bool = True) -> Trajectory:
+def exp2(key=None, duration: float = 35.0, frame_rate: float = PAPER_FRAME_RATE, tremor: bool = True) -> Trajectory:
     """The paper's Exp. II (tracking a hand-moved target, Table 3), 35 s, with
     hand tremor from ``key`` (default key 0)."""
     rel = exp2_schedule(frame_rate, duration)
@@ -160,7 +161,7 @@ def exp2(key=None, duration: float = 35.0, frame_rate: float = 30.0, tremor: boo
     return from_relative(rel)
 
 
-def random_smooth(key, n_steps: int, *, frame_rate: float = 30.0, phi: float = 0.1, segment: float = 2.0,
+def random_smooth(key, n_steps: int, *, frame_rate: float = PAPER_FRAME_RATE, phi: float = 0.1, segment: float = 2.0,
                   initial_offset=(0.06, 0.05, 0.06, 0.35, 0.2, 0.05), excursion=(0.04, 0.04, 0.04, 0.25, 0.2, 0.0),
                   tremor: bool = True) -> Trajectory:
     """A random smooth target trajectory (relative poses about the desired pose).
@@ -181,7 +182,7 @@ def random_smooth(key, n_steps: int, *, frame_rate: float = 30.0, phi: float = 0
     return jax.tree_util.tree_map(lambda x: x[0], batch)
 
 
-def random_smooth_batch(keys, n_steps: int, *, frame_rate: float = 30.0, phi: float = 0.1, segment: float = 2.0,
+def random_smooth_batch(keys, n_steps: int, *, frame_rate: float = PAPER_FRAME_RATE, phi: float = 0.1, segment: float = 2.0,
                         initial_offset=(0.06, 0.05, 0.06, 0.35, 0.2, 0.05), excursion=(0.04, 0.04, 0.04, 0.25, 0.2, 0.0),
                         tremor: bool = True) -> Trajectory:
     """B :func:`random_smooth` trajectories, one per key of ``keys`` (B,)
