@@ -353,38 +353,54 @@ def test_robustness_report_runs_each_level_on_the_same_runs():
         R.robustness_report({"Table 1": C.paper_gains("sat")}, sim.default_sim_config(), faults=["gremlins"])
 
 
+def _dot_precisions(closed_jaxpr) -> list:
+    """The precision parameter of every dot_general in a jaxpr, walking into
+    every sub-jaxpr (scan / while / cond bodies, pjit, custom_jvp / vjp)."""
+    found = []
+
+    def walk(jaxpr):
+        for eqn in jaxpr.eqns:
+            if eqn.primitive.name == "dot_general":
+                found.append(eqn.params["precision"])
+            for value in eqn.params.values():
+                for sub in value if isinstance(value, (tuple, list)) else (value,):
+                    if hasattr(sub, "eqns"):  # a Jaxpr
+                        walk(sub)
+                    elif hasattr(sub, "jaxpr") and hasattr(sub.jaxpr, "eqns"):  # a ClosedJaxpr
+                        walk(sub.jaxpr)
+
+    walk(closed_jaxpr.jaxpr)
+    return found
+
+
 def test_loop_and_estimator_trace_every_matmul_at_full_float32_precision():
     """On GPUs XLA's default would run float32 products in TF32 (the UKO/KF
     diverges there: 31 cm vs 0.67 cm tracking RMS on an H100). The jaxpr of
     the loop, traced under the default config, must ask for HIGHEST on every
     dot_general -- checkable on CPU."""
+    from jax.lax import Precision
+
     cfg = sim.default_sim_config()
     traj = S.exp1(0.2)
-
-    def dot_params(text):  # the parameter block of every dot_general in a printed jaxpr
-        return [chunk.split("preferred_element_type")[0] for chunk in text.split("dot_general[")[1:]]
-
-    text = str(jax.make_jaxpr(lambda k: sim.rollout(C.paper_gains("sat"), cfg, traj, k))(jax.random.key(0)))
-    dots = dot_params(text)
+    highest = (Precision.HIGHEST, Precision.HIGHEST)
+    dots = _dot_precisions(jax.make_jaxpr(lambda k: sim.rollout(C.paper_gains("sat"), cfg, traj, k))(jax.random.key(0)))
     assert len(dots) > 20
-    assert all("precision=(Precision.HIGHEST, Precision.HIGHEST)" in d for d in dots)
+    assert all(d == highest for d in dots), sorted({str(d) for d in dots})
     from jaxvs.estimation import cascade
 
     ecfg = cfg.estimator
     from jaxvs import camera
 
     pix, vis = camera.project(ecfg.camera, jnp.asarray(S.EXP1_INITIAL, jnp.float32), ecfg.points_obj)
-    pix, vis = pix[None], vis[None]
-    state = cascade.init(ecfg, pix[0], vis[0])
-    text = str(jax.make_jaxpr(lambda s: cascade.step(ecfg, s, pix[0], vis[0]))(state))
-    dots = dot_params(text)
-    assert dots and all("Precision.HIGHEST" in d for d in dots)
+    state = cascade.init(ecfg, pix, vis)
+    dots = _dot_precisions(jax.make_jaxpr(lambda s: cascade.step(ecfg, s, pix, vis))(state))
+    assert dots and all(d == highest for d in dots)
     # Without the wrapper the same products carry no precision (XLA's default).
     from jaxvs import _precision
 
-    unwrapped = str(jax.make_jaxpr(lambda s: cascade.step.__wrapped__(ecfg, s, pix[0], vis[0]))(state))
+    unwrapped = _dot_precisions(jax.make_jaxpr(lambda s: cascade.step.__wrapped__(ecfg, s, pix, vis))(state))
     assert _precision.MATMUL_PRECISION == "highest"
-    assert any("Precision.HIGHEST" not in d for d in dot_params(unwrapped))
+    assert len(unwrapped) == len(dots) and any(d != highest for d in unwrapped)
 
 
 def test_filter_told_the_measured_small_pixel_noise_stays_finite_in_float32():

@@ -315,8 +315,11 @@ def test_cascade_velocity_and_acceleration_converge():
     vel_scale = np.abs(vel).max(0)
     acc_scale = np.abs(acc).max(0)
     print("noise-free max vel err / scale:", np.round(vel_err / vel_scale, 3), "acc:", np.round(acc_err / acc_scale, 3))
-    assert np.all(vel_err <= 0.05 * vel_scale + 1e-3)
-    assert np.all(acc_err <= 0.3 * acc_scale + 5e-3)
+    # Measured (noise-free, deterministic): velocity <= 1.4 % of its scale,
+    # acceleration 5-7 % on x, y, z and 10 / 16 / 25 % on roll / pitch / yaw
+    # (a constant-acceleration model lagging sinusoidal motion); bounds 1.4-1.7x that.
+    assert np.all(vel_err <= 0.02 * vel_scale + 1e-4)
+    assert np.all(acc_err <= np.array([0.12, 0.12, 0.12, 0.15, 0.25, 0.35]) * acc_scale + 1e-3)
     # With 0.5 px noise (the estimator's assumed default): bounded velocity error on the translations.
     ests = run(cfg, pose, jax.random.key(1), 0.5)
     vel_rms = np.sqrt(np.mean((np.asarray(ests.velocity)[sl] - vel[1:][sl]) ** 2, 0))
@@ -393,3 +396,60 @@ def test_cascade_gradient_wrt_noise_parameters_matches_finite_differences():
     print("grad", g, "fd", fd)
     assert np.all(np.isfinite(g))
     np.testing.assert_allclose(g, fd, rtol=2e-3, atol=1e-6 * np.abs(fd).max())
+
+
+def _uko_reference(x_prior, P_prior, z, R, K_cam, points, n_iter, params, spread):
+    """The UKO's iterated statistical-linearization update written out in
+    NumPy, with filterpy's sigma points and OpenCV's projection as h."""
+    def h(pose):
+        R_co = Rotation.from_euler("ZYX", pose[3:6]).as_matrix()  # R = Rz(roll) Ry(pitch) Rx(yaw)
+        px, _ = cv2.projectPoints(points, cv2.Rodrigues(R_co)[0], pose[:3], K_cam, None)
+        return px.reshape(-1)
+
+    gen = MerweScaledSigmaPoints(6, alpha=params.alpha, beta=params.beta, kappa=params.kappa + 6)  # the 6-state form
+    x_i, P_i = x_prior.copy(), P_prior.copy()
+    for _ in range(n_iter):
+        P_lin = spread**2 * P_i
+        sig = gen.sigma_points(x_i, P_lin)
+        Z = np.stack([h(s) for s in sig])
+        z_bar = gen.Wm @ Z
+        dz, dx = Z - z_bar, sig - x_i
+        Pzz, Pxz = (gen.Wc[:, None] * dz).T @ dz, (gen.Wc[:, None] * dx).T @ dz
+        H = np.linalg.solve(P_lin, Pxz).T
+        omega = Pzz - H @ P_lin @ H.T
+        S = H @ P_prior @ H.T + omega + R
+        K = P_prior @ H.T @ np.linalg.inv(S)
+        x_next = x_prior + K @ (z - z_bar - H @ (x_prior - x_i))
+        I_KH = np.eye(6) - K @ H
+        P_i = I_KH @ P_prior @ I_KH.T + K @ (omega + R) @ K.T
+        x_i = x_next
+    return x_i, P_i
+
+
+@pytest.mark.parametrize("n_iter", [1, 2])
+def test_uko_iteration_equals_its_equations_written_out(n_iter):
+    """Step-level reference of the UKO: each iteration of uko_iterate_pose
+    against the same equations in NumPy (filterpy sigma points, OpenCV
+    projection), float64, from a prior near the truth (no step clipping)."""
+    from jaxvs.estimation import uko
+
+    cam_model = cam.paper_camera()
+    points = np.asarray(cam.default_target(), float)
+    truth = np.array([0.02, -0.01, 0.22, 0.1, -0.05, 0.2])
+    K_cam = np.asarray(cam.camera_matrix(cam_model), float)
+    rng = np.random.default_rng(7)
+    with jax.enable_x64(True):
+        pix, _ = cam.project(cam_model, jnp.asarray(truth), jnp.asarray(points))
+        z = np.asarray(pix).reshape(-1) + 0.5 * rng.normal(size=2 * len(points))
+        x_prior = truth + np.array([0.004, -0.003, 0.005, 0.02, -0.03, 0.015])
+        P_prior = np.diag([0.006**2] * 3 + [0.03**2] * 3)  # under the first-iteration spread cap
+        params = ukf.UKFParams()
+        mean, cov, iters = uko.uko_iterate_pose(cam_model, jnp.asarray(points), jnp.asarray(z.reshape(-1, 2)),
+                                                jnp.asarray(x_prior), jnp.asarray(P_prior), pixel_sigma=0.5,
+                                                max_iters=n_iter, tol=None, params=params, spread=uko.DEFAULT_SPREAD)
+    ref_mean, ref_cov = _uko_reference(x_prior, P_prior, z, np.eye(z.size) * 0.25, K_cam, points, n_iter, params,
+                                       uko.DEFAULT_SPREAD)
+    assert int(iters) == n_iter
+    np.testing.assert_allclose(np.asarray(mean), ref_mean, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(cov), ref_cov, rtol=1e-7, atol=1e-16)
+    assert np.linalg.norm(ref_mean[:3] - truth[:3]) < np.linalg.norm(x_prior[:3] - truth[:3])  # the update moved toward the truth

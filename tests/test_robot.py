@@ -155,18 +155,26 @@ def test_random_twist_sequences_respect_limits():
 
 
 def test_vmap_4096_equals_single_calls():
+    """A batch of 4096 FK / IK calls equals the calls one by one: in float64 to
+    1e-10 (the same arithmetic, batched), in float32 to its rounding (the
+    null-space projection cancels: 6e-5 rad/s measured on rates of ~0.1-1)."""
     rng = np.random.default_rng(2)
-    qs = jnp.asarray(_random_q(rng, 4096, margin=0.05), jnp.float32)
-    tw = jnp.asarray(rng.normal(size=(4096, 5)) * 0.05, jnp.float32)
-    T_b = jax.jit(jax.vmap(forward_kinematics))(qs)
-    q_b, qd_b, _ = jax.jit(jax.vmap(lambda q, t: ik_step(q, t, DT)))(qs, tw)
-    single_fk = jax.jit(forward_kinematics)
-    single_ik = jax.jit(lambda q, t: ik_step(q, t, DT))
-    for i in rng.choice(4096, 16, replace=False):
-        np.testing.assert_allclose(np.asarray(T_b[i]), np.asarray(single_fk(qs[i])), atol=1e-5)
-        q1, qd1, _ = single_ik(qs[i], tw[i])
-        np.testing.assert_allclose(np.asarray(q_b[i]), np.asarray(q1), atol=1e-5)
-        np.testing.assert_allclose(np.asarray(qd_b[i]), np.asarray(qd1), rtol=1e-3, atol=1e-4)
+    q_np = _random_q(rng, 4096, margin=0.05)
+    tw_np = rng.normal(size=(4096, 5)) * 0.05
+    picks = rng.choice(4096, 16, replace=False)
+    for dtype, atol_q, atol_qd in ((jnp.float64, 1e-12, 1e-10), (jnp.float32, 1e-5, 2e-4)):
+        with jax.enable_x64(dtype == jnp.float64):
+            qs, tw = jnp.asarray(q_np, dtype), jnp.asarray(tw_np, dtype)
+            T_b = jax.jit(jax.vmap(forward_kinematics))(qs)
+            q_b, qd_b, _ = jax.jit(jax.vmap(lambda q, t: ik_step(q, t, DT)))(qs, tw)
+            single_fk = jax.jit(forward_kinematics)
+            single_ik = jax.jit(lambda q, t: ik_step(q, t, DT))
+            assert q_b.dtype == dtype
+            for i in picks:
+                np.testing.assert_allclose(np.asarray(T_b[i]), np.asarray(single_fk(qs[i])), rtol=0, atol=atol_q)
+                q1, qd1, _ = single_ik(qs[i], tw[i])
+                np.testing.assert_allclose(np.asarray(q_b[i]), np.asarray(q1), rtol=0, atol=atol_q)
+                np.testing.assert_allclose(np.asarray(qd_b[i]), np.asarray(qd1), rtol=0, atol=atol_qd)
 
 
 def test_ik_is_differentiable():

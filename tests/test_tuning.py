@@ -124,7 +124,8 @@ def test_tune_takes_an_optax_optimizer_a_custom_objective_and_callbacks():
         h = 1e-4 / float(jnp.linalg.norm(flat_d))
         fd = (f(unravel(flat0 + h * flat_d)) - f(unravel(flat0 - h * flat_d))) / (2 * h)
         assert abs(seen[0].loss - f(raw0)) <= 1e-10 * abs(f(raw0))
-    np.testing.assert_allclose(fd, float(flat_d @ flat_d), rtol=1e-4)
+        g2 = float(flat_d @ flat_d)
+    np.testing.assert_allclose(fd, g2, rtol=1e-4)
     for kwargs, match in ((dict(optimizer="adam"), "optimizer must be an optax"), (dict(callbacks=[None]), "callbacks\\[0\\]"),
                           (dict(run_objective=3.0), "run_objective must be a function")):
         with pytest.raises(ValueError, match=match):
