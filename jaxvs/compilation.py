@@ -82,7 +82,7 @@ class _Reporter:
             print(f"jaxvs: {text}", file=self.stream or sys.stderr, flush=True)
 
     def __call__(self, event: str, duration: float, **kwargs) -> None:
-        name = str(kwargs.get("fun_name", "a program")).removeprefix("jit_").removeprefix("jit(").removesuffix(")")
+        name = str(kwargs.get("fun_name", "a program")).removeprefix("jit_").removeprefix("jit(").removesuffix(")").lstrip("_")
         state = self.local
         if event == _LOWERED:
             state.announced = False
@@ -106,7 +106,7 @@ class _Reporter:
         if getattr(state, "hit", False):  # being read from the cache: the "loaded" line follows
             return
         state.announced = True
-        self._say(f"compiling {name} (a new shape) ...")
+        self._say(f"compiling {name} ...")
 
     def on_event(self, event: str, **kwargs) -> None:
         if event == _CACHE_HIT:

@@ -72,12 +72,16 @@ def test_a_users_controller_runs_through_rollout_evaluate_and_compare():
     assert out["random"]["SMC (Table 1)"]["rms_position_cm"] != row["rms_position_cm"]
 
 
-def test_a_users_controller_is_tuned_by_gradient():
+def test_a_users_controller_is_tuned_by_gradient_on_the_second_robot():
+    """tune with the user's controller on the UR5e (one compile for both: the
+    tuner with a controller object and with another robot)."""
+    from jaxvs.robot import UR5E
+
     pd = PDFeedforward()
     # One fixed minibatch (train_runs = batch), so the training loss is comparable step to step.
     config = TuneConfig(train_runs=2, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=3, validate_every=1,
                         learning_rate=0.05, float64=False)
-    res = tune(config, controller=pd, progress=False)
+    res = tune(config, controller=pd, robot=UR5E, progress=False)
     assert isinstance(res.gains, PDParams) and res.steps_run == 3
     assert np.all(np.isnan([m for _, m in res.history["condition"]]))  # no beta >= phi + beta0 condition here
     assert np.all(np.isfinite([v for _, v in res.history["val"]]))

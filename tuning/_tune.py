@@ -134,11 +134,14 @@ def config_hash(config: TuneConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def make_dataset(n: int, seed: int, duration: float, dtype=np.float32):
-    """n random smooth trajectories and n noise keys from ``seed``."""
+def make_dataset(n: int, seed: int, duration: float, dtype=np.float32, robot=None):
+    """n random smooth trajectories and n noise keys from ``seed`` (placed
+    for ``robot``'s camera at its HOME, :func:`jaxvs.sim.scenarios.for_robot`)."""
     k_traj, k_noise = jax.random.split(jax.random.key(seed))
     steps = int(round(duration * PAPER_FRAME_RATE))
     trajs = S.random_smooth_batch(jax.random.split(k_traj, n), steps)
+    if robot is not None:
+        trajs = S.for_robot(trajs, robot)
     trajs = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), trajs)
     return trajs, jax.random.split(k_noise, n)
 
@@ -184,10 +187,11 @@ def initial_gains(config: "TuneConfig", controller=None):
     return C.VISP_ADAPTIVE if config.controller == "pbvs" else C.paper_gains(config.switch)
 
 
-def sim_config_for(config: "TuneConfig", dtype=np.float32, controller=None):
+def sim_config_for(config: "TuneConfig", dtype=np.float32, controller=None, robot=None):
+    extra = {} if robot is None else {"robot": robot}
     return sim.default_sim_config(law=config.law, switch=config.switch,
                                   controller=config.controller if controller is None else controller,
-                                  sensing=config.sensing, desired_pose=S.DESIRED_POSE.astype(dtype))
+                                  sensing=config.sensing, desired_pose=S.DESIRED_POSE.astype(dtype), **extra)
 
 
 def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float, run_objective=None):
@@ -338,7 +342,7 @@ def _load_checkpoint(path, template, identity):
 
 
 def make_train_step(config: TuneConfig, initial: C.Gains | None = None, *, optimizer=None, run_objective=None,
-                    controller=None):
+                    controller=None, robot=None):
     """The jitted optimizer step and its starting point: returns
     ``(train_step, raw, opt_state, train, train_keys)`` where
     ``train_step(raw, opt_state, trajs, keys) -> (raw, opt_state, loss)``.
@@ -346,13 +350,13 @@ def make_train_step(config: TuneConfig, initial: C.Gains | None = None, *, optim
     config's Adam; ``run_objective`` the weighted objective (see :func:`tune`).
     Call inside ``jax.enable_x64(config.float64)``."""
     dtype = np.float64 if config.float64 else np.float32
-    train, train_keys = make_dataset(config.train_runs, config.seed, config.duration, dtype)
+    train, train_keys = make_dataset(config.train_runs, config.seed, config.duration, dtype, robot)
     initial = initial_gains(config, controller) if initial is None else initial
     to_raw = initial.to_raw if controller is None else (lambda: controller.to_raw(initial))
     raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), to_raw())
     opt = _optimizer(config) if optimizer is None else optimizer
     opt_state = opt.init(raw)
-    return _train_step_for(config, optimizer, run_objective, controller), raw, opt_state, train, train_keys
+    return _train_step_for(config, optimizer, run_objective, controller, robot), raw, opt_state, train, train_keys
 
 
 def _optimizer(config: TuneConfig, hyper=None):
@@ -382,12 +386,12 @@ def _hyper(config: TuneConfig):
 _TRAIN_STEPS: dict = {}
 
 
-def _train_step_for(config: TuneConfig, optimizer=None, run_objective=None, controller=None):
+def _train_step_for(config: TuneConfig, optimizer=None, run_objective=None, controller=None, robot=None):
     dtype = np.float64 if config.float64 else np.float32
     key = (config.law, config.switch, config.controller if controller is None else controller, config.sensing,
-           config.float64, config.weights, config.phi, optimizer, run_objective)
+           config.float64, config.weights, config.phi, optimizer, run_objective, robot)
     if key not in _TRAIN_STEPS:
-        sim_config, w, phi = sim_config_for(config, dtype, controller), config.weights, config.phi
+        sim_config, w, phi = sim_config_for(config, dtype, controller, robot), config.weights, config.phi
 
         @jax.jit
         def train_step(raw, opt_state, trajs, keys, hyper):
@@ -418,8 +422,11 @@ class TrainStep:
 
 
 #: The batch objective, jitted once: weights, phi and run_objective static, the rest data.
-objective_jit = jax.jit(lambda raw, sim_config, trajectories, keys, weights, phi, run_objective=None:
-                        objective(raw, sim_config, trajectories, keys, weights, phi, run_objective), static_argnums=(4, 5, 6))
+def _objective(raw, sim_config, trajectories, keys, weights, phi, run_objective=None):
+    return objective(raw, sim_config, trajectories, keys, weights, phi, run_objective)
+
+
+objective_jit = jax.jit(_objective, static_argnums=(4, 5, 6))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -456,7 +463,7 @@ def _hook_name(fn) -> str | None:
 
 def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = None, resume: bool = False,
          progress: bool = True, initial: C.Gains | None = None, optimizer=None, run_objective=None,
-         callbacks=(), controller=None) -> TuneResult:
+         callbacks=(), controller=None, robot=None) -> TuneResult:
     """Run the gradient tuner; returns the best gains by validation objective.
 
     The tuner as a library: ``optimizer``, any ``optax.GradientTransformation``
@@ -470,7 +477,9 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
     run, as patience does); ``controller``, an object implementing
     :class:`jaxvs.control.Controller`, replaces ``config.controller`` (the
     tuner moves its ``to_raw`` parameters and starts from ``initial`` or its
-    ``initial_params()``). ``TuneConfig`` keeps working as before."""
+    ``initial_params()``); ``robot`` (a :class:`jaxvs.robot.Robot`) tunes
+    the loop of another robot (its trajectories placed for its camera at
+    HOME). ``TuneConfig`` keeps working as before."""
     from jaxvs._progress import progress_bar as tqdm
 
     callbacks = _check_hooks(optimizer, run_objective, callbacks)
@@ -480,21 +489,24 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
     ctx = jax.enable_x64(True) if config.float64 else jax.enable_x64(False)
     with ctx:
         train_step, raw, opt_state, train, train_keys = make_train_step(config, initial, optimizer=optimizer,
-                                                                         run_objective=run_objective, controller=controller)
+                                                                         run_objective=run_objective, controller=controller,
+                                                                         robot=robot)
         initial = initial_gains(config, controller) if initial is None else initial
         dtype = np.float64 if config.float64 else np.float32
-        sim_config = sim_config_for(config, dtype, controller)
-        val, val_keys = make_dataset(config.val_runs, config.seed + 1000, config.duration, dtype)
+        sim_config = sim_config_for(config, dtype, controller, robot)
+        val, val_keys = make_dataset(config.val_runs, config.seed + 1000, config.duration, dtype, robot)
         w, phi = config.weights, config.phi
 
         def val_loss_fn(r):
             return objective_jit(r, sim_config, val, val_keys, w, phi, run_objective)
         identity = _checkpoint_identity(config, (raw, opt_state, raw))
-        if optimizer is not None or run_objective is not None or controller is not None:  # a resume must use the same hooks
+        if optimizer is not None or run_objective is not None or controller is not None or robot is not None:  # a resume must use the same hooks
             identity["config"] = dict(identity["config"], optimizer=None if optimizer is None else "custom",
                                       run_objective=_hook_name(run_objective))
             if controller is not None:
                 identity["controller"] = identity["config"]["controller"] = controller.name
+            if robot is not None:
+                identity["config"] = dict(identity["config"], robot=robot.name)
         start, stopped, diverged = 0, False, False
         if resume and checkpoint is not None and Path(checkpoint).is_file():
             start, raw, opt_state, best_raw, best_val, history, bad, stopped = _load_checkpoint(

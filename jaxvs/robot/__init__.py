@@ -1,7 +1,9 @@
-"""The RV-2AJ + gantry robot: DH model, kinematics, IK, MJCF asset and MJX backend."""
+"""Robots as data (the RV-2AJ + gantry, a UR5e), their kinematics and IK, MJCF assets and the MJX backend."""
 
 from . import kinematics as kinematics
 from . import rv2aj as rv2aj
+from . import description as description
+from .description import RV2AJ as RV2AJ, UR5E as UR5E, Robot as Robot
 from .kinematics import (
     IKConfig as IKConfig,
     IKInfo as IKInfo,

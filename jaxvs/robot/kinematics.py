@@ -22,7 +22,7 @@ import numpy as np
 from .. import _linalg
 from .._validate import check_shape, is_concrete
 from ..geometry import transform_to_pose
-from . import rv2aj
+from .description import RV2AJ, Robot
 
 __all__ = [
     "forward_kinematics",
@@ -45,18 +45,19 @@ TASK_ROWS = (0, 1, 2, 5, 4)
 UNCONTROLLED_ROW = 3
 
 
-def check_joints(q, name: str = "q") -> None:
+def check_joints(q, name: str = "q", robot: Robot = RV2AJ) -> None:
     """Shape (6,), finite and within the joint limits (concrete values only)."""
-    check_shape(name, q, (rv2aj.N_JOINTS,))
+    check_shape(name, q, (robot.n_joints,))
     if is_concrete(q):
         arr = np.asarray(q, dtype=float)
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{name} must be finite, got {arr}")
-        low = arr < rv2aj.LOWER_LIMITS - 1e-9
-        high = arr > rv2aj.UPPER_LIMITS + 1e-9
+        lower, upper = np.asarray(robot.lower), np.asarray(robot.upper)
+        low = arr < lower - 1e-9
+        high = arr > upper + 1e-9
         if np.any(low | high):
             bad = [
-                f"{rv2aj.JOINT_NAMES[i]}={arr[i]:.4g} not in [{rv2aj.LOWER_LIMITS[i]:.4g}, {rv2aj.UPPER_LIMITS[i]:.4g}]"
+                f"{robot.joint_names[i]}={arr[i]:.4g} not in [{lower[i]:.4g}, {upper[i]:.4g}]"
                 for i in np.flatnonzero(low | high)
             ]
             raise ValueError(f"{name} outside the joint limits: " + "; ".join(bad))
@@ -76,61 +77,93 @@ def _dh(theta, d, a, alpha):
     )
 
 
-def link_frames(q):
-    """World poses of the base and the 5 DH frames, then the camera: (7, 4, 4).
+def link_frames(q, robot: Robot = RV2AJ):
+    """World poses of the frame after each joint, then the camera: (7, 4, 4).
 
-    Frame 0 is the robot base (on the gantry carriage), frame i (1..5) the DH
-    frame after joint i, frame 6 the camera (optical axis +z)."""
+    For the RV-2AJ frame 0 is the robot base (on the gantry carriage),
+    frame i (1..5) the DH frame after joint i, frame 6 the camera (optical
+    axis +z); for another :class:`~jaxvs.robot.description.Robot` likewise
+    joint by joint."""
     q = jnp.asarray(q)
     dtype = jnp.result_type(q, float)
-    base = jnp.eye(4, dtype=dtype).at[:3, 3].set(q[0] * jnp.asarray(rv2aj.GANTRY_AXIS, dtype))
-    frames = [base]
-    T = base
-    for i in range(5):
-        theta = q[i + 1] + rv2aj.DH_THETA_OFFSET[i]
-        T = T @ _dh(theta, rv2aj.DH_D[i], rv2aj.DH_A[i], rv2aj.DH_ALPHA[i]).astype(dtype)
+    frames = []
+    T = None
+    for i, kind in enumerate(robot.joint_types):
+        if robot.origins is not None:  # URDF / MJCF form: the fixed origin, then the motion about / along the axis
+            step = jnp.asarray(np.asarray(robot.origins[i]), dtype) @ _joint_motion(kind, robot.axes[i], q[i], dtype)
+        elif kind == "prismatic":
+            step = jnp.eye(4, dtype=dtype).at[:3, 3].set(q[i] * jnp.asarray(robot.axes[i], dtype))
+        else:
+            d, a, alpha, offset = np.asarray(robot.dh[i], np.float64)
+            step = _dh(q[i] + offset, d, a, alpha).astype(dtype)
+        T = step if T is None else T @ step
         frames.append(T)
-    frames.append(T @ jnp.asarray(rv2aj.T_FLANGE_CAMERA, dtype))
+    frames.append(T @ jnp.asarray(np.asarray(robot.flange_camera), dtype))
     return jnp.stack(frames)
 
 
-def forward_kinematics(q):
+def _joint_motion(kind, axis, q, dtype):
+    """The joint's own motion (4, 4): a rotation by q about ``axis`` (Rodrigues) or a translation q * axis."""
+    k = jnp.asarray(axis, dtype)
+    T = jnp.eye(4, dtype=dtype)
+    if kind == "prismatic":
+        return T.at[:3, 3].set(q * k)
+    K = jnp.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]], dtype)
+    R = jnp.eye(3, dtype=dtype) + jnp.sin(q) * K + (1.0 - jnp.cos(q)) * (K @ K)
+    return T.at[:3, :3].set(R)
+
+
+def forward_kinematics(q, robot: Robot = RV2AJ):
     """Camera pose in the world frame as a transform (4, 4), for q (6,)."""
-    return link_frames(q)[-1]
+    return link_frames(q, robot)[-1]
 
 
-def camera_pose(q):
+def camera_pose(q, robot: Robot = RV2AJ):
     """Camera pose in the world frame as [X, Y, Z, roll, pitch, yaw] (6,)."""
-    return transform_to_pose(forward_kinematics(q))
+    return transform_to_pose(forward_kinematics(q, robot))
 
 
-def geometric_jacobian(q, frames=None):
+def geometric_jacobian(q, frames=None, robot: Robot = RV2AJ):
     """J (6, 6) with [v; w] = J q_dot: camera-origin velocity and angular
     velocity, both in world coordinates. ``frames``: :func:`link_frames` (q)
     if the caller has them already."""
-    F = link_frames(q) if frames is None else frames
+    F = link_frames(q, robot) if frames is None else frames
     p_cam = F[-1, :3, 3]
-    cols = [jnp.concatenate([jnp.asarray(rv2aj.GANTRY_AXIS, F.dtype), jnp.zeros(3, F.dtype)])]  # the carriage
-    for i in range(5):
-        z = F[i, :3, 2]  # joint i+1 rotates about z of frame i
-        cols.append(jnp.concatenate([jnp.cross(z, p_cam - F[i, :3, 3]), z]))
+    cols = []
+    for j, kind in enumerate(robot.joint_types):
+        if robot.origins is not None:  # the joint frame: the frame before it, then its origin
+            J_frame = jnp.asarray(np.asarray(robot.origins[j]), F.dtype)
+            J_frame = J_frame if j == 0 else F[j - 1] @ J_frame
+            axis = J_frame[:3, :3] @ jnp.asarray(robot.axes[j], F.dtype)
+            if kind == "prismatic":
+                cols.append(jnp.concatenate([axis, jnp.zeros(3, F.dtype)]))
+            else:
+                cols.append(jnp.concatenate([jnp.cross(axis, p_cam - J_frame[:3, 3]), axis]))
+        elif kind == "prismatic":
+            axis = jnp.asarray(robot.axes[j], F.dtype)
+            axis = axis if j == 0 else F[j - 1, :3, :3] @ axis  # in the world: the frame before the joint
+            cols.append(jnp.concatenate([axis, jnp.zeros(3, F.dtype)]))
+        else:  # joint j turns about z of the frame before it (the world's for the first joint)
+            z = jnp.asarray([0.0, 0.0, 1.0], F.dtype) if j == 0 else F[j - 1, :3, 2]
+            origin = jnp.zeros(3, F.dtype) if j == 0 else F[j - 1, :3, 3]
+            cols.append(jnp.concatenate([jnp.cross(z, p_cam - origin), z]))
     return jnp.stack(cols, axis=-1)
 
 
-def camera_jacobian(q, frames=None):
+def camera_jacobian(q, frames=None, robot: Robot = RV2AJ):
     """J_cam (6, 6) with [nu; omega] = J_cam q_dot in the camera frame:
     rows v_x, v_y, v_z, w_x, w_y, w_z [m/s, rad/s]. ``frames``:
     :func:`link_frames` (q) if the caller has them already (the loop
     evaluates the chain once per frame)."""
-    F = link_frames(q) if frames is None else frames
+    F = link_frames(q, robot) if frames is None else frames
     R = F[-1, :3, :3]
-    J = geometric_jacobian(q, F)
+    J = geometric_jacobian(q, F, robot)
     return jnp.concatenate([R.T @ J[:3], R.T @ J[3:]], axis=0)
 
 
-def task_jacobian(q):
+def task_jacobian(q, robot: Robot = RV2AJ):
     """J_task (5, 6): the camera-frame twist rows [v_x, v_y, v_z, w_z, w_y]."""
-    return camera_jacobian(q)[jnp.array(TASK_ROWS)]
+    return camera_jacobian(q, robot=robot)[jnp.array(TASK_ROWS)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,12 +190,14 @@ class IKConfig:
     rotation there turns the waist (with the carriage and the pitch joints
     holding the camera's position) and keeps the wrist roll aligned.
     speed_limit_scale in (0, 1] scales the joint speed limits (a slower
-    drive, or a saturation fault)."""
+    drive, or a saturation fault). joint_weights: the null-space metric
+    per joint (None: the robot's ``ik_weights``; the RV-2AJ's weight the
+    carriage 0.1)."""
 
     damping_max: float = 0.05
     manipulability_threshold: float = 0.01
     nullspace_gain: float = 0.5
-    joint_weights: tuple = (0.1, 1.0, 1.0, 1.0, 1.0, 1.0)
+    joint_weights: tuple | None = None
     limit_margin: float = 1e-4
     speed_limit_scale: float = 1.0
     alignment_gain: float = 2.0
@@ -193,7 +228,7 @@ class IKInfo:
     uncontrolled_rate: jax.Array = 0.0
 
 
-def ik_step(q, twist, dt: float, config: IKConfig = IKConfig(), *, camera_jac=None):
+def ik_step(q, twist, dt: float, config: IKConfig = IKConfig(), *, camera_jac=None, robot: Robot = RV2AJ):
     """One resolved-rate step: joint rates for a camera-frame task twist (5,).
 
     q_dot = J^T (J J^T + lambda^2 I)^-1 twist + (I - J# J) y, with the
@@ -206,7 +241,7 @@ def ik_step(q, twist, dt: float, config: IKConfig = IKConfig(), *, camera_jac=No
     q = jnp.asarray(q)
     dtype = jnp.result_type(q, float)
     twist = jnp.asarray(twist, dtype)
-    J_cam = camera_jacobian(q) if camera_jac is None else jnp.asarray(camera_jac, dtype)
+    J_cam = camera_jacobian(q, robot=robot) if camera_jac is None else jnp.asarray(camera_jac, dtype)
     J = J_cam[jnp.array(TASK_ROWS)]
     c_x = J_cam[UNCONTROLLED_ROW]
     JJt = J @ J.T
@@ -218,17 +253,19 @@ def ik_step(q, twist, dt: float, config: IKConfig = IKConfig(), *, camera_jac=No
     L = _linalg.cholesky(A)
     qdot_task = J.T @ _linalg.cho_solve(L, twist)
     # Null space: descend the weighted joint-limit cost.
-    lower, upper = jnp.asarray(rv2aj.LOWER_LIMITS, dtype), jnp.asarray(rv2aj.UPPER_LIMITS, dtype)
+    lower, upper = jnp.asarray(np.asarray(robot.lower), dtype), jnp.asarray(np.asarray(robot.upper), dtype)
     span = upper - lower
-    weights = jnp.asarray(config.joint_weights, dtype)
+    weights = jnp.asarray(np.asarray(robot.ik_weights if config.joint_weights is None else config.joint_weights), dtype)
     # H = -sum w log(4 (q - lo)(hi - q) / span^2): 0 at mid-range, steep near a limit.
     d_lo = jnp.maximum(q - lower, 1e-6 * span)
     d_hi = jnp.maximum(upper - q, 1e-6 * span)
     grad_H = weights * (1.0 / d_hi - 1.0 / d_lo)
     qdot0 = -config.nullspace_gain * grad_H * (span / 2.0) ** 2 / 4.0  # rate units per joint
-    home5 = float(rv2aj.HOME[5])
-    qdot0 = qdot0.at[5].add(-config.alignment_gain * (q[5] - home5))
-    W = weights.at[5].add(config.alignment_weight)
+    W = weights
+    if robot.roll_joint is not None:  # pull the camera's roll joint back to HOME
+        r = robot.roll_joint
+        qdot0 = qdot0.at[r].add(-config.alignment_gain * (q[r] - float(robot.home[r])))
+        W = weights.at[r].add(config.alignment_weight)
     P = jnp.eye(6, dtype=dtype) - J.T @ _linalg.cho_solve(L, J)  # null-space projector (rank 1 off singularities)
     # Least squares over the null-space coordinate z (P = n n^T):
     # min_z (w_x(g) + h z)^2 + s ||g + n z - qdot0||_W^2 with g the task part, h = c_x . n.
@@ -241,7 +278,7 @@ def ik_step(q, twist, dt: float, config: IKConfig = IKConfig(), *, camera_jac=No
     qdot = qdot_task - num / den
     uncontrolled = c_x @ qdot
     # Speed limits: one scale for all joints keeps the direction of motion.
-    vmax = jnp.asarray(rv2aj.SPEED_LIMITS, dtype) * config.speed_limit_scale
+    vmax = jnp.asarray(np.asarray(robot.speed), dtype) * config.speed_limit_scale
     scale = jnp.minimum(1.0, jnp.min(vmax / jnp.maximum(jnp.abs(qdot), 1e-12)))
     qdot = qdot * scale
     # Position limits: clamp the step per joint (never past a limit).

@@ -29,7 +29,8 @@ from .._validate import check_positive, check_shape, is_concrete
 from ..control import PBVS, SMC, Controller, Gains, PBVSConfig, SMCConfig, check_controller, lyapunov, lyapunov_dot_fd, sliding_surface
 from ..estimation import EstimatorConfig, default_estimator_config
 from ..estimation import cascade
-from ..robot import IKConfig, camera_jacobian, ik_step, rv2aj
+from ..robot import IKConfig, camera_jacobian, ik_step
+from ..robot.description import RV2AJ, Robot
 from ..robot.kinematics import link_frames
 from ..robot.mjx import make_forward_kinematics
 from . import sensor
@@ -77,7 +78,9 @@ class SimConfig:
     fk_backend ("dh" | "mjx"), stop_after_lost (the safe stop: the controller
     commands zero while the estimator has had no measurement for more than
     this many consecutive frames, default :data:`STOP_AFTER_LOST`, and
-    before the target was ever measured; it resumes on the next measured frame)."""
+    before the target was ever measured; it resumes on the next measured frame),
+    robot (a :class:`jaxvs.robot.Robot`, default the RV-2AJ + gantry; place
+    a scenario for another one with :func:`jaxvs.sim.scenarios.for_robot`)."""
 
     estimator: EstimatorConfig
     desired_pose: jax.Array = dataclasses.field(default_factory=lambda: DESIRED_POSE.astype(np.float32))
@@ -91,6 +94,7 @@ class SimConfig:
     controller: str | Controller = dataclasses.field(default="smc", metadata=dict(static=True))
     pbvs: PBVSConfig = dataclasses.field(default=PBVSConfig(), metadata=dict(static=True))
     stop_after_lost: int = dataclasses.field(default=STOP_AFTER_LOST, metadata=dict(static=True))
+    robot: Robot = dataclasses.field(default=RV2AJ, metadata=dict(static=True))
 
     def __post_init__(self):
         if isinstance(self.stop_after_lost, bool) or not isinstance(self.stop_after_lost, int) or self.stop_after_lost < 0:
@@ -117,6 +121,10 @@ class SimConfig:
             raise ValueError(f"latency must be an integer number of frames in [0, {MAX_LATENCY}], got {self.latency!r}")
         if self.fk_backend not in ("dh", "mjx"):
             raise ValueError(f"unknown fk_backend {self.fk_backend!r}; choose 'dh' or 'mjx'")
+        if not isinstance(self.robot, Robot):
+            raise ValueError(f"robot must be a jaxvs.robot.Robot description, got {type(self.robot).__name__}")
+        if self.fk_backend == "mjx" and self.robot.mjcf is None:
+            raise ValueError(f"fk_backend 'mjx' needs an MJCF file of robot {self.robot.name!r} (Robot.mjcf)")
 
     @property
     def dt(self) -> float:
@@ -276,11 +284,10 @@ def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
     """Robot at HOME (or q0), estimator cold-started on the first frame (never dropped).
     Float inputs are cast to the default dtype (float64 under ``jax_enable_x64``)."""
     config, trajectory = as_default_float((config, trajectory))
-    fk = make_forward_kinematics(config.fk_backend)
     dtype = jnp.asarray(trajectory.world_poses).dtype
-    q = jnp.asarray(rv2aj.HOME if q0 is None else q0, dtype)
+    q = jnp.asarray(np.asarray(config.robot.home) if q0 is None else q0, dtype)
     k_obs, key = jax.random.split(key)
-    rel = relative_pose(fk(q), trajectory.world_poses[0])
+    rel = relative_pose(_kinematics(config, q)[0], trajectory.world_poses[0])
     # The loop starts on the first frame in which the target is detected: that
     # frame is never dropped (a cold start without markers has no pose).
     pixels, visible = _observe(config, rel, k_obs, drop=False)
@@ -304,10 +311,11 @@ def init_from_pixels(config: SimConfig, q, pixels, visible, key) -> SimState:
 def _kinematics(config: SimConfig, q):
     """(T_world_camera (4, 4), camera Jacobian (6, 6)) at q: the DH chain
     evaluated once for both (the MJX backend gives T, the DH chain J)."""
+    robot = config.robot
     if config.fk_backend == "dh":
-        frames = link_frames(q)
-        return frames[-1], camera_jacobian(q, frames)
-    return make_forward_kinematics(config.fk_backend)(q), camera_jacobian(q)
+        frames = link_frames(q, robot)
+        return frames[-1], camera_jacobian(q, frames, robot)
+    return make_forward_kinematics(config.fk_backend, robot.mjcf)(q), camera_jacobian(q, robot=robot)
 
 
 @pytree_dataclass
@@ -439,7 +447,8 @@ def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimate
     dtype = state.q.dtype
     est, J_cam, blind = estimated.output, sensed.camera_jacobian, commanded.stopped
     twist = camera_twist(commanded.u, est.pose[:3])
-    q_next, qdot, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik, camera_jac=J_cam)
+    q_next, qdot, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik, camera_jac=J_cam,
+                                    robot=config.robot)
     # Stopped, the robot holds still (no null-space motion either).
     q_next, qdot = jnp.where(blind, state.q, q_next), jnp.where(blind, 0.0, qdot)
     robot_limited = (ik_info.speed_scale < 1.0) | jnp.any(ik_info.at_limit)

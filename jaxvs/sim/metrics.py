@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control import PBVSGains, lyapunov_bound
-from ..robot import rv2aj
+from ..robot.description import RV2AJ, Robot
 
 __all__ = ["MetricsConfig", "run_metrics", "metrics_init", "metrics_update", "metrics_finalize", "has_surface",
            "REPORT_SCALE", "METRIC_NAMES"]
@@ -87,7 +87,7 @@ def _lyapunov_sample(params, S, V_dot, c, sliding):
 
 
 def metrics_update(acc: dict, record, params, *, n_steps: int, dt: float, surface_scale,
-                   config: MetricsConfig = MetricsConfig()) -> dict:
+                   config: MetricsConfig = MetricsConfig(), robot: Robot = RV2AJ) -> dict:
     """The accumulator after one more frame. ``record``: a mapping with the
     frame's e_true (5,), S (5,), u (5,), measured (bool) and q (joints), as the
     loop's step returns it or a :class:`Trace` row holds it."""
@@ -96,7 +96,7 @@ def metrics_update(acc: dict, record, params, *, n_steps: int, dt: float, surfac
     scale = jnp.asarray(REPORT_SCALE, dtype)
     tol = jnp.asarray(config.settle_tolerance, dtype)
     c = jnp.asarray(surface_scale, dtype)
-    lo, hi = jnp.asarray(rv2aj.LOWER_LIMITS, dtype), jnp.asarray(rv2aj.UPPER_LIMITS, dtype)
+    lo, hi = jnp.asarray(np.asarray(robot.lower), dtype), jnp.asarray(np.asarray(robot.upper), dtype)
     sliding = has_surface(params)
     n, k = n_steps, acc["k"]
     err = jnp.abs(e_true) * scale
@@ -126,7 +126,7 @@ def metrics_update(acc: dict, record, params, *, n_steps: int, dt: float, surfac
 
 
 def metrics_finalize(acc: dict, params, *, n_steps: int, dt: float, surface_scale,
-                     config: MetricsConfig = MetricsConfig()) -> dict:
+                     config: MetricsConfig = MetricsConfig(), robot: Robot = RV2AJ) -> dict:
     """The per-run metrics (see :func:`run_metrics`) from the accumulator after the last frame."""
     n = n_steps
     dtype = acc["sq"].dtype
@@ -153,7 +153,8 @@ def metrics_finalize(acc: dict, params, *, n_steps: int, dt: float, surface_scal
     )
 
 
-def run_metrics(trace, gains, dt: float, surface_scale, config: MetricsConfig = MetricsConfig()) -> dict:
+def run_metrics(trace, gains, dt: float, surface_scale, config: MetricsConfig = MetricsConfig(), *,
+                robot: Robot = RV2AJ) -> dict:
     """A dict of per-run metrics (each (5,) per axis unless noted) of a stored
     :class:`~jaxvs.sim.closed_loop.Trace`: the accumulator
     (:func:`metrics_init`, :func:`metrics_update`, :func:`metrics_finalize`)
@@ -167,12 +168,12 @@ def run_metrics(trace, gains, dt: float, surface_scale, config: MetricsConfig = 
     V-dot of S), peak_velocity |u| max, frames_lost (scalar),
     joint_limit_margin (scalar, min distance of any joint to a limit
     [m | rad]), finite / diverged / target_lost (scalar bools; target_lost:
-    frames_lost > max_lost_fraction of the run). For PBVS gains (no sliding
-    surface) reaching_time and lyapunov_violation are NaN."""
+    frames_lost > max_lost_fraction of the run; the limits are ``robot``'s).
+    For PBVS gains (no sliding surface) reaching_time and lyapunov_violation are NaN."""
     n = int(np.shape(trace.e_true)[0])
     if n < 2:
         raise ValueError(f"trace must hold at least 2 frames for the metrics, got {n}")
-    kw = dict(n_steps=n, dt=dt, surface_scale=surface_scale, config=config)
+    kw = dict(n_steps=n, dt=dt, surface_scale=surface_scale, config=config, robot=robot)
     records = {name: getattr(trace, name) for name in ("e_true", "S", "u", "measured", "q")}
     acc, _ = jax.lax.scan(lambda a, r: (metrics_update(a, r, gains, **kw), None),
                           metrics_init(n, jnp.asarray(trace.e_true).dtype), records)

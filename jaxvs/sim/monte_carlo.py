@@ -56,7 +56,7 @@ def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Tr
         raise ValueError(f"trajectory must have at least 2 steps for the metrics, got {n}")
     params, config, trajectory = as_default_float((params, config, trajectory))
     state = init(config, trajectory, key)
-    kw = dict(n_steps=n, dt=config.dt, surface_scale=config.smc.surface_scale, config=metrics_config)
+    kw = dict(n_steps=n, dt=config.dt, surface_scale=config.smc.surface_scale, config=metrics_config, robot=config.robot)
 
     def body(carry, world_pose):
         st, acc = carry
@@ -67,20 +67,20 @@ def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Tr
     return metrics_finalize(acc, params, **kw)
 
 
-def _batched(params, config, trajectories, keys, metrics_config, streaming=True, params_batched=False):
+def _evaluate_chunk(params, config, trajectories, keys, metrics_config, streaming=True, params_batched=False):
     _TRACES["evaluate"] += 1  # runs at trace time only
 
     def one(p, traj, key):
         if streaming:
             return rollout_metrics(p, config, traj, key, metrics_config)
         trace = rollout(p, config, traj, key)
-        return run_metrics(trace, p, config.dt, config.smc.surface_scale, metrics_config)
+        return run_metrics(trace, p, config.dt, config.smc.surface_scale, metrics_config, robot=config.robot)
 
     shared = jnp.ndim(trajectories.world_poses) == 2  # one trajectory, many seeds
     return jax.vmap(one, in_axes=(0 if params_batched else None, None if shared else 0, 0))(params, trajectories, keys)
 
 
-_batched_jit = jax.jit(_batched, static_argnames=("metrics_config", "streaming", "params_batched"))
+_batched_jit = jax.jit(_evaluate_chunk, static_argnames=("metrics_config", "streaming", "params_batched"))
 
 
 def lower_evaluate(params, config: SimConfig, trajectories: Trajectory, keys, *,
@@ -270,7 +270,7 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
         # pass the edge of the workspace; that is a run the metrics judge.)
         starts = np.asarray(trajectories.world_poses)[..., :1, :]
         check_reachable(Trajectory(world_poses=starts, initial_relative=trajectories.initial_relative), config.desired_pose,
-                        name="trajectories")
+                        name="trajectories", robot=config.robot)
     mesh = None if devices is None else batch_mesh(devices)
     chunk = chunk_runs(n_runs, wp[-2], streaming=streaming, devices=None if mesh is None else list(mesh.devices.flat),
                        chunk_size=chunk_size)

@@ -18,10 +18,12 @@ import numpy as np
 from .. import geometry
 from ..camera import PAPER_FRAME_RATE
 from .._validate import check_choice, check_int, check_positive, check_shape
-from ..robot import forward_kinematics, rv2aj
+from ..robot import forward_kinematics
+from ..robot.description import RV2AJ, Robot
 
 __all__ = [
     "Trajectory",
+    "for_robot",
     "exp1",
     "exp2",
     "exp2_schedule",
@@ -60,9 +62,27 @@ class Trajectory:
         return int(np.shape(self.world_poses)[-2])
 
 
-def _home_camera():
+def _home_camera(robot: Robot = RV2AJ):
     with jax.ensure_compile_time_eval():
-        return np.asarray(forward_kinematics(jnp.asarray(rv2aj.HOME, jnp.float32)), dtype=np.float64)
+        return np.asarray(forward_kinematics(jnp.asarray(np.asarray(robot.home), jnp.float32), robot), dtype=np.float64)
+
+
+def for_robot(trajectory: Trajectory, robot: Robot) -> Trajectory:
+    """The same target motion for another robot: the scenarios place the
+    target relative to the RV-2AJ's camera at its HOME; this moves every
+    world pose (batched or not) so the target sits the same way relative to
+    ``robot``'s camera at its HOME (``initial_relative`` is unchanged)."""
+    if not isinstance(robot, Robot):
+        raise ValueError(f"robot must be a jaxvs.robot.Robot description, got {type(robot).__name__}")
+    if robot == RV2AJ:
+        return trajectory
+    wp = np.asarray(trajectory.world_poses, np.float64)
+    if wp.ndim not in (2, 3) or wp.shape[-1] != 6:
+        raise ValueError(f"trajectory.world_poses must have shape (N, 6) or (B, N, 6), got {wp.shape}")
+    move = _home_camera(robot) @ np.linalg.inv(_home_camera(RV2AJ))
+    T = np.einsum("ij,...jk->...ik", move, np.asarray(geometry.pose_to_transform(wp.reshape(-1, 6)), np.float64).reshape(wp.shape[:-1] + (4, 4)))
+    world = np.asarray(geometry.transform_to_pose(T.reshape(-1, 4, 4)), np.float64).reshape(wp.shape)
+    return Trajectory(world_poses=world.astype(np.asarray(trajectory.world_poses).dtype), initial_relative=trajectory.initial_relative)
 
 
 def from_relative(relative_poses) -> Trajectory:

@@ -18,13 +18,16 @@ argument, not a run that silently fails.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import camera as camera_mod
 from .. import geometry
-from ..robot import IKConfig, ik_step, rv2aj
+from ..robot import IKConfig, ik_step
+from ..robot.description import RV2AJ, Robot
 from ..robot.kinematics import TASK_ROWS, forward_kinematics
 from .closed_loop import camera_twist, error_from_pose, relative_pose
 from .scenarios import DESIRED_POSE, Trajectory
@@ -73,27 +76,27 @@ def check_desired_pose(desired_pose, camera, points_obj, *, name: str = "desired
                          f"image less a {IMAGE_MARGIN:.0%} margin: the camera could not see the target there")
 
 
-def _solve(world_pose, desired_pose, ik: IKConfig):
+def _solve(world_pose, desired_pose, ik: IKConfig, robot: Robot = RV2AJ):
     """Residual error (5,) after driving the IK from HOME towards the camera
     pose that sees ``world_pose`` at ``desired_pose``."""
     dtype = world_pose.dtype
 
     def error(q):
-        rel = relative_pose(forward_kinematics(q), world_pose)
+        rel = relative_pose(forward_kinematics(q, robot), world_pose)
         return rel, error_from_pose(rel, desired_pose)
 
     def body(_, q):
         rel, e = error(q)
         twist = camera_twist(-_REACH_GAIN * e, rel[:3])  # the loop's sign: e-dot = u
-        return ik_step(q, twist[jnp.array(TASK_ROWS)], _REACH_DT, ik)[0]
+        return ik_step(q, twist[jnp.array(TASK_ROWS)], _REACH_DT, ik, robot=robot)[0]
 
-    q = jax.lax.fori_loop(0, _REACH_ITERS, body, jnp.asarray(rv2aj.HOME, dtype))
+    q = jax.lax.fori_loop(0, _REACH_ITERS, body, jnp.asarray(np.asarray(robot.home), dtype))
     return error(q)[1]
 
 
-@jax.jit
-def _solve_batch(world_poses, desired_pose):
-    return jax.vmap(lambda wp: _solve(wp, desired_pose, IKConfig()))(world_poses)
+@functools.partial(jax.jit, static_argnames="robot")
+def _solve_batch(world_poses, desired_pose, robot: Robot = RV2AJ):
+    return jax.vmap(lambda wp: _solve(wp, desired_pose, IKConfig(), robot))(world_poses)
 
 
 def _frames(world_poses: np.ndarray) -> np.ndarray:
@@ -118,7 +121,7 @@ def _frames(world_poses: np.ndarray) -> np.ndarray:
     return np.asarray((idx + [idx[-1]] * _REACH_FRAMES)[:_REACH_FRAMES])
 
 
-def reach(trajectory: Trajectory, desired_pose=DESIRED_POSE):
+def reach(trajectory: Trajectory, desired_pose=DESIRED_POSE, *, robot: Robot = RV2AJ):
     """For the frames of ``trajectory`` (batched or not) that bound it (its
     first frames and the extremes of each world coordinate over the batch,
     :data:`_REACH_FRAMES` in all; non-finite frames are skipped), the residual task error (k, 5) [m, rad]
@@ -131,14 +134,15 @@ def reach(trajectory: Trajectory, desired_pose=DESIRED_POSE):
     idx = _frames(wp)
     if idx.size == 0:
         return idx, np.zeros((0, 5), np.float32)
-    residual = np.asarray(_solve_batch(jnp.asarray(wp.reshape(-1, 6)[idx]), jnp.asarray(desired_pose, jnp.float32)))
+    residual = np.asarray(_solve_batch(jnp.asarray(wp.reshape(-1, 6)[idx]), jnp.asarray(desired_pose, jnp.float32), robot=robot))
     return idx, residual
 
 
-def check_reachable(trajectory: Trajectory, desired_pose=DESIRED_POSE, *, name: str = "trajectory") -> None:
-    """Raise ValueError naming ``name`` when the robot cannot bring the
+def check_reachable(trajectory: Trajectory, desired_pose=DESIRED_POSE, *, name: str = "trajectory",
+                    robot: Robot = RV2AJ) -> None:
+    """Raise ValueError naming ``name`` when ``robot`` cannot bring the
     target of some frame of ``trajectory`` to ``desired_pose`` (see :func:`reach`)."""
-    idx, residual = reach(trajectory, desired_pose)
+    idx, residual = reach(trajectory, desired_pose, robot=robot)
     bad = np.any(np.abs(residual) > np.asarray(REACH_TOLERANCE), axis=1)
     if np.any(bad):
         j = int(np.argmax(bad))

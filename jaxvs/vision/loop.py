@@ -85,6 +85,9 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
     if world.ndim != 2 or world.shape[1] != 6:
         raise ValueError(f"trajectory.world_poses must have shape (N, 6) (one trajectory), got {world.shape}")
     _check_render_faults(config)
+    if config.robot.name != "rv2aj_gantry":
+        raise ValueError(f"config.robot: the rendered scene is the RV-2AJ's (jaxvs/robot/assets/rv2aj_gantry.xml); "
+                         f"{config.robot.name!r} runs in the analytic loop only")
     cam = config.estimator.camera
     points = np.asarray(config.estimator.points_obj)
     n = points.shape[0]
