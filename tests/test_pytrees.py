@@ -11,6 +11,7 @@ import pytest
 
 from jaxvs import control as C
 from jaxvs import sim
+from jaxvs.sim import metrics as M
 from jaxvs.sim import scenarios as S
 
 G2 = dict(lambda_=2.0, beta0=0.2, eps=1.0, phi=0.1)
@@ -81,7 +82,9 @@ def x64_runs():
         batch = jax.jit(jax.vmap(run))(_stack(*gains), _stack(*faults), keys)
         single = [jax.jit(run)(g, f, k) for g, f, k in zip(gains, faults, keys)]
         ev_batch = sim.evaluate(_stack(*gains), cfg, tr, keys)
-        ev_single = [sim.evaluate(g, cfg, tr, keys[i:i + 1]) for i, g in enumerate(gains)]
+        # The stored traces' metrics of the runs one by one (the no-faults config: runs 0 and 1 of the batch).
+        plain = [jax.jit(sim.rollout)(g, cfg, tr, k) for g, k in zip(gains, keys)]
+        ev_single = [jax.device_get(M.run_metrics(t, g, cfg.dt, cfg.smc.surface_scale)) for t, g in zip(plain, gains)]
     return dict(cfg=cfg, tr=tr, keys=keys, gains=gains, batch=batch, single=single, ev_batch=ev_batch, ev_single=ev_single)
 
 
@@ -97,10 +100,12 @@ def test_vmap_over_a_batch_of_gains_and_faults_equals_single_runs(x64_runs):
 
 
 def test_evaluate_takes_a_batch_of_parameter_sets(x64_runs):
+    """evaluate over a batch of two gain sets (streaming metrics, vmapped)
+    equals the stored-trace metrics of each set's run on its own."""
     ev, single = x64_runs["ev_batch"], x64_runs["ev_single"]
-    for name in ("rms_error", "chattering", "final_error", "peak_velocity"):
+    for name in ("rms_error", "chattering", "final_error", "peak_velocity", "settling_time"):
         for i in range(2):
-            np.testing.assert_allclose(ev.per_run[name][i], single[i].per_run[name][0], rtol=1e-9, atol=1e-12, err_msg=name)
+            np.testing.assert_allclose(ev.per_run[name][i], single[i][name], rtol=1e-9, atol=1e-12, err_msg=name)
     with pytest.raises(ValueError, match="params: a batch of parameter sets needs a leading axis of 3"):
         sim.evaluate(_stack(*x64_runs["gains"]), x64_runs["cfg"], x64_runs["tr"], jax.random.split(jax.random.key(1), 3))
 

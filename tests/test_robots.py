@@ -66,9 +66,8 @@ def test_the_loop_and_evaluate_run_on_the_ur5e(ur5e_cfg):
     assert np.all(final < [0.5, 0.5, 0.5, 1.5, 2.0]) and bool(np.all(np.asarray(trace.measured)))
     q = np.asarray(trace.q)
     assert np.abs(q[-1] - np.asarray(UR5E.home)).max() > 0.05  # the UR5e's joints moved (not the RV-2AJ's chain)
-    # The same target motion relative to the camera as for the RV-2AJ: the same first frame.
-    rv = jax.jit(sim.rollout)(g, sim.default_sim_config(), S.exp1(5.0), jax.random.key(0))
-    np.testing.assert_allclose(np.asarray(trace.true_relative[0]), np.asarray(rv.true_relative[0]), atol=1e-5)
+    # The same target motion relative to the camera as for the RV-2AJ: Exp. I's first frame.
+    np.testing.assert_allclose(np.asarray(trace.true_relative[0]), S.EXP1_INITIAL, atol=1e-5)
     trajs = S.for_robot(S.random_smooth_batch(jax.random.split(jax.random.key(1), 4), 60), UR5E)
     res = sim.evaluate(g, ur5e_cfg, trajs, jax.random.split(jax.random.key(2), 4))
     assert res.aggregate["n_valid"] == 4

@@ -233,9 +233,10 @@ RV2AJ = _rv2aj()
 _UR5E_D = (0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996)
 _UR5E_A = (0.0, -0.425, -0.3922, 0.0, 0.0, 0.0)
 _UR5E_ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
-#: UR5e HOME: shoulder -90 + 30, elbow 60, wrist 1 -90 - 60 + ... chosen so the
-#: tool axis points straight down (shoulder + elbow + wrist 1 = -180 deg)
-#: with the camera 0.49 m in front of the base, 0.43 m above it.
+#: UR5e HOME (0, -60, 90, -120, -90, 0 deg): the tool axis, and so the
+#: camera's optical axis, points straight down (world -z), the camera at
+#: (-0.65, -0.13, 0.20) m from the base, 0.67 m from its axis; the
+#: Jacobian's smallest task singular value there is 0.30 (the RV-2AJ's 0.11).
 _UR5E_HOME = tuple(np.deg2rad([0.0, -60.0, 90.0, -120.0, -90.0, 0.0]))
 
 #: A 6-DOF arm from published DH parameters (module comment above).
