@@ -5,7 +5,7 @@
     <body name="link0" pos="0 0 0" quat="1 0 0 0">
       <joint name="shoulder_pan" type="hinge" axis="0 0 1" range="-6.28318530717959 6.28318530717959"/>
       <geom type="sphere" size="0.03" mass="1" contype="0" conaffinity="0"/>
-      <body name="link1" pos="0 0 0.1625" quat="0.707106781186548 0.707106781186547 0 0">
+      <body name="link1" pos="0 0 0.1625" quat="0.707106781187 0.707106781187 0 0">
         <joint name="shoulder_lift" type="hinge" axis="0 0 1" range="-6.28318530717959 6.28318530717959"/>
         <geom type="sphere" size="0.03" mass="1" contype="0" conaffinity="0"/>
         <body name="link2" pos="-0.425 0 0" quat="1 0 0 0">
@@ -14,10 +14,10 @@
           <body name="link3" pos="-0.3922 0 0" quat="1 0 0 0">
             <joint name="wrist_1" type="hinge" axis="0 0 1" range="-6.28318530717959 6.28318530717959"/>
             <geom type="sphere" size="0.03" mass="1" contype="0" conaffinity="0"/>
-            <body name="link4" pos="0 0 0.1333" quat="0.707106781186548 0.707106781186547 0 0">
+            <body name="link4" pos="0 0 0.1333" quat="0.707106781187 0.707106781187 0 0">
               <joint name="wrist_2" type="hinge" axis="0 0 1" range="-6.28318530717959 6.28318530717959"/>
               <geom type="sphere" size="0.03" mass="1" contype="0" conaffinity="0"/>
-              <body name="link5" pos="0 0 0.0997" quat="0.707106781186548 -0.707106781186547 0 0">
+              <body name="link5" pos="0 0 0.0997" quat="0.707106781187 -0.707106781187 0 0">
                 <joint name="wrist_3" type="hinge" axis="0 0 1" range="-6.28318530717959 6.28318530717959"/>
                 <geom type="sphere" size="0.03" mass="1" contype="0" conaffinity="0"/>
                 <site name="camera_optical" pos="0 0 0.1396" quat="1 0 0 0" size="0.005"/>
@@ -28,5 +28,5 @@
       </body>
     </body>
   </worldbody>
-  <keyframe><key name="home" qpos="0 -1.0471975511966 1.5707963267949 -2.0943951023932 -1.5707963267949 0"/></keyframe>
+  <keyframe><key name="home" qpos="0 -1.0471975512 1.57079632679 -2.09439510239 -1.57079632679 0"/></keyframe>
 </mujoco>
