@@ -30,5 +30,7 @@ def best_of(fn, repeats: int = 3) -> float:
 
 
 def write_json(path: Path, payload: dict) -> Path:
-    """Atomic JSON write (temp file + rename)."""
-    return atomic_write_json(path, payload)
+    """Atomic JSON write (temp file + rename); NaN as null, +-inf as "inf" / "-inf" (strict JSON)."""
+    from jaxvs._io_util import jsonable
+
+    return atomic_write_json(path, jsonable(payload))

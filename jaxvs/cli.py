@@ -553,6 +553,16 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _beta_max(text: str) -> list:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be 5 comma-separated numbers (x, y, z, A, B), got {text!r}") from None
+    if len(values) != 5 or not all(math.isfinite(v) and v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"must be 5 positive finite numbers (m/s on x, y, z; rad/s on A, B), got {text!r}")
+    return values
+
+
 def _cmd_tune(args) -> int:
     import json
 
@@ -571,8 +581,34 @@ def _cmd_tune(args) -> int:
         config = dataclasses.replace(config, controller=args.controller)
     if args.sensing:
         config = dataclasses.replace(config, sensing=args.sensing)
+    from jaxvs.sim.mismatch import NO_MISMATCH
+
+    try:
+        if args.mismatch == "none":
+            config = dataclasses.replace(config, mismatch=NO_MISMATCH)
+        elif args.mismatch == "default":
+            from tuning import TRAIN_MISMATCH
+
+            config = dataclasses.replace(config, mismatch=TRAIN_MISMATCH)
+        if args.beta_max is not None:
+            config = dataclasses.replace(config, beta_max=tuple(args.beta_max))
+        if args.no_discrete_condition:
+            config = dataclasses.replace(config, discrete_condition=False)
+        if args.gradient:
+            config = dataclasses.replace(config, gradient=args.gradient)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    from tuning import gain_limits
+
+    try:
+        limits, cmd = gain_limits(config)  # beta_max from the robot and camera: refused here if phi + beta0 cannot fit
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
     if args.check:
         print(f"tune config OK (hash {config_hash(config)}); --out {args.out} is writable")
+        if limits is not None:
+            print("beta_max: " + " ".join(f"{v:.4g}" for v in limits.beta_max)
+                  + ("" if cmd is None else "  (" + " ".join(cmd.limiting()) + ")"))
         print(json.dumps(dataclasses.asdict(config), indent=2))
         return 0
     summary = run_tune(config, Path(args.out), resume=args.resume, progress=not args.quiet, force=args.force)
@@ -669,6 +705,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check", action="store_true", help="validate the config and --out, print the config, and stop")
     p.add_argument("--controller", choices=("smc", "pbvs"), default=None,
                    help="tune the sliding-mode gains (default) or the classical PBVS gains")
+    p.add_argument("--mismatch", choices=("default", "none"), default=None,
+                   help="train on model mismatch drawn per run (default: 2%% focal, 2 mm / 1 deg hand-eye, 0-2 frames "
+                        "latency, 1-1.5x noise, targets up to phi) or on the nominal model (none)")
+    p.add_argument("--beta-max", type=_beta_max, default=None, metavar="X,Y,Z,A,B",
+                   help="command limits [m/s, rad/s] beta stays under (default: from the robot's joint speeds and the camera)")
+    p.add_argument("--gradient", choices=("straight-through", "exact"), default=None,
+                   help="derivatives through the estimator: as the identity on the pose (default, 3x cheaper) or exact")
+    p.add_argument("--no-discrete-condition", action="store_true",
+                   help="do not keep the 30 Hz sampled-data margin (default: kept >= 0.5 for the sat switch)")
     p.add_argument("--no-compile-cache", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     sensing_flag(p, "the config's, paper")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -8,7 +8,10 @@ Schema ``jaxvs.gains`` version 1::
                "margin": [5], "beta": [5]},
      "units": {...}, "surface_scale": [5], "switch": "sat", "law": "implicit",
      "metrics": {...} (optional), "config_hash": "..." (optional),
-     "notes": "..." (optional)}
+     "notes": "..." (optional),
+     "limits": {"beta_max": [5], "source": {...}, "discrete": {...}} (optional:
+               the command limits beta was tuned inside, and where they came from),
+     "normalization": {...} (optional: the objective terms at Table 1)}
 
 A classical-PBVS gains file (``"controller": "pbvs"``) has instead
 ``"gains": {"lambda_0": [5], "lambda_inf": [5], "lambda_slope": [5]}`` and
@@ -18,7 +21,8 @@ no switch, law or surface scale. Files name their controller; a file without
 Reading rejects unknown keys, a wrong schema or version, non-finite,
 non-positive or out-of-range gains (above ``MAX_GAIN``), booleans where
 numbers belong, files over the JSON caps of ``jaxvs._io_util.read_json``,
-and any file where beta < phi + beta0 on some axis. ``eps`` is read in the
+any file where beta < phi + beta0 on some axis, and a file whose beta
+exceeds its own ``limits.beta_max`` (gains the robot cannot execute). ``eps`` is read in the
 file's ``surface_scale`` and converted to the paper's.
 Writes are atomic (temp file + rename): an interrupted write leaves the
 previous file intact.
@@ -48,7 +52,7 @@ UNITS = {
     "eps": "surface units: cm/s (x, y, z) | deg/s (A, B) with the paper's surface scale",
 }
 _REQUIRED = {"schema", "schema_version", "jaxvs_version", "axes", "gains", "units", "surface_scale", "switch", "law"}
-_OPTIONAL = {"metrics", "config_hash", "notes", "controller"}
+_OPTIONAL = {"metrics", "config_hash", "notes", "controller", "limits", "normalization"}
 _GAIN_KEYS = ("lambda_", "beta0", "eps", "phi", "margin", "beta")
 _PBVS_REQUIRED = {"schema", "schema_version", "jaxvs_version", "axes", "gains", "units", "controller"}
 _PBVS_GAIN_KEYS = ("lambda_0", "lambda_inf", "lambda_slope")
@@ -57,10 +61,13 @@ PBVS_UNITS = {k: "1/s" for k in _PBVS_GAIN_KEYS}
 
 def save_gains(path, gains: Gains, *, switch: str = "sat", law: str = "implicit",
                surface_scale=PAPER_SURFACE_SCALE, metrics: dict | None = None,
-               config_hash: str | None = None, notes: str | None = None) -> Path:
+               config_hash: str | None = None, notes: str | None = None, limits: dict | None = None,
+               normalization: dict | None = None) -> Path:
     """Write ``gains`` (physical values; Gains or PBVSGains) to ``path``
     atomically; returns the path. switch, law and surface_scale apply to SMC
-    gains only."""
+    gains only. ``limits``: the command limits the gains were tuned inside
+    (``{"beta_max": [5], "source": ..., "discrete": ...}``); refused if beta
+    exceeds them. ``normalization``: the objective terms' Table-1 values."""
     if isinstance(gains, PBVSGains):
         payload = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "jaxvs_version": __version__,
                    "controller": "pbvs", "axes": list(AXES),
@@ -80,6 +87,10 @@ def save_gains(path, gains: Gains, *, switch: str = "sat", law: str = "implicit"
     if law not in LAWS:
         raise ValueError(f"unknown law {law!r}; choose one of {LAWS}")
     g = gains.as_dict()
+    if limits is not None:
+        problem = _limits_problem(limits, np.asarray(g["beta"], float))
+        if problem:
+            raise ValueError(f"save_gains: {problem}")
     payload = {
         "schema": SCHEMA,
         "schema_version": SCHEMA_VERSION,
@@ -98,7 +109,27 @@ def save_gains(path, gains: Gains, *, switch: str = "sat", law: str = "implicit"
         payload["config_hash"] = config_hash
     if notes is not None:
         payload["notes"] = notes
+    if limits is not None:
+        payload["limits"] = limits
+    if normalization is not None:
+        payload["normalization"] = normalization
     return atomic_write_json(path, payload)
+
+
+def _limits_problem(limits, beta) -> str | None:
+    """What is wrong with a limits record for gains with switching gain
+    ``beta`` (beta_max: 5 positive finite numbers, beta <= beta_max), or None."""
+    if not isinstance(limits, dict) or "beta_max" not in limits:
+        return "limits must be an object with beta_max (5 numbers, m/s and rad/s)"
+    bm = limits["beta_max"]
+    if not (isinstance(bm, list) and len(bm) == 5
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in bm)):
+        return f"limits.beta_max must be 5 positive finite numbers, got {bm!r}"
+    over = beta > np.asarray(bm, float) * (1 + 1e-9)
+    if np.any(over):
+        return (f"beta exceeds limits.beta_max on axes {[AXES[i] for i in np.flatnonzero(over)]} "
+                f"(beta {np.round(beta, 4).tolist()}, beta_max {np.round(bm, 4).tolist()}): the robot or camera cannot execute it")
+    return None
 
 
 def _fail(path, message):
@@ -140,6 +171,10 @@ def read_gains_file(path) -> dict:
         _fail(path, f"beta < phi + beta0 on axes {[AXES[i] for i in np.flatnonzero(beta < phi + beta0)]} (Lyapunov condition)")
     if not np.allclose(beta, phi + beta0 + np.asarray(gains["margin"], float), rtol=1e-12, atol=1e-15):
         _fail(path, "beta must equal phi + beta0 + margin")
+    if "limits" in data:
+        problem = _limits_problem(data["limits"], beta)
+        if problem:
+            _fail(path, problem)
     return data
 
 

@@ -32,6 +32,13 @@ def test_objective_gradient_matches_central_differences():
         h = 1e-5
         idx = [0, 3, 6, 9, 12, 14]
         fd = np.array([(float(f(unravel(flat.at[i].add(h)))) - float(f(unravel(flat.at[i].add(-h))))) / (2 * h) for i in idx])
+        # The tuner's default surrogate: derivatives pass the estimator as the
+        # identity on the pose; the objective's value is the same to the bit.
+        st_cfg = dataclasses.replace(cfg, estimator_gradient="straight-through")
+        v_st, g_st = jax.jit(jax.value_and_grad(lambda r: objective(r, st_cfg, trajs, keys, w, 0.1)))(raw)
+        assert float(v_st) == float(f(raw))
+        g_st = np.asarray(ravel_pytree(g_st)[0])
+        g_full = np.asarray(g)
     g = np.asarray(g)[idx]
     rel = np.linalg.norm(g - fd) / np.linalg.norm(fd)
     print("grad", g, "fd", fd, "relative error", rel)
@@ -39,6 +46,9 @@ def test_objective_gradient_matches_central_differences():
     # truncation of the central difference, ~1e-4 absolute here).
     assert rel < 1e-4
     np.testing.assert_allclose(g, fd, rtol=0, atol=1e-4 * np.abs(fd).max())
+    cosine = g_st @ g_full / (np.linalg.norm(g_st) * np.linalg.norm(g_full))
+    print("straight-through vs exact gradient: cosine", cosine)
+    assert cosine > 0.9  # a descent direction of the exact objective
 
 
 raw5 = st.lists(st.floats(-20.0, 20.0, allow_nan=False), min_size=5, max_size=5)
@@ -65,13 +75,15 @@ def test_short_tuning_run_improves_validation_and_keeps_constraint(tmp_path):
     assert vals[-1] < vals[0]  # the objective went down on validation runs never trained on
     beta, phi, beta0 = (np.asarray(getattr(res.gains, k)) for k in ("beta", "phi", "beta0"))
     assert np.all(beta >= phi + beta0)
+    assert np.all(beta <= np.asarray(res.limits.beta_max))  # executable: the robot's and camera's command limits
+    assert all(m >= config.min_discrete_margin - 1e-9 for _, m in res.history["discrete"])  # the 30 Hz condition
     assert (tmp_path / "ck.npz").is_file()
     # Resuming a finished run does no further steps and returns the same gains.
     again = tune(config, checkpoint=tmp_path / "ck.npz", resume=True, progress=False)
     np.testing.assert_allclose(np.asarray(again.gains.lambda_), np.asarray(res.gains.lambda_), rtol=1e-12)
     # The optimizer settings are data of the one compiled step: another
     # learning rate reuses it and changes the update; the AOT form (what
-    # `jaxvs bench` times) takes them as its fifth argument.
+    # `jaxvs bench` times) takes them (with the per-run faults and the normalization) after the keys.
     from tuning._tune import make_train_step
 
     with jax.enable_x64(True):
@@ -83,8 +95,45 @@ def test_short_tuning_run_improves_validation_and_keeps_constraint(tmp_path):
         assert other.jitted is step.jitted and float(l1) == float(l2)
         d1, d2 = (np.asarray(r.lambda_) - np.asarray(raw.lambda_) for r in (r1, r2))
         np.testing.assert_allclose(d2, 3.0 * d1, rtol=1e-9)  # Adam's first step: the rate times sign(g)
-        r3, _, l3 = step.lower(raw, opt, sub, keys[:2]).compile()(raw, opt, sub, keys[:2], step.hyper)
+        r3, _, l3 = step.lower(raw, opt, sub, keys[:2]).compile()(raw, opt, sub, keys[:2], *step.extra_args(keys[:2]))
         np.testing.assert_array_equal(np.asarray(r3.lambda_), np.asarray(r1.lambda_))
+
+
+def test_objective_terms_are_normalized_to_table1_on_the_training_set():
+    """The stored normalization is each term of Table 1's gains on the
+    training runs (with their drawn mismatch), recomputed here in NumPy from
+    the terms' definitions on traces of sim.rollout; normalized, Table 1's
+    training objective is the sum of the weights."""
+    from tuning._tune import FAILURE_WINDOW, TERMS, U_REF, make_problem, take_runs, weighted
+
+    config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=4, validate_every=2,
+                        checkpoint_every=2, learning_rate=0.1)
+    with jax.enable_x64(True):
+        problem = make_problem(config)
+        trajs, keys, faults = problem.sets["train"]
+        g = problem.start
+        cfg = problem.sim_config
+        run = jax.jit(lambda t, k, f: sim.rollout(g, sim.closed_loop.with_faults(cfg, f), t, k))
+        rows = []
+        for i in range(config.train_runs):
+            tr = jax.tree_util.tree_map(np.asarray, run(take_runs(trajs, i), keys[i], take_runs(faults, i)))
+            e = tr.e_true * np.array([100, 100, 100, 180 / np.pi, 180 / np.pi]) / np.array([0.5, 0.5, 0.5, 1.5, 2.0])
+            n = len(e)
+            se = np.sum(e**2, -1)
+            S, beta0, lam, eps = tr.S, np.asarray(g.beta0), np.asarray(g.lambda_), np.asarray(g.eps)
+            bound = -np.asarray(cfg.smc.surface_scale) * lam * beta0 * np.abs(S)
+            outside = 1 / (1 + np.exp(-(np.abs(S) - eps) / (0.1 * eps)))
+            worst = np.max(np.sqrt(np.mean(e[-FAILURE_WINDOW:] ** 2, 0) + 1e-12))
+            rows.append([np.mean(se), np.mean(np.arange(n) / n * se),
+                         np.sum(np.abs(np.diff(tr.u, axis=0))) / (n * cfg.dt) / U_REF, np.mean(np.sum((tr.u / U_REF) ** 2, -1)),
+                         np.mean(np.sum(outside * np.maximum(tr.V_dot - bound, 0), -1)) / 1e3, 1 / (1 + np.exp(-(worst - 1) / 0.2))])
+        table1 = np.mean(rows, 0)
+        np.testing.assert_allclose(problem.norm, table1, rtol=1e-9)
+        assert set(TERMS) == {f.name for f in dataclasses.fields(ObjectiveWeights)}
+        w = config.weights
+        total = weighted(problem.terms(problem.raw0(), "train"), w, problem.norm)
+        assert float(total) == pytest.approx(sum(getattr(w, k) for k in TERMS), rel=1e-12)
+        assert problem.loss(problem.raw0(), "val") != pytest.approx(float(total))  # other runs, other values
 
 
 def _tracking_only(trace, gains, sim_config):
@@ -95,9 +144,12 @@ def _tracking_only(trace, gains, sim_config):
 def test_tune_takes_an_optax_optimizer_a_custom_objective_and_callbacks():
     import optax
 
-    from tuning._tune import objective_jit, sim_config_for
+    from tuning._tune import objective_jit, take_runs
 
-    config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=5, validate_every=2)
+    # gradient="exact": the SGD step is then the objective's own gradient (the
+    # default straight-through one is a surrogate, tested against it above).
+    config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=5, validate_every=2,
+                        gradient="exact")
     seen = []
 
     def stop_at_3(info):
@@ -112,12 +164,15 @@ def test_tune_takes_an_optax_optimizer_a_custom_objective_and_callbacks():
     # direction d = (raw0 - raw1) / lr is the gradient, so the objective's
     # central difference along d is |d|^2 (forward passes only).
     with jax.enable_x64(True):
-        raw0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), C.paper_gains("sat").to_raw())
-        train, keys = make_dataset(config.train_runs, config.seed, config.duration, np.float64)
+        problem = res.problem  # the run's sets (with their per-run mismatch) and its parametrization
+        raw0 = problem.raw0()
         idx = np.random.default_rng(config.seed).choice(config.train_runs, config.batch, replace=False)
-        sub, sub_keys = jax.tree_util.tree_map(lambda x: x[idx], train), keys[idx]
-        cfg = sim_config_for(config, np.float64)
-        f = lambda r: float(objective_jit(r, cfg, sub, sub_keys, config.weights, config.phi, _tracking_only))  # noqa: E731
+        sub, sub_keys, sub_faults = take_runs(problem.sets["train"], idx)
+        cfg = problem.sim_config
+
+        def f(r):  # the validation's program (same shapes): no further compile
+            return float(objective_jit(r, cfg, sub, sub_keys, config.weights, config.phi, _tracking_only, faults=sub_faults,
+                                       limits=problem.limits))
         d = jax.tree_util.tree_map(lambda a, b: (a - b) / lr, raw0, seen[0].raw)
         flat_d, unravel = ravel_pytree(d)
         flat0, _ = ravel_pytree(raw0)
@@ -163,7 +218,9 @@ def test_gradient_free_baselines_spend_the_budget_and_keep_constraint():
         vals = [v for _, v in res.history["val"]]
         assert all(np.isfinite(vals)) and len(res.history["train"]) == 2
         beta, phi, beta0 = (np.asarray(getattr(res.gains, k)) for k in ("beta", "phi", "beta0"))
-        assert np.all(beta >= phi + beta0)
+        assert np.all(beta >= phi + beta0) and np.all(beta <= np.asarray(res.limits.beta_max))
+        assert np.all(res.limits.margin(res.gains) >= config.min_discrete_margin - 1e-9)
+        assert len(res.history["seconds"]) == len(res.history["val"]) and np.all(np.diff(res.history["seconds"]) > 0)
     with pytest.raises(ValueError, match="method"):
         gradient_free("nelder-mead", config)
     with pytest.raises(ValueError, match="budget"):

@@ -1,7 +1,10 @@
 """Gradient-free baselines for the tuner: random search and CMA-ES.
 
-Both search the same raw (softplus) parametrization as the gradient tuner,
-so every candidate satisfies beta >= phi + beta0, and both are charged in
+Both search the same raw parametrization as the gradient tuner (the
+config's :class:`~jaxvs.control.GainLimits`), on the same run sets,
+mismatch and normalized objective (:func:`~tuning._tune.make_problem`),
+so every candidate satisfies phi + beta0 <= beta <= beta_max and the 30 Hz
+condition, and both are charged in
 the same currency: simulated training trajectories. A round draws one
 minibatch of ``config.batch`` training runs (common random numbers) and
 evaluates the whole population on it in one jit call; after each round the
@@ -25,7 +28,7 @@ from jax.flatten_util import ravel_pytree
 
 from jaxvs import control as C
 
-from ._tune import TuneConfig, TuneResult, concrete_gains, initial_gains, make_dataset, objective, physical, sim_config_for
+from ._tune import TERMS, TuneConfig, TuneResult, take_runs, concrete_gains, make_problem, objective
 
 __all__ = ["gradient_free", "BASELINE_METHODS"]
 
@@ -47,10 +50,11 @@ def _unflattener(raw_type: type):
     return unflat
 
 
-@functools.partial(jax.jit, static_argnames=("weights", "phi", "unflat"))
-def _population_loss(xs, sim_config, trajs, keys, weights, phi, unflat):
+@functools.partial(jax.jit, static_argnames=("weights", "phi", "unflat", "limits"))
+def _population_loss(xs, sim_config, trajs, keys, weights, phi, unflat, faults=None, limits=None, norm=None):
     # Module-level jit: one compile per shape, shared by both methods and calls.
-    return jax.vmap(lambda x: objective(unflat(x), sim_config, trajs, keys, weights, phi))(xs)
+    return jax.vmap(lambda x: objective(unflat(x), sim_config, trajs, keys, weights, phi, faults=faults, limits=limits,
+                                        norm=norm))(xs)
 
 
 def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int | None = None,
@@ -64,12 +68,16 @@ def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int
     with step size ``sigma``). budget: training trajectories in all
     (default ``config.steps * config.batch``, the gradient tuner's); each
     round costs ``population * config.batch``. The returned history has
-    ``"train"`` (best minibatch objective per round) and ``"val"`` as
-    (training trajectories used, validation objective) pairs, and
+    ``"train"`` (best minibatch objective per round), ``"val"`` as
+    (training trajectories used, validation objective) pairs and
+    ``"seconds"`` (wall time since the start at each of them, compiles included), and
     ``steps_run`` counts rounds.
     """
+    import time
+
     from jaxvs._progress import progress_bar as tqdm
 
+    t_start = time.perf_counter()  # history["seconds"] counts from here: set-up and compiles included
     if method not in BASELINE_METHODS:
         raise ValueError(f"method must be one of {BASELINE_METHODS}, got {method!r}")
     budget = config.steps * config.batch if budget is None else budget
@@ -85,23 +93,22 @@ def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int
         raise ValueError(f"budget {budget} is below one round ({population} candidates x {config.batch} runs)")
 
     with jax.enable_x64(config.float64):
-        dtype = np.float64 if config.float64 else np.float32
-        sim_config = sim_config_for(config, dtype)
-        train, train_keys = make_dataset(config.train_runs, config.seed, config.duration, dtype)
-        val, val_keys = make_dataset(config.val_runs, config.seed + 1000, config.duration, dtype)
-        initial = initial_gains(config) if initial is None else initial
-        raw0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), initial.to_raw())
+        problem = make_problem(config, initial)
+        dtype, sim_config, limits, norm = problem.dtype, problem.sim_config, problem.limits, problem.norm
+        train, train_keys, train_faults = problem.sets["train"]
+        initial = problem.initial
+        raw0 = problem.raw0()
         x0 = _flat(raw0)
         unflat = _unflattener(type(raw0))
         w, phi = config.weights, config.phi
 
-        def population_loss(xs, trajs, keys):
-            return _population_loss(jnp.asarray(xs, dtype), sim_config, trajs, keys, w, phi, unflat)
+        def population_loss(xs, trajs, keys, faults):
+            return _population_loss(jnp.asarray(xs, dtype), sim_config, trajs, keys, w, phi, unflat, faults, limits, norm)
 
         def val_loss(x):
-            return _population_loss(jnp.asarray(x, dtype)[None], sim_config, val, val_keys, w, phi, unflat)[0]
+            return problem.loss(unflat(jnp.asarray(x, dtype)), "val")
         best_x, best_val = x0, float(val_loss(x0))
-        history = {"train": [], "val": [(0, best_val)]}
+        history = {"train": [], "val": [(0, best_val)], "seconds": [time.perf_counter() - t_start]}
         rng = np.random.default_rng(config.seed)
         if method == "cma":
             from cmaes import CMA
@@ -115,7 +122,7 @@ def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int
                 xs = np.stack([opt.ask() for _ in range(population)])
             else:
                 xs = x0 + sigma * rng.standard_normal((population, x0.size))
-            losses = np.asarray(population_loss(xs, sub, train_keys[idx]), np.float64)
+            losses = np.asarray(population_loss(xs, sub, train_keys[idx], take_runs(train_faults, idx)), np.float64)
             # A diverged candidate (NaN) ranks last instead of poisoning the search.
             losses = np.where(np.isfinite(losses), losses, np.inf)
             if method == "cma":
@@ -126,9 +133,12 @@ def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int
             history["train"].append(float(np.min(losses)))
             v = float(val_loss(pick))
             history["val"].append(((r + 1) * population * config.batch, v))
+            history["seconds"].append(time.perf_counter() - t_start)
             if v < best_val:
                 best_val, best_x = v, pick
             bar.set_postfix(round_best=f"{np.min(losses):.3f}", val=f"{v:.3f}", best=f"{best_val:.3f}")
         bar.close()
-        best = concrete_gains(physical(unflat(jnp.asarray(best_x, dtype)), phi))
-    return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=rounds, stopped_early=False)
+        best = concrete_gains(problem.physical(unflat(jnp.asarray(best_x, dtype))))
+    return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=rounds, stopped_early=False,
+                      normalization=None if norm is None else dict(zip(TERMS, (float(v) for v in norm))), limits=limits,
+                      command_limits=problem.command_limits, problem=problem)

@@ -14,7 +14,10 @@ from jaxvs import io, plots, sim
 from jaxvs._io_util import jsonable, read_json
 from jaxvs.sim import scenarios as S
 
-from ._tune import ObjectiveWeights, TuneConfig, config_hash, make_dataset, sim_config_for, tune
+from jaxvs.sim.compare import summarize
+from jaxvs.sim.mismatch import NO_MISMATCH, Mismatch
+
+from ._tune import ObjectiveWeights, TuneConfig, config_hash, make_problem, sim_config_for, tune
 
 __all__ = ["load_tune_config", "run_tune"]
 
@@ -39,35 +42,59 @@ def load_tune_config(path) -> TuneConfig:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"tune config {path}: weights.{k} must be a finite number >= 0, got {v!r}")
         data["weights"] = ObjectiveWeights(**w)
+    for name in ("mismatch", "test_mismatch"):
+        if name in data:
+            data[name] = NO_MISMATCH if data[name] is None else Mismatch.from_dict(data[name], name=f"tune config {path}: {name}")
+    if isinstance(data.get("beta_max"), list):
+        data["beta_max"] = tuple(data["beta_max"])
     try:
         return TuneConfig(**data)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"tune config {path}: {exc}") from exc
 
 
-def _held_out(gains, config, trajs, keys):
-    return sim.evaluate(gains, sim_config_for(config), trajs, keys).aggregate
+def _held_out(gains, config, data):
+    """Aggregate metrics plus the success rate (valid and the final error
+    inside the settle tolerance on every axis) of gains on a run set."""
+    trajs, keys, faults = data
+    res = sim.evaluate(gains, sim_config_for(config), trajs, keys, faults=_as32(faults))
+    out = dict(res.aggregate)
+    out["success_rate"] = summarize(res)["success_rate"]
+    return out
+
+
+def _as32(tree):
+    return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32) if np.issubdtype(np.asarray(x).dtype, np.floating)
+                                  else np.asarray(x), tree)
 
 
 def _start_label(config) -> str:
     return "ViSP adaptive" if config.controller == "pbvs" else f"Table 1 ({config.switch})"
 
 
-def _table(before, after, label="Table 1 (sat)") -> str:
+def _table(cols: dict) -> str:
+    """The held-out table: one column per (label, aggregate) in ``cols``."""
     axes = ("x", "y", "z", "A", "B")
-    lines = [
-        f"{'held-out runs':<28}{label:>16}{'tuned':>12}",
-    ]
+    width = 14
+    names = list(cols)
+    lines = [f"{'held-out runs':<30}" + "".join(f"{n:>{width}}" for n in names)]
+
+    def row(label, values, fmt):
+        lines.append(f"{label:<30}" + "".join(f"{v:>{width}{fmt}}" if v is not None else f"{'-':>{width}}" for v in values))
+
+    row("success rate", [cols[n]["success_rate"] for n in names], ".0%")
+    lines.append(f"{'runs target lost / diverged':<30}" + "".join(
+        f"{str(cols[n].get('n_target_lost', 0)) + ' / ' + str(cols[n].get('n_diverged', 0)):>{width}}" for n in names))
     for i, a in enumerate(axes):
         unit = "cm" if i < 3 else "deg"
-        lines.append(f"{'tracking RMS ' + a + ' [' + unit + ']':<28}{before['rms_error'][i]:>16.3f}{after['rms_error'][i]:>12.3f}")
-    st_b = float(np.max(before["settling_time"]))
-    st_a = float(np.max(after["settling_time"]))
-    lines.append(f"{'settling time, worst axis [s]':<28}{st_b:>16.2f}{st_a:>12.2f}")
-    lines.append(f"{'settled runs, worst axis':<28}{min(before['settled_fraction']):>16.0%}{min(after['settled_fraction']):>12.0%}")
-    lines.append(f"{'chattering, sum TV(u)':<28}{sum(before['chattering']):>16.3f}{sum(after['chattering']):>12.3f}")
-    if before.get("lyapunov_violation") is not None:
-        lines.append(f"{'Lyapunov violations (mean)':<28}{np.mean(before['lyapunov_violation']):>16.3f}{np.mean(after['lyapunov_violation']):>12.3f}")
+        row(f"tracking RMS {a} [{unit}]", [cols[n]["rms_error"][i] for n in names], ".3f")
+    row("settling time, worst axis [s]", [float(np.max(cols[n]["settling_time"])) for n in names], ".2f")
+    row("settled runs, worst axis", [min(cols[n]["settled_fraction"]) for n in names], ".0%")
+    row("chattering, sum TV(u)", [sum(cols[n]["chattering"]) for n in names], ".3f")
+    if all(cols[n].get("lyapunov_violation") is not None for n in names):
+        row("Lyapunov violations (mean)", [float(np.mean(cols[n]["lyapunov_violation"])) for n in names], ".3f")
+    if all("objective" in cols[n] for n in names):
+        row("objective (normalized)", [cols[n]["objective"] for n in names], ".3f")
     return "\n".join(lines)
 
 
@@ -92,32 +119,33 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
         (out / "checkpoint.npz").unlink(missing_ok=True)
     t0 = time.perf_counter()
     result = tune(config, checkpoint=out / "checkpoint.npz", resume=resume, progress=progress)
-    test, test_keys = make_dataset(config.test_runs, config.seed + 2000, config.duration)
-    before = _held_out(result.initial_gains, config, test, test_keys)
-    after = _held_out(result.gains, config, test, test_keys)
-    # Held-out objective, same weights, both gain sets (float64 as in training).
     with jax.enable_x64(config.float64):
-        from ._tune import objective_jit
-
-        dtype = np.float64 if config.float64 else np.float32
-        cfg = sim_config_for(config, dtype)
-        t64 = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), test)
-
-        n, step = config.test_runs, config.val_runs
-        # The objective is a mean over runs: in validation-sized chunks it
-        # is the same number (float rounding) and reuses the validation's
-        # compiled program instead of compiling one for the held-out shape.
-        chunks = [(i, i + step) for i in range(0, n, step)] if step and n % step == 0 else [(0, n)]
-
-        def obj(g):
-            parts = [float(objective_jit(g.to_raw(), cfg, jax.tree_util.tree_map(lambda x: x[a:b], t64), test_keys[a:b],
-                                         config.weights, config.phi)) for a, b in chunks]
-            return sum(parts) / len(parts)
-        obj_before, obj_after = obj(result.initial_gains), obj(result.gains)
-    metrics = {"held_out_runs": config.test_runs, "objective": {"table1": obj_before, "tuned": obj_after},
-               "table1": before, "tuned": after}
+        problem = result.problem if result.problem is not None else make_problem(config)
+        sets = {"nominal": problem.sets["test"], "mismatch": problem.sets["test_mismatch"]}
+        cols, objectives = {}, {}
+        for which, data in sets.items():
+            for who, g in (("table1", result.initial_gains), ("tuned", result.gains)):
+                agg = _held_out(g, config, data)
+                agg["objective"] = problem.gains_loss(g, "test" if which == "nominal" else "test_mismatch")
+                cols[(which, who)] = agg
+                objectives[f"{who}_{which}"] = agg["objective"]
+    before, after = cols[("nominal", "table1")], cols[("nominal", "tuned")]
+    obj_before, obj_after = objectives["table1_nominal"], objectives["tuned_nominal"]
+    limits = result.limits
+    margin = None if limits is None or limits.dt is None else limits.margin(result.gains).tolist()
+    limits_record = None
+    if limits is not None:
+        limits_record = {"beta_max": list(limits.beta_max),
+                         "source": "TuneConfig.beta_max" if result.command_limits is None else result.command_limits.as_dict(),
+                         "discrete": dict({k: v for k, v in limits.as_dict().items() if k != "beta_max"}, margin=margin,
+                                          table1_margin=None if limits.dt is None else limits.margin(result.initial_gains).tolist())}
+    metrics = {"held_out_runs": config.test_runs, "objective": {"table1": obj_before, "tuned": obj_after, **objectives},
+               "table1": before, "tuned": after, "mismatch": {"table1": cols[("mismatch", "table1")], "tuned": cols[("mismatch", "tuned")],
+                                                               "distribution": config.test_mismatch.as_dict()},
+               "training_mismatch": config.mismatch.as_dict(), "normalization": result.normalization}
     gains_path = io.save_gains(out / "tuned_gains.json", result.gains, switch=config.switch, law=config.law,
-                               metrics=jsonable(metrics), config_hash=config_hash(config),
+                               metrics=jsonable(metrics), config_hash=config_hash(config), limits=jsonable(limits_record),
+                               normalization=result.normalization,
                                notes=f"jaxvs tune, {result.steps_run} steps, seed {config.seed}"
                                      + (" (stopped: the objective diverged; best gains before it)" if result.diverged else ""))
     # Loss curve.
@@ -143,10 +171,28 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
                "gains_file": str(gains_path)}
     atomic_write_json(out / "tune_summary.json", summary)
     print()
-    print(_table(before, after, _start_label(config)))
-    print(f"{'objective (held out)':<28}{obj_before:>16.3f}{obj_after:>12.3f}")
+    label = "Table 1" if config.controller == "smc" else "ViSP"
+    print(_table({f"{label} nom": before, "tuned nom": after, f"{label} mism": cols[("mismatch", "table1")],
+                  "tuned mism": cols[("mismatch", "tuned")]}))
+    print(f"(nom: {config.test_runs} held-out runs of the nominal model; mism: {config.test_runs} others with "
+          f"{_describe(config.test_mismatch)}; trained on {_describe(config.mismatch)})")
     g = result.gains.as_dict()
     print("tuned gains (x, y, z, A, B): " + " | ".join(f"{k} " + " ".join(f"{v:.3g}" for v in g[k])
-                                                      for k in g if k not in ("phi", "margin", "beta")))
+                                                      for k in g if k not in ("phi", "margin")))
+    if limits is not None:
+        src = ("TuneConfig.beta_max" if result.command_limits is None else
+               f"{result.command_limits.source['robot_name']} joint speeds x {config.robot_margin:g} / "
+               f"{config.max_image_motion:g} px per frame: " + " ".join(result.command_limits.limiting()))
+        print("beta_max: " + " ".join(f"{v:.3g}" for v in limits.beta_max) + f"  ({src})")
+        if margin is not None:
+            print("30 Hz sampled-data margin (>= {:.2g} kept): ".format(limits.min_margin) + " ".join(f"{v:.2f}" for v in margin))
     print(f"exported: {gains_path}  ({time.perf_counter() - t0:.0f} s; loss.png, exp1_before_after.png in {out})")
     return summary
+
+
+def _describe(m) -> str:
+    if m.is_none:
+        return "no mismatch"
+    return (f"focal +-{m.focal_error * 100:g}%, hand-eye +-{m.mount_translation * 1e3:g} mm / +-{m.mount_rotation:g} deg, "
+            f"latency {m.latency[0]}-{m.latency[1]} frames, noise x{m.pixel_noise[0]:g}-{m.pixel_noise[1]:g}, "
+            f"target {m.target_speed[0]:g}-{m.target_speed[1]:g} phi")

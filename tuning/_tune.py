@@ -22,27 +22,48 @@ from jaxvs._io_util import atomic_savez
 from jaxvs.camera import PAPER_FRAME_RATE
 from jaxvs.sim import scenarios as S
 from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
+from jaxvs.sim import limits as command_limits_mod
 from jaxvs.sim.metrics import REPORT_SCALE
+from jaxvs.sim.mismatch import NO_MISMATCH, PEAK_SPEED, TEST_MISMATCH, TRAIN_MISMATCH, Mismatch, frames_needed, speed_up
 
-__all__ = ["ObjectiveWeights", "TuneConfig", "objective", "objective_jit", "make_dataset", "tune", "TuneResult", "TuneStep", "config_hash", "concrete_gains"]
+#: Which command limits bound beta (TuneConfig.command_bound).
+COMMAND_BOUNDS = ("robot+camera", "robot", "camera")
+
+__all__ = ["ObjectiveWeights", "TuneConfig", "objective", "objective_jit", "objective_terms", "objective_terms_jit", "make_dataset",
+           "make_problem", "TuningProblem", "gain_limits", "tune", "TuneResult", "TuneStep", "config_hash", "concrete_gains",
+           "TERMS", "take_runs", "make_sets", "NO_MISMATCH", "TRAIN_MISMATCH", "TEST_MISMATCH"]
 
 
 @dataclasses.dataclass(frozen=True)
 class ObjectiveWeights:
-    """Weights of the objective terms (each term is normalized to ~1 for Table-1 gains).
+    """Weights of the objective terms. :func:`tune` divides each term by its
+    value at the starting (Table-1) gains on the training set
+    (``TuneResult.normalization``, stored in the exported file), so each
+    normalized term is 1 there and a weight says what a change of that term
+    relative to Table 1 is worth; Table 1's own objective on the training set
+    is the sum of the weights.
 
     tracking: mean squared true error / tolerance^2 (0.5 cm, 1.5 deg A, 2 deg B);
     settling: the same weighted by t / horizon (a smooth settling-time surrogate);
-    chattering: total variation of u per second / U_REF; effort: mean (u / U_REF)^2;
-    lyapunov: mean positive part of V-dot - bound outside the layer, scaled.
-    U_REF is a fixed 0.23 (Table 1's beta): normalizing by the tuned beta would
-    reward a larger beta with a smaller chattering term."""
+    chattering: total variation of u per second; effort: mean u^2;
+    lyapunov: mean positive part of V-dot - bound outside the layer;
+    failure: a smooth failure indicator per run, sigmoid((max over axes of
+    the RMS error of the last 0.5 s in tolerances - 1) / 0.2), whose mean
+    is a differentiable stand-in for 1 - success rate."""
 
     tracking: float = 1.0
-    settling: float = 2.0
+    settling: float = 0.5
     chattering: float = 0.5
-    effort: float = 0.05
-    lyapunov: float = 0.01
+    effort: float = 0.1
+    lyapunov: float = 0.1
+    failure: float = 1.0
+
+
+#: The objective's terms, in the order of :func:`objective_terms`.
+TERMS = ("tracking", "settling", "chattering", "effort", "lyapunov", "failure")
+#: Smallest normalization per term (a term that is ~0 at Table 1, e.g. no
+#: failure on the training set, is then counted in these units).
+NORM_FLOOR = (1e-9, 1e-9, 1e-9, 1e-9, 1e-9, 0.02)
 
 
 #: Largest seed a TuneConfig takes (the validation and test sets use seed +
@@ -66,7 +87,29 @@ class TuneConfig:
     objective (no Lyapunov term: PBVS has no sliding surface) and budget.
     ``sensing``: the sensing preset trained on (:data:`jaxvs.sim.SENSING`).
     ``devices``: shard each minibatch over that many local devices (the
-    gradient's mean is all-reduced by XLA); None: the default device."""
+    gradient's mean is all-reduced by XLA); None: the default device.
+
+    Robust tuning: ``mismatch`` (a :class:`jaxvs.sim.Mismatch`; default
+    :data:`~jaxvs.sim.mismatch.TRAIN_MISMATCH`: 2 % focal, 2 mm / 1 deg
+    hand-eye, 0-2 frames of latency, 1-1.5x pixel noise, targets up to phi)
+    is drawn once per training and validation run; ``NO_MISMATCH`` tunes on
+    the nominal model. ``test_mismatch`` is the held-out mismatch set's
+    (wider and shifted, never trained on).
+
+    Executable gains: every iterate keeps phi + beta0 <= beta <= beta_max;
+    ``beta_max`` (5 numbers, m/s and rad/s) or, if None, the command limits
+    of the robot and camera (:func:`jaxvs.sim.command_limits` with
+    ``robot_margin`` and ``max_image_motion`` [px per frame];
+    ``command_bound`` "robot+camera", "robot" or "camera" picks which). With
+    ``discrete_condition`` (sat switch) the sampled-data margin at 30 Hz
+    stays >= ``min_discrete_margin`` (:class:`jaxvs.control.GainLimits`).
+    ``normalize``: divide each objective term by its Table-1 value on the
+    training set (:class:`ObjectiveWeights`). ``gradient``: how the
+    optimizer's derivatives pass the estimator (``SimConfig.estimator_gradient``):
+    "straight-through" (default: the estimate's derivative is the true
+    pose's, so the backward pass skips the UKO and KF; a surrogate gradient,
+    1.6x a forward pass instead of 4.9x) or "exact"; objective values are
+    the same either way."""
 
     train_runs: int = 48
     val_runs: int = 16
@@ -88,6 +131,16 @@ class TuneConfig:
     devices: int | None = None
     weights: ObjectiveWeights = ObjectiveWeights()
     sensing: str = sim.DEFAULT_SENSING
+    mismatch: Mismatch = TRAIN_MISMATCH
+    test_mismatch: Mismatch = TEST_MISMATCH
+    beta_max: tuple | None = None
+    command_bound: str = "robot+camera"
+    robot_margin: float = command_limits_mod.ROBOT_MARGIN
+    max_image_motion: float = command_limits_mod.MAX_IMAGE_MOTION
+    discrete_condition: bool = True
+    min_discrete_margin: float = 0.5
+    normalize: bool = True
+    gradient: str = "straight-through"
 
     def __post_init__(self):
         for name in ("train_runs", "val_runs", "test_runs", "batch", "steps", "validate_every", "patience", "checkpoint_every"):
@@ -124,6 +177,31 @@ class TuneConfig:
             raise ValueError(f"TuneConfig.controller must be one of {sim.closed_loop.CONTROLLERS}, got {self.controller!r}")
         if self.sensing not in sim.SENSING:
             raise ValueError(f"TuneConfig.sensing must be one of {tuple(sim.SENSING)}, got {self.sensing!r}")
+        for name in ("mismatch", "test_mismatch"):
+            if not isinstance(getattr(self, name), Mismatch):
+                raise ValueError(f"TuneConfig.{name} must be a jaxvs.sim.Mismatch, got {getattr(self, name)!r}")
+        if self.command_bound not in COMMAND_BOUNDS:
+            raise ValueError(f"TuneConfig.command_bound must be one of {COMMAND_BOUNDS}, got {self.command_bound!r}")
+        for name, hi in (("robot_margin", 1.0), ("max_image_motion", 1e4)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or not 0 < v <= hi:
+                raise ValueError(f"TuneConfig.{name} must be in (0, {hi}], got {v!r}")
+        for name in ("discrete_condition", "normalize"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"TuneConfig.{name} must be true or false, got {getattr(self, name)!r}")
+        if self.gradient not in sim.closed_loop.ESTIMATOR_GRADIENTS:
+            raise ValueError(f"TuneConfig.gradient must be one of {sim.closed_loop.ESTIMATOR_GRADIENTS}, got {self.gradient!r}")
+        v = self.min_discrete_margin
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or not 0 <= v < 1:
+            raise ValueError(f"TuneConfig.min_discrete_margin must be in [0, 1), got {v!r}")
+        if self.beta_max is not None:
+            bm = self.beta_max
+            if (not isinstance(bm, (tuple, list)) or len(bm) != 5
+                    or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not np.isfinite(x) or x <= 0 for x in bm)):
+                raise ValueError(f"TuneConfig.beta_max must be None or 5 positive finite numbers (x, y, z, A, B), got {bm!r}")
+            object.__setattr__(self, "beta_max", tuple(float(x) for x in bm))
+            if self.controller == "smc":
+                C.GainLimits(beta_max=self.beta_max).check(self.phi, name="TuneConfig.beta_max")
 
 
 def config_hash(config: TuneConfig) -> str:
@@ -147,10 +225,13 @@ def make_dataset(n: int, seed: int, duration: float, dtype=np.float32, robot=Non
 
 
 _TOL = np.array([0.5, 0.5, 0.5, 1.5, 2.0])  # cm, deg
-U_REF = 0.23  # [m/s | rad/s], fixed normalization of command terms
+U_REF = 0.23  # [m/s | rad/s]: fixed units of the command terms (unnormalized objective)
+#: Frames at the end of a run whose RMS error decides the failure term (0.5 s).
+FAILURE_WINDOW = 15
 
 
-def _run_objective(trace, gains, weights: ObjectiveWeights, dt, scale, has_surface=True):
+def _run_terms(trace, gains, dt, scale, has_surface=True):
+    """The six objective terms (:data:`TERMS`) of one run's trace."""
     e = trace.e_true * jnp.asarray(REPORT_SCALE / _TOL, trace.e_true.dtype)  # in tolerances
     n = e.shape[0]
     t = jnp.arange(n, dtype=e.dtype) / n
@@ -160,18 +241,37 @@ def _run_objective(trace, gains, weights: ObjectiveWeights, dt, scale, has_surfa
     chattering = jnp.sum(tv) / U_REF
     effort = jnp.mean(jnp.sum((trace.u / U_REF) ** 2, -1))
     if not has_surface:
-        lyap = 0.0  # no sliding surface, no Lyapunov bound to violate
+        lyap = jnp.zeros((), e.dtype)  # no sliding surface, no Lyapunov bound to violate
     else:
         bound = C.lyapunov_bound(trace.S, gains.lambda_, gains.beta0, scale)
         outside = jax.nn.sigmoid((jnp.abs(trace.S) - gains.eps) / (0.1 * gains.eps))
         lyap = jnp.mean(jnp.sum(outside * jax.nn.relu(trace.V_dot - bound), -1)) / 1e3
-    return (weights.tracking * tracking + weights.settling * settling + weights.chattering * chattering
-            + weights.effort * effort + weights.lyapunov * lyap)
+    tail = e[-min(FAILURE_WINDOW, n):]
+    worst = jnp.max(jnp.sqrt(jnp.mean(tail**2, 0) + 1e-12))
+    failure = jax.nn.sigmoid((worst - 1.0) / 0.2)
+    return jnp.stack([tracking, settling, chattering, effort, lyap, failure])
 
 
-def physical(raw, phi: float, controller=None):
-    """Physical gains from raw ones: ``controller.from_raw(raw, phi=phi)``, or
-    without a controller Gains for RawGains, PBVSGains for RawPBVSGains."""
+def _run_objective(trace, gains, weights: ObjectiveWeights, dt, scale, has_surface=True, norm=None):
+    return weighted(_run_terms(trace, gains, dt, scale, has_surface), weights, norm)
+
+
+def weighted(terms, weights: ObjectiveWeights, norm=None):
+    """sum_k w_k terms_k / norm_k (``norm`` None: unnormalized); works on
+    arrays (jit) and NumPy alike."""
+    w = jnp.asarray([getattr(weights, k) for k in TERMS], jnp.result_type(terms))
+    if norm is not None:
+        terms = terms / jnp.asarray(norm, jnp.result_type(terms))
+    return jnp.sum(w * terms, -1)
+
+
+def physical(raw, phi: float, controller=None, limits=None):
+    """Physical gains from raw ones: ``limits.from_raw`` (a
+    :class:`~jaxvs.control.GainLimits`: executable, sampled-data stable),
+    ``controller.from_raw(raw, phi=phi)``, or without either Gains for
+    RawGains, PBVSGains for RawPBVSGains."""
+    if limits is not None:
+        return limits.from_raw(raw, phi)
     if controller is not None:
         return controller.from_raw(raw, phi=phi)
     if isinstance(raw, C.RawPBVSGains):
@@ -187,29 +287,78 @@ def initial_gains(config: "TuneConfig", controller=None):
     return C.VISP_ADAPTIVE if config.controller == "pbvs" else C.paper_gains(config.switch)
 
 
+def _fault_capacity(config: "TuneConfig") -> int:
+    return max(config.mismatch.max_latency, config.test_mismatch.max_latency)
+
+
 def sim_config_for(config: "TuneConfig", dtype=np.float32, controller=None, robot=None):
     extra = {} if robot is None else {"robot": robot}
     return sim.default_sim_config(law=config.law, switch=config.switch,
                                   controller=config.controller if controller is None else controller,
-                                  sensing=config.sensing, desired_pose=S.DESIRED_POSE.astype(dtype), **extra)
+                                  sensing=config.sensing, desired_pose=S.DESIRED_POSE.astype(dtype),
+                                  max_fault_latency=_fault_capacity(config), estimator_gradient=config.gradient, **extra)
 
 
-def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float, run_objective=None):
+def gain_limits(config: "TuneConfig", controller=None, robot=None):
+    """(GainLimits, CommandLimits or None) of a config: beta_max from
+    ``config.beta_max`` or the robot's and camera's command limits, the
+    sampled-data cap for the sat switch; (None, None) for PBVS and custom
+    controllers (no switching gain). ValueError naming ``beta_max`` where
+    phi + beta0 cannot fit under it."""
+    if controller is not None or config.controller != "smc":
+        return None, None
+    cmd = None
+    if config.beta_max is not None:
+        beta_max = config.beta_max
+    else:
+        cmd = sim.command_limits(sim_config_for(config, robot=robot), robot_margin=config.robot_margin,
+                                 max_image_motion=config.max_image_motion)
+        beta_max = {"robot+camera": cmd.beta_max, "robot": cmd.robot, "camera": cmd.camera}[config.command_bound]
+    dt = 1.0 / PAPER_FRAME_RATE if (config.discrete_condition and config.switch == "sat") else None
+    limits = C.GainLimits(beta_max=beta_max, dt=dt, law=config.law, min_margin=config.min_discrete_margin)
+    limits.check(config.phi, name="beta_max (TuneConfig.beta_max or the robot's and camera's command limits)")
+    return limits, cmd
+
+
+def _one_run(sim_config, gains, traj, key, f, fn):
+    return fn(sim.rollout(gains, sim.closed_loop.with_faults(sim_config, f), traj, key))
+
+
+def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None):
+    """The mean over runs of each objective term (:data:`TERMS`, (6,)) for
+    raw gains; ``faults`` one :class:`~jaxvs.sim.Faults` per run (model
+    mismatch), ``limits`` the parametrization (:func:`physical`)."""
+    controller = sim.closed_loop.controller_of(sim_config)
+    gains = physical(raw, phi, controller, limits)
+    scale = jnp.asarray(sim_config.smc.surface_scale)
+
+    def one(traj, key, f):
+        return _one_run(sim_config, gains, traj, key, f,
+                        lambda trace: _run_terms(trace, gains, sim_config.dt, scale, controller.has_surface))
+
+    return jnp.mean(jax.vmap(one)(trajectories, keys, faults), 0)
+
+
+def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float, run_objective=None, *,
+              faults=None, limits=None, norm=None):
     """Mean objective over a batch of (trajectory, key) runs for raw gains
     (:class:`~jaxvs.control.RawGains`, or RawPBVSGains with a PBVS sim_config).
     ``run_objective(trace, gains, sim_config) -> scalar``, if given, replaces
-    the weighted default for each run (``weights`` is then unused)."""
+    the weighted default for each run (``weights`` and ``norm`` are then
+    unused). ``faults``: one Faults per run; ``limits``: the
+    :class:`~jaxvs.control.GainLimits` the raw values map through;
+    ``norm`` (6,): the terms' normalization (None: raw terms)."""
+    if run_objective is None:
+        return weighted(objective_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits), weights, norm)
     controller = sim.closed_loop.controller_of(sim_config)
-    gains = controller.from_raw(raw, phi=phi)
-    scale = jnp.asarray(sim_config.smc.surface_scale)
+    gains = physical(raw, phi, controller, limits)
 
-    def one(traj, key):
-        trace = sim.rollout(gains, sim_config, traj, key)
-        if run_objective is not None:
-            return jnp.asarray(run_objective(trace, gains, sim_config)).reshape(())
-        return _run_objective(trace, gains, weights, sim_config.dt, scale, controller.has_surface)
+    def one(traj, key, f):
+        cfg = sim.closed_loop.with_faults(sim_config, f)
+        return _one_run(sim_config, gains, traj, key, f,
+                        lambda trace: jnp.asarray(run_objective(trace, gains, cfg)).reshape(()))
 
-    return jnp.mean(jax.vmap(one)(trajectories, keys))
+    return jnp.mean(jax.vmap(one)(trajectories, keys, faults))
 
 
 def concrete_gains(gains):
@@ -226,7 +375,12 @@ class TuneResult:
     (optimizer steps taken in all, resumed ones included); stopped_early
     (patience ran out); diverged (the loss or the updated raw gains became
     non-finite: the run stopped there, that step was discarded, and gains
-    are the best validated before it)."""
+    are the best validated before it). normalization: each term's value at
+    the starting gains on the training set (what the objective divides by;
+    None without ``normalize``); limits: the :class:`~jaxvs.control.GainLimits`
+    the gains were kept in (None for PBVS), command_limits: the robot's and
+    camera's :class:`~jaxvs.sim.CommandLimits` they came from (None if
+    ``beta_max`` was given)."""
 
     gains: C.Gains
     initial_gains: C.Gains
@@ -234,27 +388,38 @@ class TuneResult:
     steps_run: int
     stopped_early: bool
     diverged: bool = False
+    normalization: dict | None = None
+    limits: object = None
+    command_limits: object = None
+    problem: object = dataclasses.field(default=None, repr=False)
 
 
-def _finite(raw, phi, controller=None) -> bool:
+def _finite(raw, phi, controller=None, limits=None) -> bool:
     """Whether raw gains and the physical gains they map to are all finite."""
     leaves = jax.tree_util.tree_leaves(raw)
     if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves):
         return False
     try:
-        g = physical(jax.tree_util.tree_map(np.asarray, raw), phi, controller)
+        g = physical(jax.tree_util.tree_map(np.asarray, raw), phi, controller, limits)
     except ValueError:  # the gains' own validation: a value overflowed
         return False
     return all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(g))
 
 
-def _condition_margin(raw, phi, controller=None) -> float:
+def _condition_margin(raw, phi, controller=None, limits=None) -> float:
     """min over axes of beta - (phi + beta0) for the current iterate (>= 0 by
     construction; NaN for gains without that condition, PBVS's)."""
-    g = physical(raw, phi, controller)
+    g = physical(raw, phi, controller, limits)
     if not isinstance(g, C.Gains):
         return float("nan")
     return float(np.min(np.asarray(g.beta) - (np.asarray(g.phi) + np.asarray(g.beta0))))
+
+
+def _discrete_margin(raw, phi, limits) -> float:
+    """min over axes of the sampled-data margin of the iterate (NaN without a discrete cap)."""
+    if limits is None or limits.dt is None:
+        return float("nan")
+    return float(np.min(limits.margin(physical(jax.tree_util.tree_map(np.asarray, raw), phi, None, limits))))
 
 
 CHECKPOINT_VERSION = 2
@@ -267,8 +432,9 @@ def _checkpoint_identity(config: TuneConfig, template) -> dict:
     fields = dataclasses.asdict(config)
     fields.pop("devices")
     leaves, treedef = jax.tree_util.tree_flatten(template)
-    return {"config": fields, "controller": config.controller, "treedef": str(treedef),
-            "shapes": [list(np.shape(x)) for x in leaves]}
+    identity = {"config": fields, "controller": config.controller, "treedef": str(treedef),
+                "shapes": [list(np.shape(x)) for x in leaves]}
+    return json.loads(json.dumps(identity))  # tuples as the lists a stored identity reads back as
 
 
 def _save_checkpoint(path, identity, step, raw, opt_state, best_raw, best_val, history, bad, stopped):
@@ -282,7 +448,9 @@ def _save_checkpoint(path, identity, step, raw, opt_state, best_raw, best_val, h
                   train_loss=np.asarray(history["train"], float), val_steps=np.asarray([s for s, _ in history["val"]], float),
                   val_loss=np.asarray([v for _, v in history["val"]], float),
                   cond_steps=np.asarray([s for s, _ in history.get("condition", [])], float),
-                  cond_margin=np.asarray([v for _, v in history.get("condition", [])], float))
+                  cond_margin=np.asarray([v for _, v in history.get("condition", [])], float),
+                  disc_steps=np.asarray([s for s, _ in history.get("discrete", [])], float),
+                  disc_margin=np.asarray([v for _, v in history.get("discrete", [])], float))
     atomic_savez(path, **arrays)
 
 
@@ -332,7 +500,9 @@ def _load_checkpoint(path, template, identity):
             raw, opt_state, best_raw = jax.tree_util.tree_unflatten(treedef, leaves)
             history = {"train": data["train_loss"].tolist(),
                        "val": list(zip(data["val_steps"].astype(int).tolist(), data["val_loss"].tolist())),
-                       "condition": list(zip(data["cond_steps"].astype(int).tolist(), data["cond_margin"].tolist()))}
+                       "condition": list(zip(data["cond_steps"].astype(int).tolist(), data["cond_margin"].tolist())),
+                       "discrete": (list(zip(data["disc_steps"].astype(int).tolist(), data["disc_margin"].tolist()))
+                                    if "disc_steps" in files else [])}
             return (int(data["step"]), raw, opt_state, best_raw, float(data["best_val"]), history, int(data["bad"]),
                     bool(data["stopped"]))
     except _Refused:
@@ -341,22 +511,177 @@ def _load_checkpoint(path, template, identity):
         raise ValueError(f"checkpoint {path} is unreadable ({type(exc).__name__}: {exc}); start afresh without --resume") from None
 
 
+def _mismatch_data(mismatch: Mismatch, n: int, seed: int, duration: float, dtype, robot=None):
+    """(trajectories, keys, one Faults per run) of a run set: random smooth
+    trajectories played at the drawn target speeds (:func:`~jaxvs.sim.speed_up`)."""
+    faults, speed = mismatch.sample(jax.random.key(seed + 7919), n, dtype)
+    if np.all(speed == 1.0):
+        trajs, keys = make_dataset(n, seed, duration, dtype, robot)
+        return trajs, keys, faults
+    n_steps = int(round(duration * PAPER_FRAME_RATE))
+    # The source length depends on the distribution's top speed only, so
+    # every seed gives the same shapes (one compile of the generator).
+    top = max(mismatch.target_speed[1] / PEAK_SPEED, 1.0)
+    long_duration = frames_needed(n_steps, top) / PAPER_FRAME_RATE
+    trajs, keys = make_dataset(n, seed, long_duration, dtype, robot)
+    return speed_up(trajs, speed, n_steps), keys, faults
+
+
+def make_sets(config: TuneConfig, dtype=np.float32, robot=None) -> dict:
+    """The four run sets of a config, each (trajectories, keys, faults):
+    "train" and "val" (seeds ``seed``, ``seed + 1000``) with the training
+    mismatch drawn per run, "test" (``seed + 2000``) nominal and
+    "test_mismatch" (``seed + 3000``) with ``config.test_mismatch``; all
+    disjoint."""
+    out = {}
+    for name, n, offset, mm in (("train", config.train_runs, 0, config.mismatch), ("val", config.val_runs, 1000, config.mismatch),
+                                ("test", config.test_runs, 2000, NO_MISMATCH),
+                                ("test_mismatch", config.test_runs, 3000, config.test_mismatch)):
+        out[name] = _mismatch_data(mm, n, config.seed + offset, config.duration, dtype, robot)
+    return out
+
+
+def take_runs(data, idx):
+    """Runs ``idx`` (indices or a slice) of every leaf of a run set's pytree."""
+    return jax.tree_util.tree_map(lambda x: x[idx], data)
+
+
+@dataclasses.dataclass
+class TuningProblem:
+    """One config's tuning problem, shared by the gradient tuner and the
+    gradient-free baselines: the simulation (``sim_config``), the
+    parametrization (``limits``, ``controller``), the run sets
+    (:func:`make_sets`), the starting gains (``start``: the initial gains
+    brought inside ``limits``) and the terms' normalization (``norm``)."""
+
+    config: TuneConfig
+    dtype: type
+    sim_config: object
+    controller: object
+    limits: object
+    command_limits: object
+    initial: object
+    start: object
+    norm: np.ndarray | None
+    run_objective: object = None
+    robot: object = None
+    _sets: dict | None = None
+
+    @property
+    def sets(self) -> dict:
+        """The run sets (:func:`make_sets`), built on first use (so a
+        checkpoint from another run is refused before anything compiles)."""
+        if self._sets is None:
+            self._sets = make_sets(self.config, self.dtype, self.robot)
+        return self._sets
+
+    def physical(self, raw):
+        return physical(raw, self.config.phi, self.controller, self.limits)
+
+    def to_raw(self, gains):
+        if self.limits is not None:
+            return self.limits.to_raw(gains)
+        return gains.to_raw() if self.controller is None else self.controller.to_raw(gains)
+
+    def raw0(self):
+        return self.raw_of(self.start)
+
+    _DEFAULT = object()
+
+    def terms(self, raw, name: str, limits=_DEFAULT):
+        """Mean terms (6,) of raw gains on run set ``name`` in validation-sized
+        chunks (the validation's compiled program; a mean over runs is the
+        same number). ``limits``: the parametrization (default this problem's)."""
+        limits = self.limits if limits is TuningProblem._DEFAULT else limits
+        trajs, keys, faults = self.sets[name]
+        n, step = int(keys.shape[0]), self.config.val_runs
+        chunks = [(i, i + step) for i in range(0, n, step)] if n % step == 0 else [(0, n)]
+        parts = [np.asarray(objective_terms_jit(raw, self.sim_config, take_runs(trajs, slice(a, b)), keys[a:b], self.config.phi,
+                                                faults=take_runs(faults, slice(a, b)), limits=limits), np.float64)
+                 for a, b in chunks]
+        return np.mean(parts, 0)
+
+    def loss(self, raw, name: str = "val") -> float:
+        """The objective of raw gains on run set ``name`` ("val" for validation)."""
+        if self.run_objective is not None:
+            trajs, keys, faults = self.sets[name]
+            return float(objective_jit(raw, self.sim_config, trajs, keys, self.config.weights, self.config.phi,
+                                       self.run_objective, faults=faults, limits=self.limits))
+        return float(weighted(self.terms(raw, name), self.config.weights, self.norm))
+
+    def gains_terms(self, gains, name: str) -> np.ndarray:
+        """The terms (6,) of physical gains (any: Table 1's explicit-law eps
+        may lie outside the limits) on run set ``name``."""
+        inside = self.limits is not None and bool(np.all(self.limits.contains(gains))) and not np.any(np.asarray(gains.margin))
+        if self.limits is None or inside:
+            try:
+                return self.terms(self.raw_of(gains), name)
+            except ValueError:  # on a bound: fall through to the plain map
+                pass
+        raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, self.dtype),
+                                     gains.to_raw() if self.controller is None else self.controller.to_raw(gains))
+        return self.terms(raw, name, limits=None)
+
+    def gains_loss(self, gains, name: str) -> float:
+        """:meth:`gains_terms` weighted with this problem's normalization."""
+        return float(weighted(self.gains_terms(gains, name), self.config.weights, self.norm))
+
+    @property
+    def normalized(self) -> bool:
+        """Whether the objective divides its terms by their starting values."""
+        return self.config.normalize and self.run_objective is None
+
+    def normalize(self):
+        """Compute ``norm``: each term at the start on the training set
+        (floored at :data:`NORM_FLOOR`; 1 for a term that is 0 there, e.g.
+        PBVS's Lyapunov term)."""
+        if self.normalized:
+            raw_terms = self.terms(self.raw0(), "train")
+            norm = np.where(raw_terms > np.asarray(NORM_FLOOR), raw_terms, np.asarray(NORM_FLOOR))
+            self.norm = np.where(raw_terms == 0, 1.0, norm)
+        return self.norm
+
+    def raw_of(self, gains):
+        return jax.tree_util.tree_map(lambda x: jnp.asarray(x, self.dtype), self.to_raw(gains))
+
+
+def make_problem(config: TuneConfig, initial=None, *, controller=None, robot=None, run_objective=None,
+                 normalize: bool = True) -> TuningProblem:
+    """The :class:`TuningProblem` of a config (call inside
+    ``jax.enable_x64(config.float64)``): run sets, limits, start and the
+    normalization (one forward pass of the start on the training set;
+    ``normalize=False`` leaves it to :meth:`TuningProblem.normalize`)."""
+    dtype = np.float64 if config.float64 else np.float32
+    sim_config = sim_config_for(config, dtype, controller, robot)
+    limits, cmd = gain_limits(config, controller, robot)
+    initial = initial_gains(config, controller) if initial is None else initial
+    start = initial if limits is None else limits.project(initial)
+    problem = TuningProblem(config=config, dtype=dtype, sim_config=sim_config, controller=controller, limits=limits,
+                            command_limits=cmd, initial=initial, start=start, norm=None, run_objective=run_objective,
+                            robot=robot)
+    if normalize:
+        problem.normalize()
+    return problem
+
+
 def make_train_step(config: TuneConfig, initial: C.Gains | None = None, *, optimizer=None, run_objective=None,
-                    controller=None, robot=None):
+                    controller=None, robot=None, problem: TuningProblem | None = None):
     """The jitted optimizer step and its starting point: returns
     ``(train_step, raw, opt_state, train, train_keys)`` where
-    ``train_step(raw, opt_state, trajs, keys) -> (raw, opt_state, loss)``.
-    ``optimizer`` (an ``optax.GradientTransformation``) replaces the
-    config's Adam; ``run_objective`` the weighted objective (see :func:`tune`).
-    Call inside ``jax.enable_x64(config.float64)``."""
-    dtype = np.float64 if config.float64 else np.float32
-    train, train_keys = make_dataset(config.train_runs, config.seed, config.duration, dtype, robot)
-    initial = initial_gains(config, controller) if initial is None else initial
-    to_raw = initial.to_raw if controller is None else (lambda: controller.to_raw(initial))
-    raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), to_raw())
+    ``train_step(raw, opt_state, trajs, keys[, faults]) -> (raw, opt_state, loss)``
+    (``faults`` defaults to the training set's per-run mismatch, indexed
+    like ``trajs`` when ``trajs`` is ``train`` or a subset taken with
+    ``train_step.subset``). ``optimizer`` (an ``optax.GradientTransformation``)
+    replaces the config's Adam; ``run_objective`` the weighted objective
+    (see :func:`tune`). Call inside ``jax.enable_x64(config.float64)``."""
+    if problem is None:
+        problem = make_problem(config, initial, controller=controller, robot=robot, run_objective=run_objective)
+    train, train_keys, faults = problem.sets["train"]
+    raw = problem.raw0()
     opt = _optimizer(config) if optimizer is None else optimizer
     opt_state = opt.init(raw)
-    return _train_step_for(config, optimizer, run_objective, controller, robot), raw, opt_state, train, train_keys
+    step = _train_step_for(config, optimizer, run_objective, controller, robot, problem.limits)
+    return TrainStep(step.jitted, step.hyper, problem.norm, faults), raw, opt_state, train, train_keys
 
 
 def _optimizer(config: TuneConfig, hyper=None):
@@ -380,22 +705,25 @@ def _hyper(config: TuneConfig):
 
 
 #: One jitted optimizer step per distinct (simulation, objective) setting;
-#: the optimizer's learning rate, clip norm and step count are arguments, so
-#: another seed, dataset, start or optimizer setting reuses the compile
-#: (a learning-rate sweep compiles once).
+#: the optimizer's learning rate, clip norm and step count, the per-run
+#: mismatch and the terms' normalization are arguments, so another seed,
+#: dataset, start, mismatch or optimizer setting reuses the compile
+#: (a learning-rate sweep, nominal and robust tuning compile once).
 _TRAIN_STEPS: dict = {}
 
 
-def _train_step_for(config: TuneConfig, optimizer=None, run_objective=None, controller=None, robot=None):
+def _train_step_for(config: TuneConfig, optimizer=None, run_objective=None, controller=None, robot=None, limits=None):
     dtype = np.float64 if config.float64 else np.float32
     key = (config.law, config.switch, config.controller if controller is None else controller, config.sensing,
-           config.float64, config.weights, config.phi, optimizer, run_objective, robot)
+           config.float64, config.weights, config.phi, optimizer, run_objective, robot, limits, _fault_capacity(config),
+           config.gradient)
     if key not in _TRAIN_STEPS:
         sim_config, w, phi = sim_config_for(config, dtype, controller, robot), config.weights, config.phi
 
         @jax.jit
-        def train_step(raw, opt_state, trajs, keys, hyper):
-            loss, grads = jax.value_and_grad(objective)(raw, sim_config, trajs, keys, w, phi, run_objective)
+        def train_step(raw, opt_state, trajs, keys, faults, norm, hyper):
+            loss, grads = jax.value_and_grad(objective)(raw, sim_config, trajs, keys, w, phi, run_objective,
+                                                        faults=faults, limits=limits, norm=norm)
             opt = _optimizer(config, hyper) if optimizer is None else optimizer
             updates, opt_state = opt.update(grads, opt_state, raw)
             return optax.apply_updates(raw, updates), opt_state, loss
@@ -405,28 +733,102 @@ def _train_step_for(config: TuneConfig, optimizer=None, run_objective=None, cont
 
 
 class TrainStep:
-    """``step(raw, opt_state, trajs, keys) -> (raw, opt_state, loss)``: the
-    jitted optimizer step (``jitted``, shared by every config of the same
-    simulation setting) with this config's optimizer settings (``hyper``:
-    learning rate, clip norm, step count) bound. ``lower(...)`` lowers the
-    shared program; its compiled form takes ``hyper`` as a fifth argument."""
+    """``step(raw, opt_state, trajs, keys, faults=None) -> (raw, opt_state,
+    loss)``: the jitted optimizer step (``jitted``, shared by every config of
+    the same simulation setting) with this config's optimizer settings
+    (``hyper``: learning rate, clip norm, step count) and normalization
+    bound; ``faults`` one Faults per run of ``trajs`` (default: the training
+    set's, when ``trajs`` is the whole training set; else no mismatch).
+    ``lower(...)`` lowers the shared program."""
 
-    def __init__(self, jitted, hyper):
-        self.jitted, self.hyper = jitted, hyper
+    def __init__(self, jitted, hyper, norm=None, faults=None):
+        self.jitted, self.hyper, self.norm, self.faults = jitted, hyper, norm, faults
 
-    def __call__(self, raw, opt_state, trajs, keys):
-        return self.jitted(raw, opt_state, trajs, keys, self.hyper)
+    def _faults(self, keys, faults):
+        if faults is not None:
+            return faults
+        if self.faults is not None and np.shape(self.faults.latency)[0] == keys.shape[0]:
+            return self.faults
+        n = keys.shape[0]
+        return NO_MISMATCH.sample(jax.random.key(0), n, jnp.result_type(float))[0]
 
-    def lower(self, raw, opt_state, trajs, keys):
-        return self.jitted.lower(raw, opt_state, trajs, keys, self.hyper)
+    def __call__(self, raw, opt_state, trajs, keys, faults=None):
+        return self.jitted(raw, opt_state, trajs, keys, self._faults(keys, faults), self.norm, self.hyper)
+
+    def extra_args(self, keys, faults=None) -> tuple:
+        """What the lowered program takes after ``(raw, opt_state, trajs,
+        keys)``: ``(faults, norm, hyper)``."""
+        return self._faults(keys, faults), self.norm, self.hyper
+
+    def lower(self, raw, opt_state, trajs, keys, faults=None):
+        """The shared program lowered; its compiled form is called with
+        ``(raw, opt_state, trajs, keys, *step.extra_args(keys))``."""
+        return self.jitted.lower(raw, opt_state, trajs, keys, *self.extra_args(keys, faults))
 
 
-#: The batch objective, jitted once: weights, phi and run_objective static, the rest data.
-def _objective(raw, sim_config, trajectories, keys, weights, phi, run_objective=None):
-    return objective(raw, sim_config, trajectories, keys, weights, phi, run_objective)
+class _Compiled(TrainStep):
+    """A TrainStep whose program was compiled ahead of time (same call)."""
+
+    def __init__(self, step: TrainStep, compiled):
+        super().__init__(step.jitted, step.hyper, step.norm, step.faults)
+        self.compiled = compiled
+
+    def __call__(self, raw, opt_state, trajs, keys, faults=None):
+        return self.compiled(raw, opt_state, trajs, keys, *self.extra_args(keys, faults))
 
 
-objective_jit = jax.jit(_objective, static_argnums=(4, 5, 6))
+#: Ahead-of-time compiled optimizer steps, per (jitted step, argument shapes).
+_COMPILED: dict = {}
+
+
+def _compile_in_background(step: TrainStep, raw, opt_state, batch, norm_like, float64: bool):
+    """A future of ``step`` compiled for one minibatch's shapes (a thread;
+    reused from :data:`_COMPILED` when these shapes compiled before)."""
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    trajs, keys, faults = batch
+    args = (raw, opt_state, trajs, keys, faults, norm_like, step.hyper)
+    shapes = tuple((np.shape(x), str(np.asarray(x).dtype) if not hasattr(x, "dtype") else str(x.dtype))
+                   for x in jax.tree_util.tree_leaves(args))
+    key = (id(step.jitted), jax.tree_util.tree_structure(args), shapes)
+
+    def done(compiled):
+        step_c = _Compiled(step, compiled)
+        step_c.norm = step.norm
+        return step_c
+
+    if key in _COMPILED:
+        f = Future()
+        f.set_result(_COMPILED[key])
+        return _Wrap(f, step, done)
+
+    def work():
+        with jax.enable_x64(float64):
+            compiled = step.jitted.lower(*args).compile()
+        _COMPILED[key] = compiled
+        return compiled
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxvs-compile")
+    future = pool.submit(work)
+    pool.shutdown(wait=False)
+    return _Wrap(future, step, done)
+
+
+class _Wrap:
+    """The background compile's result as a TrainStep (with the norm set since)."""
+
+    def __init__(self, future, step, done):
+        self.future, self.step, self.done = future, step, done
+
+    def result(self):
+        compiled = self.future.result()
+        out = self.done(compiled)
+        out.norm = self.step.norm
+        return out
+
+
+objective_jit = jax.jit(objective, static_argnames=("weights", "phi", "run_objective", "limits"))
+objective_terms_jit = jax.jit(objective_terms, static_argnames=("phi", "limits"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -488,17 +890,14 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
     mesh = None if config.devices is None else batch_mesh(config.devices)  # fails before any compile
     ctx = jax.enable_x64(True) if config.float64 else jax.enable_x64(False)
     with ctx:
-        train_step, raw, opt_state, train, train_keys = make_train_step(config, initial, optimizer=optimizer,
-                                                                         run_objective=run_objective, controller=controller,
-                                                                         robot=robot)
-        initial = initial_gains(config, controller) if initial is None else initial
-        dtype = np.float64 if config.float64 else np.float32
-        sim_config = sim_config_for(config, dtype, controller, robot)
-        val, val_keys = make_dataset(config.val_runs, config.seed + 1000, config.duration, dtype, robot)
-        w, phi = config.weights, config.phi
+        problem = make_problem(config, initial, controller=controller, robot=robot, run_objective=run_objective,
+                               normalize=False)
+        initial, limits, phi = problem.initial, problem.limits, config.phi
+        raw = problem.raw0()
+        opt_state = (_optimizer(config) if optimizer is None else optimizer).init(raw)
 
         def val_loss_fn(r):
-            return objective_jit(r, sim_config, val, val_keys, w, phi, run_objective)
+            return problem.loss(r, "val")
         identity = _checkpoint_identity(config, (raw, opt_state, raw))
         if optimizer is not None or run_objective is not None or controller is not None or robot is not None:  # a resume must use the same hooks
             identity["config"] = dict(identity["config"], optimizer=None if optimizer is None else "custom",
@@ -508,12 +907,24 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
             if robot is not None:
                 identity["config"] = dict(identity["config"], robot=robot.name)
         start, stopped, diverged = 0, False, False
-        if resume and checkpoint is not None and Path(checkpoint).is_file():
+        resuming = resume and checkpoint is not None and Path(checkpoint).is_file()
+        if resuming:  # refused before any compile if it is another run's
             start, raw, opt_state, best_raw, best_val, history, bad, stopped = _load_checkpoint(
                 checkpoint, (raw, opt_state, raw), identity)
-        else:
-            best_raw, best_val, history, bad = raw, float(val_loss_fn(raw)), {"train": [], "val": [], "condition": []}, 0
-            history["val"].append((0, best_val))
+        train_step, _, _, train, train_keys = make_train_step(config, initial, optimizer=optimizer, run_objective=run_objective,
+                                                              controller=controller, robot=robot, problem=problem)
+        train_faults = problem.sets["train"][2]
+        # The optimizer step compiles in a thread while the normalization
+        # and the first validation compile and run here (XLA compiles
+        # outside the GIL: on 2 cores the two compiles overlap).
+        pending = None if (mesh is not None or stopped) else _compile_in_background(
+            train_step, raw, opt_state, take_runs((train, train_keys, train_faults), np.arange(config.batch)),
+            None if not problem.normalized else np.ones(len(TERMS), problem.dtype), config.float64)
+        train_step.norm = problem.normalize()
+        if not resuming:
+            best_raw, best_val, bad = raw, float(val_loss_fn(raw)), 0
+            history = {"train": [], "val": [(0, best_val)], "condition": [(0, _condition_margin(raw, phi, controller, limits))],
+                       "discrete": [(0, _discrete_margin(raw, phi, limits))]}
             if not np.isfinite(best_val):
                 raise ValueError(f"the objective of the starting gains is not finite ({best_val}); check the config")
         rng = np.random.default_rng(config.seed)
@@ -523,12 +934,14 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         bar = tqdm(todo, initial=start, total=config.steps, disable=not progress, desc="jaxvs tune", unit="step")
         for step in bar:
             idx = batches[step]
-            sub, sub_keys = jax.tree_util.tree_map(lambda x: x[idx], train), train_keys[idx]
+            sub, sub_keys, sub_faults = take_runs(train, idx), train_keys[idx], take_runs(train_faults, idx)
             if mesh is not None:
-                sub, sub_keys = shard_batch((sub, sub_keys), mesh)
-            new_raw, new_opt_state, loss = train_step(raw, opt_state, sub, sub_keys)
+                sub, sub_keys, sub_faults = shard_batch((sub, sub_keys, sub_faults), mesh)
+            if pending is not None:
+                train_step, pending = pending.result(), None
+            new_raw, new_opt_state, loss = train_step(raw, opt_state, sub, sub_keys, sub_faults)
             loss = float(loss)
-            if not (np.isfinite(loss) and _finite(new_raw, phi, controller)):
+            if not (np.isfinite(loss) and _finite(new_raw, phi, controller, limits)):
                 diverged = True  # discard the step; keep the last finite iterate and the best validated gains
                 break
             raw, opt_state, done = new_raw, new_opt_state, step + 1
@@ -537,7 +950,8 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
             if (step + 1) % config.validate_every == 0 or step + 1 == config.steps:
                 v = float(val_loss_fn(raw))
                 history["val"].append((step + 1, v))
-                history["condition"].append((step + 1, _condition_margin(raw, phi, controller)))
+                history["condition"].append((step + 1, _condition_margin(raw, phi, controller, limits)))
+                history.setdefault("discrete", []).append((step + 1, _discrete_margin(raw, phi, limits)))
                 if np.isfinite(v) and v < best_val:
                     best_val, best_raw, bad = v, raw, 0
                 else:
@@ -549,7 +963,8 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
                 bar.set_postfix(loss=f"{loss:.3f}", best=f"{best_val:.3f}")
             if callbacks:
                 info = TuneStep(step=step + 1, loss=loss, val_loss=v, best_val=best_val,
-                                gains=concrete_gains(physical(jax.tree_util.tree_map(np.asarray, raw), phi, controller)), raw=raw)
+                                gains=concrete_gains(physical(jax.tree_util.tree_map(np.asarray, raw), phi, controller, limits)),
+                                raw=raw)
                 if any([cb(info) is True for cb in callbacks]):  # every callback sees the step
                     stopped = True
             if checkpoint is not None and ((step + 1) % config.checkpoint_every == 0 or stopped or step + 1 == config.steps):
@@ -559,6 +974,8 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         bar.close()
         if diverged and checkpoint is not None:  # the last finite state, so a resume does not redo the bad step blindly
             _save_checkpoint(checkpoint, identity, done, raw, opt_state, best_raw, best_val, history, bad, True)
-        best = concrete_gains(physical(jax.tree_util.tree_map(np.asarray, best_raw), phi, controller))
+        best = concrete_gains(physical(jax.tree_util.tree_map(np.asarray, best_raw), phi, controller, limits))
+        normalization = None if problem.norm is None else dict(zip(TERMS, (float(v) for v in problem.norm)))
         return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=done, stopped_early=stopped and not diverged,
-                          diverged=diverged)
+                          diverged=diverged, normalization=normalization, limits=limits, command_limits=problem.command_limits,
+                          problem=problem)

@@ -127,11 +127,12 @@ def bench_tuning(device, steps: int = 5) -> dict:
         t0 = time.perf_counter()
         compiled = step.lower(raw, opt_state, sub, k).compile()
         compile_s = time.perf_counter() - t0
-        out = compiled(raw, opt_state, sub, k, step.hyper)
+        extra = step.extra_args(k)
+        out = compiled(raw, opt_state, sub, k, *extra)
         jax.block_until_ready(out)
         t0 = time.perf_counter()
         for _ in range(steps):
-            raw, opt_state, loss = compiled(raw, opt_state, sub, k, step.hyper)
+            raw, opt_state, loss = compiled(raw, opt_state, sub, k, *extra)
         jax.block_until_ready(loss)
         dt = (time.perf_counter() - t0) / steps
     return {"batch": config.batch, "horizon_steps": int(round(config.duration * PAPER_FRAME_RATE)), "float64": config.float64,

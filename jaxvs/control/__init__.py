@@ -19,6 +19,11 @@ from .lyapunov import (
     ultimate_bound as ultimate_bound,
     ultimate_error_bound as ultimate_error_bound,
 )
+from .limits import (
+    DISCRETE_LAWS as DISCRETE_LAWS,
+    GainLimits as GainLimits,
+    discrete_rho_max as discrete_rho_max,
+)
 from .smc import (
     AXES as AXES,
     BETA0_MIN as BETA0_MIN,

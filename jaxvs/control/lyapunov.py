@@ -148,12 +148,21 @@ def discrete_loop_gain(gains: Gains, dt: float, law: str = "implicit", scale=PAP
     return dt * g
 
 
-def discrete_margin(gains: Gains, dt: float, law: str = "implicit", scale=PAPER_SURFACE_SCALE, *, monotone: bool = False):
+def discrete_margin(gains: Gains, dt: float, law: str = "implicit", scale=PAPER_SURFACE_SCALE, *, monotone: bool = False,
+                    latency: int = 0):
     """Sampled-data stability margin 1 - rho / rho_max per axis (5,): > 0
     where the in-layer error converges at period ``dt`` (rho_max = 2; with
     ``monotone`` rho_max = 1, no sign alternation), < 0 where it ends in a
-    period-2 cycle of amplitude beta."""
-    rho_max = 1.0 if monotone else 2.0
+    period-2 cycle of amplitude beta. ``latency`` d frames between the
+    measurement and the command's execution: rho_max = 2 sin(pi / (2 (2d + 1)))
+    (:func:`jaxvs.control.limits.discrete_rho_max`; 1 for one frame, 0.618
+    for two), where the delayed loop e_{k+1} = e_k - rho e_{k-d} starts to
+    oscillate without bound."""
+    from .limits import discrete_rho_max
+
+    if monotone and latency:
+        raise ValueError("discrete_margin: monotone applies without latency only")
+    rho_max = 1.0 if monotone else discrete_rho_max(latency)
     return 1.0 - discrete_loop_gain(gains, dt, law, scale) / rho_max
 
 

@@ -14,3 +14,7 @@ from .closed_loop import DEFAULT_SENSING as DEFAULT_SENSING, SENSING as SENSING,
 from . import robustness as robustness
 from . import workspace as workspace
 from .workspace import check_reachable as check_reachable
+from . import limits as limits
+from .limits import CommandLimits as CommandLimits, command_limits as command_limits
+from . import mismatch as mismatch
+from .mismatch import Mismatch as Mismatch, speed_up as speed_up

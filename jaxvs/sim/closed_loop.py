@@ -38,11 +38,13 @@ from .scenarios import DESIRED_POSE, Trajectory
 from .sensor import Faults
 from .._precision import as_default_float, full_precision
 
-__all__ = ["Faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "sense", "estimate", "control", "actuate", "Sensed", "Estimated", "Commanded", "StepRecord", "init", "step_from_pixels", "init_from_pixels", "trace_from_records", "error_from_pose", "camera_twist", "relative_pose", "default_sim_config", "command", "controller_of", "CONTROLLERS", "STOP_AFTER_LOST"]
+__all__ = ["Faults", "with_faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "sense", "estimate", "control", "actuate", "Sensed", "Estimated", "Commanded", "StepRecord", "init", "step_from_pixels", "init_from_pixels", "trace_from_records", "error_from_pose", "camera_twist", "relative_pose", "default_sim_config", "command", "controller_of", "CONTROLLERS", "STOP_AFTER_LOST"]
 
 
 CONTROLLERS = ("smc", "pbvs")
 MAX_LATENCY = 10  # frames
+#: How derivatives pass the estimator (SimConfig.estimator_gradient).
+ESTIMATOR_GRADIENTS = ("exact", "straight-through")
 #: Default of SimConfig.stop_after_lost [frames]: 0.1 s at 30 fps without a
 #: measurement and the servo stops (a dropped frame or two does not).
 STOP_AFTER_LOST = 3
@@ -80,7 +82,11 @@ class SimConfig:
     this many consecutive frames, default :data:`STOP_AFTER_LOST`, and
     before the target was ever measured; it resumes on the next measured frame),
     robot (a :class:`jaxvs.robot.Robot`, default the RV-2AJ + gantry; place
-    a scenario for another one with :func:`jaxvs.sim.scenarios.for_robot`)."""
+    a scenario for another one with :func:`jaxvs.sim.scenarios.for_robot`),
+    max_fault_latency (the largest ``faults.latency`` the command queue
+    holds; 0: none, the queue of ``latency`` alone), estimator_gradient
+    ("exact" or "straight-through": how derivatives pass the estimator,
+    :func:`estimate`; the values are the same)."""
 
     estimator: EstimatorConfig
     desired_pose: jax.Array = dataclasses.field(default_factory=lambda: DESIRED_POSE.astype(np.float32))
@@ -95,6 +101,8 @@ class SimConfig:
     pbvs: PBVSConfig = dataclasses.field(default=PBVSConfig(), metadata=dict(static=True))
     stop_after_lost: int = dataclasses.field(default=STOP_AFTER_LOST, metadata=dict(static=True))
     robot: Robot = dataclasses.field(default=RV2AJ, metadata=dict(static=True))
+    max_fault_latency: int = dataclasses.field(default=0, metadata=dict(static=True))
+    estimator_gradient: str = dataclasses.field(default="exact", metadata=dict(static=True))
 
     def __post_init__(self):
         if isinstance(self.stop_after_lost, bool) or not isinstance(self.stop_after_lost, int) or self.stop_after_lost < 0:
@@ -119,6 +127,14 @@ class SimConfig:
             raise ValueError(f"frame_drop_prob must be in [0, 1), got {self.frame_drop_prob!r}")
         if isinstance(self.latency, bool) or not isinstance(self.latency, int) or not 0 <= self.latency <= MAX_LATENCY:
             raise ValueError(f"latency must be an integer number of frames in [0, {MAX_LATENCY}], got {self.latency!r}")
+        if (isinstance(self.max_fault_latency, bool) or not isinstance(self.max_fault_latency, int)
+                or not 0 <= self.max_fault_latency <= MAX_LATENCY):
+            raise ValueError(f"max_fault_latency must be an integer number of frames in [0, {MAX_LATENCY}], got {self.max_fault_latency!r}")
+        if is_concrete(self.faults.latency) and np.any(np.asarray(self.faults.latency) > self.max_fault_latency):
+            raise ValueError(f"faults.latency ({self.faults.latency!r}) exceeds max_fault_latency ({self.max_fault_latency}), "
+                             f"the command queue's extra length; raise SimConfig.max_fault_latency")
+        if self.estimator_gradient not in ESTIMATOR_GRADIENTS:
+            raise ValueError(f"estimator_gradient must be one of {ESTIMATOR_GRADIENTS}, got {self.estimator_gradient!r}")
         if self.fk_backend not in ("dh", "mjx"):
             raise ValueError(f"unknown fk_backend {self.fk_backend!r}; choose 'dh' or 'mjx'")
         if not isinstance(self.robot, Robot):
@@ -185,7 +201,7 @@ def default_sim_config(law: str = "implicit", switch: str = "sat", *, sensing: s
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class SimState:
-    """q (6,) joints; estimator state; pending (max(latency, 1), 5) the
+    """q (6,) joints; estimator state; pending (max(latency + max_fault_latency, 1), 5) the
     commands computed but not yet executed (oldest first); pose_rate (6,) the relative-pose rate the last camera motion
     caused (told to the KF); key; k the frame index; e_true_prev (5,) last
     frame's true error (for the true surface; 0 before the first frame)."""
@@ -279,6 +295,17 @@ def _observe(config: SimConfig, rel_pose, key, drop: bool = True, k=0):
                           config.frame_drop_prob, rel_pose, key, drop=drop, k=k)
 
 
+def with_faults(config: SimConfig, faults: Faults | None) -> SimConfig:
+    """``config`` with its ``faults`` replaced (None: unchanged). Works on
+    traced values (inside jit / vmap: a batch of fault levels is a vmap of
+    this over a stacked :class:`Faults`)."""
+    if faults is None:
+        return config
+    if not isinstance(faults, Faults):
+        raise ValueError(f"faults must be a jaxvs.sim.Faults, got {type(faults).__name__}")
+    return dataclasses.replace(config, faults=faults)
+
+
 @full_precision
 def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
     """Robot at HOME (or q0), estimator cold-started on the first frame (never dropped).
@@ -303,7 +330,7 @@ def init_from_pixels(config: SimConfig, q, pixels, visible, key) -> SimState:
     q = jnp.asarray(q)
     dtype = q.dtype
     est = cascade.init(config.estimator, jnp.asarray(pixels, dtype), visible)
-    pending = jnp.zeros((max(config.latency, 1), 5), dtype)
+    pending = jnp.zeros((max(config.latency + config.max_fault_latency, 1), 5), dtype)
     return SimState(q=q, estimator=est, pending=pending, pose_rate=jnp.zeros(6, dtype), key=key, k=jnp.int32(0),
                     e_true_prev=jnp.zeros(5, dtype))
 
@@ -410,10 +437,24 @@ def sense(config: SimConfig, state: SimState, world_pose) -> Sensed:
 
 def estimate(config: SimConfig, state: SimState, sensed: Sensed) -> Estimated:
     """Step 3: the UKO -> KF cascade on the frame's pixels, told the pose rate
-    the last executed command caused."""
+    the last executed command caused.
+
+    With ``config.estimator_gradient == "straight-through"`` the values are
+    the same, but derivatives see the estimator as the identity on the pose
+    (d pose_est = d true pose; the velocity and the filter's state carry no
+    derivative): reverse mode then skips the UKO and KF, the costly part of
+    the loop's backward pass (a surrogate gradient, like a straight-through
+    estimator; "exact", the default, differentiates through the filter)."""
     dtype = state.q.dtype
+    est_state_in, pose_rate = state.estimator, state.pose_rate
     pixels, visible = jnp.asarray(sensed.pixels, dtype), jnp.asarray(sensed.visible, bool)
-    est_state, est = cascade.step(config.estimator, state.estimator, pixels, visible, control=state.pose_rate)
+    if config.estimator_gradient == "straight-through":
+        sg = jax.lax.stop_gradient
+        est_state_in, pose_rate, pixels = sg(est_state_in), sg(pose_rate), sg(pixels)
+    est_state, est = cascade.step(config.estimator, est_state_in, pixels, visible, control=pose_rate)
+    if config.estimator_gradient == "straight-through":
+        true = jnp.asarray(sensed.true_relative, dtype)
+        est = dataclasses.replace(est, pose=est.pose + (true - jax.lax.stop_gradient(true)))  # the value: est.pose, bit for bit
     return Estimated(state=est_state, output=est)
 
 
@@ -429,7 +470,13 @@ def control(params, config: SimConfig, state: SimState, estimated: Estimated) ->
                   target_acceleration=est.acceleration[:5])
     blind = ~jnp.asarray(est_state.measured_once) | (est_state.frames_lost > config.stop_after_lost)
     u_now = jnp.where(blind, 0.0, out.u)
-    if config.latency == 0:
+    if config.max_fault_latency:  # the delay is data: latency + faults.latency frames, a queue of the largest
+        n_queue = state.pending.shape[0]
+        delay = config.latency + jnp.clip(jnp.asarray(config.faults.latency, jnp.int32), 0, config.max_fault_latency)
+        queue = jnp.concatenate([state.pending, u_now[None]])  # queue[n_queue - d]: the command of d frames ago
+        u_apply, pending = jnp.take(queue, n_queue - delay, axis=0), queue[1:]
+        u_apply, pending = jnp.where(blind, 0.0, u_apply), jnp.where(blind, 0.0, pending)
+    elif config.latency == 0:
         u_apply, pending = u_now, state.pending
     else:  # a FIFO of `latency` frames: execute the oldest, queue the new one
         u_apply, pending = state.pending[0], jnp.concatenate([state.pending[1:], u_now[None]])

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control import Gains, PBVSGains
-from .closed_loop import SimConfig, init, rollout, step
+from .closed_loop import Faults, SimConfig, init, rollout, step, with_faults
 from .metrics import METRIC_NAMES, MetricsConfig, metrics_finalize, metrics_init, metrics_update, run_metrics
 from .scenarios import Trajectory
 from .workspace import check_reachable
@@ -67,17 +67,21 @@ def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Tr
     return metrics_finalize(acc, params, **kw)
 
 
-def _evaluate_chunk(params, config, trajectories, keys, metrics_config, streaming=True, params_batched=False):
+def _evaluate_chunk(params, config, trajectories, keys, metrics_config, streaming=True, params_batched=False, faults=None):
     _TRACES["evaluate"] += 1  # runs at trace time only
 
-    def one(p, traj, key):
+    def one(p, traj, key, f):
+        config_f = with_faults(config, f)
+        return _one(p, config_f, traj, key)
+
+    def _one(p, config, traj, key):
         if streaming:
             return rollout_metrics(p, config, traj, key, metrics_config)
         trace = rollout(p, config, traj, key)
         return run_metrics(trace, p, config.dt, config.smc.surface_scale, metrics_config, robot=config.robot)
 
     shared = jnp.ndim(trajectories.world_poses) == 2  # one trajectory, many seeds
-    return jax.vmap(one, in_axes=(0 if params_batched else None, None if shared else 0, 0))(params, trajectories, keys)
+    return jax.vmap(one, in_axes=(0 if params_batched else None, None if shared else 0, 0, 0))(params, trajectories, keys, faults)
 
 
 _batched_jit = jax.jit(_evaluate_chunk, static_argnames=("metrics_config", "streaming", "params_batched"))
@@ -121,7 +125,8 @@ def shard_batch(tree, mesh):
     return jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), tree)
 
 
-def _run_chunk(params, config, trajectories, keys, batched, size, mesh, metrics_config, streaming, params_batched=False):
+def _run_chunk(params, config, trajectories, keys, batched, size, mesh, metrics_config, streaming, params_batched=False,
+               faults=None):
     """Metrics (numpy, one row per run) of up to ``size`` runs, padded to
     ``size`` with copies of the last run (dropped again), on ``mesh``."""
     n = keys.shape[0]
@@ -133,14 +138,18 @@ def _run_chunk(params, config, trajectories, keys, batched, size, mesh, metrics_
             trajectories = jax.tree_util.tree_map(padder, trajectories)
         if params_batched:
             params = jax.tree_util.tree_map(padder, params)
+        if faults is not None:
+            faults = jax.tree_util.tree_map(padder, faults)
     if mesh is not None:
         keys = shard_batch(keys, mesh)
         if batched:
             trajectories = shard_batch(trajectories, mesh)
         if params_batched:
             params = shard_batch(params, mesh)
+        if faults is not None:
+            faults = shard_batch(faults, mesh)
     out = jax.device_get(_batched_jit(params, config, trajectories, keys, metrics_config=metrics_config,
-                                      streaming=bool(streaming), params_batched=bool(params_batched)))
+                                      streaming=bool(streaming), params_batched=bool(params_batched), faults=faults))
     return {k: np.asarray(v)[:n] for k, v in out.items()}
 
 
@@ -198,6 +207,24 @@ def chunk_runs(n_runs: int, n_steps: int, *, streaming: bool = True, devices=Non
     return int(min(per_device * n_dev, whole))
 
 
+def _check_faults(faults, config, n_runs):
+    """A per-run Faults batch checked against the B runs and the queue, or None."""
+    if faults is None:
+        return None
+    if not isinstance(faults, Faults):
+        raise ValueError(f"faults must be a jaxvs.sim.Faults with one value per run, got {type(faults).__name__}")
+    sizes = {np.shape(x)[0] if np.ndim(x) else None for x in jax.tree_util.tree_leaves(faults)}
+    if sizes != {n_runs} or np.ndim(faults.mount_error) != 2:
+        raise ValueError(f"faults: one fault set per run needs a leading axis of {n_runs} on every field "
+                         f"(mount_error ({n_runs}, 6)), got leading sizes {sorted(sizes, key=str)}")
+    lat = np.asarray(faults.latency)
+    if np.any(lat > config.max_fault_latency):
+        raise ValueError(f"faults.latency reaches {int(lat.max())} frames but config.max_fault_latency is "
+                         f"{config.max_fault_latency}; raise SimConfig.max_fault_latency")
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.int32) if np.issubdtype(np.asarray(x).dtype, np.integer)
+                                  else jnp.asarray(x, jnp.result_type(float)), faults)
+
+
 def _params_batched(params, params_batched, n_runs) -> bool:
     """Whether ``params`` holds one parameter set per run (checked against the B runs)."""
     leaves = jax.tree_util.tree_leaves(params)
@@ -215,7 +242,7 @@ def _params_batched(params, params_batched, n_runs) -> bool:
 def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Trajectory, keys, *,
              metrics_config: MetricsConfig = MetricsConfig(), streaming: bool = True, devices=None,
              check_reach: bool = True, chunk_size: int | None = None, progress: bool = False,
-             params_batched: bool | None = None) -> EvalResult:
+             params_batched: bool | None = None, faults: Faults | None = None) -> EvalResult:
     """Roll out every (trajectory, key) pair in one jit-compiled, vmapped call.
 
     trajectories: a batched :class:`Trajectory` (world_poses (B, N, 6)), or
@@ -250,7 +277,12 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
     ``jax.tree_util.tree_map(lambda *x: jnp.stack(x), *gains_list)``): run b
     then uses ``params[b]`` (with trajectory b or the shared one, and key b).
     ``params_batched`` says which; by default a ``Gains`` / ``PBVSGains``
-    with 2-D leaves is a batch."""
+    with 2-D leaves is a batch.
+
+    ``faults``: one :class:`~jaxvs.sim.Faults` per run (every leaf with a
+    leading axis B, e.g. from :meth:`jaxvs.sim.Mismatch.sample`): run b
+    uses ``faults[b]`` in place of ``config.faults`` (model mismatch drawn
+    per run); its latencies must fit ``config.max_fault_latency``."""
     wp = np.shape(trajectories.world_poses)
     if len(wp) not in (2, 3) or wp[-1] != 6:
         raise ValueError(f"trajectories.world_poses must have shape (B, N, 6) or (N, 6) (one trajectory for every key), got {wp}")
@@ -263,6 +295,7 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
     if n_runs == 0:
         raise ValueError("keys must hold at least one run (one PRNG key per run), got 0")
     params_batched = _params_batched(params, params_batched, n_runs)
+    faults = _check_faults(faults, config, n_runs)
     params, config, trajectories = as_default_float((params, config, trajectories))
     if check_reach and is_concrete(trajectories.world_poses) and is_concrete(config.desired_pose):
         # Each run's start: a target the robot cannot bring to the desired
@@ -290,10 +323,11 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
             sub_keys = keys[start:stop]
             sub_trajs = jax.tree_util.tree_map(lambda x: x[start:stop], trajectories) if batched else trajectories
             sub_params = jax.tree_util.tree_map(lambda x: x[start:stop], params) if params_batched else params
+            sub_faults = None if faults is None else jax.tree_util.tree_map(lambda x: x[start:stop], faults)
             # Every chunk has the same shape (the last padded, as is a single
             # chunk to the device count, by chunk_runs): one compile.
             parts.append(_run_chunk(sub_params, config, sub_trajs, sub_keys, batched, chunk, mesh, metrics_config, streaming,
-                                    params_batched))
+                                    params_batched, sub_faults))
             bar.update(stop - start)
     per_run = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     diverged = ~np.asarray(per_run["finite"]) | np.asarray(per_run["diverged"])

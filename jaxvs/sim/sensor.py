@@ -36,7 +36,12 @@ class Faults:
     real fx, fy are (1 + focal_error) times the model's (calibration error);
     mount_error (6,) [m, rad]: the real camera sits at this pose (x, y, z,
     roll, pitch, yaw) in the modelled camera frame (hand-eye error). The
-    estimator and controller keep using the model. A plain pytree (checks
+    estimator and controller keep using the model. pixel_noise_scale: the
+    real camera's white pixel noise is this times ``SimConfig.pixel_sigma``
+    (the estimator keeps assuming its own R). latency [frames]: extra
+    delay of the real robot's command path, on top of
+    ``SimConfig.latency`` (data, so runs of one batch may differ; at most
+    ``SimConfig.max_fault_latency``, which sizes the command queue). A plain pytree (checks
     run when user code builds one, not on tree operations): a batch stacks
     one value per run on every field (mount_error (B, 6)) and is vmapped over."""
 
@@ -48,11 +53,13 @@ class Faults:
     occluded_markers: jax.Array | int = 0
     focal_error: jax.Array | float = 0.0
     mount_error: jax.Array = dataclasses.field(default_factory=lambda: np.zeros(6, np.float32))
+    pixel_noise_scale: jax.Array | float = 1.0
+    latency: jax.Array | int = 0
 
     def __post_init__(self):
         checks = (("outlier_prob", 0.0, 1.0), ("outlier_min_px", 0.0, None), ("outlier_max_px", 0.0, None),
                   ("occlusion_start", 0, None), ("occlusion_length", 0, None), ("occluded_markers", 0, None),
-                  ("focal_error", -0.5, 0.5))
+                  ("focal_error", -0.5, 0.5), ("pixel_noise_scale", 0.0, 100.0), ("latency", 0, 10))
         for name, lo, hi in checks:
             v = getattr(self, name)
             if not is_concrete(v):
@@ -64,6 +71,8 @@ class Faults:
         if (is_concrete(self.outlier_min_px) and is_concrete(self.outlier_max_px)
                 and np.any(np.asarray(self.outlier_max_px, float) < np.asarray(self.outlier_min_px, float))):
             raise ValueError("Faults.outlier_max_px must be >= outlier_min_px")
+        if is_concrete(self.latency) and not np.all(np.asarray(self.latency) == np.round(np.asarray(self.latency, float))):
+            raise ValueError(f"Faults.latency must be a whole number of frames, got {self.latency!r}")
         if is_concrete(self.mount_error):
             if np.shape(self.mount_error)[-1:] != (6,):
                 raise ValueError(f"Faults.mount_error must have shape (6,) or (B, 6), got {np.shape(self.mount_error)}")
@@ -88,7 +97,7 @@ def observe(camera, points_obj, faults: Faults, pixel_sigma, frame_drop_prob, re
     T_real = geometry.pose_to_transform(jnp.asarray(f.mount_error, rel_pose.dtype))  # real camera in model camera
     T_rel = geometry.invert(T_real) @ geometry.pose_to_transform(rel_pose)
     pixels, visible = camera_mod.project_points(true_camera(camera, f), geometry.transform_points(T_rel, points_obj))
-    pixels = pixels + pixel_sigma * jax.random.normal(k_noise, pixels.shape, pixels.dtype)
+    pixels = pixels + (pixel_sigma * f.pixel_noise_scale) * jax.random.normal(k_noise, pixels.shape, pixels.dtype)
     n = pixels.shape[0]
     if not drop:
         return pixels, visible

@@ -1,0 +1,179 @@
+"""Model mismatch drawn per run: what the tuner trains on and is tested against.
+
+A :class:`Mismatch` is a distribution over how the real system differs from
+the model the estimator and controller use: calibration (focal length,
+hand-eye pose), the command path's latency, the pixel noise, and how fast the
+target moves. :meth:`Mismatch.sample` draws one :class:`~jaxvs.sim.Faults`
+per run (a batch for :func:`jaxvs.sim.evaluate`'s ``faults=`` and the
+tuner's objective) and a target-speed factor per run
+(:func:`speed_up`). Every draw is uniform on the given range; the
+ranges are widths around zero for the calibration errors (each hand-eye
+coordinate independently) and [low, high] intervals for the rest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .scenarios import Trajectory
+from .sensor import Faults
+
+__all__ = ["Mismatch", "NO_MISMATCH", "TRAIN_MISMATCH", "TEST_MISMATCH", "speed_up", "frames_needed", "PEAK_SPEED"]
+
+#: Peak target speed of the random smooth trajectories, as a fraction of phi.
+PEAK_SPEED = 0.8
+
+
+def _interval(name, value, lo, hi, integer=False):
+    if not (isinstance(value, (tuple, list)) and len(value) == 2):
+        raise ValueError(f"Mismatch.{name} must be a [low, high] pair, got {value!r}")
+    a, b = value
+    for v in (a, b):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"Mismatch.{name} must hold two finite numbers, got {value!r}")
+        if integer and v != int(v):
+            raise ValueError(f"Mismatch.{name} must hold whole numbers of frames, got {value!r}")
+    if a > b:
+        raise ValueError(f"Mismatch.{name} must have low <= high (a negative width), got {value!r}")
+    if a < lo or b > hi:
+        raise ValueError(f"Mismatch.{name} must lie in [{lo}, {hi}], got {value!r}")
+    return (int(a), int(b)) if integer else (float(a), float(b))
+
+
+@dataclasses.dataclass(frozen=True)
+class Mismatch:
+    """Uniform per-run model mismatch (hashable; JSON-ready through ``as_dict``).
+
+    focal_error: |fx, fy error| up to this fraction (the real focal length is
+    (1 + u) times the model's, u in [-w, w]); mount_translation [m] and
+    mount_rotation [deg]: each hand-eye coordinate (x, y, z; roll, pitch, yaw)
+    uniform in [-w, w]; latency [frames]: extra command delay, an integer in
+    [low, high]; pixel_noise: the real pixel noise is this factor (in [low,
+    high]) times the sensing preset's (the estimator keeps its R);
+    target_speed: the target's peak speed as a fraction of phi, in [low,
+    high] (the trajectories' own is :data:`PEAK_SPEED` = 0.8; they are
+    played speed / 0.8 times faster, :func:`speed_up`: the same paths and
+    excursions, faster). Widths must be >= 0."""
+
+    focal_error: float = 0.0
+    mount_translation: float = 0.0
+    mount_rotation: float = 0.0
+    latency: tuple = (0, 0)
+    pixel_noise: tuple = (1.0, 1.0)
+    target_speed: tuple = (PEAK_SPEED, PEAK_SPEED)
+
+    def __post_init__(self):
+        for name, hi in (("focal_error", 0.5), ("mount_translation", 0.1), ("mount_rotation", 30.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"Mismatch.{name} must be a finite number, got {v!r}")
+            if v < 0:
+                raise ValueError(f"Mismatch.{name} is a width and must be >= 0, got {v!r}")
+            if v > hi:
+                raise ValueError(f"Mismatch.{name} must be at most {hi}, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        object.__setattr__(self, "latency", _interval("latency", self.latency, 0, 10, integer=True))
+        object.__setattr__(self, "pixel_noise", _interval("pixel_noise", self.pixel_noise, 0.0, 100.0))
+        object.__setattr__(self, "target_speed", _interval("target_speed", self.target_speed, 0.0, 10.0))
+
+    @property
+    def max_latency(self) -> int:
+        """The largest latency drawn (sizes the command queue: ``SimConfig.max_fault_latency``)."""
+        return self.latency[1]
+
+    @property
+    def is_none(self) -> bool:
+        return self == NO_MISMATCH
+
+    @classmethod
+    def from_dict(cls, data, name: str = "mismatch") -> "Mismatch":
+        if not isinstance(data, dict):
+            raise ValueError(f"{name} must be an object with keys from {[f.name for f in dataclasses.fields(cls)]}, got {data!r}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"{name}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        try:
+            return cls(**values)
+        except ValueError as exc:
+            raise ValueError(f"{name}: {exc}") from None
+
+    def as_dict(self) -> dict:
+        return {f.name: (list(v) if isinstance(v, tuple) else v) for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
+
+    def sample(self, key, n: int, dtype=np.float32):
+        """(faults, speed): a :class:`Faults` with one value per run on every
+        field (leading axis n) and the per-run target-speed factor (n,)
+        relative to the trajectories' own (:func:`speed_up`)."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n must be a positive number of runs, got {n!r}")
+        k_f, k_t, k_r, k_l, k_p, k_s = jax.random.split(key, 6)
+        u = lambda k, shape, lo, hi: np.asarray(jax.random.uniform(k, shape, jnp.float32, lo, hi), dtype)  # noqa: E731
+        focal = u(k_f, (n,), -self.focal_error, self.focal_error) if self.focal_error else np.zeros(n, dtype)
+        trans = u(k_t, (n, 3), -self.mount_translation, self.mount_translation) if self.mount_translation else np.zeros((n, 3), dtype)
+        w = np.deg2rad(self.mount_rotation)
+        rot = u(k_r, (n, 3), -w, w) if w else np.zeros((n, 3), dtype)
+        lo, hi = self.latency
+        latency = np.asarray(jax.random.randint(k_l, (n,), lo, hi + 1), np.int32)
+        noise = u(k_p, (n,), *self.pixel_noise) if self.pixel_noise[0] != self.pixel_noise[1] else np.full(n, self.pixel_noise[0], dtype)
+        ts = self.target_speed
+        speed = u(k_s, (n,), *ts) if ts[0] != ts[1] else np.full(n, ts[0], dtype)
+        zeros_f, zeros_i = np.zeros(n, dtype), np.zeros(n, np.int32)
+        faults = Faults(outlier_prob=zeros_f, outlier_min_px=np.full(n, 20.0, dtype), outlier_max_px=np.full(n, 100.0, dtype),
+                        occlusion_start=zeros_i, occlusion_length=zeros_i, occluded_markers=zeros_i, focal_error=focal,
+                        mount_error=np.concatenate([trans, rot], 1).astype(dtype), pixel_noise_scale=noise, latency=latency)
+        return faults, (speed / PEAK_SPEED).astype(dtype)
+
+
+#: No mismatch: the nominal model.
+NO_MISMATCH = Mismatch()
+#: What ``jaxvs tune`` trains on by default: 1 % focal, 1 mm / 0.5 deg
+#: hand-eye, 0-2 frames of extra latency, 1-1.5x pixel noise, targets at
+#: 0.6-1 phi. (The calibration errors stay small enough that their bias
+#: alone leaves the final error inside the 0.5 cm / 1.5 deg / 2 deg band:
+#: a 1 deg hand-eye rotation alone moves the estimated position by 3 mm at
+#: 18 cm; no gain removes a bias.)
+TRAIN_MISMATCH = Mismatch(focal_error=0.01, mount_translation=0.001, mount_rotation=0.5, latency=(0, 2),
+                          pixel_noise=(1.0, 1.5), target_speed=(0.6, 1.0))
+#: The held-out mismatch set: wider and shifted (1.5 % focal, 1.5 mm /
+#: 0.75 deg, 1-3 frames, 1.5-2x noise, targets at 0.9-1.2 phi), never trained on.
+TEST_MISMATCH = Mismatch(focal_error=0.015, mount_translation=0.0015, mount_rotation=0.75, latency=(1, 3),
+                         pixel_noise=(1.5, 2.0), target_speed=(0.9, 1.2))
+
+
+def speed_up(trajectories: Trajectory, speed, n_steps: int) -> Trajectory:
+    """The first ``n_steps`` frames of each trajectory played ``speed`` (B,)
+    times faster (frame k is the source at time k * speed, linearly
+    interpolated): its velocities scale by the factor, its path and
+    excursions do not. The source needs at least ``(n_steps - 1) * max(speed)
+    + 1`` frames (:func:`frames_needed`)."""
+    wp = np.asarray(trajectories.world_poses)
+    speed = np.asarray(speed, np.float64)
+    if wp.ndim != 3 or speed.shape != wp.shape[:1]:
+        raise ValueError(f"speed must hold one factor per trajectory ({wp.shape[:1]}), got shape {speed.shape}")
+    if not np.all(np.isfinite(speed)) or np.any(speed <= 0):
+        raise ValueError("speed factors must be finite and > 0")
+    if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 2:
+        raise ValueError(f"n_steps must be an integer >= 2, got {n_steps!r}")
+    need = frames_needed(n_steps, speed.max())
+    if wp.shape[1] < need:
+        raise ValueError(f"trajectories have {wp.shape[1]} frames; {n_steps} frames at speed {speed.max():.3g} need {need}")
+    wp = wp.astype(np.float64)
+    wp[..., 3:] = np.unwrap(wp[..., 3:], axis=1)  # world angles may wrap at +-pi: interpolate the continuous ones
+    t = np.arange(n_steps)[None, :] * speed[:, None]  # (B, n) source times in frames
+    i0 = np.minimum(np.floor(t).astype(int), wp.shape[1] - 2)
+    frac = (t - i0)[..., None]
+    b = np.arange(wp.shape[0])[:, None]
+    out = (1 - frac) * wp[b, i0] + frac * wp[b, i0 + 1]
+    return dataclasses.replace(trajectories, world_poses=out.astype(np.asarray(trajectories.world_poses).dtype))
+
+
+def frames_needed(n_steps: int, speed: float) -> int:
+    """Source frames :func:`speed_up` needs for ``n_steps`` frames at ``speed``."""
+    return int(np.ceil((n_steps - 1) * max(float(speed), 1.0))) + 2
