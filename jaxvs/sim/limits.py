@@ -86,7 +86,11 @@ def _robot_reach(robot, q, ik: IKConfig, dt: float):
 def _robot_reach_cached(robot, q: tuple, ik: IKConfig, dt: float):
     # Five IK steps per call: cached per (robot, pose, IK settings), since
     # configs are checked often (jaxvs tune --check, fuzzed configs).
-    return tuple(_robot_reach(robot, np.asarray(q), ik, dt).tolist())
+    # The same numbers whether or not the caller runs under jax_enable_x64
+    # (the tuner does, the CLI's config check does not): beta_max must not
+    # depend on where it was computed.
+    with jax.enable_x64(True):
+        return tuple(_robot_reach(robot, np.asarray(q), ik, dt).tolist())
 
 
 def _camera_reach(camera, points_obj, desired_pose, max_image_motion, frame_rate):
