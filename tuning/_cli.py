@@ -17,7 +17,7 @@ from jaxvs.sim import scenarios as S
 from jaxvs.sim.compare import summarize
 from jaxvs.sim.mismatch import NO_MISMATCH, Mismatch
 
-from ._tune import ObjectiveWeights, TuneConfig, config_hash, make_problem, sim_config_for, tune
+from ._tune import ObjectiveWeights, TuneConfig, config_hash, sim_config_for, tune
 
 __all__ = ["load_tune_config", "run_tune"]
 
@@ -120,7 +120,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     t0 = time.perf_counter()
     result = tune(config, checkpoint=out / "checkpoint.npz", resume=resume, progress=progress)
     with jax.enable_x64(config.float64):
-        problem = result.problem if result.problem is not None else make_problem(config)
+        problem = result.problem  # the run's sets and normalization
         sets = {"nominal": problem.sets["test"], "mismatch": problem.sets["test_mismatch"]}
         cols, objectives = {}, {}
         for which, data in sets.items():

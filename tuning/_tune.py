@@ -321,7 +321,9 @@ def gain_limits(config: "TuneConfig", controller=None, robot=None):
 
 
 def _one_run(sim_config, gains, traj, key, f, fn):
-    return fn(sim.rollout(gains, sim.closed_loop.with_faults(sim_config, f), traj, key))
+    """``fn(trace, config)`` of one run with faults ``f`` (None: the config's)."""
+    cfg = sim.closed_loop.with_faults(sim_config, f)
+    return fn(sim.rollout(gains, cfg, traj, key), cfg)
 
 
 def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None):
@@ -334,7 +336,7 @@ def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=N
 
     def one(traj, key, f):
         return _one_run(sim_config, gains, traj, key, f,
-                        lambda trace: _run_terms(trace, gains, sim_config.dt, scale, controller.has_surface))
+                        lambda trace, cfg: _run_terms(trace, gains, cfg.dt, scale, controller.has_surface))
 
     return jnp.mean(jax.vmap(one)(trajectories, keys, faults), 0)
 
@@ -354,9 +356,8 @@ def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, ph
     gains = physical(raw, phi, controller, limits)
 
     def one(traj, key, f):
-        cfg = sim.closed_loop.with_faults(sim_config, f)
         return _one_run(sim_config, gains, traj, key, f,
-                        lambda trace: jnp.asarray(run_objective(trace, gains, cfg)).reshape(()))
+                        lambda trace, cfg: jnp.asarray(run_objective(trace, gains, cfg)).reshape(()))
 
     return jnp.mean(jax.vmap(one)(trajectories, keys, faults))
 
@@ -612,12 +613,10 @@ class TuningProblem:
     def gains_terms(self, gains, name: str) -> np.ndarray:
         """The terms (6,) of physical gains (any: Table 1's explicit-law eps
         may lie outside the limits) on run set ``name``."""
-        inside = self.limits is not None and bool(np.all(self.limits.contains(gains))) and not np.any(np.asarray(gains.margin))
-        if self.limits is None or inside:
-            try:
-                return self.terms(self.raw_of(gains), name)
-            except ValueError:  # on a bound: fall through to the plain map
-                pass
+        try:
+            return self.terms(self.raw_of(gains), name)
+        except ValueError:  # outside the limits (GainLimits.to_raw refuses): the plain map
+            pass
         raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, self.dtype),
                                      gains.to_raw() if self.controller is None else self.controller.to_raw(gains))
         return self.terms(raw, name, limits=None)
@@ -782,49 +781,28 @@ _COMPILED: dict = {}
 
 
 def _compile_in_background(step: TrainStep, raw, opt_state, batch, norm_like, float64: bool):
-    """A future of ``step`` compiled for one minibatch's shapes (a thread;
-    reused from :data:`_COMPILED` when these shapes compiled before)."""
+    """A future of ``step``'s program compiled for one minibatch's shapes (in a
+    thread; from :data:`_COMPILED` when these shapes compiled before)."""
     from concurrent.futures import Future, ThreadPoolExecutor
 
     trajs, keys, faults = batch
     args = (raw, opt_state, trajs, keys, faults, norm_like, step.hyper)
-    shapes = tuple((np.shape(x), str(np.asarray(x).dtype) if not hasattr(x, "dtype") else str(x.dtype))
-                   for x in jax.tree_util.tree_leaves(args))
+    shapes = tuple((np.shape(x), str(getattr(x, "dtype", None))) for x in jax.tree_util.tree_leaves(args))
     key = (id(step.jitted), jax.tree_util.tree_structure(args), shapes)
-
-    def done(compiled):
-        step_c = _Compiled(step, compiled)
-        step_c.norm = step.norm
-        return step_c
-
     if key in _COMPILED:
-        f = Future()
-        f.set_result(_COMPILED[key])
-        return _Wrap(f, step, done)
+        done = Future()
+        done.set_result(_COMPILED[key])
+        return done
 
     def work():
         with jax.enable_x64(float64):
-            compiled = step.jitted.lower(*args).compile()
-        _COMPILED[key] = compiled
-        return compiled
+            _COMPILED[key] = step.jitted.lower(*args).compile()
+        return _COMPILED[key]
 
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxvs-compile")
     future = pool.submit(work)
     pool.shutdown(wait=False)
-    return _Wrap(future, step, done)
-
-
-class _Wrap:
-    """The background compile's result as a TrainStep (with the norm set since)."""
-
-    def __init__(self, future, step, done):
-        self.future, self.step, self.done = future, step, done
-
-    def result(self):
-        compiled = self.future.result()
-        out = self.done(compiled)
-        out.norm = self.step.norm
-        return out
+    return future
 
 
 objective_jit = jax.jit(objective, static_argnames=("weights", "phi", "run_objective", "limits"))
@@ -937,8 +915,8 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
             sub, sub_keys, sub_faults = take_runs(train, idx), train_keys[idx], take_runs(train_faults, idx)
             if mesh is not None:
                 sub, sub_keys, sub_faults = shard_batch((sub, sub_keys, sub_faults), mesh)
-            if pending is not None:
-                train_step, pending = pending.result(), None
+            if pending is not None:  # the normalization is set by now: _Compiled takes it from train_step
+                train_step, pending = _Compiled(train_step, pending.result()), None
             new_raw, new_opt_state, loss = train_step(raw, opt_state, sub, sub_keys, sub_faults)
             loss = float(loss)
             if not (np.isfinite(loss) and _finite(new_raw, phi, controller, limits)):
