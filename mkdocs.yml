@@ -19,7 +19,8 @@ nav:
       - jaxvs.estimation (UKO, KF, cascade): api/estimation.md
       - jaxvs.camera and jaxvs.geometry: api/camera.md
       - jaxvs.robot: api/robot.md
-      - jaxvs.vision (rendered images): api/vision.md
+      - jaxvs.vision (rendered images, targets, calibration): api/vision.md
+      - jaxvs.runtime (the servo runtime): api/runtime.md
       - tuning (jaxvs tune): api/tuning.md
       - files, CLI, compile cache: api/io.md
 plugins:

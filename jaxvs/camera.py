@@ -4,6 +4,19 @@ The paper's eq. 2 is ``u = -(f/Px) x/z``, ``v = -(f/Py) y/z``; we model the
 general ``u = fx x/z + cx``, ``v = fy y/z + cy`` so the paper's camera is
 ``fx = -f/Px``, ``fy = -f/Py`` (negative: the image is point-mirrored, as on
 a physical sensor behind the pinhole), centred in a 640 x 480 image.
+
+Lens distortion is OpenCV's five-coefficient model (``dist_coeffs`` =
+k1, k2, p1, p2, k3, the layout of ``cv2.calibrateCamera``): with x' = x/z,
+y' = y/z, r^2 = x'^2 + y'^2,
+
+    x'' = x' (1 + k1 r^2 + k2 r^4 + k3 r^6) + 2 p1 x' y' + p2 (r^2 + 2 x'^2)
+    y'' = y' (1 + k1 r^2 + k2 r^4 + k3 r^6) + p1 (r^2 + 2 y'^2) + 2 p2 x' y'
+
+and ``u = fx x'' + cx``, ``v = fy y'' + cy`` (what ``cv2.projectPoints``
+computes). ``dist_coeffs=None`` (the default) is the pinhole camera: the
+same program and the same numbers as before distortion existed.
+Pixel coordinates are continuous (pixel column i covers [i, i + 1));
+OpenCV's index coordinates are these minus 0.5 (``jaxvs.vision`` converts).
 """
 
 from __future__ import annotations
@@ -30,6 +43,9 @@ __all__ = [
     "project",
     "project_points",
     "camera_matrix",
+    "distort_normalized",
+    "undistort_normalized",
+    "undistort_pixels",
     "add_pixel_noise",
     "square_target",
     "circle_target",
@@ -68,10 +84,13 @@ DEFAULT_TARGET_SIDE = 0.08
 @pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Camera:
-    """Pinhole intrinsics [px]; ``width``/``height`` [px] are static (shapes, bounds).
+    """Pinhole intrinsics [px] and lens distortion; ``width``/``height`` [px]
+    are static (shapes, bounds).
 
     ``fx``/``fy`` may be negative (the paper's sign convention); they must be
-    finite and non-zero. ``cx``/``cy`` must be finite.
+    finite and non-zero. ``cx``/``cy`` must be finite. ``dist_coeffs``: None
+    (no distortion) or OpenCV's (k1, k2, p1, p2, k3), shape (5,), finite (a
+    4-vector is taken as k3 = 0); data, like the intrinsics.
     """
 
     fx: jax.Array | float
@@ -80,6 +99,7 @@ class Camera:
     cy: jax.Array | float
     width: int = dataclasses.field(default=640, metadata=dict(static=True))
     height: int = dataclasses.field(default=480, metadata=dict(static=True))
+    dist_coeffs: jax.Array | None = None
 
     def __post_init__(self):
         # Runs when user code builds a Camera (jaxvs._pytree: never on pytree
@@ -97,6 +117,25 @@ class Camera:
             value = getattr(self, name)
             if isinstance(value, (int, np.integer)):
                 check_int(f"Camera.{name}", value, minimum=1)
+        d = self.dist_coeffs
+        if isinstance(d, (list, tuple)):
+            d = np.asarray(d, np.float64)
+            object.__setattr__(self, "dist_coeffs", d)
+        if d is not None and is_concrete(d):
+            if np.ndim(d) != 1 or np.shape(d)[0] not in (4, 5):
+                raise ValueError(f"Camera.dist_coeffs must be (k1, k2, p1, p2[, k3]): shape (5,) or (4,), got shape {np.shape(d)}")
+            check_finite("Camera.dist_coeffs", d)
+            if np.shape(d)[0] == 4:
+                object.__setattr__(self, "dist_coeffs", np.concatenate([np.asarray(d, np.float64), [0.0]]))
+
+    @property
+    def distorted(self) -> bool:
+        """Whether the camera has a distortion model (``dist_coeffs`` is not None)."""
+        return self.dist_coeffs is not None
+
+    def pinhole(self) -> "Camera":
+        """The same intrinsics without distortion."""
+        return dataclasses.replace(self, dist_coeffs=None)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -123,12 +162,63 @@ def camera_matrix(camera: Camera):
     )
 
 
+def _distortion_offset(dist_coeffs, x, y):
+    """x'' - x', y'' - y' of OpenCV's model (zero, exactly, for zero coefficients)."""
+    d = jnp.asarray(dist_coeffs, jnp.result_type(x))
+    k1, k2, p1, p2, k3 = d[0], d[1], d[2], d[3], d[4]
+    r2 = x * x + y * y
+    radial = r2 * (k1 + r2 * (k2 + r2 * k3))
+    return x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x), y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+
+
+def distort_normalized(dist_coeffs, xy):
+    """OpenCV's lens distortion of normalized coordinates (..., 2) (x/z, y/z)
+    with ``dist_coeffs`` (k1, k2, p1, p2, k3). Returns (..., 2)."""
+    xy = jnp.asarray(xy)
+    dx, dy = _distortion_offset(dist_coeffs, xy[..., 0], xy[..., 1])
+    return jnp.stack([xy[..., 0] + dx, xy[..., 1] + dy], -1)
+
+
+def undistort_normalized(dist_coeffs, xy_distorted, *, iterations: int = 20):
+    """The inverse of :func:`distort_normalized` by fixed-point iteration
+    (OpenCV's ``undistortPoints`` scheme; ``iterations`` of it, 20 by default,
+    converge to float precision for the distortion of ordinary lenses)."""
+    xy_d = jnp.asarray(xy_distorted)
+    d = jnp.asarray(dist_coeffs, xy_d.dtype)
+    k1, k2, p1, p2, k3 = d[0], d[1], d[2], d[3], d[4]
+    x0, y0 = xy_d[..., 0], xy_d[..., 1]
+
+    def body(_, xy):
+        x, y = xy
+        r2 = x * x + y * y
+        inv = 1.0 / (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)))
+        dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        return (x0 - dx) * inv, (y0 - dy) * inv
+
+    x, y = jax.lax.fori_loop(0, iterations, body, (x0, y0), unroll=True)
+    return jnp.stack([x, y], -1)
+
+
+def undistort_pixels(camera: Camera, pixels):
+    """Measured pixels (..., 2) -> the pixels the same rays have in the
+    camera without distortion (:meth:`Camera.pinhole`); the identity for a
+    pinhole camera."""
+    pixels = jnp.asarray(pixels)
+    if camera.dist_coeffs is None:
+        return pixels
+    c = jnp.stack([jnp.asarray(camera.cx, pixels.dtype), jnp.asarray(camera.cy, pixels.dtype)])
+    f = jnp.stack([jnp.asarray(camera.fx, pixels.dtype), jnp.asarray(camera.fy, pixels.dtype)])
+    return undistort_normalized(camera.dist_coeffs, (pixels - c) / f) * f + c
+
+
 def project_points(camera: Camera, points_cam, *, z_min: float = DEFAULT_Z_MIN):
     """Project camera-frame points (n, 3) [m] -> (pixels (n, 2) [px], visible (n,) bool).
 
     Points with z <= z_min are marked invisible and projected at depth z_min
     (finite values, finite gradients); points outside [0, width) x [0, height)
-    are marked invisible.
+    are marked invisible. A camera with ``dist_coeffs`` distorts the
+    normalized coordinates first (OpenCV's model, :func:`distort_normalized`).
     """
     points_cam = jnp.asarray(points_cam)
     z = points_cam[..., 2]
@@ -136,6 +226,9 @@ def project_points(camera: Camera, points_cam, *, z_min: float = DEFAULT_Z_MIN):
     z_safe = jnp.where(in_front, z, z_min)
     u = camera.fx * points_cam[..., 0] / z_safe + camera.cx
     v = camera.fy * points_cam[..., 1] / z_safe + camera.cy
+    if camera.dist_coeffs is not None:  # added as an offset: zero coefficients give the pinhole pixels bit for bit
+        dx, dy = _distortion_offset(camera.dist_coeffs, points_cam[..., 0] / z_safe, points_cam[..., 1] / z_safe)
+        u, v = u + camera.fx * dx, v + camera.fy * dy
     inside = (u >= 0.0) & (u < camera.width) & (v >= 0.0) & (v < camera.height)
     return jnp.stack([u, v], -1), in_front & inside
 

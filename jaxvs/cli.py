@@ -204,6 +204,15 @@ def _resolution(text):
     return w, h
 
 
+def _load_camera(path, flag: str = "--camera"):
+    from . import io
+
+    try:
+        return io.load_camera(path)
+    except (FileNotFoundError, ValueError) as exc:
+        raise CLIError(f"{flag}: {exc}") from exc
+
+
 def _load_typed(path, flag, expected):
     from . import io
 
@@ -247,13 +256,21 @@ def _cmd_simulate(args) -> int:
     from .sim.metrics import run_metrics
 
     gains, switch, law, source = _gains(args)
-    width, height = args.resolution
-    camera = paper_camera(pixel_pitch=PAPER_PIXEL_PITCH * 640 / width, width=width, height=height)
+    if args.camera:
+        if args.resolution is not None:
+            raise CLIError("--resolution: the camera file (--camera) fixes the image size; pass one of them")
+        camera = _load_camera(args.camera)
+        width, height = camera.size
+    else:
+        width, height = args.resolution or (640, 480)
+        camera = paper_camera(pixel_pitch=PAPER_PIXEL_PITCH * 640 / width, width=width, height=height)
     # Rendered images carry the renderer's own pixel error: the analytic run
     # beside them uses the preset calibrated on those renders.
     cfg = _sim_config(switch, law, args.form, camera, sensing=args.sensing or ("ideal" if args.render else None))
     if args.video and not args.render:
         raise CLIError("--video needs --render")
+    if args.target and not args.render:
+        raise CLIError("--target needs --render (the analytic loop has no image)")
     out = Path(args.out)
     if args.video:
         check_writable_file(args.video, "--video")
@@ -280,7 +297,8 @@ def _cmd_simulate(args) -> int:
           f"y {final[1]:.2f} z {final[2]:.2f} cm, A {final[3]:.2f} B {final[4]:.2f} deg")
     if args.render:
         _print_mode_table(analytic, trace)
-    written = ["trace.npz", "metrics.json", "surface_control_vdot.png", "pose.png"] + (["frames.png", str(video)] if args.render else [])
+    written = ["trace.npz", "metrics.json", "surface_control_vdot.png", "pose.png"] + (
+        ["frames.png", str(video), "camera_raw.mkv"] if args.render else [])
     print(f"wrote {out}/: " + ", ".join(written))
     return 0
 
@@ -309,8 +327,10 @@ def _rendered(args, gains, cfg, traj, key, out):
 
     cam = cfg.estimator.camera
     video_path = Path(args.video) if args.video else out / "camera.mp4"
+    raw_path = out / "camera_raw.mkv"
+    target = _render_target(args.target)
     try:
-        renderer = SceneRenderer(cam, cfg.estimator.points_obj, seed=args.seed)
+        renderer = SceneRenderer(cam, None if target else cfg.estimator.points_obj, target=target, seed=args.seed)
     except RuntimeError as exc:
         raise CLIError(f"--render: {exc}") from exc
     try:
@@ -318,11 +338,18 @@ def _rendered(args, gains, cfg, traj, key, out):
     except (ValueError, RuntimeError) as exc:
         renderer.close()
         raise CLIError(f"--video: {exc}") from exc
+    try:  # the frames as the camera recorded them, lossless: what `jaxvs servo --video` replays
+        raw = VideoWriter(raw_path, 1.0 / cfg.dt, cam.size)
+    except (ValueError, RuntimeError) as exc:
+        renderer.close()
+        writer.close(keep=False)
+        raise CLIError(f"--render: cannot write {raw_path}: {exc}") from exc
 
     n = traj.n_steps
     stills = {k: None for k in sorted({0, n // 4, n // 2, n - 1})}
 
     def on_frame(k, image, det, rec):
+        raw.write(image)
         e = np.asarray(rec["e_est"]) * REPORT_SCALE
         text = f"t {k * cfg.dt:5.2f} s  e x {e[0]:+.1f} y {e[1]:+.1f} z {e[2]:+.1f} cm  A {e[3]:+.1f} B {e[4]:+.1f} deg"
         frame = draw_overlay(image, det, cam, cfg.estimator.points_obj, rec["est_pose"], text=text)
@@ -331,13 +358,22 @@ def _rendered(args, gains, cfg, traj, key, out):
             stills[k] = frame
 
     try:
-        with renderer, writer:
+        with renderer, writer, raw:
             run = rollout_rendered(gains, cfg, traj, key, renderer=renderer, on_frame=on_frame, progress=not args.quiet)
     except ValueError as exc:
         raise CLIError(f"--render: {exc}") from exc
     _write_stills(out / "frames.png", [f for f in stills.values() if f is not None])
     extra = {"detected_pixels": run.detected_pixels, "detected_visible": run.detected_visible, "ambiguous": run.ambiguous}
     return run.trace, extra, video_path
+
+
+def _render_target(name):
+    """The printed target for --target (None: the colour discs)."""
+    if name in (None, "discs"):
+        return None
+    from .vision import ArucoTarget
+
+    return ArucoTarget()
 
 
 def _write_stills(path, frames):
@@ -389,7 +425,7 @@ def _cmd_evaluate(args) -> int:
     if args.pbvs_params:
         raise CLIError("--pbvs-params is used with --compare (pass a PBVS file alone with --params)")
     gains, switch, law, source = _gains(args)
-    cfg = _sim_config(switch, law, args.form, sensing=args.sensing)
+    cfg = _sim_config(switch, law, args.form, _load_camera(args.camera) if args.camera else None, sensing=args.sensing)
     trajs = _trajectories(args.scenario, args.runs, args.seed, args.duration)
     keys = jax.random.split(jax.random.key(args.seed + 1), args.runs)
     res = evaluate(gains, cfg, trajs, keys, chunk_size=args.chunk_size, progress=not args.quiet)
@@ -596,6 +632,9 @@ def _cmd_tune(args) -> int:
             config = dataclasses.replace(config, discrete_condition=False)
         if args.gradient:
             config = dataclasses.replace(config, gradient=args.gradient)
+        if args.camera:
+            _load_camera(args.camera)
+            config = dataclasses.replace(config, camera=str(args.camera))
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
     from tuning import gain_limits
@@ -616,6 +655,142 @@ def _cmd_tune(args) -> int:
         print(f"jaxvs tune: the objective or its gradient became non-finite at step {summary['steps_run']}; "
               f"exported the best gains before it ({summary['gains_file']})", file=sys.stderr)
         return EXIT_DIVERGED
+    return 0
+
+
+def _read_joints(path, n_frames: int, n_joints: int):
+    """Joint positions (n_frames, n_joints) from a trace .npz (key q) or a CSV of rows."""
+    import numpy as np
+
+    path = Path(path)
+    if not path.is_file():
+        raise CLIError(f"--joints: no such file {path}")
+    try:
+        if path.suffix.lower() == ".npz":
+            with np.load(path) as data:
+                if "q" not in data:
+                    raise CLIError(f"--joints: {path} has no array 'q' (a jaxvs simulate trace.npz has)")
+                q = np.asarray(data["q"], np.float64)
+        else:
+            q = np.loadtxt(path, delimiter=",", ndmin=2, comments="#")
+    except (OSError, ValueError) as exc:
+        raise CLIError(f"--joints: cannot read {path}: {exc}") from exc
+    if q.ndim != 2 or q.shape[1] != n_joints or q.shape[0] < n_frames or not np.all(np.isfinite(q[:n_frames])):
+        raise CLIError(f"--joints: expected at least {n_frames} rows of {n_joints} finite joint positions, got shape {q.shape}")
+    return q[:n_frames]
+
+
+_SERVO_COLUMNS = (["frame", "timestamp", "status", "n_visible"] + [f"twist_{a}" for a in ("vx", "vy", "vz", "wx", "wy", "wz")]
+                  + [f"qdot_{i}" for i in range(6)] + [f"u_{a}" for a in ("x", "y", "z", "A", "B")]
+                  + [f"pose_{a}" for a in ("X", "Y", "Z", "roll", "pitch", "yaw")] + [f"error_{a}" for a in ("x", "y", "z", "A", "B")])
+
+
+def _cmd_servo(args) -> int:
+    import cv2
+    import numpy as np
+
+    from ._io_util import atomic_write_json, atomic_write_text
+    from ._progress import progress_bar
+    from .camera import default_target
+    from .runtime import Servo
+    from .sim.metrics import REPORT_SCALE
+    from .vision import VideoWriter, detect_markers, draw_overlay
+
+    video = Path(args.video)
+    cap = cv2.VideoCapture(str(video)) if video.is_file() else None
+    if cap is None or not cap.isOpened():
+        raise CLIError(f"--video: cannot open {video} as a video")
+    try:
+        ok, first = cap.read()
+        if not ok or first is None:
+            raise CLIError(f"--video: {video} has no readable frame")
+        n_frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        fps = args.fps or float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        if not fps > 0:
+            raise CLIError(f"--video: {video} does not say its frame rate; pass --fps")
+        target = _render_target(args.target)
+        try:
+            servo = Servo(args.params, camera=args.camera, target=np.asarray(default_target()) if target is None else target,
+                          controller=args.controller)
+        except ValueError as exc:
+            flag = "--camera" if str(exc).startswith("camera") else "--params"
+            raise CLIError(f"{flag}: {str(exc).split(': ', 1)[-1]}") from exc
+        cam = servo.camera
+        if first.shape[:2] != (cam.height, cam.width):
+            raise CLIError(f"--camera: the camera is {cam.width}x{cam.height} but the video's frames are "
+                           f"{first.shape[1]}x{first.shape[0]}")
+        joints = None if args.joints is None else _read_joints(args.joints, max(n_frames, 1), servo.robot.n_joints)
+        q = np.asarray(servo.robot.home, np.float64)
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        points = np.asarray(servo.config.estimator.points_obj)
+        rows, records = [], []
+        bar = progress_bar(total=n_frames or None, desc="servo replay", unit="frame", disable=args.quiet)
+        with VideoWriter(out / "annotated.mp4", fps, cam.size) as writer:
+            k, bgr = 0, first
+            while bgr is not None:
+                if bgr.shape[:2] != (cam.height, cam.width):
+                    raise CLIError(f"--video: frame {k} is {bgr.shape[1]}x{bgr.shape[0]}, the camera {cam.width}x{cam.height}")
+                rgb = np.ascontiguousarray(bgr[:, :, ::-1])
+                if joints is not None:
+                    if k >= joints.shape[0]:
+                        raise CLIError(f"--joints: {joints.shape[0]} rows for a video of more frames")
+                    q = joints[k]
+                det = (servo.target.detect(rgb, cam, detector=servo.detector) if servo.target is not None
+                       else detect_markers(rgb, points.shape[0], cam))
+                cmd = servo.update(det, q, k / fps)
+                records.append(cmd.as_dict())
+                rows.append([cmd.frame, f"{cmd.timestamp:.9g}", cmd.status, cmd.n_visible]
+                            + [f"{v:.9g}" for v in (*cmd.twist, *cmd.joint_velocities, *cmd.u, *cmd.pose, *cmd.error)])
+                e = np.nan_to_num(cmd.error) * REPORT_SCALE
+                text = (f"t {cmd.timestamp:5.2f} s  {cmd.status}  e x {e[0]:+.1f} y {e[1]:+.1f} z {e[2]:+.1f} cm  "
+                        f"A {e[3]:+.1f} B {e[4]:+.1f} deg")
+                writer.write(draw_overlay(rgb, det, cam, points, np.nan_to_num(cmd.pose, nan=0.0), text=text))
+                if joints is None:  # an ideal robot: it ran the joint velocities for one frame
+                    q = q + cmd.joint_velocities / fps
+                bar.update(1)
+                k += 1
+                ok, bgr = cap.read()
+                bgr = bgr if ok else None
+        bar.close()
+    finally:
+        cap.release()
+    csv = ",".join(_SERVO_COLUMNS) + "\n" + "".join(",".join(str(v) for v in r) + "\n" for r in rows)
+    atomic_write_text(out / "commands.csv", csv)
+    counts = {s: sum(r["status"] == s for r in records) for s in ("tracking", "target lost", "stopped")}
+    atomic_write_json(out / "commands.json", jsonable({
+        "video": str(video), "params": str(args.params), "camera": args.camera, "joints": args.joints, "fps": fps,
+        "frames": len(records), "status_counts": counts, "timeout_s": servo.timeout,
+        "units": {"twist": "camera optical frame: m/s (vx, vy, vz), rad/s (wx, wy, wz)", "joint_velocities": "m/s (gantry), rad/s",
+                  "u": "x, y, z m/s; A, B rad/s", "pose": "target in the camera frame: m, rad", "error": "m, rad"},
+        "commands": records}))
+    print(f"{len(records)} frames of {video.name} at {fps:g} fps: " + ", ".join(f"{v} {s}" for s, v in counts.items()))
+    print(f"wrote {out}/: commands.csv, commands.json, annotated.mp4")
+    return 0
+
+
+def _cmd_calibrate(args) -> int:
+    from . import io
+    from .vision.calibrate import calibrate_camera, read_images
+    from .vision.targets import parse_board
+
+    board = parse_board(args.board)
+    named = read_images(args.images)
+    try:
+        result = calibrate_camera([im for _, im in named], board, min_views=args.min_views, names=[n for n, _ in named])
+    except ValueError as exc:
+        raise CLIError(f"--images {args.images}: {str(exc).removeprefix('images: ')}") from exc
+    c = result.camera
+    io.save_camera(args.out, c, calibration={**result.report(), "images": str(args.images)},
+                   notes=f"jaxvs calibrate --board {board.spec()}")
+    d = ", ".join(f"{v:+.5f}" for v in c.dist_coeffs)
+    print(f"{len(result.views)} of {len(named)} images with the board ({board.spec()}); RMS reprojection error "
+          f"{result.rms_px:.3f} px")
+    print(f"  {c.width}x{c.height}: fx {c.fx:.3f} fy {c.fy:.3f} cx {c.cx:.3f} cy {c.cy:.3f} px (continuous pixels: "
+          f"OpenCV's cx, cy + 0.5); k1, k2, p1, p2, k3 = {d}")
+    if result.rejected:
+        print(f"  board not found in: {', '.join(result.rejected)}")
+    print(f"wrote {args.out}")
     return 0
 
 
@@ -657,6 +832,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--form", choices=_FORMS, action=_Once, default=None, help="old name of --law")
         p.add_argument("--no-compile-cache", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
+    def camera_flag(p):
+        p.add_argument("--camera", default=None, metavar="FILE",
+                       help="camera file (jaxvs.camera JSON, from jaxvs calibrate): intrinsics and lens distortion "
+                            "instead of the paper camera")
+
     def common(p, duration_help, scenario_default="exp1"):
         p.add_argument("--scenario", choices=_SCENARIO_CHOICES, default=None,
                        help=f"target trajectory (default {scenario_default})")
@@ -674,10 +854,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/simulate", help="output folder")
     p.add_argument("--render", action="store_true",
                    help="close the loop on MuJoCo-rendered camera images and OpenCV features instead of the analytic "
-                        "projection (one run, frame by frame); writes a video of the camera view")
-    p.add_argument("--video", default=None, help="video file for --render (.mp4, or .gif for short runs: a GIF keeps every frame in memory; default OUT/camera.mp4)")
-    p.add_argument("--resolution", type=_resolution, default=(640, 480), metavar="WxH",
+                        "projection (one run, frame by frame); writes a video of the camera view with the features "
+                        "(camera.mp4) and the frames as recorded, lossless (camera_raw.mkv: what jaxvs servo replays)")
+    p.add_argument("--video", default=None, help="video file for --render (.mp4, .mkv / .avi (lossless FFV1), or .gif for short runs: a GIF keeps every frame in memory; default OUT/camera.mp4)")
+    p.add_argument("--resolution", type=_resolution, default=None, metavar="WxH",
                    help="image size, same field of view as the paper lens (default 640x480; 320x240 renders 4x faster)")
+    camera_flag(p)
+    p.add_argument("--target", choices=("discs", "aruco"), default=None,
+                   help="the rendered target for --render: four colour discs (default) or an 8 cm ArUco marker "
+                        "(DICT_4X4_50 id 0, its corners the same model points)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_simulate, out_kind="folder")
     p = sub.add_parser("evaluate", help="batched Monte Carlo evaluation in one jit call")
@@ -688,6 +873,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="compare SMC (Table 1, and --params if given) with PBVS (ViSP-like constant and adaptive gains, "
                         "and --pbvs-params) on exp1, exp2 and random runs with the same seeds; writes OUT and a figure")
     p.add_argument("--pbvs-params", help="tuned PBVS gains file for --compare")
+    camera_flag(p)
     p.add_argument("--faults", nargs="*", default=None, metavar="FAULT",
                    help="robustness report: Table-1 gains (and --params) under faults at increasing levels "
                         "(outliers frame_drops occlusion_burst one_marker_hidden latency focal_error mount_error "
@@ -712,6 +898,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="command limits [m/s, rad/s] beta stays under (default: from the robot's joint speeds and the camera)")
     p.add_argument("--gradient", choices=("straight-through", "exact"), default=None,
                    help="derivatives through the estimator: as the identity on the pose (default, 3x cheaper) or exact")
+    camera_flag(p)
     p.add_argument("--no-discrete-condition", action="store_true",
                    help="do not keep the 30 Hz sampled-data margin (default: kept >= 0.5 for the sat switch)")
     p.add_argument("--no-compile-cache", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
@@ -728,6 +915,30 @@ def build_parser() -> argparse.ArgumentParser:
                    help="runs per scenario in the controller comparison (0: no comparison)")
     sensing_flag(p)
     p.set_defaults(func=_cmd_reproduce, out_kind="folder")
+    p = sub.add_parser("servo", help="replay a recorded video through the servo runtime (jaxvs.runtime.Servo): "
+                                     "per-frame commands (CSV, JSON) and an annotated video")
+    p.add_argument("--video", required=True, help="video file (what the camera recorded; e.g. simulate --render's camera_raw.mkv)")
+    p.add_argument("--params", required=True, help="gains file (jaxvs.gains JSON)")
+    camera_flag(p)
+    p.add_argument("--joints", default=None, metavar="FILE",
+                   help="joint positions per frame: a trace .npz (array q, as jaxvs simulate writes) or a CSV of rows; "
+                        "default: an ideal robot from HOME that runs each frame's joint velocities")
+    p.add_argument("--target", choices=("aruco", "discs"), default="aruco",
+                   help="the target in the video: an 8 cm ArUco marker (DICT_4X4_50 id 0, default) or the colour discs")
+    p.add_argument("--controller", choices=("smc", "pbvs"), default=None, help="refuse a gains file of the other kind")
+    p.add_argument("--fps", type=float, default=None, help="frame rate for the timestamps (default: the video's)")
+    p.add_argument("--out", default="runs/servo", help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_servo, out_kind="folder")
+    p = sub.add_parser("calibrate", help="calibrate a camera (intrinsics, lens distortion) from images of a board; "
+                                         "writes a camera file for --camera")
+    p.add_argument("--images", required=True, help="folder of board images (.png, .jpg, ...), all the same size")
+    p.add_argument("--board", required=True, metavar="SPEC",
+                   help="checkerboard:COLSxROWS:SQUARE_M (inner corners, square side in m) or "
+                        "charuco:COLSxROWS:SQUARE_M:MARKER_M[:DICT_4X4_50] (squares, square and marker sides in m)")
+    p.add_argument("--min-views", type=_bounded_int(3, 10**4), default=6, help="fewest images with the board found (default 6)")
+    p.add_argument("--out", default="camera.json", help="output camera file (jaxvs.camera JSON)")
+    p.set_defaults(func=_cmd_calibrate, out_kind="file")
     p = sub.add_parser("bench", help="throughput of the closed loop, estimator and tuner vs a NumPy + filterpy baseline")
     p.add_argument("--device", choices=("cpu", "gpu"), default="cpu")
     p.add_argument("--out", default="bench.json", help="output JSON (a scaling plot is written next to it, .png)")

@@ -1,4 +1,6 @@
-"""Gains files: versioned JSON a robot program reads (physical values only).
+"""Gains files: versioned JSON a robot program reads (physical values only);
+camera files (intrinsics and lens distortion, :func:`save_camera` /
+:func:`load_camera`, written by ``jaxvs calibrate``).
 
 Schema ``jaxvs.gains`` version 1::
 
@@ -39,7 +41,8 @@ from . import __version__
 from ._io_util import atomic_write_json, read_json
 from .control import AXES, LAWS, PAPER_SURFACE_SCALE, SWITCHES, Gains, PBVSGains
 
-__all__ = ["SCHEMA", "SCHEMA_VERSION", "save_gains", "load_gains", "read_gains_file", "UNITS"]
+__all__ = ["SCHEMA", "SCHEMA_VERSION", "save_gains", "load_gains", "read_gains_file", "UNITS",
+           "CAMERA_SCHEMA", "CAMERA_SCHEMA_VERSION", "save_camera", "load_camera", "read_camera_file"]
 
 SCHEMA = "jaxvs.gains"
 SCHEMA_VERSION = 1
@@ -239,3 +242,89 @@ def load_gains(path) -> Gains | PBVSGains:
         return Gains(**values)
     except ValueError as exc:
         _fail(path, str(exc))
+
+
+# -- camera files ---------------------------------------------------------
+CAMERA_SCHEMA = "jaxvs.camera"
+CAMERA_SCHEMA_VERSION = 1
+_CAMERA_REQUIRED = {"schema", "schema_version", "jaxvs_version", "width", "height", "fx", "fy", "cx", "cy", "dist_coeffs",
+                    "pixel_convention"}
+_CAMERA_OPTIONAL = {"calibration", "notes"}
+#: The pixel coordinates a camera file is in (``jaxvs.camera``): continuous,
+#: OpenCV's index coordinates + 0.5.
+PIXEL_CONVENTION = "continuous: pixel column i covers [i, i + 1) (OpenCV index coordinates + 0.5)"
+
+
+def _camera_fail(path, message):
+    raise ValueError(f"invalid camera file {path}: {message}")
+
+
+def save_camera(path, camera, *, calibration: dict | None = None, notes: str | None = None) -> Path:
+    """Write a camera file (schema ``jaxvs.camera`` version 1, atomic):
+    intrinsics [px], size [px], OpenCV distortion (k1, k2, p1, p2, k3; zeros
+    for a pinhole camera) and, optionally, the calibration's report.
+
+    ``{"schema": "jaxvs.camera", "schema_version": 1, "jaxvs_version": "...",
+    "width": 640, "height": 480, "fx": ..., "fy": ..., "cx": ..., "cy": ...,
+    "dist_coeffs": [5], "pixel_convention": "...", "calibration": {...}, "notes": "..."}``"""
+    from ._io_util import jsonable
+
+    dist = np.zeros(5) if camera.dist_coeffs is None else np.asarray(camera.dist_coeffs, np.float64)
+    payload = {
+        "schema": CAMERA_SCHEMA, "schema_version": CAMERA_SCHEMA_VERSION, "jaxvs_version": __version__,
+        "width": int(camera.width), "height": int(camera.height),
+        **{k: float(np.asarray(getattr(camera, k))) for k in ("fx", "fy", "cx", "cy")},
+        "dist_coeffs": [float(v) for v in dist], "pixel_convention": PIXEL_CONVENTION,
+    }
+    if calibration is not None:
+        payload["calibration"] = jsonable(calibration)
+    if notes is not None:
+        payload["notes"] = str(notes)
+    return atomic_write_json(path, payload)
+
+
+def read_camera_file(path) -> dict:
+    """Parse and validate a camera file; returns the JSON dict."""
+    path = Path(path)
+    data = read_json(path, "camera file")
+    if not isinstance(data, dict):
+        _camera_fail(path, "top level must be an object")
+    if data.get("schema") != CAMERA_SCHEMA:
+        _camera_fail(path, f"schema must be {CAMERA_SCHEMA!r}, got {data.get('schema')!r}")
+    unknown = set(data) - _CAMERA_REQUIRED - _CAMERA_OPTIONAL
+    if unknown:
+        _camera_fail(path, f"unknown keys {sorted(unknown)}")
+    missing = _CAMERA_REQUIRED - set(data)
+    if missing:
+        _camera_fail(path, f"missing keys {sorted(missing)}")
+    if isinstance(data["schema_version"], bool) or data["schema_version"] != CAMERA_SCHEMA_VERSION:
+        _camera_fail(path, f"schema_version {data['schema_version']!r} is not supported (this jaxvs reads {CAMERA_SCHEMA_VERSION})")
+    for k in ("width", "height"):
+        v = data[k]
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 16384:
+            _camera_fail(path, f"{k} must be an integer in 1..16384, got {v!r}")
+    for k in ("fx", "fy", "cx", "cy"):
+        v = data[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            _camera_fail(path, f"{k} must be a finite number, got {v!r}")
+    for k in ("fx", "fy"):
+        if data[k] == 0:
+            _camera_fail(path, f"{k} must be non-zero")
+    d = data["dist_coeffs"]
+    if not (isinstance(d, list) and len(d) == 5 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in d)):
+        _camera_fail(path, f"dist_coeffs must be 5 finite numbers (k1, k2, p1, p2, k3), got {d!r}")
+    if data["pixel_convention"] != PIXEL_CONVENTION:
+        _camera_fail(path, f"pixel_convention must be {PIXEL_CONVENTION!r}")
+    return data
+
+
+def load_camera(path):
+    """A :class:`jaxvs.camera.Camera` from a camera file (:func:`save_camera`).
+    All-zero distortion coefficients load as the pinhole camera
+    (``dist_coeffs=None``: the same program and numbers as the built-in cameras)."""
+    from .camera import Camera
+
+    data = read_camera_file(path)
+    dist = None if not any(data["dist_coeffs"]) else np.asarray(data["dist_coeffs"], np.float64)
+    return Camera(fx=float(data["fx"]), fy=float(data["fy"]), cx=float(data["cx"]), cy=float(data["cy"]),
+                  width=int(data["width"]), height=int(data["height"]), dist_coeffs=dist)

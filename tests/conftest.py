@@ -11,14 +11,17 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 # the notebooks' kernels and the CLI subprocesses, and removed at its exit.
 # A program compiled again (after a module's clear_caches, in another
 # worker, a subprocess or a notebook) is read back instead of compiled.
-# Programs that compile in under a second are not written. JAX writes an
+# Every program is written, the small ones too (an eager op's program is
+# compiled again after each module's clear_caches: read back, it costs
+# milliseconds instead of ~50 ms; measured 7 % off three test files run
+# together). JAX writes an
 # entry in place, without a lock; an entry read while it is being written
 # (or left partial by a killed process) fails to load, and JAX then warns
 # and compiles. A cache the user set (JAX_COMPILATION_CACHE_DIR) is used as is.
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _cache = tempfile.mkdtemp(prefix="jaxvs-test-cache-")
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
-    os.environ.update(JAX_COMPILATION_CACHE_DIR=_cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
+    os.environ.update(JAX_COMPILATION_CACHE_DIR=_cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
 
 import hypothesis
 import pytest

@@ -1,3 +1,5 @@
+import dataclasses
+
 import cv2
 import jax
 import jax.numpy as jnp
@@ -155,3 +157,83 @@ def test_camera_is_a_pytree_through_jit():
     f = jax.jit(lambda cc, p: cam.project(cc, p, cam.square_target())[0])
     out = f(c, jnp.array([0, 0, 0.3, 0, 0, 0.0]))
     assert out.shape == (4, 2)
+
+
+# A wide-angle lens like the paper's (|f| = 375 px at 640 x 480) calibrated by
+# OpenCV typically has k1 ~ -0.3, k2 ~ 0.1: barrel distortion of ~20 px at the corners.
+DIST = np.array([-0.28, 0.09, 1.2e-3, -8e-4, -0.012])
+
+
+@pytest.mark.parametrize("fx, fy", [(-375.0, -375.0), (412.0, 405.5)])
+def test_distorted_projection_matches_opencv_projectpoints(fx, fy):
+    rng = np.random.default_rng(1)
+    c = cam.Camera(fx=fx, fy=fy, cx=318.2, cy=243.9, dist_coeffs=DIST)
+    K = np.array([[fx, 0, c.cx], [0, fy, c.cy], [0, 0, 1.0]])
+    points = np.asarray(cam.square_target(), dtype=np.float64)
+    poses = _random_poses(rng, 500)
+    with jax.enable_x64(True):
+        pix, _ = jax.jit(jax.vmap(lambda p: cam.project(c, p, points)))(jnp.asarray(poses))
+    pix = np.asarray(pix)
+    assert pix.dtype == np.float64
+    worst, moved = 0.0, 0.0
+    for i, pose in enumerate(poses):
+        rvec, _ = cv2.Rodrigues(Rotation.from_euler("ZYX", pose[3:]).as_matrix())
+        ref, _ = cv2.projectPoints(points, rvec, pose[:3].copy(), K, DIST)
+        pin, _ = cv2.projectPoints(points, rvec, pose[:3].copy(), K, None)
+        worst = max(worst, np.max(np.abs(ref[:, 0, :] - pix[i])))
+        moved = max(moved, np.max(np.abs(ref - pin)))
+    assert worst < 1e-6
+    assert moved > 10.0  # the distortion is not negligible on these poses
+
+
+def test_undistortion_inverts_distortion_and_matches_opencv():
+    rng = np.random.default_rng(2)
+    c = cam.Camera(fx=412.0, fy=405.5, cx=318.2, cy=243.9, dist_coeffs=DIST)
+    K = np.array([[412.0, 0, 318.2], [0, 405.5, 243.9], [0, 0, 1.0]])
+    # Rays inside the field of view; their distorted pixels.
+    xy = np.stack([rng.uniform(-0.75, 0.75, 400), rng.uniform(-0.58, 0.58, 400)], -1)
+    with jax.enable_x64(True):
+        xy_d = np.asarray(cam.distort_normalized(DIST, jnp.asarray(xy)))
+        back = np.asarray(cam.undistort_normalized(DIST, jnp.asarray(xy_d)))
+        px = xy_d * [412.0, 405.5] + [318.2, 243.9]
+        ideal = np.asarray(cam.undistort_pixels(c, jnp.asarray(px)))
+        same = np.asarray(cam.undistort_pixels(c.pinhole(), jnp.asarray(px)))
+    np.testing.assert_allclose(back, xy, atol=1e-9)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+    if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4; OpenCV 5 folded it into undistortPoints
+        ref = cv2.undistortPointsIter(px[:, None, :], K, DIST, None, K, criteria)
+    else:
+        ref = cv2.undistortPoints(px[:, None, :], K, DIST, None, None, K, criteria)
+    np.testing.assert_allclose(ideal, ref[:, 0, :], atol=1e-6)
+    np.testing.assert_array_equal(same, px)
+
+
+def test_zero_distortion_is_the_pinhole_camera_and_bad_coefficients_raise():
+    rng = np.random.default_rng(3)
+    poses = jnp.asarray(_random_poses(rng, 64), jnp.float32)
+    pinhole = cam.paper_camera()
+    zero = dataclasses.replace(pinhole, dist_coeffs=np.zeros(5))
+    f = jax.jit(jax.vmap(lambda c, p: cam.project(c, p, cam.square_target())[0], in_axes=(None, 0)))
+    np.testing.assert_array_equal(np.asarray(f(zero, poses)), np.asarray(f(pinhole, poses)))
+    assert len(jax.tree_util.tree_leaves(zero)) == 5 and not pinhole.distorted and zero.distorted
+    np.testing.assert_array_equal(cam.Camera(1.0, 1.0, 0.0, 0.0, dist_coeffs=[0.1, 0, 0, 0]).dist_coeffs, [0.1, 0, 0, 0, 0])
+    for bad in ([0.1, 0.2, 0.3], [[0.1] * 5], [np.nan, 0, 0, 0, 0]):
+        with pytest.raises(ValueError, match="Camera.dist_coeffs"):
+            cam.Camera(fx=-375.0, fy=-375.0, cx=320.0, cy=240.0, dist_coeffs=bad)
+
+
+def test_the_estimator_fits_the_distorted_model():
+    """The UKO's measurement model is the camera's projection, distortion
+    included; its cold start undistorts the pixels for the homography."""
+    from jaxvs.estimation import uko_estimate
+
+    c = cam.Camera(fx=-375.0, fy=-375.0, cx=320.0, cy=240.0, dist_coeffs=DIST)
+    pts = np.asarray(cam.square_target(), np.float64)
+    pose = np.array([0.06, -0.04, 0.22, 0.3, 0.15, -0.1])  # off-axis: the markers ~0.3 of the way to the corner
+    with jax.enable_x64(True):
+        pix, vis = cam.project(c, jnp.asarray(pose), jnp.asarray(pts))
+        est = uko_estimate(c, pts, pix, max_iters=30, tol=1e-12)
+        blind = uko_estimate(c.pinhole(), pts, pix, max_iters=30, tol=1e-12)
+    assert bool(np.all(vis))
+    np.testing.assert_allclose(np.asarray(est.pose), pose, atol=2e-6)  # the broad prior pulls by ~3e-7
+    assert np.max(np.abs(np.asarray(blind.pose[:3]) - pose[:3])) > 2e-3  # ignoring the lens costs millimetres

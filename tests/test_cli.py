@@ -76,27 +76,9 @@ def test_evaluate_accepts_a_gains_file_and_rejects_bad_ones(tmp_path, capsys):
     assert "Lyapunov" in capsys.readouterr().err
 
 
-def test_reproduce_writes_tables_report_and_figures(tmp_path):
-    """The full reproduction, less the controller comparison (that is
-    ``compare_controllers``, tested in test_closed_loop.py)."""
-    out = tmp_path / "repro"
-    assert cli.main(["reproduce", "--out", str(out), "--compare-runs", "0"]) == 0
-    tables = json.loads((out / "tables.json").read_text())
-    assert "comparison" not in tables
-    assert set(tables["table2"]) == {"sign", "sat"}
-    t2 = tables["table2"]["sat"]
-    assert t2["initial_real"] == pytest.approx([9.0, 6.5, 28.0, -25.0, 0.0], abs=0.01)
-    assert abs(t2["final_estimated"][2] - 18.0) < 0.5 and abs(t2["final_estimated"][0]) < 0.5
-    assert set(tables["table3"]) == {"x", "y", "z", "A", "B"}
-    for axis, row in tables["table3"].items():
-        # The hand moves outrun the servo (peak errors of cm), and Table-1
-        # sat gains bring each axis back within 1.5 s of the paper's time.
-        assert isinstance(row["tracked"], (int, float)) and row["tracked"] <= cli.PAPER_TABLE3[axis]["tracked"] + 1.5, (axis, row)
-    assert tables["table3"]["x"]["peak_error"] < -2.0  # cm (paper: about -6)
-    report = (out / "report.md").read_text()
-    assert "Table 2" in report and "Table 3" in report and "explicit" in report
-    for name in ("exp1_sign_S_u_Vdot.png", "exp1_sat_S_u_Vdot.png", "exp2_pose.png", "exp2_S_u_Vdot.png"):
-        assert (out / name).stat().st_size > 10_000
+# `jaxvs reproduce` in full (tables, report, figures) runs in
+# notebooks/01_reproduce_paper.ipynb, which tests/test_docs.py executes; its
+# reproduce cell asserts what a test here did (one run of it, not two).
 
 
 # ---------------------------------------------------------------- gains files

@@ -25,8 +25,14 @@ def test_objective_gradient_matches_central_differences():
         raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), C.Gains.create(
             lambda_=[1.2, 0.9, 1.1, 1.3, 0.8], beta0=[0.13, 0.15, 0.12, 0.2, 0.18], eps=[0.5, 0.45, 0.55, 0.38, 0.3], phi=0.1).to_raw())
         w = ObjectiveWeights()
-        f = jax.jit(lambda r: objective(r, cfg, trajs, keys, w, 0.1))
-        grad = jax.jit(jax.grad(lambda r: objective(r, cfg, trajs, keys, w, 0.1)))(raw)
+        # One program for the value and the gradient (the central differences
+        # evaluate its value: a forward program would be one more compile).
+        vg = jax.jit(jax.value_and_grad(lambda r: objective(r, cfg, trajs, keys, w, 0.1)))
+
+        def f(r):
+            return vg(r)[0]
+
+        grad = vg(raw)[1]
         flat, unravel = ravel_pytree(raw)
         g, _ = ravel_pytree(grad)
         h = 1e-5

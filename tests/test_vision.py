@@ -106,10 +106,15 @@ def test_bad_inputs_raise_naming_the_argument(renderer):
         renderer.render_relative(np.array([0.0, 0.0, 0.2, 0.0, 0.0, 0.0]), hidden=(4,))
     with pytest.raises(ValueError, match="relative_pose"):
         renderer.render_relative(np.array([0.0, 0.0, np.nan, 0.0, 0.0, 0.0]))
+    # MuJoCo renders square, centred pinhole cameras directly; any other goes
+    # through the lens map (tests/test_real_camera.py), unless its rays cannot be rendered.
+    for other in (cam.Camera(fx=-180.0, fy=-190.0, cx=160.0, cy=120.0, width=320, height=240),
+                  cam.Camera(fx=-180.0, fy=-180.0, cx=150.0, cy=120.0, width=320, height=240)):
+        with pytest.raises(ValueError, match="camera"):
+            vision.check_render_camera(other)
     with pytest.raises(ValueError, match="camera"):
-        vision.SceneRenderer(cam.Camera(fx=-180.0, fy=-190.0, cx=160.0, cy=120.0, width=320, height=240))
-    with pytest.raises(ValueError, match="camera"):
-        vision.SceneRenderer(cam.Camera(fx=-180.0, fy=-180.0, cx=150.0, cy=120.0, width=320, height=240))
+        vision.SceneRenderer(cam.Camera(fx=-180.0, fy=-180.0, cx=160.0, cy=120.0, width=320, height=240,
+                                        dist_coeffs=[-3.0, 0.0, 0.0, 0.0, 0.0]))
     with pytest.raises(ValueError, match="sensor_noise"):
         vision.SceneRenderer(CAMERA, sensor_noise=-1.0)
 
@@ -202,7 +207,7 @@ def test_simulate_render_writes_trace_video_and_figures(tmp_path, capsys):
     assert "| analytic |" in text and "| rendered |" in text
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
     assert cli.main(["simulate", "--video", str(tmp_path / "v.mp4")]) == 2  # --video needs --render
-    assert cli.main(["simulate", "--render", "--video", str(tmp_path / "v.avi"), "--duration", "0.1"]) == 2
+    assert cli.main(["simulate", "--render", "--video", str(tmp_path / "v.mov"), "--duration", "0.1"]) == 2
     with pytest.raises(SystemExit):
         cli.main(["simulate", "--resolution", "320x200"])
 

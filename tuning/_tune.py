@@ -20,6 +20,7 @@ from jaxvs import control as C
 from jaxvs import sim
 from jaxvs._io_util import atomic_savez
 from jaxvs.camera import PAPER_FRAME_RATE
+from jaxvs.io import load_camera, read_camera_file
 from jaxvs.sim import scenarios as S
 from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
 from jaxvs.sim import limits as command_limits_mod
@@ -109,7 +110,9 @@ class TuneConfig:
     "straight-through" (default: the estimate's derivative is the true
     pose's, so the backward pass skips the UKO and KF; a surrogate gradient,
     1.6x a forward pass instead of 4.9x) or "exact"; objective values are
-    the same either way."""
+    the same either way. ``camera``: a camera file (``jaxvs calibrate``,
+    :func:`jaxvs.io.load_camera`) the loop's camera and estimator use
+    instead of the paper camera (None)."""
 
     train_runs: int = 48
     val_runs: int = 16
@@ -141,6 +144,7 @@ class TuneConfig:
     min_discrete_margin: float = 0.5
     normalize: bool = True
     gradient: str = "straight-through"
+    camera: str | None = None
 
     def __post_init__(self):
         for name in ("train_runs", "val_runs", "test_runs", "batch", "steps", "validate_every", "patience", "checkpoint_every"):
@@ -191,6 +195,13 @@ class TuneConfig:
                 raise ValueError(f"TuneConfig.{name} must be true or false, got {getattr(self, name)!r}")
         if self.gradient not in sim.closed_loop.ESTIMATOR_GRADIENTS:
             raise ValueError(f"TuneConfig.gradient must be one of {sim.closed_loop.ESTIMATOR_GRADIENTS}, got {self.gradient!r}")
+        if self.camera is not None:
+            if not isinstance(self.camera, str):
+                raise ValueError(f"TuneConfig.camera must be None or a camera file's path, got {self.camera!r}")
+            try:
+                load_camera(self.camera)
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"TuneConfig.camera: {exc}") from exc
         v = self.min_discrete_margin
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or not 0 <= v < 1:
             raise ValueError(f"TuneConfig.min_discrete_margin must be in [0, 1), got {v!r}")
@@ -208,6 +219,10 @@ def config_hash(config: TuneConfig) -> str:
     """sha256 of the config's JSON (first 16 hex digits)."""
     fields = dataclasses.asdict(config)
     fields.pop("devices")  # where it runs does not change the result
+    if config.camera is None:
+        fields.pop("camera")  # the paper camera: the hash configs had before camera files existed
+    else:  # the camera's parameters, not the file's name
+        fields["camera"] = {k: v for k, v in read_camera_file(config.camera).items() if k in _CAMERA_HASH_KEYS}
     text = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -291,8 +306,13 @@ def _fault_capacity(config: "TuneConfig") -> int:
     return max(config.mismatch.max_latency, config.test_mismatch.max_latency)
 
 
+_CAMERA_HASH_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "dist_coeffs")
+
+
 def sim_config_for(config: "TuneConfig", dtype=np.float32, controller=None, robot=None):
     extra = {} if robot is None else {"robot": robot}
+    if config.camera is not None:
+        extra["camera"] = load_camera(config.camera)
     return sim.default_sim_config(law=config.law, switch=config.switch,
                                   controller=config.controller if controller is None else controller,
                                   sensing=config.sensing, desired_pose=S.DESIRED_POSE.astype(dtype),

@@ -224,15 +224,18 @@ def init(config: EstimatorConfig, first_pixels, visible=None, init_pose=None) ->
 
 
 @full_precision
-def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, control=None):
+def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, control=None, dt=None):
     """One frame: KF predict (with ``control`` (6,), the pose rate caused by the
     command applied since the last frame), UKO on ``pixels`` (n, 2) with
-    ``visible`` (n,), KF update. Returns (state, :class:`Estimate`)."""
+    ``visible`` (n,), KF update. ``dt`` [s]: the time since the last frame
+    (default ``config.dt``; data, for the runtime's measured frame intervals).
+    Returns (state, :class:`Estimate`)."""
     vis = _visible(config, pixels, visible)
     dtype = state.kf.mean.dtype
-    F = ca_transition(config.dt, dtype)
-    Q = ca_process_noise(config.dt, jnp.asarray(config.jerk_std, dtype))
-    pred = kf_predict(state.kf, F, Q, config.dt, control)
+    dt = config.dt if dt is None else jnp.asarray(dt, dtype)
+    F = ca_transition(dt, dtype)
+    Q = ca_process_noise(dt, jnp.asarray(config.jerk_std, dtype))
+    pred = kf_predict(state.kf, F, Q, dt, control)
     if config.gate is not None:
         _, d2 = gate_features(config, pixels, vis, pred.mean[:6], pred.cov[:6, :6])
         # Reject markers beyond the gate, but always keep the min_features

@@ -57,7 +57,8 @@ def ca_transition(dt: float, dtype=jnp.float32):
 def ca_process_noise(dt: float, jerk_std):
     """Q (18, 18) for white jerk of std ``jerk_std`` (6,) [m/s^3, rad/s^3] (per sqrt s)."""
     q = jnp.square(jnp.asarray(jerk_std))
-    blocks = np.array(
+    xp = np if isinstance(dt, (int, float)) else jnp  # dt a traced value: the runtime's measured frame interval
+    blocks = xp.array(
         [[dt**5 / 20, dt**4 / 8, dt**3 / 6], [dt**4 / 8, dt**3 / 3, dt**2 / 2], [dt**3 / 6, dt**2 / 2, dt]]
     )
     return jnp.block([[jnp.diag(q * blocks[r, c]) for c in range(3)] for r in range(3)])

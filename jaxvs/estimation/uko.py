@@ -339,11 +339,16 @@ def initial_guess(camera, points_obj, pixels, visible=None, *, planar: bool | No
     decomposed into [r1 r2 t] (as OpenCV's planar PnP initialization does).
     Otherwise, or with fewer points: fronto-parallel, depth from the apparent
     size, X and Y from the pixel centroid. ``planar=None`` checks the points
-    when they are concrete (else assumes non-planar)."""
+    when they are concrete (else assumes non-planar). A camera with lens
+    distortion undistorts the pixels first (both guesses are pinhole
+    geometry); the UKO itself then fits the distorted model."""
     if planar is None:  # check before jnp.asarray: under jit that makes a tracer
         planar = is_concrete(points_obj) and bool(np.all(np.asarray(points_obj)[:, 2] == 0.0))
     points_obj = jnp.asarray(points_obj)
     pixels = jnp.asarray(pixels)
+    if camera.dist_coeffs is not None:
+        pixels = camera_mod.undistort_pixels(camera, pixels)
+        camera = camera.pinhole()
     w = jnp.ones(points_obj.shape[0], pixels.dtype) if visible is None else jnp.asarray(visible, pixels.dtype)
     front = _fronto_parallel_guess(camera, points_obj, pixels, w)
     if not planar or points_obj.shape[0] < 4:

@@ -77,16 +77,42 @@ def fovy_degrees(camera=None) -> float:
     return math.degrees(2.0 * math.atan(camera.height / (2.0 * abs(float(camera.fy)))))
 
 
-def build_mjcf(target_points=None, camera=None) -> str:
-    """The MJCF text of the robot, its camera and a mocap target with marker sites."""
+#: The asset name of a textured target's image (``build_mjcf(texture=...)``;
+#: pass its PNG bytes as ``MjModel.from_xml_string(xml, {TEXTURE_ASSET: png})``).
+TEXTURE_ASSET = "target_texture.png"
+
+
+def _texture_assets(hx: float, hy: float) -> list[str]:
+    """A quad mesh of half size (hx, hy) in z = 0 facing -z (the camera side),
+    its texture coordinates the image's (u right = +x, v down = +y)."""
+    hx, hy = float(hx), float(hy)
+    if not (hx > 0 and hy > 0 and math.isfinite(hx) and math.isfinite(hy)):
+        raise ValueError(f"texture: half sizes must be positive and finite, got {(hx, hy)}")
+    return [
+        f'    <texture name="target_print" type="2d" file="{TEXTURE_ASSET}"/>',
+        # Emissive, matte: the print's grey levels do not depend on the light.
+        '    <material name="target_print" texture="target_print" rgba="1 1 1 1" emission="1" specular="0" shininess="0"/>',
+        f'    <mesh name="target_print" vertex="{-hx:.9g} {-hy:.9g} 0 {hx:.9g} {-hy:.9g} 0 {hx:.9g} {hy:.9g} 0 {-hx:.9g} {hy:.9g} 0" '
+        'texcoord="0 0 1 0 1 1 0 1" face="0 2 1 0 3 2" inertia="shell"/>',
+    ]
+
+
+def build_mjcf(target_points=None, camera=None, *, texture=None) -> str:
+    """The MJCF text of the robot, its camera and a mocap target with marker sites.
+
+    ``texture``: None (coloured marker discs at ``target_points``) or the half
+    size (hx, hy) [m] of a printed target: a quad in the marker plane z = 0
+    textured with the image asset :data:`TEXTURE_ASSET` (its right and down
+    the target's +x and +y), and no discs (an ArUco marker, a calibration board)."""
     pts = np.asarray(camera_mod.default_target() if target_points is None else target_points, dtype=float)
-    if pts.ndim != 2 or pts.shape[1] != 3 or not 1 <= pts.shape[0] <= len(MARKER_COLORS):
+    max_points = len(MARKER_COLORS) if texture is None else 10_000
+    if pts.ndim != 2 or pts.shape[1] != 3 or not 1 <= pts.shape[0] <= max_points:
         raise ValueError(f"target_points must have shape (n, 3) with 1 <= n <= {len(MARKER_COLORS)} (one colour per marker), got {pts.shape}")
     # Markers and plate: emissive / matte, no specular highlight (a highlight
     # would whiten part of a disc and bias its centroid).
     marker_materials = [
         f'    <material name="marker{k}" rgba="{_fmt(MARKER_COLORS[k])} 1" emission="1" specular="0" shininess="0"/>'
-        for k in range(pts.shape[0])
+        for k in range(pts.shape[0] if texture is None else 0)
     ]
     lines = [
         '<mujoco model="rv2aj_gantry">',
@@ -97,8 +123,13 @@ def build_mjcf(target_points=None, camera=None) -> str:
         "  <asset>",
         '    <material name="link" rgba="0.85 0.85 0.8 1"/>',
         '    <material name="joint" rgba="0.25 0.3 0.35 1"/>',
-        '    <material name="plate" rgba="0.05 0.05 0.05 1" specular="0" shininess="0"/>',
-        *marker_materials,
+        # The plate: dark behind colour discs; white behind a print (the paper
+        # around a marker: ArUco needs a light quiet zone, and a dark plate at
+        # the print's edge merges with the marker's border when seen obliquely).
+        '    <material name="plate" rgba="0.05 0.05 0.05 1" specular="0" shininess="0"/>' if texture is None else
+        '    <material name="plate" rgba="0.95 0.95 0.95 1" emission="1" specular="0" shininess="0"/>',
+        *(marker_materials if texture is None else []),
+        *([] if texture is None else _texture_assets(*texture)),
         "  </asset>",
         "  <worldbody>",
         '    <light pos="0.3 0 1.5" dir="0 0 -1" directional="true"/>',
@@ -140,7 +171,7 @@ def build_mjcf(target_points=None, camera=None) -> str:
         indent = indent[:-2]
         lines.append(f"{indent}</body>")
     lines.append("    </body>")
-    half = float(np.max(np.abs(pts[:, :2]))) + 0.02
+    half = float(np.max(np.abs(pts[:, :2]))) + 0.02 if texture is None else max(float(v) for v in texture) + 0.01
     # Default target pose: 28 cm straight ahead of the camera at HOME, facing it.
     T_home = _trans(*(rv2aj.HOME[0] * rv2aj.GANTRY_AXIS))
     for i in range(5):
@@ -152,6 +183,10 @@ def build_mjcf(target_points=None, camera=None) -> str:
     # the marker plane z = 0, the plate behind it. Discs are thin: the side
     # wall of a 1 mm disc, seen obliquely, pulls the centroid towards the
     # principal point (0.2-0.5 px at 640 x 480, like a 0.5 mm depth error).
+    if texture is not None:
+        lines.append('      <geom name="target_print" type="mesh" mesh="target_print" material="target_print" contype="0" conaffinity="0"/>')
+        lines += ["    </body>", "  </worldbody>", "</mujoco>", ""]
+        return "\n".join(lines)
     for k, p in enumerate(pts):
         lines.append(f'      <site name="marker{k}" pos="{_fmt(p)}" size="0.006"/>')
         lines.append(

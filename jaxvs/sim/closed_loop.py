@@ -435,9 +435,11 @@ def sense(config: SimConfig, state: SimState, world_pose) -> Sensed:
     return Sensed(pixels=pixels, visible=visible, true_relative=rel, camera_jacobian=J_cam, key=key)
 
 
-def estimate(config: SimConfig, state: SimState, sensed: Sensed) -> Estimated:
+def estimate(config: SimConfig, state: SimState, sensed: Sensed, dt=None) -> Estimated:
     """Step 3: the UKO -> KF cascade on the frame's pixels, told the pose rate
-    the last executed command caused.
+    the last executed command caused. ``dt`` [s]: the time since the last
+    frame, data (default the nominal ``config.dt``, static: the simulator's
+    program).
 
     With ``config.estimator_gradient == "straight-through"`` the values are
     the same, but derivatives see the estimator as the identity on the pose
@@ -451,7 +453,7 @@ def estimate(config: SimConfig, state: SimState, sensed: Sensed) -> Estimated:
     if config.estimator_gradient == "straight-through":
         sg = jax.lax.stop_gradient
         est_state_in, pose_rate, pixels = sg(est_state_in), sg(pose_rate), sg(pixels)
-    est_state, est = cascade.step(config.estimator, est_state_in, pixels, visible, control=pose_rate)
+    est_state, est = cascade.step(config.estimator, est_state_in, pixels, visible, control=pose_rate, dt=dt)
     if config.estimator_gradient == "straight-through":
         true = jnp.asarray(sensed.true_relative, dtype)
         est = dataclasses.replace(est, pose=est.pose + (true - jax.lax.stop_gradient(true)))  # the value: est.pose, bit for bit
@@ -543,15 +545,18 @@ def step(params, config: SimConfig, state: SimState, world_pose):
 
 
 @full_precision
-def step_from_pixels(params, config: SimConfig, state: SimState, world_pose, pixels, visible):
+def step_from_pixels(params, config: SimConfig, state: SimState, world_pose, pixels, visible, dt=None):
     """Steps 3-6 of one frame (estimate, control, robot) on measured
     ``pixels`` (n, 2) [px] with ``visible`` (n,) bool: the loop's frame
     after the camera, for features from a real or rendered image. Masked
-    pixels must be finite (their value is not used). Returns (state, record)."""
+    pixels must be finite (their value is not used). ``dt`` [s]: the
+    measured time since the last frame for the Kalman prediction (data;
+    None: the nominal ``config.dt``, the simulator's own program). Returns
+    (state, record)."""
     T_wc, J_cam = _kinematics(config, state.q)
     sensed = Sensed(pixels=pixels, visible=visible, true_relative=relative_pose(T_wc, world_pose), camera_jacobian=J_cam,
                     key=state.key)
-    estimated = estimate(config, state, sensed)
+    estimated = estimate(config, state, sensed, dt=dt)
     commanded = control(params, config, state, estimated)
     return actuate(params, config, state, sensed, estimated, commanded)
 

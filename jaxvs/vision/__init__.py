@@ -7,10 +7,18 @@ from .render import (
     DEFAULT_SENSOR_NOISE as DEFAULT_SENSOR_NOISE,
     SceneRenderer as SceneRenderer,
     check_render_camera as check_render_camera,
+    lens_map as lens_map,
     image_to_model_pixels as image_to_model_pixels,
     model_to_image_pixels as model_to_image_pixels,
 )
 from .features import Detection as Detection, detect_markers as detect_markers
+from .targets import (
+    ArucoTarget as ArucoTarget,
+    CharucoBoard as CharucoBoard,
+    Checkerboard as Checkerboard,
+    aruco_dictionary as aruco_dictionary,
+    parse_board as parse_board,
+)
 from .loop import (
     RenderedRun as RenderedRun,
     VideoWriter as VideoWriter,

@@ -49,8 +49,11 @@ def random_relative_poses(camera, points_obj, n: int, *, seed: int = 0, z_range=
     return np.stack(out)
 
 
-def measure_pixel_error(camera=None, points_obj=None, *, n_poses: int = 200, seed: int = 0, renderer=None, **pose_kwargs):
+def measure_pixel_error(camera=None, points_obj=None, *, n_poses: int = 200, seed: int = 0, renderer=None, target=None,
+                        **pose_kwargs):
     """Render + extract at ``n_poses`` random poses; compare with the analytic projection.
+    ``target``: a printed target (:class:`jaxvs.vision.ArucoTarget`) instead of
+    the colour discs at ``points_obj``; its own detector extracts the points.
 
     Returns a dict of arrays: poses (P, 6); error (P, n, 2) [px] = extracted -
     projected (NaN where not detected); depth (P, n) [m] of each marker;
@@ -58,16 +61,23 @@ def measure_pixel_error(camera=None, points_obj=None, *, n_poses: int = 200, see
     import jax.numpy as jnp
 
     camera = camera_mod.paper_camera() if camera is None else camera
+    if target is not None:
+        if points_obj is not None:
+            raise ValueError("pass points_obj or target, not both")
+        points_obj = target.points_obj
     points_obj = np.asarray(camera_mod.default_target() if points_obj is None else points_obj, np.float64)
     poses = random_relative_poses(camera, points_obj, n_poses, seed=seed, **pose_kwargs)
     own = renderer is None
-    renderer = SceneRenderer(camera, points_obj, seed=seed) if own else renderer
+    if own:
+        renderer = SceneRenderer(camera, seed=seed, **({"target": target} if target is not None else {"target_points": points_obj}))
+    detector = None if target is None else target.detector()
     n = points_obj.shape[0]
     error = np.full((n_poses, n, 2), np.nan)
     depth, area, detected = np.zeros((n_poses, n)), np.zeros((n_poses, n)), np.zeros((n_poses, n), bool)
     try:
         for i, pose in enumerate(poses):
-            det = detect_markers(renderer.render_relative(pose), n, camera)
+            image = renderer.render_relative(pose)
+            det = detect_markers(image, n, camera) if target is None else target.detect(image, camera, detector=detector)
             px, _ = camera_mod.project(camera, jnp.asarray(pose, jnp.float32), jnp.asarray(points_obj, jnp.float32))
             error[i] = det.pixels - np.asarray(px, np.float64)
             detected[i], area[i] = det.visible, det.area

@@ -24,7 +24,7 @@ from ..sim.scenarios import Trajectory
 from .features import Detection, detect_markers
 from .render import SceneRenderer, model_to_image_pixels
 
-__all__ = ["RenderedRun", "rollout_rendered", "VideoWriter", "draw_overlay", "occlusion_schedule"]
+__all__ = ["RenderedRun", "rollout_rendered", "VideoWriter", "draw_overlay", "occlusion_schedule", "compiled_frame_step"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,7 +67,8 @@ def _check_render_faults(config: closed_loop.SimConfig) -> None:
 
 
 def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajectory, key, *,
-                     renderer: SceneRenderer | None = None, on_frame=None, progress: bool = False) -> RenderedRun:
+                     renderer: SceneRenderer | None = None, on_frame=None, progress: bool = False,
+                     target=None) -> RenderedRun:
     """Run the loop on rendered images over the whole trajectory.
 
     params: the controller's gains (as :func:`jaxvs.sim.rollout`); config: a
@@ -78,7 +79,10 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
     one for the config's camera and markers, its image noise seeded from
     ``key``, closed at the end); on_frame(k, image, detection, record): called
     after every frame (e.g. to write a video). Raises ValueError if the first
-    frame does not show every marker (the estimator cold-starts on it)."""
+    frame does not show every marker (the estimator cold-starts on it).
+    target: a printed target (:class:`jaxvs.vision.ArucoTarget`) instead of
+    the colour discs: rendered as a texture and found by its own detector;
+    its points must be the config's markers (an occlusion then hides it whole)."""
     import jax
 
     world = np.asarray(trajectory.world_poses)
@@ -91,12 +95,25 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
     cam = config.estimator.camera
     points = np.asarray(config.estimator.points_obj)
     n = points.shape[0]
+    if target is None and renderer is not None:
+        target = renderer.target
+    if target is not None:
+        if target.points_obj.shape != points.shape or not np.allclose(target.points_obj, points, atol=1e-9):
+            raise ValueError("target: its points must be the config's markers (config.estimator.points_obj)")
+        occluded = int(np.asarray(config.faults.occluded_markers))
+        if int(np.asarray(config.faults.occlusion_length)) > 0 and 0 < occluded < n:
+            raise ValueError(f"config.faults.occluded_markers: a printed target is hidden whole (0 or {n}), got {occluded}")
     own = renderer is None
     if own:  # the image noise is drawn from the run's key: a run is a function of (params, config, key)
         seed = int(np.asarray(jax.random.randint(jax.random.fold_in(key, 0x1A6E), (), 0, 2**31 - 1)))
-        renderer = SceneRenderer(cam, points, seed=seed)
+        renderer = SceneRenderer(cam, None if target is not None else points, target=target, seed=seed)
     elif renderer.camera.size != cam.size or not np.allclose(renderer.target_points, points):
         raise ValueError("renderer: its camera size and target points must be the config's")
+    detector = None if target is None else target.detector()
+
+    def detect(image):
+        return detect_markers(image, n, cam) if target is None else target.detect(image, cam, detector=detector)
+
     hidden_at = occlusion_schedule(config.faults, n)
     step, init = _jitted()
     dtype = world.dtype
@@ -107,15 +124,22 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
         bar = tqdm(total=world.shape[0], desc="rendered loop", unit="frame")
     try:
         q0 = np.asarray(rv2aj.HOME, dtype)
-        first = detect_markers(renderer.render(q0, world[0]), n, cam)
+        first_image = renderer.render(q0, world[0])
+        first = detect(first_image)
         if not first.visible.all():
             raise ValueError(f"trajectory: the first frame shows {first.n_visible} of {n} markers; the estimator "
                              "cold-starts on a frame with every marker visible")
         state = init(config, q0, first.pixels, first.visible, key)
         records, pixels_log, visible_log, ambiguous_log = [], [], [], []
         for k in range(world.shape[0]):
-            image = renderer.render(np.asarray(state.q, np.float64), world[k], hidden=hidden_at(k))
-            det = detect_markers(image, n, cam)
+            if k == 0 and not hidden_at(0):
+                # The frame the estimator cold-started on is also the first
+                # frame of the loop (what a camera gives, and what
+                # jaxvs.runtime.Servo does with its first frame).
+                image, det = first_image, first
+            else:
+                image = renderer.render(np.asarray(state.q, np.float64), world[k], hidden=hidden_at(k))
+                det = detect(image)
             finite = np.where(det.visible[:, None], det.pixels, np.array([cam.cx, cam.cy], float))
             state, rec = step(params, config, state, world[k], finite.astype(dtype), det.visible)
             rec = jax.device_get(rec)
@@ -138,6 +162,13 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
                        detected_visible=np.stack(visible_log), ambiguous=np.stack(ambiguous_log))
 
 
+def compiled_frame_step():
+    """(jit(step_from_pixels), jit(init_from_pixels)): the loop's frame step
+    and cold start on measured features, the compiled programs the rendered
+    loop and ``jaxvs.runtime.Servo`` share (one compile per config and shape)."""
+    return _jitted()
+
+
 @functools.lru_cache(maxsize=1)
 def _jitted():
     """The loop's jitted frame step and cold start, shared by every run (one compile per config and shape)."""
@@ -154,13 +185,15 @@ def draw_overlay(image, detection: Detection, camera, points_obj, est_pose, *, t
     from ..robot.mjcf import MARKER_COLORS
 
     out = np.ascontiguousarray(image.copy())
+    if out.ndim == 2:
+        out = cv2.cvtColor(out, cv2.COLOR_GRAY2RGB)
     scale = max(1, int(round(camera.width / 320)))
     # project_points, not project: a NaN estimate marks the markers invisible instead of raising mid-video.
     T = geometry.pose_to_transform(np.asarray(est_pose, np.float32))
     proj, vis = camera_mod.project_points(camera, geometry.transform_points(T, np.asarray(points_obj, np.float32)))
     proj_img = model_to_image_pixels(camera, np.asarray(proj))
     for k in range(len(detection.visible)):
-        color = tuple(int(255 * c) for c in MARKER_COLORS[k])
+        color = tuple(int(255 * c) for c in MARKER_COLORS[k % len(MARKER_COLORS)])
         if detection.visible[k]:
             c = tuple(int(round(v - 0.5)) for v in detection.pixels_image[k])
             cv2.circle(out, c, 6 * scale, (255, 255, 255), 1, cv2.LINE_AA)
@@ -176,28 +209,31 @@ def draw_overlay(image, detection: Detection, camera, points_obj, est_pose, *, t
 
 
 class VideoWriter:
-    """Frames (RGB, H x W) to an MP4 (OpenCV, ``mp4v``) or a GIF (Pillow) by
-    the path's suffix, written to a temporary file next to it and moved into
-    place on :meth:`close` (a crash leaves no half-written video)."""
+    """Frames (RGB, H x W) to an MP4 (OpenCV, ``mp4v``, lossy), an MKV or AVI
+    (OpenCV, FFV1: lossless, what a replay through ``jaxvs servo`` should
+    read) or a GIF (Pillow) by the path's suffix, written to a temporary
+    file next to it and moved into place on :meth:`close` (a crash leaves no
+    half-written video)."""
 
     def __init__(self, path, fps: float, size: tuple[int, int]):
         self.path = Path(path)
         self.fps, self.size = float(fps), tuple(size)
         suffix = self.path.suffix.lower()
-        if suffix not in (".mp4", ".gif"):
-            raise ValueError(f"video path must end in .mp4 or .gif, got {self.path}")
+        if suffix not in (".mp4", ".mkv", ".avi", ".gif"):
+            raise ValueError(f"video path must end in .mp4, .mkv, .avi or .gif, got {self.path}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, self._tmp = tempfile.mkstemp(dir=self.path.parent, prefix="." + self.path.stem, suffix=suffix)
         os.close(fd)
         self._frames = []
         self._cv = None
-        if suffix == ".mp4":
+        if suffix != ".gif":
             import cv2
 
-            self._cv = cv2.VideoWriter(self._tmp, cv2.VideoWriter_fourcc(*"mp4v"), self.fps, self.size)
+            codec = "mp4v" if suffix == ".mp4" else "FFV1"
+            self._cv = cv2.VideoWriter(self._tmp, cv2.VideoWriter_fourcc(*codec), self.fps, self.size)
             if not self._cv.isOpened():
                 os.unlink(self._tmp)
-                raise RuntimeError(f"OpenCV cannot write MP4 here; use a .gif path instead of {self.path}")
+                raise RuntimeError(f"OpenCV cannot write {suffix} ({codec}) here; use a .gif path instead of {self.path}")
 
     def write(self, frame_rgb) -> None:
         frame = np.asarray(frame_rgb, np.uint8)

@@ -12,8 +12,12 @@ coordinates, where pixel (column i, row j) covers [i, i + 1) x [j, j + 1)
 are ``u = fx x / z + cx``; with the paper's negative fx, fy the model image is
 the rendered one turned 180 deg (a sensor behind the pinhole).
 :func:`image_to_model_pixels` and :func:`model_to_image_pixels` convert.
-MuJoCo cameras have square pixels and a centred principal point, so the
-renderer needs ``|fx| == |fy|`` and ``(cx, cy)`` at the image centre.
+MuJoCo cameras have square pixels and a centred principal point. A camera
+like that (and without lens distortion) is rendered directly; any other
+(``fx != fy``, an off-centre principal point, ``dist_coeffs``: a calibrated
+camera) is rendered as a pinhole image large enough to hold its rays and
+remapped (bilinear, ``cv2.remap``) through its projection, distortion
+included, so the image is what that camera would record.
 
 Headless use needs an offscreen OpenGL: ``MUJOCO_GL=egl`` (set by
 ``import jaxvs`` on Linux when unset; it works on CPU through Mesa's llvmpipe
@@ -30,13 +34,14 @@ from .. import camera as camera_mod
 from .. import geometry
 from .._validate import check_finite, check_positive, check_shape
 from ..robot import forward_kinematics, rv2aj
-from ..robot.mjcf import MARKER_COLORS, build_mjcf, fovy_degrees
+from ..robot.mjcf import MARKER_COLORS, TEXTURE_ASSET, build_mjcf, fovy_degrees
 
 __all__ = [
     "SceneRenderer",
     "image_to_model_pixels",
     "model_to_image_pixels",
     "check_render_camera",
+    "lens_map",
     "DEFAULT_SENSOR_NOISE",
     "DEFAULT_BLUR",
 ]
@@ -50,8 +55,9 @@ DEFAULT_BLUR = 0.7
 
 
 def check_render_camera(camera) -> None:
-    """Raise ValueError unless MuJoCo can render this camera exactly (square
-    pixels, principal point at the image centre)."""
+    """Raise ValueError unless MuJoCo can render this camera directly (square
+    pixels, principal point at the image centre). :class:`SceneRenderer`
+    renders any other camera through :func:`lens_map`."""
     fx, fy, cx, cy = (float(np.asarray(v)) for v in (camera.fx, camera.fy, camera.cx, camera.cy))
     if not math.isclose(abs(fx), abs(fy), rel_tol=1e-9):
         raise ValueError(f"camera: rendering needs square pixels (|fx| == |fy|), got fx={fx}, fy={fy}")
@@ -60,12 +66,23 @@ def check_render_camera(camera) -> None:
             f"camera: rendering needs the principal point at the image centre ({camera.width / 2}, {camera.height / 2}), got ({cx}, {cy})")
 
 
+def _centred(camera) -> bool:
+    cx, cy = float(np.asarray(camera.cx)), float(np.asarray(camera.cy))
+    return cx == camera.width / 2.0 and cy == camera.height / 2.0
+
+
 def image_to_model_pixels(camera, uv_image):
-    """Continuous rendered-image coordinates (..., 2) -> the jaxvs camera's pixels (..., 2)."""
+    """Continuous rendered-image coordinates (..., 2) -> the jaxvs camera's
+    pixels (..., 2): the same for a positive focal length, the image turned
+    180 deg (``W - u``, ``H - v``) for the paper's negative one."""
     uv = np.asarray(uv_image, dtype=np.float64)
     fx, fy, cx, cy = (float(np.asarray(v)) for v in (camera.fx, camera.fy, camera.cx, camera.cy))
-    u = math.copysign(1.0, fx) * (uv[..., 0] - camera.width / 2.0) + cx
-    v = math.copysign(1.0, fy) * (uv[..., 1] - camera.height / 2.0) + cy
+    if _centred(camera):  # the form the centred cameras always had (same bits)
+        u = math.copysign(1.0, fx) * (uv[..., 0] - camera.width / 2.0) + cx
+        v = math.copysign(1.0, fy) * (uv[..., 1] - camera.height / 2.0) + cy
+    else:
+        u = uv[..., 0] if fx > 0 else camera.width - uv[..., 0]
+        v = uv[..., 1] if fy > 0 else camera.height - uv[..., 1]
     return np.stack([u, v], -1)
 
 
@@ -73,9 +90,47 @@ def model_to_image_pixels(camera, uv_model):
     """The jaxvs camera's pixels (..., 2) -> continuous rendered-image coordinates (..., 2)."""
     uv = np.asarray(uv_model, dtype=np.float64)
     fx, fy, cx, cy = (float(np.asarray(v)) for v in (camera.fx, camera.fy, camera.cx, camera.cy))
-    u = math.copysign(1.0, fx) * (uv[..., 0] - cx) + camera.width / 2.0
-    v = math.copysign(1.0, fy) * (uv[..., 1] - cy) + camera.height / 2.0
+    if _centred(camera):
+        u = math.copysign(1.0, fx) * (uv[..., 0] - cx) + camera.width / 2.0
+        v = math.copysign(1.0, fy) * (uv[..., 1] - cy) + camera.height / 2.0
+    else:
+        u = uv[..., 0] if fx > 0 else camera.width - uv[..., 0]
+        v = uv[..., 1] if fy > 0 else camera.height - uv[..., 1]
     return np.stack([u, v], -1)
+
+
+def _direct(camera) -> bool:
+    """Whether MuJoCo renders this camera as it is (square pixels, centred, no distortion)."""
+    fx, fy = float(np.asarray(camera.fx)), float(np.asarray(camera.fy))
+    return camera.dist_coeffs is None and math.isclose(abs(fx), abs(fy), rel_tol=1e-9) and _centred(camera)
+
+
+def lens_map(camera):
+    """(source size (W', H'), |f'| [px], map_x, map_y): the pinhole render that
+    holds every ray of ``camera`` and, for each of ``camera``'s image pixels,
+    where it lies in that render (OpenCV index coordinates, for ``cv2.remap``)."""
+    fx, fy, cx, cy = (float(np.asarray(v)) for v in (camera.fx, camera.fy, camera.cx, camera.cy))
+    W, H = camera.width, camera.height
+    cols, rows = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    model = image_to_model_pixels(camera, np.stack([cols, rows], -1))
+    xd, yd = (model[..., 0] - cx) / fx, (model[..., 1] - cy) / fy
+    x, y = xd, yd  # the rays' normalized coordinates: camera_mod.undistort_normalized's iteration, in NumPy
+    if camera.dist_coeffs is not None:
+        k1, k2, p1, p2, k3 = (float(v) for v in np.asarray(camera.dist_coeffs, np.float64))
+        for _ in range(20):
+            r2 = x * x + y * y
+            inv = 1.0 / (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)))
+            x, y = (xd - (2 * p1 * x * y + p2 * (r2 + 2 * x * x))) * inv, (yd - (p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)) * inv
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise ValueError("camera: its distortion cannot be inverted over the whole image (the lens model folds back)")
+    f_src = max(abs(fx), abs(fy))
+    Ws = 2 * int(math.ceil(np.max(np.abs(x)) * f_src + 2.0))
+    Hs = 2 * int(math.ceil(np.max(np.abs(y)) * f_src + 2.0))
+    if Ws > 8192 or Hs > 8192:
+        raise ValueError(f"camera: its rays need a {Ws}x{Hs} pinhole render (distortion too strong to render)")
+    map_x = (f_src * x + Ws / 2.0 - 0.5).astype(np.float32)
+    map_y = (f_src * y + Hs / 2.0 - 0.5).astype(np.float32)
+    return (Ws, Hs), f_src, map_x, map_y
 
 
 def _import_mujoco():
@@ -89,46 +144,72 @@ def _import_mujoco():
 class SceneRenderer:
     """Render the camera view of the target at the jaxvs camera's intrinsics.
 
-    camera: a :class:`jaxvs.Camera` (default the paper camera, 640 x 480);
-    target_points: (n, 3) [m] marker points, n <= 6 (default the 8 cm square);
+    camera: a :class:`jaxvs.Camera` (default the paper camera, 640 x 480;
+    any other camera, distortion included, through :func:`lens_map`);
+    target_points: (n, 3) [m] marker points, n <= 6 (default the 8 cm square),
+    drawn as coloured discs; target: instead, a printed target
+    (:class:`jaxvs.vision.ArucoTarget`, a calibration board) drawn as a
+    textured quad (its points are then ``target.points_obj``);
     sensor_noise: Gaussian image noise std [DN of 255] (0 for none);
     blur: Gaussian optical blur sigma [px] (0 for none); seed: the noise stream.
 
     Use as a context manager (or call :meth:`close`) to free the GL context.
     """
 
-    def __init__(self, camera=None, target_points=None, *, sensor_noise: float = DEFAULT_SENSOR_NOISE,
+    def __init__(self, camera=None, target_points=None, *, target=None, sensor_noise: float = DEFAULT_SENSOR_NOISE,
                  blur: float = DEFAULT_BLUR, seed: int = 0):
         self.camera = camera_mod.paper_camera() if camera is None else camera
-        check_render_camera(self.camera)
-        pts = camera_mod.default_target() if target_points is None else target_points
+        self.target = target
+        if target is not None:
+            if not hasattr(target, "texture_png") or not hasattr(target, "texture_half_size"):
+                raise ValueError(f"target must be a printed target (ArucoTarget, Checkerboard, CharucoBoard), got {type(target).__name__}")
+            if target_points is not None:
+                raise ValueError("pass target_points or target, not both")
+            pts = target.points_obj
+        else:
+            pts = camera_mod.default_target() if target_points is None else target_points
         check_shape("target_points", pts, (None, 3))
         check_finite("target_points", pts)
         self.target_points = np.asarray(pts, dtype=np.float64)
-        if self.target_points.shape[0] > len(MARKER_COLORS):
+        if target is None and self.target_points.shape[0] > len(MARKER_COLORS):
             raise ValueError(f"target_points: at most {len(MARKER_COLORS)} markers can be rendered (one colour each), got {self.target_points.shape[0]}")
         check_positive("sensor_noise", sensor_noise, allow_zero=True)
         check_positive("blur", blur, allow_zero=True)
         self.sensor_noise = float(sensor_noise)
         self.blur = float(blur)
         self._rng = np.random.default_rng(seed)
+        # The image MuJoCo renders: the camera itself, or a pinhole one remapped through the camera's lens.
+        if _direct(self.camera):
+            self._lens = None
+            size, fovy = self.camera.size, fovy_degrees(self.camera)
+        else:
+            size, f_src, map_x, map_y = lens_map(self.camera)
+            self._lens = (map_x, map_y)
+            fovy = math.degrees(2.0 * math.atan(size[1] / 2.0 / f_src))
         mujoco = _import_mujoco()
         self._mujoco = mujoco
-        self.model = mujoco.MjModel.from_xml_string(build_mjcf(self.target_points, self.camera))
-        self.model.vis.global_.offwidth = max(self.camera.width, int(self.model.vis.global_.offwidth))
-        self.model.vis.global_.offheight = max(self.camera.height, int(self.model.vis.global_.offheight))
+        if target is None:
+            self.model = mujoco.MjModel.from_xml_string(build_mjcf(self.target_points, self.camera))
+        else:
+            xml = build_mjcf(self.target_points, self.camera, texture=target.texture_half_size)
+            self.model = mujoco.MjModel.from_xml_string(xml, {TEXTURE_ASSET: target.texture_png()})
+        self.model.vis.global_.offwidth = max(size[0], int(self.model.vis.global_.offwidth))
+        self.model.vis.global_.offheight = max(size[1], int(self.model.vis.global_.offheight))
         self.data = mujoco.MjData(self.model)
         self._camera_id = self.model.camera("eye").id
-        self.model.cam_fovy[self._camera_id] = fovy_degrees(self.camera)
+        self.model.cam_fovy[self._camera_id] = fovy
         self._mocap = int(self.model.body("target").mocapid[0])
-        self._discs = [self.model.geom(f"marker{k}_disc").id for k in range(self.target_points.shape[0])]
+        if target is None:
+            self._discs = [self.model.geom(f"marker{k}_disc").id for k in range(self.target_points.shape[0])]
+        else:  # one print: hiding any of its points hides it all
+            self._discs = [self.model.geom("target_print").id]
         self._disc_rgba = self.model.geom_rgba[self._discs].copy()
         # Sites (the marker points, the flange, the optical frame) are
         # kinematic markers, not scenery: the marker sites would cover the discs.
         self._scene_option = mujoco.MjvOption()
         self._scene_option.sitegroup[:] = 0
         try:
-            self._renderer = mujoco.Renderer(self.model, height=self.camera.height, width=self.camera.width)
+            self._renderer = mujoco.Renderer(self.model, height=size[1], width=size[0])
         except Exception as exc:
             raise RuntimeError(
                 f"cannot create an offscreen OpenGL context ({exc}); on a machine without a display set "
@@ -148,21 +229,26 @@ class SceneRenderer:
         self._set_state(q, T_world_target)
         rgba = self._disc_rgba.copy()
         for k in hidden:
-            if not 0 <= int(k) < len(self._discs):
-                raise ValueError(f"hidden: marker index {k} out of range 0..{len(self._discs) - 1}")
-            rgba[int(k), 3] = 0.0
+            if not 0 <= int(k) < self.target_points.shape[0]:
+                raise ValueError(f"hidden: marker index {k} out of range 0..{self.target_points.shape[0] - 1}")
+            rgba[min(int(k), len(self._discs) - 1), 3] = 0.0
         self.model.geom_rgba[self._discs] = rgba
         try:
             self._renderer.update_scene(self.data, camera=self._camera_id, scene_option=self._scene_option)
             image = self._renderer.render()
         finally:
             self.model.geom_rgba[self._discs] = self._disc_rgba
+        if self._lens is not None:
+            import cv2
+
+            image = cv2.remap(image, self._lens[0], self._lens[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return self._camera_effects(image, self._rng if rng is None else rng)
 
     def render(self, q, target_world_pose, *, hidden=(), rng: np.random.Generator | None = None) -> np.ndarray:
         """RGB image (H, W, 3) uint8, upright, of the camera at joints q (6,)
         [m, rad] viewing the target at its world pose (6,) [m, rad].
-        ``hidden``: marker indices covered (their disc is not drawn).
+        ``hidden``: marker indices covered (their disc is not drawn; a
+        printed target is hidden whole).
         ``rng``: the sensor-noise stream (default the renderer's own, seeded
         at construction)."""
         check_shape("q", q, (6,))

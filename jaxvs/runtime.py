@@ -1,0 +1,330 @@
+"""The servo runtime: the tuned estimator and controller as a stateful object
+a robot program calls once per camera frame.
+
+>>> servo = Servo("tuned_gains.json", camera="camera.json")      # doctest: +SKIP
+>>> while robot.ok():                                             # doctest: +SKIP
+...     frame, t = camera.read()              # RGB (H, W, 3) uint8, its timestamp [s]
+...     cmd = servo.update(frame, robot.joint_positions(), t)
+...     robot.send_joint_velocities(cmd.joint_velocities, until=cmd.valid_until)
+
+What :meth:`Servo.update` guarantees:
+
+* Units and frames. ``twist`` is the commanded camera velocity (6,) in the
+  camera's optical frame: [vx, vy, vz] m/s, [wx, wy, wz] rad/s.
+  ``joint_velocities`` (6,) are the robot's joint rates that make it
+  (gantry m/s, joints rad/s; resolved-rate IK with the joint speed and
+  position limits). ``u`` (5,) is the law's output on the task axes
+  (x, y, z [m/s], A, B [rad/s]); ``pose`` (6,) the estimated target pose in
+  the camera frame [m, rad]; ``error`` (5,) its error to the desired pose.
+* The stop rule. The command is zero, with ``status`` "target lost", until
+  the target has been seen whole once and whenever it has not been measured
+  for more than ``config.stop_after_lost`` frames (the simulator's safe
+  stop). A frame that comes more than ``timeout`` seconds after the
+  previous one (the robot has stopped on the last command's time-out)
+  restarts the estimator: that frame's command is zero, ``status``
+  "stopped". :meth:`stop` does the same on demand.
+* Time-out. Every command holds until ``valid_until`` = its timestamp +
+  ``timeout``; :meth:`command_at` returns it before then and a zero
+  "stopped" command after. A robot program must not run a command past it.
+* Irregular frames. The Kalman filter predicts over the measured interval
+  between timestamps (not the nominal 1/30 s); timestamps must increase.
+
+The frame step is the simulator's own (``jaxvs.sim.closed_loop``: the
+cascade with the measured interval, the controller, the safe stop, the
+IK), the rendered loop's compiled program; with regular timestamps and the same
+features it gives the simulated loop's commands (``tests/test_runtime.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from pathlib import Path
+
+import numpy as np
+
+from . import camera as camera_mod
+from ._validate import check_finite, check_positive, check_shape
+from .vision.loop import compiled_frame_step
+
+__all__ = ["Servo", "Command", "STATUSES", "DEFAULT_TIMEOUT_FRAMES"]
+
+#: The statuses of a :class:`Command`.
+STATUSES = ("tracking", "target lost", "stopped")
+#: Default command time-out: three nominal frame periods (0.1 s at 30 fps).
+DEFAULT_TIMEOUT_FRAMES = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class Command:
+    """One frame's command (see the module's guarantees for units and frames)."""
+
+    timestamp: float
+    status: str
+    twist: np.ndarray
+    joint_velocities: np.ndarray
+    u: np.ndarray
+    pose: np.ndarray
+    error: np.ndarray
+    n_visible: int
+    valid_until: float
+    frame: int
+
+    @property
+    def moving(self) -> bool:
+        return self.status == "tracking"
+
+    def as_dict(self) -> dict:
+        return {"frame": self.frame, "timestamp": self.timestamp, "status": self.status, "valid_until": self.valid_until,
+                "n_visible": self.n_visible, **{k: np.asarray(getattr(self, k), float).tolist()
+                                                for k in ("twist", "joint_velocities", "u", "pose", "error")}}
+
+
+def _zero_command(t, status, frame, pose=None, error=None, n_visible=0, valid_until=None) -> Command:
+    nan6, nan5 = np.full(6, np.nan), np.full(5, np.nan)
+    return Command(timestamp=float(t), status=status, twist=np.zeros(6), joint_velocities=np.zeros(6), u=np.zeros(5),
+                   pose=nan6 if pose is None else pose, error=nan5 if error is None else error, n_visible=int(n_visible),
+                   valid_until=float(t) if valid_until is None else float(valid_until), frame=int(frame))
+
+
+def _compiled():
+    """(nominal frame step, cold start, frame step with a measured interval)."""
+    return (*compiled_frame_step(), _step_with_interval())
+
+
+@functools.lru_cache(maxsize=1)
+def _step_with_interval():
+    import jax
+
+    from .sim import closed_loop
+
+    return jax.jit(closed_loop.step_from_pixels)
+
+
+def _load_params(params, controller):
+    """(gains, law, switch, controller, file metadata or None) from gains or a gains file."""
+    from . import io
+    from .control import Gains, PBVSGains
+
+    meta = None
+    if isinstance(params, (str, Path)):
+        try:
+            gains, meta = io.load_gains(params), io.read_gains_file(params)
+        except (FileNotFoundError, ValueError) as exc:
+            raise ValueError(f"params: {exc}") from exc
+    else:
+        gains = params
+    if isinstance(gains, PBVSGains):
+        kind = "pbvs"
+    elif isinstance(gains, Gains):
+        kind = "smc"
+    else:
+        raise ValueError(f"params must be jaxvs Gains, PBVSGains or a gains file's path, got {type(params).__name__}")
+    if controller is not None and controller != kind:
+        raise ValueError(f"params: {'the file ' + str(params) if meta else 'these gains'} hold {kind.upper()} gains, "
+                         f"but the servo was asked for controller={controller!r}")
+    law = meta["law"] if meta and kind == "smc" else "implicit"
+    switch = meta["switch"] if meta and kind == "smc" else "sat"
+    return gains, law, switch, kind, meta
+
+
+class Servo:
+    """The tuned loop for a robot program (see the module docstring).
+
+    params: :class:`jaxvs.control.Gains` / ``PBVSGains`` or a gains file's
+    path (its law and switch are used); camera: a :class:`jaxvs.Camera` or
+    a camera file's path (default the paper camera); target: a
+    :class:`jaxvs.vision.ArucoTarget` (default: DICT_4X4_50 id 0, 8 cm) or
+    an (n, 3) array of colour-disc marker points; robot: a
+    :class:`jaxvs.robot.Robot` (default the RV-2AJ on its gantry).
+    config: a :class:`jaxvs.sim.SimConfig` to take the estimator, the
+    desired pose, the IK and the stop rule from (default
+    ``default_sim_config`` for this law, camera, target and robot);
+    timeout [s]: the command time-out (default three nominal frame
+    periods); controller: "smc" or "pbvs" to insist on (a gains file of
+    the other kind is refused); pixel_sigma [px]: the feature noise the
+    estimator assumes (default 0.5 px: the rendered discs' and ArUco
+    corners' measured errors are 0.11 and ~0.3 px, see README)."""
+
+    def __init__(self, params, camera=None, target=None, robot=None, *, config=None, timeout: float | None = None,
+                 controller: str | None = None, pixel_sigma: float = camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA):
+        from . import io
+        from .sim import default_sim_config
+
+        self.gains, law, switch, kind, meta = _load_params(params, controller)
+        if isinstance(camera, (str, Path)):
+            try:
+                camera = io.load_camera(camera)
+            except (FileNotFoundError, ValueError) as exc:
+                raise ValueError(f"camera: {exc}") from exc
+        self.camera = camera_mod.paper_camera() if camera is None else camera
+        if not isinstance(self.camera, camera_mod.Camera):
+            raise ValueError(f"camera must be a jaxvs Camera or a camera file's path, got {type(self.camera).__name__}")
+        self.target, points = self._target(target)
+        if config is None:
+            from .estimation import default_estimator_config
+
+            check_positive("pixel_sigma", pixel_sigma)
+            extra = {} if robot is None else {"robot": robot}
+            estimator = default_estimator_config(camera=self.camera, points_obj=points, pixel_sigma=float(pixel_sigma))
+            if kind == "pbvs":
+                config = default_sim_config(controller="pbvs", estimator=estimator, **extra)
+            else:
+                config = default_sim_config(law=law, switch=switch, estimator=estimator, **extra)
+        elif robot is not None and robot is not config.robot:
+            raise ValueError("robot: pass the robot or a config that has it, not both")
+        self.config = config
+        self.robot = config.robot
+        if meta and isinstance(meta.get("limits"), dict):
+            tuned_for = meta["limits"].get("robot_name")
+            if tuned_for is not None and tuned_for != self.robot.name:
+                raise ValueError(f"params: {params} was tuned for the robot {tuned_for!r} (its command limits); "
+                                 f"this servo drives {self.robot.name!r}")
+        period = float(config.dt)
+        self.timeout = DEFAULT_TIMEOUT_FRAMES * period if timeout is None else timeout
+        check_positive("timeout", self.timeout)
+        #: The ArUco detector frames go through (None for colour discs).
+        self.detector = self.target.detector() if self.target is not None else None
+        self._step, self._init, self._step_dt = _compiled()
+        self.reset()
+
+    # -- set-up -----------------------------------------------------------
+    def _target(self, target):
+        from .vision.targets import ArucoTarget
+
+        if target is None:
+            target = ArucoTarget()
+        if isinstance(target, ArucoTarget):
+            return target, target.points_obj
+        pts = np.asarray(target, np.float64)
+        check_shape("target", pts, (None, 3))
+        check_finite("target", pts)
+        return None, pts
+
+    def reset(self) -> None:
+        """Forget the estimate: the next frame with the whole target cold-starts the estimator."""
+        self._state = None  # the loop's SimState (its joints replaced by the measured ones each frame)
+        self._last_t = None
+        self._last = None
+        self.frames = getattr(self, "frames", 0)
+
+    def stop(self, timestamp: float | None = None) -> Command:
+        """Stop now: a zero "stopped" command, and the estimator restarts on the next frame."""
+        t = self._last_t if timestamp is None else float(timestamp)
+        self.reset()
+        self._last = _zero_command(0.0 if t is None else t, "stopped", self.frames)
+        return self._last
+
+    # -- inputs -----------------------------------------------------------
+    def _features(self, frame_or_features):
+        """(pixels (n, 2) finite, visible (n,)) from an image or features."""
+        from .vision.features import Detection, detect_markers
+
+        n = int(np.shape(self.config.estimator.points_obj)[0])
+        x = frame_or_features
+        if isinstance(x, Detection):
+            pixels, visible = np.asarray(x.pixels, np.float64), np.asarray(x.visible, bool)
+        elif isinstance(x, tuple) and len(x) == 2:
+            pixels, visible = np.asarray(x[0], np.float64), np.asarray(x[1], bool)
+        else:
+            arr = np.asarray(x)
+            if arr.dtype == np.uint8 and arr.ndim in (2, 3):
+                if arr.shape[:2] != (self.camera.height, self.camera.width):
+                    raise ValueError(f"frame_or_features: the frame is {arr.shape[1]}x{arr.shape[0]}, the camera "
+                                     f"{self.camera.width}x{self.camera.height}")
+                if self.target is not None:
+                    det = self.target.detect(arr, self.camera, detector=self.detector)
+                else:
+                    if arr.ndim != 3:
+                        raise ValueError("frame_or_features: colour-disc targets need an RGB (H, W, 3) frame")
+                    det = detect_markers(arr, n, self.camera)
+                pixels, visible = det.pixels, det.visible
+            elif arr.shape == (n, 2) and np.issubdtype(arr.dtype, np.floating):
+                pixels = arr.astype(np.float64)
+                visible = np.all(np.isfinite(pixels), -1)
+            else:
+                raise ValueError(f"frame_or_features must be an (H, W[, 3]) uint8 image, a Detection, (pixels, visible) "
+                                 f"or ({n}, 2) pixels with NaN where not seen; got shape {arr.shape} dtype {arr.dtype}")
+        if pixels.shape != (n, 2) or visible.shape != (n,):
+            raise ValueError(f"frame_or_features: expected {n} features (pixels ({n}, 2), visible ({n},)), got "
+                             f"{pixels.shape} and {visible.shape}")
+        visible = visible & np.all(np.isfinite(pixels), -1)
+        fill = np.array([float(np.asarray(self.camera.cx)), float(np.asarray(self.camera.cy))])
+        return np.where(visible[:, None], pixels, fill), visible
+
+    # -- the frame --------------------------------------------------------
+    def update(self, frame_or_features, joint_positions, timestamp) -> Command:
+        """One camera frame -> the :class:`Command` to run until its ``valid_until``.
+
+        frame_or_features: an RGB (H, W, 3) or gray (H, W) uint8 image of the
+        camera's size, a :class:`jaxvs.vision.Detection`, (pixels (n, 2),
+        visible (n,)) or (n, 2) pixels with NaN where not seen [the jaxvs
+        camera's pixels]; joint_positions (6,) [m, rad] measured when the
+        frame was taken; timestamp [s] of the frame (increasing)."""
+        import jax.numpy as jnp
+
+        t = float(timestamp)
+        if not math.isfinite(t):
+            raise ValueError(f"timestamp must be finite, got {timestamp!r}")
+        if self._last_t is not None and t <= self._last_t:
+            raise ValueError(f"timestamp must increase: {t} after {self._last_t}")
+        q = np.asarray(joint_positions, np.float64)
+        if q.shape != (self.robot.n_joints,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"joint_positions must be {self.robot.n_joints} finite values [m, rad] of {self.robot.name!r}, "
+                             f"got {np.asarray(joint_positions).shape}")
+        pixels, visible = self._features(frame_or_features)
+        frame = self.frames
+        self.frames += 1
+        timed_out = self._last_t is not None and t - self._last_t > self.timeout
+        if timed_out:
+            self.reset()
+        import dataclasses as dc
+
+        import jax
+
+        dtype = np.dtype(jnp.zeros(()).dtype)  # float32, or float64 under jax_enable_x64
+        q_j = np.asarray(q, dtype)
+        pix_j = np.asarray(pixels, dtype)
+        if self._state is None:
+            if not visible.all():  # cold start needs the whole target
+                self._last = _zero_command(t, "stopped" if timed_out else "target lost", frame, n_visible=int(visible.sum()))
+                return self._last
+            self._state = self._init(self.config, jnp.asarray(q_j), pix_j, visible, jax.random.key(0))
+            dt = float(self.config.dt)  # the cold start's frame is the loop's first: no interval before it
+        else:
+            dt = t - self._last_t
+        self._last_t = t
+        state = dc.replace(self._state, q=jnp.asarray(q_j))
+        world = np.zeros(6, dtype)  # the true target pose is unknown here: only the record's "true" fields use it
+        # The nominal interval runs the simulator's own compiled frame step
+        # (the numbers of the simulated loop, bit for bit); any other
+        # interval is data to the Kalman prediction (a second compile, the
+        # first time one comes).
+        if abs(dt - float(self.config.dt)) <= 1e-6 * float(self.config.dt):
+            new, rec = self._step(self.gains, self.config, state, world, pix_j, visible)
+        else:
+            new, rec = self._step_dt(self.gains, self.config, state, world, pix_j, visible, dt=jnp.asarray(dt, dtype))
+        self._state = new
+        u, qdot, pose, error = (np.asarray(v, np.float64) for v in (rec.u, rec.qdot, rec.est_pose, rec.e_est))
+        n_visible = int(np.sum(np.asarray(rec.visible)))
+        if timed_out:  # the robot stood still: nothing of this frame's command ran
+            self._state = dc.replace(new, pending=jnp.zeros_like(new.pending), pose_rate=jnp.zeros_like(new.pose_rate))
+            self._last = _zero_command(t, "stopped", frame, pose, error, n_visible, t + self.timeout)
+            return self._last
+        if bool(np.asarray(rec.stopped)):
+            self._last = _zero_command(t, "target lost", frame, pose, error, n_visible, t + self.timeout)
+            return self._last
+        from .sim.closed_loop import camera_twist
+
+        twist = np.asarray(camera_twist(np.asarray(u, dtype), np.asarray(pose[:3], dtype)), np.float64)
+        self._last = Command(timestamp=t, status="tracking", twist=twist, joint_velocities=qdot, u=u, pose=pose,
+                             error=error, n_visible=n_visible, valid_until=t + self.timeout, frame=frame)
+        return self._last
+
+    def command_at(self, now: float) -> Command:
+        """The last command while it is valid (``now <= valid_until``), else a zero "stopped" one."""
+        now = float(now)
+        if self._last is None or now > self._last.valid_until:
+            return _zero_command(now, "stopped", self.frames)
+        return self._last

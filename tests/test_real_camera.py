@@ -1,0 +1,264 @@
+"""From simulation to a real camera: camera files and calibration on
+MuJoCo-rendered boards, the ArUco target (rendered texture, OpenCV
+detection), and the servo runtime replaying a video of the rendered loop."""
+
+import json
+
+import cv2
+import jax
+import numpy as np
+import pytest
+
+import jaxvs  # noqa: F401  (MUJOCO_GL before mujoco)
+from jaxvs import camera as cam
+from jaxvs import cli, io
+from jaxvs.control import paper_gains
+from jaxvs.runtime import Servo
+from jaxvs.vision import ArucoTarget, CharucoBoard, Checkerboard, SceneRenderer, parse_board
+from jaxvs.vision.calibrate import calibrate_camera
+from jaxvs.vision.calibration import random_relative_poses
+
+# A calibrated-looking wide-angle camera: non-square pixels, off-centre
+# principal point, barrel distortion (~20 px at the corners), upright image (fx > 0).
+TRUE = cam.Camera(fx=380.0, fy=376.0, cx=327.3, cy=236.1, dist_coeffs=np.array([-0.28, 0.09, 1.2e-3, -8e-4, -0.012]))
+
+
+def _board_images(board, n, z_range, seed=2, tilt=35):
+    poses = random_relative_poses(TRUE, board.points_obj, n, seed=seed, z_range=z_range, max_in_plane_deg=20,
+                                  max_tilt_deg=tilt, margin_px=15)
+    with SceneRenderer(TRUE, target=board, seed=seed) as r:
+        return [r.render_relative(p) for p in poses]
+
+
+def _check_intrinsics(c, rel=0.005, px=1.0):
+    assert abs(c.fx / TRUE.fx - 1) < rel and abs(c.fy / TRUE.fy - 1) < rel
+    assert abs(c.cx - TRUE.cx) < px and abs(c.cy - TRUE.cy) < px
+
+
+def test_jaxvs_calibrate_recovers_the_rendering_camera(tmp_path, capsys):
+    """Checkerboard images rendered by MuJoCo through a known lens (the
+    pinhole render remapped through TRUE's distortion), calibrated back by
+    `jaxvs calibrate`; then a ChArUco board through the library call."""
+    board = Checkerboard(9, 6, 0.02)
+    images = tmp_path / "images"
+    images.mkdir()
+    for i, im in enumerate(_board_images(board, 14, (0.3, 0.5))):
+        cv2.imwrite(str(images / f"view{i:02d}.png"), im[:, :, ::-1])
+    out = tmp_path / "camera.json"
+    assert cli.main(["calibrate", "--images", str(images), "--board", board.spec(), "--out", str(out)]) == 0
+    c = io.load_camera(out)
+    _check_intrinsics(c)
+    data = json.loads(out.read_text())
+    assert data["schema"] == "jaxvs.camera" and data["calibration"]["views"] >= 12 and data["calibration"]["rms_px"] < 0.3
+    # The lens too: rays at the image edge land where TRUE puts them (to a pixel).
+    xy = np.array([[-0.7, -0.5], [0.75, 0.55], [0.0, 0.6], [0.8, 0.0]])
+    with jax.enable_x64(True):
+        got = np.asarray(cam.project_points(c, np.c_[xy, np.ones(4)])[0])
+        want = np.asarray(cam.project_points(TRUE, np.c_[xy, np.ones(4)])[0])
+    assert np.max(np.abs(got - want)) < 1.0
+    print(capsys.readouterr().out)
+    # ChArUco on the same renders is less accurate (measured over 4 seeds:
+    # focal within 0.7 %, cy biased by 0.5-2.2 px; README), so a looser check.
+    charuco = CharucoBoard(8, 6, 0.03, 0.0225)
+    result = calibrate_camera(_board_images(charuco, 14, (0.28, 0.42), seed=0, tilt=40), charuco)
+    _check_intrinsics(result.camera, rel=0.01, px=3.0)
+    assert len(result.views) >= 8 and result.rms_px < 0.5
+    # Bad input: a board spec, too few views, an unreadable image, an empty folder.
+    with pytest.raises(ValueError, match="--board"):
+        parse_board("checkerboard:9x6")
+    few = tmp_path / "few"
+    few.mkdir()
+    for i in range(3):
+        (few / f"v{i}.png").write_bytes((images / f"view{i:02d}.png").read_bytes())
+    assert cli.main(["calibrate", "--images", str(few), "--board", board.spec(), "--out", str(tmp_path / "c2.json")]) == 2
+    assert "at least 6 views" in capsys.readouterr().err
+    (few / "broken.png").write_bytes(b"not a png")
+    assert cli.main(["calibrate", "--images", str(few), "--board", board.spec(), "--out", str(tmp_path / "c2.json")]) == 2
+    assert "cannot read" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert cli.main(["calibrate", "--images", str(empty), "--board", board.spec(), "--out", str(tmp_path / "c2.json")]) == 2
+    assert "no image files" in capsys.readouterr().err
+    assert not (tmp_path / "c2.json").exists()
+    # A board that is not in the images: none found.
+    with pytest.raises(ValueError, match="found in 0 of"):
+        calibrate_camera([cv2.imread(str(images / "view00.png"))] * 6, Checkerboard(7, 5, 0.02))
+
+
+def test_camera_files_round_trip_and_bad_files_raise(tmp_path):
+    path = io.save_camera(tmp_path / "c.json", TRUE, calibration={"rms_px": 0.1})
+    back = io.load_camera(path)
+    for k in ("fx", "fy", "cx", "cy"):
+        assert float(getattr(back, k)) == float(getattr(TRUE, k))
+    np.testing.assert_array_equal(back.dist_coeffs, TRUE.dist_coeffs)
+    assert io.load_camera(io.save_camera(tmp_path / "p.json", cam.paper_camera())).dist_coeffs is None  # pinhole
+    good = json.loads(path.read_text())
+    for change, match in ((dict(schema="jaxvs.gains"), "schema"), (dict(fx=float("nan")), "non-finite"), (dict(fx=0.0), "fx"),
+                          (dict(width=0), "width"), (dict(dist_coeffs=[0.1, 0.2]), "dist_coeffs"), (dict(bogus=1), "unknown"),
+                          (dict(schema_version=2), "schema_version"), (dict(pixel_convention="index"), "pixel_convention")):
+        (tmp_path / "bad.json").write_text(json.dumps({**good, **change}))
+        with pytest.raises(ValueError, match=match):
+            io.load_camera(tmp_path / "bad.json")
+    with pytest.raises(FileNotFoundError):
+        io.load_camera(tmp_path / "missing.json")
+    from tuning import TuneConfig
+
+    with pytest.raises(ValueError, match="TuneConfig.camera"):
+        TuneConfig(camera=str(tmp_path / "bad.json"))
+    assert cli.main(["tune", "--check", "--camera", str(path), "--out", str(tmp_path / "t")]) == 0
+    for argv in (["evaluate", "--camera", str(tmp_path / "bad.json"), "--out", str(tmp_path / "m.json")],
+                 ["simulate", "--camera", str(tmp_path / "missing.json"), "--out", str(tmp_path / "s")],
+                 ["simulate", "--camera", str(path), "--resolution", "320x240", "--out", str(tmp_path / "s")],
+                 ["tune", "--check", "--camera", str(tmp_path / "bad.json"), "--out", str(tmp_path / "t2")]):
+        assert cli.main(argv) == 2, argv
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_aruco_marker_is_rendered_detected_and_masked_never_guessed():
+    t = ArucoTarget()
+    np.testing.assert_allclose(t.points_obj, np.asarray(cam.square_target(0.08), np.float64), atol=1e-8)
+    c = cam.paper_camera(pixel_pitch=cam.PAPER_PIXEL_PITCH * 2, width=320, height=240)
+    poses = random_relative_poses(c, t.points_obj, 10, seed=4, z_range=(0.15, 0.3))
+    worst = 0.0
+    with SceneRenderer(c, target=t, seed=0) as r:
+        for p in poses:
+            det = t.detect(r.render_relative(p), c)
+            with jax.enable_x64(True):
+                want = np.asarray(cam.project(c, p, t.points_obj)[0])
+            assert det.visible.all() and not det.ambiguous.any()
+            worst = max(worst, float(np.max(np.abs(det.pixels - want))))
+        assert worst < 1.0  # README: 0.3 px RMS at 640x480 (python -m benchmarks.pixel_noise --target aruco)
+        hidden = t.detect(r.render_relative(poses[0], hidden=(0,)), c)  # occluded: the whole marker
+        assert not hidden.visible.any() and np.all(np.isnan(hidden.pixels))
+        edge = np.array([0.0, 0.0, 0.25, 0.0, 0.0, 0.0])
+        edge[0] = edge[2] * (c.width / 2) / abs(float(c.fx))  # the marker's centre on the image border: half out
+        cut = t.detect(r.render_relative(edge), c)
+        assert not cut.visible.any() and np.all(np.isnan(cut.pixels))
+        other = ArucoTarget(marker_id=7).detect(r.render_relative(poses[0]), c)  # another id is not this target
+        assert not other.visible.any()
+    with pytest.raises(ValueError, match="marker_id"):
+        ArucoTarget(marker_id=50)
+    with pytest.raises(ValueError, match="dictionary"):
+        ArucoTarget(dictionary="DICT_9X9_1")
+    with pytest.raises(ValueError, match="image is 320x240"):
+        t.detect(np.zeros((240, 320, 3), np.uint8), cam.paper_camera())
+
+
+@pytest.fixture(scope="module")
+def rendered_run(tmp_path_factory):
+    """`jaxvs simulate --render --target aruco` (Table 1 from a file, a
+    320x240 camera file with barrel distortion: rendered through the lens,
+    estimated with the distorted model): 1 s."""
+    import dataclasses
+
+    root = tmp_path_factory.mktemp("servo")
+    gains = io.save_gains(root / "table1.json", paper_gains("sat"))
+    lens = dataclasses.replace(cam.paper_camera(pixel_pitch=cam.PAPER_PIXEL_PITCH * 2, width=320, height=240),
+                               dist_coeffs=np.array([-0.25, 0.07, 0.0, 0.0, 0.0]))
+    camera = io.save_camera(root / "cam320.json", lens)
+    out = root / "sim"
+    argv = ["simulate", "--render", "--target", "aruco", "--duration", "1", "--camera", str(camera), "--params", str(gains),
+            "--quiet", "--out", str(out)]
+    assert cli.main(argv) == 0
+    trace = np.load(out / "trace.npz")
+    err = np.abs(trace["est_pose"] - trace["true_relative"])[5:]
+    assert np.max(err[:, :3]) < 3e-3 and np.max(err[:, 3:]) < 0.03  # the distorted model fits the lens: mm, not cm
+    return root, gains, camera, out
+
+
+def test_servo_replay_of_the_rendered_video_gives_the_simulated_commands(rendered_run, tmp_path):
+    """The lossless raw video replayed through `jaxvs servo` with the
+    simulated joints: the runtime runs the loop's own compiled frame step on
+    the same detections, so the commands are the simulated loop's (measured
+    max |du| = 0.0; asserted to 1e-6)."""
+    root, gains, camera, sim_out = rendered_run
+    trace = np.load(sim_out / "trace.npz")
+    out = tmp_path / "replay"
+    argv = ["servo", "--video", str(sim_out / "camera_raw.mkv"), "--params", str(gains), "--camera", str(camera),
+            "--joints", str(sim_out / "trace.npz"), "--out", str(out), "--quiet"]
+    assert cli.main(argv) == 0
+    data = json.loads((out / "commands.json").read_text())
+    assert data["frames"] == trace["u"].shape[0] == 30
+    u = np.array([c["u"] for c in data["commands"]])
+    qdot = np.array([c["joint_velocities"] for c in data["commands"]])
+    np.testing.assert_allclose(u, trace["u"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(qdot, trace["qdot"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.array([c["pose"] for c in data["commands"]]), trace["est_pose"], rtol=0, atol=1e-6)
+    rows = (out / "commands.csv").read_text().splitlines()
+    assert rows[0].startswith("frame,timestamp,status") and len(rows) == 31 and rows[1].split(",")[2] == "tracking"
+    video = cv2.VideoCapture(str(out / "annotated.mp4"))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 30
+    # Bad input: clear errors naming the argument, nothing written.
+    bad = tmp_path / "bad"
+    (tmp_path / "junk.mkv").write_bytes(b"not a video")
+    cases = [(["--video", str(tmp_path / "junk.mkv"), "--params", str(gains), "--camera", str(camera)], "--video"),
+             (["--video", str(sim_out / "camera_raw.mkv"), "--params", str(gains)], "--camera: the camera is 640x480"),
+             (["--video", str(sim_out / "camera_raw.mkv"), "--params", str(gains), "--camera", str(camera), "--controller", "pbvs"],
+              "--params"),
+             (["--video", str(sim_out / "camera_raw.mkv"), "--params", str(gains), "--camera", str(camera), "--joints",
+               str(sim_out / "metrics.json")], "--joints")]
+    for extra, match in cases:
+        assert cli.main(["servo", *extra, "--out", str(bad), "--quiet"]) == 2, extra
+    assert not bad.exists() or not [p for p in bad.iterdir() if not p.name.startswith(".jaxvs")]
+
+
+def test_an_interrupted_replay_leaves_no_output(rendered_run, tmp_path, monkeypatch):
+    root, gains, camera, sim_out = rendered_run
+    calls = []
+
+    def interrupt(self, *a, **k):
+        calls.append(1)
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+        return real(self, *a, **k)
+
+    real = Servo.update
+    monkeypatch.setattr(Servo, "update", interrupt)
+    out = tmp_path / "replay"
+    argv = ["servo", "--video", str(sim_out / "camera_raw.mkv"), "--params", str(gains), "--camera", str(camera), "--out", str(out),
+            "--quiet"]
+    assert cli.main(argv) == 130
+    assert [p.name for p in out.iterdir() if not p.name.startswith(".jaxvs")] == []
+
+
+def test_servo_status_timeout_and_irregular_frames(rendered_run):
+    """The stop rule, the time-out, measured frame intervals and bad input,
+    on the rendered run's detections."""
+    root, gains, camera, sim_out = rendered_run
+    trace = np.load(sim_out / "trace.npz")
+    pix, vis, q = trace["detected_pixels"], trace["detected_visible"], trace["q"]
+    servo = Servo(str(gains), camera=str(camera))
+    dt = float(servo.config.dt)
+    blind = np.full((4, 2), np.nan)
+    assert servo.update(blind, q[0], 0.0).status == "target lost"  # never seen: no motion
+    first = servo.update((pix[0], vis[0]), q[0], dt)
+    assert first.status == "tracking" and np.any(first.u != 0) and first.valid_until == pytest.approx(dt + servo.timeout)
+    np.testing.assert_allclose(first.twist[:3], -first.u[:3] - np.cross([0.0, -first.u[4], -first.u[3]], first.pose[:3]), atol=1e-6)
+    assert servo.command_at(first.valid_until - 1e-3) is first
+    assert servo.command_at(first.valid_until + 1e-3).status == "stopped"  # the command time-out
+    # Measured intervals: frames 20 % late change the Kalman prediction (the
+    # interval is data: another program); an interval a hair off the nominal
+    # one takes that program too and gives the nominal commands (continuity).
+    late = [servo.update((pix[k], vis[k]), q[k], dt + k * 1.2 * dt).u for k in range(1, 6)]
+    ref = [Servo(str(gains), camera=str(camera)) for _ in range(2)]
+    nominal = [ref[0].update((pix[k], vis[k]), q[k], k * dt).u for k in range(6)][1:]
+    hair = [ref[1].update((pix[k], vis[k]), q[k], k * dt * (1 + 1e-5)).u for k in range(6)][1:]
+    late_change = np.max(np.abs(np.array(late) - np.array(nominal)))  # measured 0.09 m/s
+    hair_change = np.max(np.abs(np.array(hair) - np.array(nominal)))  # 2e-3: the sat law's high gain inside its band
+    assert late_change > 0.01 and 0 < hair_change < 0.05 * late_change
+    lost = [servo.update(blind, q[6], dt + 6 * 1.2 * dt + i * dt) for i in range(1, servo.config.stop_after_lost + 3)]
+    assert lost[0].status == "tracking" and lost[-1].status == "target lost" and np.all(lost[-1].joint_velocities == 0)
+    t = lost[-1].timestamp + 10 * servo.timeout  # a stall: the robot stopped on the time-out
+    stalled = servo.update((pix[7], vis[7]), q[7], t)
+    assert stalled.status == "stopped" and np.all(stalled.u == 0)
+    assert servo.update((pix[8], vis[8]), q[8], t + dt).status == "tracking"  # restarted on the stalled frame
+    with pytest.raises(ValueError, match="timestamp must increase"):
+        servo.update((pix[9], vis[9]), q[9], t)
+    with pytest.raises(ValueError, match="joint_positions"):
+        servo.update((pix[9], vis[9]), q[9][:5], t + 2 * dt)
+    with pytest.raises(ValueError, match="frame_or_features: the frame is 640x480"):
+        servo.update(np.zeros((480, 640, 3), np.uint8), q[9], t + 2 * dt)
+    with pytest.raises(ValueError, match="controller='pbvs'"):
+        Servo(str(gains), controller="pbvs")
+    with pytest.raises(ValueError, match="camera"):
+        Servo(str(gains), camera=str(root / "missing.json"))
