@@ -45,3 +45,21 @@ def _release_compiled_programs():
 
     jax.clear_caches()
     gc.collect()
+
+
+# Heaviest test files first. pytest-xdist (--dist loadfile) hands whole files
+# to the workers; by default it orders them by their number of tests, which
+# left the 6-minute notebooks and tuning files to start late on one worker
+# while the other one idled. With --no-loadscope-reorder (pyproject.toml)
+# it keeps the collection order, and this hook makes it longest first. Seconds of test time per file on the 2-core machine (pytest
+# --durations=0); a file not listed goes after these, in its usual order.
+_FILE_SECONDS = {
+    "test_closed_loop.py": 404, "test_tuning.py": 351, "test_docs.py": 337, "test_reliability.py": 189,
+    "test_sharding.py": 148, "test_cli.py": 138, "test_pytrees.py": 135, "test_controllers.py": 128,
+    "test_robots.py": 127, "test_estimation.py": 123, "test_vision.py": 112, "test_safe_stop.py": 79,
+    "test_real_camera.py": 77, "test_limits.py": 61,
+}
+
+
+def pytest_collection_modifyitems(session, config, items):
+    items.sort(key=lambda item: -_FILE_SECONDS.get(item.path.name, 0))  # stable: a file's own order is kept
