@@ -694,7 +694,7 @@ def _cmd_servo(args) -> int:
     from .camera import default_target
     from .runtime import Servo
     from .sim.metrics import REPORT_SCALE
-    from .vision import VideoWriter, detect_markers, draw_overlay
+    from .vision import VideoWriter, draw_overlay
 
     video = Path(args.video)
     cap = cv2.VideoCapture(str(video)) if video.is_file() else None
@@ -736,8 +736,7 @@ def _cmd_servo(args) -> int:
                     if k >= joints.shape[0]:
                         raise CLIError(f"--joints: {joints.shape[0]} rows for a video of more frames")
                     q = joints[k]
-                det = (servo.target.detect(rgb, cam, detector=servo.detector) if servo.target is not None
-                       else detect_markers(rgb, points.shape[0], cam))
+                det = servo.detect(rgb)
                 cmd = servo.update(det, q, k / fps)
                 records.append(cmd.as_dict())
                 rows.append([cmd.frame, f"{cmd.timestamp:.9g}", cmd.status, cmd.n_visible]

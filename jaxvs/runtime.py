@@ -32,13 +32,12 @@ What :meth:`Servo.update` guarantees:
 The frame step is the simulator's own (``jaxvs.sim.closed_loop``: the
 cascade with the measured interval, the controller, the safe stop, the
 IK), the rendered loop's compiled program; with regular timestamps and the same
-features it gives the simulated loop's commands (``tests/test_runtime.py``).
+features it gives the simulated loop's commands (``tests/test_real_camera.py``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from pathlib import Path
 
@@ -71,10 +70,6 @@ class Command:
     valid_until: float
     frame: int
 
-    @property
-    def moving(self) -> bool:
-        return self.status == "tracking"
-
     def as_dict(self) -> dict:
         return {"frame": self.frame, "timestamp": self.timestamp, "status": self.status, "valid_until": self.valid_until,
                 "n_visible": self.n_visible, **{k: np.asarray(getattr(self, k), float).tolist()
@@ -86,20 +81,6 @@ def _zero_command(t, status, frame, pose=None, error=None, n_visible=0, valid_un
     return Command(timestamp=float(t), status=status, twist=np.zeros(6), joint_velocities=np.zeros(6), u=np.zeros(5),
                    pose=nan6 if pose is None else pose, error=nan5 if error is None else error, n_visible=int(n_visible),
                    valid_until=float(t) if valid_until is None else float(valid_until), frame=int(frame))
-
-
-def _compiled():
-    """(nominal frame step, cold start, frame step with a measured interval)."""
-    return (*compiled_frame_step(), _step_with_interval())
-
-
-@functools.lru_cache(maxsize=1)
-def _step_with_interval():
-    import jax
-
-    from .sim import closed_loop
-
-    return jax.jit(closed_loop.step_from_pixels)
 
 
 def _load_params(params, controller):
@@ -186,7 +167,10 @@ class Servo:
         check_positive("timeout", self.timeout)
         #: The ArUco detector frames go through (None for colour discs).
         self.detector = self.target.detector() if self.target is not None else None
-        self._step, self._init, self._step_dt = _compiled()
+        # The rendered loop's compiled frame step and cold start; a measured
+        # interval (step_from_pixels' dt) is a second trace of the same step.
+        self._step, self._init = compiled_frame_step()
+        self.frames = 0
         self.reset()
 
     # -- set-up -----------------------------------------------------------
@@ -207,7 +191,6 @@ class Servo:
         self._state = None  # the loop's SimState (its joints replaced by the measured ones each frame)
         self._last_t = None
         self._last = None
-        self.frames = getattr(self, "frames", 0)
 
     def stop(self, timestamp: float | None = None) -> Command:
         """Stop now: a zero "stopped" command, and the estimator restarts on the next frame."""
@@ -217,9 +200,24 @@ class Servo:
         return self._last
 
     # -- inputs -----------------------------------------------------------
+    def detect(self, frame):
+        """The target's :class:`jaxvs.vision.Detection` in an RGB (H, W, 3)
+        (or, for ArUco, gray (H, W)) uint8 frame of the camera's size."""
+        from .vision.features import detect_markers
+
+        arr = np.asarray(frame)
+        if arr.shape[:2] != (self.camera.height, self.camera.width):
+            raise ValueError(f"frame_or_features: the frame is {arr.shape[1]}x{arr.shape[0]}, the camera "
+                             f"{self.camera.width}x{self.camera.height}")
+        if self.target is not None:
+            return self.target.detect(arr, self.camera, detector=self.detector)
+        if arr.ndim != 3:
+            raise ValueError("frame_or_features: colour-disc targets need an RGB (H, W, 3) frame")
+        return detect_markers(arr, int(np.shape(self.config.estimator.points_obj)[0]), self.camera)
+
     def _features(self, frame_or_features):
         """(pixels (n, 2) finite, visible (n,)) from an image or features."""
-        from .vision.features import Detection, detect_markers
+        from .vision.features import Detection
 
         n = int(np.shape(self.config.estimator.points_obj)[0])
         x = frame_or_features
@@ -230,15 +228,7 @@ class Servo:
         else:
             arr = np.asarray(x)
             if arr.dtype == np.uint8 and arr.ndim in (2, 3):
-                if arr.shape[:2] != (self.camera.height, self.camera.width):
-                    raise ValueError(f"frame_or_features: the frame is {arr.shape[1]}x{arr.shape[0]}, the camera "
-                                     f"{self.camera.width}x{self.camera.height}")
-                if self.target is not None:
-                    det = self.target.detect(arr, self.camera, detector=self.detector)
-                else:
-                    if arr.ndim != 3:
-                        raise ValueError("frame_or_features: colour-disc targets need an RGB (H, W, 3) frame")
-                    det = detect_markers(arr, n, self.camera)
+                det = self.detect(arr)
                 pixels, visible = det.pixels, det.visible
             elif arr.shape == (n, 2) and np.issubdtype(arr.dtype, np.floating):
                 pixels = arr.astype(np.float64)
@@ -262,7 +252,10 @@ class Servo:
         visible (n,)) or (n, 2) pixels with NaN where not seen [the jaxvs
         camera's pixels]; joint_positions (6,) [m, rad] measured when the
         frame was taken; timestamp [s] of the frame (increasing)."""
+        import jax
         import jax.numpy as jnp
+
+        from .sim.closed_loop import camera_twist
 
         t = float(timestamp)
         if not math.isfinite(t):
@@ -279,10 +272,6 @@ class Servo:
         timed_out = self._last_t is not None and t - self._last_t > self.timeout
         if timed_out:
             self.reset()
-        import dataclasses as dc
-
-        import jax
-
         dtype = np.dtype(jnp.zeros(()).dtype)  # float32, or float64 under jax_enable_x64
         q_j = np.asarray(q, dtype)
         pix_j = np.asarray(pixels, dtype)
@@ -295,7 +284,7 @@ class Servo:
         else:
             dt = t - self._last_t
         self._last_t = t
-        state = dc.replace(self._state, q=jnp.asarray(q_j))
+        state = dataclasses.replace(self._state, q=jnp.asarray(q_j))
         world = np.zeros(6, dtype)  # the true target pose is unknown here: only the record's "true" fields use it
         # The nominal interval runs the simulator's own compiled frame step
         # (the numbers of the simulated loop, bit for bit); any other
@@ -304,19 +293,17 @@ class Servo:
         if abs(dt - float(self.config.dt)) <= 1e-6 * float(self.config.dt):
             new, rec = self._step(self.gains, self.config, state, world, pix_j, visible)
         else:
-            new, rec = self._step_dt(self.gains, self.config, state, world, pix_j, visible, dt=jnp.asarray(dt, dtype))
+            new, rec = self._step(self.gains, self.config, state, world, pix_j, visible, dt=jnp.asarray(dt, dtype))
         self._state = new
         u, qdot, pose, error = (np.asarray(v, np.float64) for v in (rec.u, rec.qdot, rec.est_pose, rec.e_est))
         n_visible = int(np.sum(np.asarray(rec.visible)))
         if timed_out:  # the robot stood still: nothing of this frame's command ran
-            self._state = dc.replace(new, pending=jnp.zeros_like(new.pending), pose_rate=jnp.zeros_like(new.pose_rate))
+            self._state = dataclasses.replace(new, pending=jnp.zeros_like(new.pending), pose_rate=jnp.zeros_like(new.pose_rate))
             self._last = _zero_command(t, "stopped", frame, pose, error, n_visible, t + self.timeout)
             return self._last
         if bool(np.asarray(rec.stopped)):
             self._last = _zero_command(t, "target lost", frame, pose, error, n_visible, t + self.timeout)
             return self._last
-        from .sim.closed_loop import camera_twist
-
         twist = np.asarray(camera_twist(np.asarray(u, dtype), np.asarray(pose[:3], dtype)), np.float64)
         self._last = Command(timestamp=t, status="tracking", twist=twist, joint_velocities=qdot, u=u, pose=pose,
                              error=error, n_visible=n_visible, valid_until=t + self.timeout, frame=frame)
