@@ -130,6 +130,68 @@ def test_cholesky_never_nan_and_exact_on_pd():
         np.testing.assert_allclose(L @ L.T, np.asarray(P_sing), atol=2e-4 * np.abs(np.asarray(P_sing)).max())
 
 
+@pytest.mark.parametrize("n", [1, 2, 5, 6, 8, 12])
+def test_unrolled_factorizations_equal_the_loops(n, monkeypatch):
+    """The GPU form of the small factorizations (straight-line columns) is
+    the CPU form's algorithm: the same factor and solves (to rounding: they
+    sum in another order), the same lifted pivots on singular and
+    indefinite matrices, and LAPACK's factor on positive definite ones."""
+    rng = np.random.default_rng(n)
+    M = rng.normal(size=(n, n))
+    P = M @ M.T + 1e-2 * np.eye(n)
+    B = rng.normal(size=(n, 3))
+    bad = [np.zeros((n, n)), -np.eye(n), np.ones((n, n)), np.diag(np.linspace(1.0, -1e-12, n))]
+    out = {}
+    with jax.enable_x64(True):
+        for form in ("looped", "unrolled"):
+            monkeypatch.setattr(_linalg, "FORM", form)
+            f = jax.jit(lambda A, B: (_linalg.cholesky(A), _linalg.cho_solve(_linalg.cholesky(A), B),
+                                      _linalg.solve_lower(_linalg.cholesky(A), B[:, 0])))
+            out[form] = [f(jnp.asarray(A), jnp.asarray(B)) for A in [P] + bad]
+            out[form + "32"] = jax.jit(jax.vmap(lambda A: _linalg.cholesky(A)))(jnp.asarray(np.stack([P, P + np.eye(n)]), jnp.float32))
+    L, X, x = out["unrolled"][0]
+    np.testing.assert_allclose(np.asarray(L), np.linalg.cholesky(P), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(X), np.linalg.solve(P, B), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(x), np.linalg.solve(np.linalg.cholesky(P), B[:, 0]), rtol=1e-10, atol=1e-12)
+    for looped, unrolled in zip(out["looped"], out["unrolled"]):
+        for a, b in zip(looped, unrolled):
+            assert np.all(np.isfinite(np.asarray(b)))
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(out["unrolled32"]), np.asarray(out["looped32"]), rtol=2e-6, atol=2e-6)
+    assert out["unrolled32"].dtype == jnp.float32
+
+
+def test_unrolled_form_runs_the_estimator_and_ik_as_the_loops_do(monkeypatch):
+    """Every factorization of the frame step in the GPU form (forced on the
+    CPU): the cascade (cold start, gate, UKO, KF) over 20 noisy frames and
+    the IK's steps give what the CPU form gives, in float64."""
+    from jaxvs.robot import RV2AJ, ik_step
+
+    cfg = E.default_estimator_config()
+    rng = np.random.default_rng(7)
+    poses = np.array([[0.01 * np.sin(0.3 * k), 0.005 * k / 20, 0.25, 0.1, -0.05, 0.02 * k / 20] for k in range(20)])
+    pix = np.stack([np.asarray(cam.project(cfg.camera, jnp.asarray(p), cfg.points_obj)[0]) for p in poses])
+    pix = pix + 0.5 * rng.normal(size=pix.shape)
+    q0 = np.asarray(RV2AJ.home) + rng.normal(scale=0.1, size=(5, 6))
+    twists = rng.normal(scale=0.05, size=(5, 5))
+
+    def run(pix, q0, twists):
+        s = E.init(cfg, pix[0])
+        s, est = jax.lax.scan(lambda s, p: E.step(cfg, s, p), s, pix[1:])
+        q_next, qdot, _ = jax.vmap(lambda q, t: ik_step(q, t, 1 / 30))(q0, twists)
+        return est.pose, est.cov, est.uko_cov, q_next, qdot
+
+    out = {}
+    with jax.enable_x64(True):
+        for form in ("looped", "unrolled"):
+            monkeypatch.setattr(_linalg, "FORM", form)
+            out[form] = jax.jit(run)(jnp.asarray(pix), jnp.asarray(q0), jnp.asarray(twists))
+    for name, a, b in zip(("pose", "cov", "uko_cov", "q_next", "qdot"), out["looped"], out["unrolled"]):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-8, atol=1e-12, err_msg=name)
+    err = np.abs(np.asarray(out["unrolled"][0]) - poses[1:])  # and it tracks the target
+    assert err[:, :3].max() < 5e-3 and err[:, 3:].max() < 0.1, err.max(0)
+
+
 def test_kf_matches_paper_matrices():
     F = np.asarray(kf.ca_transition(DT))
     Fp = F[np.ix_(kf.PAPER_ORDER, kf.PAPER_ORDER)]
