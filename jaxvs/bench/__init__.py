@@ -23,7 +23,7 @@ import numpy as np
 
 from ..camera import PAPER_FRAME_RATE
 
-__all__ = ["run", "DEFAULT_BATCHES", "plot_scaling"]
+__all__ = ["run", "DEFAULT_BATCHES", "plot_scaling", "compiled_memory_bytes"]
 
 DEFAULT_BATCHES = {"cpu": (1, 16, 256, 1024, 4096), "gpu": (1, 100, 1_000, 10_000, 30_000, 100_000)}
 DEFAULT_STEPS = {"cpu": 150, "gpu": 1050}
@@ -56,7 +56,9 @@ def _best(fn, repeats):
     return min(times), float(np.median(times))
 
 
-def _memory(compiled) -> int | None:
+def compiled_memory_bytes(compiled) -> int | None:
+    """A compiled program's memory (arguments + outputs + temporaries) from
+    XLA's memory analysis [bytes]; None where the backend has none."""
     try:
         m = compiled.memory_analysis()
         return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
@@ -81,7 +83,7 @@ def bench_closed_loop(batch: int, steps: int, device, repeats: int = 3, streamin
     fn = lambda: compiled(gains, cfg, traj, keys)  # noqa: E731
     jax.block_until_ready(fn())  # warm-up (first run)
     best, median = _best(fn, repeats)
-    mem = _memory(compiled)
+    mem = compiled_memory_bytes(compiled)
     return {"batch": batch, "steps": steps, "streaming": streaming, "compile_s": compile_s, "seconds": best,
             "seconds_median": median, "trajectory_steps_per_s": batch * steps / best,
             "memory_bytes": mem, "memory_bytes_per_trajectory": None if mem is None else mem / batch}
@@ -114,30 +116,41 @@ def bench_estimation(batch: int, frames: int, device, repeats: int = 3) -> dict:
 
 
 def bench_tuning(device, steps: int = 5) -> dict:
+    """The default tuner's optimizer step (value and gradient of the
+    objective through ``batch`` runs, then Adam) and, on the same runs, the
+    objective's forward pass alone: ``gradient_cost_ratio`` is what a
+    trajectory-step costs with its gradient, in forward trajectory-steps."""
     from tuning import TuneConfig
-    from tuning._tune import make_train_step
+    from tuning._tune import make_problem, make_train_step, objective_jit, take_runs
 
     config = TuneConfig()
+    horizon = int(round(config.duration * PAPER_FRAME_RATE))
     with jax.enable_x64(config.float64):
-        step, raw, opt_state, train, train_keys = make_train_step(config)
+        problem = make_problem(config)
+        step, raw, opt_state, train, train_keys = make_train_step(config, problem=problem)
         idx = np.arange(config.batch)
-        sub = jax.device_put(jax.tree_util.tree_map(lambda x: x[idx], train), device)
-        k = jax.device_put(train_keys[idx], device)
+        sub, k, faults = jax.device_put(take_runs(problem.sets["train"], idx), device)
         raw, opt_state = jax.device_put((raw, opt_state), device)
         t0 = time.perf_counter()
-        compiled = step.lower(raw, opt_state, sub, k).compile()
+        compiled = step.lower(raw, opt_state, sub, k, faults).compile()
         compile_s = time.perf_counter() - t0
-        extra = step.extra_args(k)
-        out = compiled(raw, opt_state, sub, k, *extra)
-        jax.block_until_ready(out)
+        extra = step.extra_args(k, faults)
+        jax.block_until_ready(compiled(raw, opt_state, sub, k, *extra))
         t0 = time.perf_counter()
         for _ in range(steps):
-            raw, opt_state, loss = compiled(raw, opt_state, sub, k, *extra)
-        jax.block_until_ready(loss)
+            out = compiled(raw, opt_state, sub, k, *extra)
+        jax.block_until_ready(out)
         dt = (time.perf_counter() - t0) / steps
-    return {"batch": config.batch, "horizon_steps": int(round(config.duration * PAPER_FRAME_RATE)), "float64": config.float64,
+        forward = objective_jit.lower(raw, problem.sim_config, sub, k, config.weights, config.phi, None, faults=faults,
+                                      limits=problem.limits, norm=step.norm).compile()
+        fwd = lambda: forward(raw, problem.sim_config, sub, k, faults=faults, norm=step.norm)  # noqa: E731
+        jax.block_until_ready(fwd())
+        fwd_s, _ = _best(fwd, steps)
+    return {"batch": config.batch, "horizon_steps": horizon, "float64": config.float64, "gradient": config.gradient,
             "compile_s": compile_s, "seconds_per_step": dt, "optimizer_steps_per_s": 1.0 / dt,
-            "trajectory_steps_per_s_with_gradient": config.batch * round(config.duration * PAPER_FRAME_RATE) / dt}
+            "trajectory_steps_per_s_with_gradient": config.batch * horizon / dt,
+            "forward_seconds": fwd_s, "trajectory_steps_per_s_forward": config.batch * horizon / fwd_s,
+            "gradient_cost_ratio": dt / fwd_s}
 
 
 def plot_scaling(result: dict, path) -> Path:
@@ -207,8 +220,10 @@ def run(device: str = "cpu", out=None, *, batches=None, steps: int | None = None
             say(f"UKO + KF batch {r['batch']:>7,}: {r['frame_updates_per_s']:>14,.0f} frame updates/s")
         if tuning:
             result["tuning"] = bench_tuning(dev)
-            say(f"tuning: {result['tuning']['optimizer_steps_per_s']:.2f} optimizer steps/s "
-                f"(batch {result['tuning']['batch']}, float64={result['tuning']['float64']})")
+            t = result["tuning"]
+            say(f"tuning: {t['optimizer_steps_per_s']:.2f} optimizer steps/s (batch {t['batch']}, float64={t['float64']}, "
+                f"{t['gradient']} gradient); a trajectory-step with its gradient costs {t['gradient_cost_ratio']:.2f} "
+                f"forward ones")
     if out is not None:
         out = Path(out)
         atomic_write_json(out, result)
