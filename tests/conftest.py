@@ -23,8 +23,64 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
     os.environ.update(JAX_COMPILATION_CACHE_DIR=_cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
 
+
+# XLA's legacy CPU fusion emitters for the test session: the same HLO
+# programs compiled 25-45 % faster (measured on the closed loop: forward
+# 17.5-19.8 s -> 9.5-11.5 s, its float64 gradient 43 -> 33 s, 2 loaded
+# cores), and the suite is compile-bound. They round differently in the last
+# bits (tests compare against references and invariants with tolerances, and
+# programs they compare bit for bit run under the same flags); README's
+# numbers come from XLA's defaults, which jaxvs itself never changes. The
+# flag is probed once in a subprocess (an XLA that no longer knows it aborts
+# on an unknown flag) and inherited by the workers, kernels and CLI
+# subprocesses. JAXVS_TEST_XLA_DEFAULTS=1 keeps XLA's defaults.
+_LEGACY_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _probe_xla_flag(flag):
+    import subprocess
+    import sys
+
+    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip(), JAX_PLATFORMS="cpu")
+    code = "import jax, jax.numpy as jnp; jax.jit(lambda x: x + 1)(jnp.ones(2)).block_until_ready()"
+    try:
+        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, timeout=120).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+if os.environ.get("JAXVS_TEST_XLA_DEFAULTS") != "1" and "JAXVS_TEST_XLA_PROBED" not in os.environ:
+    os.environ["JAXVS_TEST_XLA_PROBED"] = "1"  # the xdist workers inherit the result
+    if _LEGACY_EMITTERS.split("=")[0] not in os.environ.get("XLA_FLAGS", "") and _probe_xla_flag(_LEGACY_EMITTERS):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_LEGACY_EMITTERS}".strip()
+
 import hypothesis
 import pytest
+
+
+def _legacy_emitters_on() -> bool:
+    return _LEGACY_EMITTERS in os.environ.get("XLA_FLAGS", "").split()
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_pyfunc_call(pyfuncitem):
+    """A test marked ``xla_defaults`` checks a property of the program XLA's
+    default CPU code gives (one that another rounding does not keep): under
+    the session's legacy emitters it runs in a pytest subprocess with XLA's
+    defaults instead."""
+    if pyfuncitem.get_closest_marker("xla_defaults") is None or not _legacy_emitters_on():
+        return None
+    import subprocess
+    import sys
+
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if f != _LEGACY_EMITTERS)
+    env = dict(os.environ, XLA_FLAGS=flags, JAXVS_TEST_XLA_DEFAULTS="1")
+    env.pop("PYTEST_XDIST_WORKER", None)
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-n", "0", pyfuncitem.nodeid],
+                         cwd=str(pyfuncitem.config.rootpath), env=env, capture_output=True, text=True)
+    if run.returncode != 0:
+        pytest.fail(f"{pyfuncitem.nodeid} under XLA's default CPU code:\n{run.stdout[-6000:]}\n{run.stderr[-2000:]}", pytrace=False)
+    return True
 
 hypothesis.settings.register_profile("ci", deadline=None, max_examples=60, derandomize=True)
 hypothesis.settings.load_profile("ci")
@@ -52,14 +108,45 @@ def _release_compiled_programs():
 # left the 6-minute notebooks and tuning files to start late on one worker
 # while the other one idled. With --no-loadscope-reorder (pyproject.toml)
 # it keeps the collection order, and this hook makes it longest first. Seconds of test time per file on the 2-core machine (pytest
-# --durations=0); a file not listed goes after these, in its usual order.
+# --durations=0, with the legacy emitters); a file not listed goes after these, in its usual order.
 _FILE_SECONDS = {
-    "test_closed_loop.py": 404, "test_tuning.py": 351, "test_docs.py": 337, "test_reliability.py": 189,
-    "test_sharding.py": 148, "test_cli.py": 138, "test_pytrees.py": 135, "test_controllers.py": 128,
-    "test_robots.py": 127, "test_estimation.py": 123, "test_vision.py": 112, "test_safe_stop.py": 79,
-    "test_real_camera.py": 77, "test_limits.py": 61,
+    "test_closed_loop.py": 337, "test_tuning.py": 269, "test_docs.py": 256, "test_reliability.py": 154,
+    "test_sharding.py": 147, "test_estimation.py": 109, "test_vision.py": 94, "test_controllers.py": 78,
+    "test_pytrees.py": 72, "test_cli.py": 51, "test_robots.py": 43, "test_real_camera.py": 43, "test_limits.py": 41,
+    "test_safe_stop.py": 37,
 }
 
 
 def pytest_collection_modifyitems(session, config, items):
     items.sort(key=lambda item: -_FILE_SECONDS.get(item.path.name, 0))  # stable: a file's own order is kept
+
+
+# Where the suite's time goes (opt in: JAXVS_COMPILE_LOG=DIR): every XLA
+# compile or persistent-cache read (JAX's backend_compile_duration event:
+# its function name and seconds) and every trace to a jaxpr, per test, one
+# JSON line each in DIR/<worker>.jsonl. The suite is compile-bound; this is
+# what tells a test that compiles its own program from one that could share
+# another's. Summarize with `python tests/compile_log.py DIR`.
+_COMPILE_LOG = os.environ.get("JAXVS_COMPILE_LOG")
+_current_test = {"id": "(collection)"}
+
+if _COMPILE_LOG:
+    import json
+
+    from jax import monitoring
+
+    _log_file = os.path.join(_COMPILE_LOG, f"{os.environ.get('PYTEST_XDIST_WORKER', 'main')}.jsonl")
+    os.makedirs(_COMPILE_LOG, exist_ok=True)
+
+    def _on_duration(event, duration, **kwargs):
+        if event in ("/jax/core/compile/backend_compile_duration", "/jax/core/compile/jaxpr_trace_duration"):
+            with open(_log_file, "a") as f:
+                f.write(json.dumps({"test": _current_test["id"], "event": event.rsplit("/", 1)[-1],
+                                    "fun": kwargs.get("fun_name"), "s": round(duration, 4)}) + "\n")
+
+    monitoring.register_event_duration_secs_listener(_on_duration)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    _current_test["id"] = item.nodeid  # before the test's fixtures (a module fixture's compiles count to its first test)

@@ -403,11 +403,16 @@ def test_loop_and_estimator_trace_every_matmul_at_full_float32_precision():
     assert len(unwrapped) == len(dots) and any(d != highest for d in unwrapped)
 
 
+@pytest.mark.xla_defaults
 def test_filter_told_the_measured_small_pixel_noise_stays_finite_in_float32():
     """An estimator told 0.12 px (the measured extraction error) in float32:
     the UKO posterior is ~1e-7 of its broad prior, and the subtraction form of
     the covariance update lost all 4 of these runs to NaN; the Joseph form
-    keeps every covariance PSD and every run finite."""
+    keeps every covariance PSD and every run finite. This holds for the
+    program XLA's default CPU code gives, not for every rounding: compiled
+    with XLA's legacy CPU emitters, run 3's estimate jumps 22 mm / 14 deg at
+    frame 27 and is NaN from frame 35 (README, issue 21), so this runs under
+    XLA's defaults (tests/conftest.py)."""
     from jaxvs.estimation import default_estimator_config
 
     cfg = sim.default_sim_config(estimator=default_estimator_config(pixel_sigma=0.12), pixel_sigma=0.12)
