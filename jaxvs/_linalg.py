@@ -66,10 +66,10 @@ def cholesky(A, floor=None):
     if floor is None:
         floor = pivot_floor(A)
     floor = jnp.asarray(floor, A.dtype)
-    return _per_backend(cholesky_looped, cholesky_unrolled, A.shape[-1], A, floor)
+    return _per_backend(_cholesky_looped, _cholesky_unrolled, A.shape[-1], A, floor)
 
 
-def cholesky_looped(A, floor):
+def _cholesky_looped(A, floor):
     """:func:`cholesky` as a loop over the columns (the CPU form)."""
     n = A.shape[-1]
     idx = jnp.arange(n)
@@ -89,7 +89,7 @@ def cholesky_looped(A, floor):
     return jax.lax.fori_loop(0, n, column, jnp.zeros_like(A))
 
 
-def cholesky_unrolled(A, floor):
+def _cholesky_unrolled(A, floor):
     """:func:`cholesky` unrolled: column j is A[:, j] minus the sum over k < j
     of L[:, k] L[j, k], each a static slice (the GPU form)."""
     n = A.shape[-1]
