@@ -20,8 +20,8 @@ lowered (``jax.lax.platform_dependent``):
 - GPU (and any other backend): for n <= UNROLL_MAX the same recursions
   unrolled into straight-line column arithmetic (static slices, no dots and
   no loop), which XLA fuses into a few kernels. A loop there launches its
-  body's kernels once per column (~5 us each), which made the frame step's
-  ~40 small loops most of a GPU frame at small batch.
+  body's kernels once per column (~5 us each), and the frame step's program
+  holds ~25 while loops, most of them these.
 
 The two agree to float rounding (they sum in another order;
 tests/test_estimation.py checks both on CPU).

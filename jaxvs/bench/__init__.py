@@ -127,7 +127,7 @@ def bench_tuning(device, steps: int = 5) -> dict:
     horizon = int(round(config.duration * PAPER_FRAME_RATE))
     with jax.enable_x64(config.float64):
         problem = make_problem(config)
-        step, raw, opt_state, train, train_keys = make_train_step(config, problem=problem)
+        step, raw, opt_state, _, _ = make_train_step(config, problem=problem)
         idx = np.arange(config.batch)
         sub, k, faults = jax.device_put(take_runs(problem.sets["train"], idx), device)
         raw, opt_state = jax.device_put((raw, opt_state), device)
