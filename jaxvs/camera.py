@@ -51,6 +51,10 @@ __all__ = [
     "circle_target",
     "default_target",
     "DEFAULT_TARGET_SIDE",
+    "plausibility_problem",
+    "check_plausible",
+    "FIELD_OF_VIEW_RANGE_DEG",
+    "MAX_PIXEL_ASPECT",
 ]
 
 #: The paper's lens: f = 2.1 mm.
@@ -294,3 +298,83 @@ def default_target():
     and still fits the image at the Exp. I start (28 cm, 9 cm off-axis).
     """
     return square_target(DEFAULT_TARGET_SIDE)
+
+
+#: The fields of view [deg] a plausible camera has on both axes: a focal
+#: length given in metres or millimetres instead of pixels lands outside.
+FIELD_OF_VIEW_RANGE_DEG = (10.0, 170.0)
+#: Largest ratio |fx / fy| (or |fy / fx|) of a plausible camera (square pixels give 1).
+MAX_PIXEL_ASPECT = 2.0
+#: How far [px] distorting the undistorted image border may land from the border.
+_DISTORTION_ROUND_TRIP_PX = 0.5
+
+
+def plausibility_problem(camera: Camera) -> str | None:
+    """What makes ``camera`` implausible for a real sensor, or None.
+
+    Checked: finite intrinsics; the field of view 2 atan(size / 2|f|) on each
+    axis inside :data:`FIELD_OF_VIEW_RANGE_DEG`; |fx / fy| at most
+    :data:`MAX_PIXEL_ASPECT`; the principal point inside the image; and a
+    lens distortion that maps the image into itself: the image border's
+    points undistort (OpenCV's iterative ``undistortPoints``) to directions that
+    distort back onto them within half a pixel, and the radial map
+    r (1 + k1 r^2 + k2 r^4 + k3 r^6) increases out to the farthest of them
+    (a fold would show two directions at one pixel)."""
+    import math
+
+    values = {k: float(np.asarray(getattr(camera, k))) for k in ("fx", "fy", "cx", "cy")}
+    bad = [k for k, v in values.items() if not math.isfinite(v)]
+    if bad:
+        return f"{', '.join(bad)} not finite"
+    fx, fy, cx, cy = values["fx"], values["fy"], values["cx"], values["cy"]
+    if fx == 0 or fy == 0:
+        return "fx and fy must be non-zero"
+    lo, hi = FIELD_OF_VIEW_RANGE_DEG
+    for axis, f, size in (("x", fx, camera.width), ("y", fy, camera.height)):
+        fov = math.degrees(2.0 * math.atan(size / (2.0 * abs(f))))
+        if not lo <= fov <= hi:
+            return (f"f{axis} = {f:.6g} px gives a field of view of {fov:.4g} deg over {size} px; a camera has "
+                    f"{lo:g} to {hi:g} deg (is the focal length in pixels?)")
+    aspect = abs(fx / fy)
+    if not 1.0 / MAX_PIXEL_ASPECT <= aspect <= MAX_PIXEL_ASPECT:
+        return f"|fx / fy| = {aspect:.4g}: pixels that far from square (at most {MAX_PIXEL_ASPECT:g}) are no real sensor's"
+    if not (0.0 <= cx <= camera.width and 0.0 <= cy <= camera.height):
+        return f"the principal point ({cx:.6g}, {cy:.6g}) px lies outside the {camera.width}x{camera.height} image"
+    if camera.dist_coeffs is None:
+        return None
+    import cv2
+
+    d = np.asarray(camera.dist_coeffs, np.float64)
+    t = np.linspace(0.0, 1.0, 17)
+    w, h = float(camera.width), float(camera.height)
+    border = np.concatenate([np.stack([t * w, 0 * t], -1), np.stack([t * w, h + 0 * t], -1),
+                             np.stack([0 * t, t * h], -1), np.stack([w + 0 * t, t * h], -1)])
+    xy_d = (border - np.array([cx, cy])) / np.array([fx, fy])
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
+    src = xy_d.reshape(-1, 1, 2)
+    if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4
+        xy = cv2.undistortPointsIter(src, np.eye(3), d, None, None, criteria)
+    else:  # OpenCV 5: undistortPoints takes the criteria
+        xy = cv2.undistortPoints(src, np.eye(3), d, R=None, P=None, criteria=criteria)
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(xy)):
+        return f"dist_coeffs {d.tolist()} have no inverse over the image (undistorting its border fails)"
+    back = np.asarray(distort_normalized(d, xy), np.float64)
+    off = float(np.max(np.abs(back - xy_d) * np.abs([fx, fy])))
+    if not off <= _DISTORTION_ROUND_TRIP_PX:
+        return (f"dist_coeffs {d.tolist()} do not map the image into itself: the border's undistorted points distort "
+                f"back {off:.3g} px off")
+    r = np.linspace(0.0, float(np.max(np.hypot(xy[:, 0], xy[:, 1]))), 256)
+    slope = 1.0 + 3.0 * d[0] * r**2 + 5.0 * d[1] * r**4 + 7.0 * d[4] * r**6
+    if np.any(slope <= 0):
+        return (f"dist_coeffs {d.tolist()} fold the image: the radial distortion turns back at r = "
+                f"{r[np.argmax(slope <= 0)]:.3g} (normalized), inside the field of view")
+    return None
+
+
+def check_plausible(camera: Camera, name: str = "camera") -> Camera:
+    """``camera`` if :func:`plausibility_problem` finds nothing, else a ValueError naming ``name``."""
+    problem = plausibility_problem(camera)
+    if problem:
+        raise ValueError(f"{name}: implausible camera: {problem}")
+    return camera

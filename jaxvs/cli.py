@@ -711,7 +711,7 @@ def _cmd_servo(args) -> int:
         target = _render_target(args.target)
         try:
             servo = Servo(args.params, camera=args.camera, target=np.asarray(default_target()) if target is None else target,
-                          controller=args.controller)
+                          controller=args.controller, allow_unlimited=args.allow_unlimited)
         except ValueError as exc:
             flag = "--camera" if str(exc).startswith("camera") else "--params"
             raise CLIError(f"{flag}: {str(exc).split(': ', 1)[-1]}") from exc
@@ -925,6 +925,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target", choices=("aruco", "discs"), default="aruco",
                    help="the target in the video: an 8 cm ArUco marker (DICT_4X4_50 id 0, default) or the colour discs")
     p.add_argument("--controller", choices=("smc", "pbvs"), default=None, help="refuse a gains file of the other kind")
+    p.add_argument("--allow-unlimited", action="store_true",
+                   help="accept a gains file without command limits (jaxvs tune writes them; default: refuse it)")
     p.add_argument("--fps", type=float, default=None, help="frame rate for the timestamps (default: the video's)")
     p.add_argument("--out", default="runs/servo", help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

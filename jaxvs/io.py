@@ -41,7 +41,7 @@ from . import __version__
 from ._io_util import atomic_write_json, read_json
 from .control import AXES, LAWS, PAPER_SURFACE_SCALE, SWITCHES, Gains, PBVSGains
 
-__all__ = ["SCHEMA", "SCHEMA_VERSION", "save_gains", "load_gains", "read_gains_file", "UNITS",
+__all__ = ["SCHEMA", "SCHEMA_VERSION", "save_gains", "load_gains", "read_gains_file", "UNITS", "tuned_robot",
            "CAMERA_SCHEMA", "CAMERA_SCHEMA_VERSION", "save_camera", "load_camera", "read_camera_file"]
 
 SCHEMA = "jaxvs.gains"
@@ -119,11 +119,27 @@ def save_gains(path, gains: Gains, *, switch: str = "sat", law: str = "implicit"
     return atomic_write_json(path, payload)
 
 
+#: The keys of a gains file's ``limits`` record.
+_LIMITS_KEYS = {"beta_max", "source", "discrete"}
+
+
 def _limits_problem(limits, beta) -> str | None:
     """What is wrong with a limits record for gains with switching gain
-    ``beta`` (beta_max: 5 positive finite numbers, beta <= beta_max), or None."""
+    ``beta`` (beta_max: 5 positive finite numbers, beta <= beta_max; source:
+    a text or an object, with ``robot_name`` a text if present; discrete:
+    an object), or None."""
     if not isinstance(limits, dict) or "beta_max" not in limits:
         return "limits must be an object with beta_max (5 numbers, m/s and rad/s)"
+    unknown = set(limits) - _LIMITS_KEYS
+    if unknown:
+        return f"limits has unknown keys {sorted(unknown)} (it holds {sorted(_LIMITS_KEYS)})"
+    source = limits.get("source")
+    if source is not None and not isinstance(source, (str, dict)):
+        return f"limits.source must be a text or an object, got {type(source).__name__}"
+    if isinstance(source, dict) and "robot_name" in source and not isinstance(source["robot_name"], str):
+        return f"limits.source.robot_name must be a text, got {source['robot_name']!r}"
+    if limits.get("discrete") is not None and not isinstance(limits["discrete"], dict):
+        return f"limits.discrete must be an object, got {type(limits['discrete']).__name__}"
     bm = limits["beta_max"]
     if not (isinstance(bm, list) and len(bm) == 5
             and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in bm)):
@@ -137,6 +153,14 @@ def _limits_problem(limits, beta) -> str | None:
 
 def _fail(path, message):
     raise ValueError(f"invalid gains file {path}: {message}")
+
+
+def tuned_robot(data: dict) -> str | None:
+    """The name of the robot a gains file's command limits were computed for
+    (``limits.source.robot_name``), or None (no limits, or limits given by hand)."""
+    limits = data.get("limits")
+    source = limits.get("source") if isinstance(limits, dict) else None
+    return source.get("robot_name") if isinstance(source, dict) else None
 
 
 def read_gains_file(path) -> dict:
@@ -184,7 +208,7 @@ def read_gains_file(path) -> dict:
 def _check_header(path, data):
     if data["schema"] != SCHEMA:
         _fail(path, f"schema must be {SCHEMA!r}, got {data['schema']!r}")
-    if isinstance(data["schema_version"], bool) or data["schema_version"] != SCHEMA_VERSION:
+    if type(data["schema_version"]) is not int or data["schema_version"] != SCHEMA_VERSION:
         _fail(path, f"schema_version {data['schema_version']!r} is not supported (this jaxvs reads {SCHEMA_VERSION})")
     if data["axes"] != list(AXES):
         _fail(path, f"axes must be {list(AXES)}, got {data['axes']!r}")
@@ -238,6 +262,9 @@ def load_gains(path) -> Gains | PBVSGains:
     # written with another surface scale c' holds eps' = eps c' / c; the
     # loop uses the paper's c, so convert (exact for the paper's scale).
     values["eps"] = values["eps"] * (np.asarray(PAPER_SURFACE_SCALE, float) / np.asarray(data["surface_scale"], float))
+    if not np.all(np.abs(values["eps"]) <= MAX_GAIN):  # the cap holds after the conversion too (float32-safe)
+        _fail(path, f"eps in the paper's surface scale is {values['eps'].tolist()}, above {MAX_GAIN:g}: "
+                    f"the file's surface_scale {data['surface_scale']!r} is implausible")
     try:
         return Gains(**values)
     except ValueError as exc:
@@ -284,7 +311,10 @@ def save_camera(path, camera, *, calibration: dict | None = None, notes: str | N
 
 
 def read_camera_file(path) -> dict:
-    """Parse and validate a camera file; returns the JSON dict."""
+    """Parse and validate a camera file; returns the JSON dict. A camera
+    that no real sensor has (:func:`jaxvs.camera.plausibility_problem`: a
+    field of view outside 10-170 deg, a focal length in metres, a principal
+    point off the image, a distortion that folds the image) is refused."""
     path = Path(path)
     data = read_json(path, "camera file")
     if not isinstance(data, dict):
@@ -297,7 +327,7 @@ def read_camera_file(path) -> dict:
     missing = _CAMERA_REQUIRED - set(data)
     if missing:
         _camera_fail(path, f"missing keys {sorted(missing)}")
-    if isinstance(data["schema_version"], bool) or data["schema_version"] != CAMERA_SCHEMA_VERSION:
+    if type(data["schema_version"]) is not int or data["schema_version"] != CAMERA_SCHEMA_VERSION:
         _camera_fail(path, f"schema_version {data['schema_version']!r} is not supported (this jaxvs reads {CAMERA_SCHEMA_VERSION})")
     for k in ("width", "height"):
         v = data[k]
@@ -315,6 +345,13 @@ def read_camera_file(path) -> dict:
         _camera_fail(path, f"dist_coeffs must be 5 finite numbers (k1, k2, p1, p2, k3), got {d!r}")
     if data["pixel_convention"] != PIXEL_CONVENTION:
         _camera_fail(path, f"pixel_convention must be {PIXEL_CONVENTION!r}")
+    from .camera import Camera, plausibility_problem
+
+    problem = plausibility_problem(Camera(fx=float(data["fx"]), fy=float(data["fy"]), cx=float(data["cx"]),
+                                          cy=float(data["cy"]), width=data["width"], height=data["height"],
+                                          dist_coeffs=np.asarray(d, np.float64) if any(d) else None))
+    if problem:
+        _camera_fail(path, f"implausible camera: {problem}")
     return data
 
 

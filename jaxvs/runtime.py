@@ -27,7 +27,20 @@ What :meth:`Servo.update` guarantees:
   ``timeout``; :meth:`command_at` returns it before then and a zero
   "stopped" command after. A robot program must not run a command past it.
 * Irregular frames. The Kalman filter predicts over the measured interval
-  between timestamps (not the nominal 1/30 s); timestamps must increase.
+  between timestamps (not the nominal 1/30 s); timestamps must be finite
+  numbers and increase.
+* The frame gate. Features or a pose the target cannot produce
+  (:mod:`jaxvs.estimation.gate`: markers outside the image, coincident,
+  collinear, swapped or mirrored markers, a pose behind the camera, a
+  reprojection residual far above the pixel noise, a jump no target makes
+  in one frame) give a zero command with ``status`` "rejected" and the
+  reason in ``reason``; the estimator counts the frame as lost. The last
+  check before a command leaves: one that is not finite is zeroed, "rejected".
+  Every command is finite, always (``tests/test_gate.py`` fuzzes it).
+* Trusted inputs. A gains file must carry the command limits it was tuned
+  inside (``limits``; ``allow_unlimited=True`` overrides) and, when they
+  name a robot, be this servo's robot's; gains must be finite; the camera
+  must be a plausible one (:func:`jaxvs.camera.plausibility_problem`).
 
 The frame step is the simulator's own (``jaxvs.sim.closed_loop``: the
 cascade with the measured interval, the controller, the safe stop, the
@@ -45,14 +58,18 @@ import numpy as np
 
 from . import camera as camera_mod
 from ._validate import check_finite, check_positive, check_shape
+from .estimation import gate as gate_mod
 from .vision.loop import compiled_frame_step
 
 __all__ = ["Servo", "Command", "STATUSES", "DEFAULT_TIMEOUT_FRAMES"]
 
-#: The statuses of a :class:`Command`.
-STATUSES = ("tracking", "target lost", "stopped")
+#: The statuses of a :class:`Command` ("rejected": the frame gate refused
+#: the frame, or the command was not finite; ``Command.reason`` says which).
+STATUSES = ("tracking", "target lost", "stopped", "rejected")
 #: Default command time-out: three nominal frame periods (0.1 s at 30 fps).
 DEFAULT_TIMEOUT_FRAMES = 3
+#: Feature pixels are clipped to +-this [px] before the float32 step.
+_FAR_PX = 1e30
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,22 +86,37 @@ class Command:
     n_visible: int
     valid_until: float
     frame: int
+    reason: str = ""
 
     def as_dict(self) -> dict:
-        return {"frame": self.frame, "timestamp": self.timestamp, "status": self.status, "valid_until": self.valid_until,
+        return {"frame": self.frame, "timestamp": self.timestamp, "status": self.status, "reason": self.reason,
+                "valid_until": self.valid_until,
                 "n_visible": self.n_visible, **{k: np.asarray(getattr(self, k), float).tolist()
                                                 for k in ("twist", "joint_velocities", "u", "pose", "error")}}
 
 
-def _zero_command(t, status, frame, pose=None, error=None, n_visible=0, valid_until=None) -> Command:
+def _zero_command(t, status, frame, pose=None, error=None, n_visible=0, valid_until=None, reason="") -> Command:
     nan6, nan5 = np.full(6, np.nan), np.full(5, np.nan)
     return Command(timestamp=float(t), status=status, twist=np.zeros(6), joint_velocities=np.zeros(6), u=np.zeros(5),
                    pose=nan6 if pose is None else pose, error=nan5 if error is None else error, n_visible=int(n_visible),
-                   valid_until=float(t) if valid_until is None else float(valid_until), frame=int(frame))
+                   valid_until=float(t) if valid_until is None else float(valid_until), frame=int(frame), reason=reason)
 
 
-def _load_params(params, controller):
+def _time(name: str, value) -> float:
+    """A finite time [s] from ``value``, else a ValueError naming ``name``."""
+    try:
+        t = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number of seconds, got {value!r}") from None
+    if not math.isfinite(t):
+        raise ValueError(f"{name} must be a finite number of seconds, got {value!r}")
+    return t
+
+
+def _load_params(params, controller, allow_unlimited: bool = False):
     """(gains, law, switch, controller, file metadata or None) from gains or a gains file."""
+    import jax
+
     from . import io
     from .control import Gains, PBVSGains
 
@@ -94,6 +126,9 @@ def _load_params(params, controller):
             gains, meta = io.load_gains(params), io.read_gains_file(params)
         except (FileNotFoundError, ValueError) as exc:
             raise ValueError(f"params: {exc}") from exc
+        if meta.get("controller", "smc") == "smc" and "limits" not in meta and not allow_unlimited:
+            raise ValueError(f"params: {params} carries no command limits (its 'limits'): nothing bounds what its gains "
+                             f"command; tune it with jaxvs tune, or pass allow_unlimited=True")
     else:
         gains = params
     if isinstance(gains, PBVSGains):
@@ -102,6 +137,9 @@ def _load_params(params, controller):
         kind = "smc"
     else:
         raise ValueError(f"params must be jaxvs Gains, PBVSGains or a gains file's path, got {type(params).__name__}")
+    leaves = [np.asarray(v, np.float64) for v in jax.tree_util.tree_leaves(gains)]
+    if not all(np.all(np.isfinite(v)) for v in leaves):
+        raise ValueError("params: the gains hold non-finite values (a pytree operation skips the checks Gains(...) makes)")
     if controller is not None and controller != kind:
         raise ValueError(f"params: {'the file ' + str(params) if meta else 'these gains'} hold {kind.upper()} gains, "
                          f"but the servo was asked for controller={controller!r}")
@@ -126,14 +164,16 @@ class Servo:
     periods); controller: "smc" or "pbvs" to insist on (a gains file of
     the other kind is refused); pixel_sigma [px]: the feature noise the
     estimator assumes (default 0.5 px: the rendered discs' and ArUco
-    corners' measured errors are 0.11 and ~0.3 px, see README)."""
+    corners' measured errors are 0.11 and ~0.3 px, see README);
+    allow_unlimited: accept a gains file without command limits."""
 
     def __init__(self, params, camera=None, target=None, robot=None, *, config=None, timeout: float | None = None,
-                 controller: str | None = None, pixel_sigma: float = camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA):
+                 controller: str | None = None, pixel_sigma: float = camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA,
+                 allow_unlimited: bool = False):
         from . import io
         from .sim import default_sim_config
 
-        self.gains, law, switch, kind, meta = _load_params(params, controller)
+        self.gains, law, switch, kind, meta = _load_params(params, controller, allow_unlimited)
         if isinstance(camera, (str, Path)):
             try:
                 camera = io.load_camera(camera)
@@ -142,6 +182,7 @@ class Servo:
         self.camera = camera_mod.paper_camera() if camera is None else camera
         if not isinstance(self.camera, camera_mod.Camera):
             raise ValueError(f"camera must be a jaxvs Camera or a camera file's path, got {type(self.camera).__name__}")
+        camera_mod.check_plausible(self.camera)
         self.target, points = self._target(target)
         if config is None:
             from .estimation import default_estimator_config
@@ -157,8 +198,8 @@ class Servo:
             raise ValueError("robot: pass the robot or a config that has it, not both")
         self.config = config
         self.robot = config.robot
-        if meta and isinstance(meta.get("limits"), dict):
-            tuned_for = meta["limits"].get("robot_name")
+        if meta:
+            tuned_for = io.tuned_robot(meta)
             if tuned_for is not None and tuned_for != self.robot.name:
                 raise ValueError(f"params: {params} was tuned for the robot {tuned_for!r} (its command limits); "
                                  f"this servo drives {self.robot.name!r}")
@@ -194,7 +235,7 @@ class Servo:
 
     def stop(self, timestamp: float | None = None) -> Command:
         """Stop now: a zero "stopped" command, and the estimator restarts on the next frame."""
-        t = self._last_t if timestamp is None else float(timestamp)
+        t = self._last_t if timestamp is None else _time("timestamp", timestamp)
         self.reset()
         self._last = _zero_command(0.0 if t is None else t, "stopped", self.frames)
         return self._last
@@ -241,7 +282,8 @@ class Servo:
                              f"{pixels.shape} and {visible.shape}")
         visible = visible & np.all(np.isfinite(pixels), -1)
         fill = np.array([float(np.asarray(self.camera.cx)), float(np.asarray(self.camera.cy))])
-        return np.where(visible[:, None], pixels, fill), visible
+        # Far off the image stays far off in float32 (the frame gate refuses it), never inf.
+        return np.where(visible[:, None], np.clip(pixels, -_FAR_PX, _FAR_PX), fill), visible
 
     # -- the frame --------------------------------------------------------
     def update(self, frame_or_features, joint_positions, timestamp) -> Command:
@@ -257,9 +299,7 @@ class Servo:
 
         from .sim.closed_loop import camera_twist
 
-        t = float(timestamp)
-        if not math.isfinite(t):
-            raise ValueError(f"timestamp must be finite, got {timestamp!r}")
+        t = _time("timestamp", timestamp)
         if self._last_t is not None and t <= self._last_t:
             raise ValueError(f"timestamp must increase: {t} after {self._last_t}")
         q = np.asarray(joint_positions, np.float64)
@@ -275,7 +315,8 @@ class Servo:
         dtype = np.dtype(jnp.zeros(()).dtype)  # float32, or float64 under jax_enable_x64
         q_j = np.asarray(q, dtype)
         pix_j = np.asarray(pixels, dtype)
-        if self._state is None:
+        cold = self._state is None
+        if cold:
             if not visible.all():  # cold start needs the whole target
                 self._last = _zero_command(t, "stopped" if timed_out else "target lost", frame, n_visible=int(visible.sum()))
                 return self._last
@@ -297,21 +338,33 @@ class Servo:
         self._state = new
         u, qdot, pose, error = (np.asarray(v, np.float64) for v in (rec.u, rec.qdot, rec.est_pose, rec.e_est))
         n_visible = int(np.sum(np.asarray(rec.visible)))
+        code = int(np.asarray(rec.rejected))
+        held = dataclasses.replace(new, pending=jnp.zeros_like(new.pending), pose_rate=jnp.zeros_like(new.pose_rate))
+        if code in gate_mod.REFUSED:  # impossible features or pose: no motion, and a cold start is undone
+            self._state = None if cold else held
+            self._last = _zero_command(t, "rejected", frame, pose, error, n_visible, t + self.timeout, gate_mod.reason(code))
+            return self._last
         if timed_out:  # the robot stood still: nothing of this frame's command ran
-            self._state = dataclasses.replace(new, pending=jnp.zeros_like(new.pending), pose_rate=jnp.zeros_like(new.pose_rate))
+            self._state = held
             self._last = _zero_command(t, "stopped", frame, pose, error, n_visible, t + self.timeout)
             return self._last
+        reason = "" if code == gate_mod.ACCEPTED else gate_mod.reason(code)
         if bool(np.asarray(rec.stopped)):
-            self._last = _zero_command(t, "target lost", frame, pose, error, n_visible, t + self.timeout)
+            self._last = _zero_command(t, "target lost", frame, pose, error, n_visible, t + self.timeout, reason)
             return self._last
         twist = np.asarray(camera_twist(np.asarray(u, dtype), np.asarray(pose[:3], dtype)), np.float64)
+        if not (np.all(np.isfinite(twist)) and np.all(np.isfinite(qdot)) and np.all(np.isfinite(u))):
+            self._state = held  # the last check before a command leaves
+            self._last = _zero_command(t, "rejected", frame, pose, error, n_visible, t + self.timeout,
+                                       gate_mod.reason(gate_mod.NON_FINITE_COMMAND))
+            return self._last
         self._last = Command(timestamp=t, status="tracking", twist=twist, joint_velocities=qdot, u=u, pose=pose,
-                             error=error, n_visible=n_visible, valid_until=t + self.timeout, frame=frame)
+                             error=error, n_visible=n_visible, valid_until=t + self.timeout, frame=frame, reason=reason)
         return self._last
 
     def command_at(self, now: float) -> Command:
         """The last command while it is valid (``now <= valid_until``), else a zero "stopped" one."""
-        now = float(now)
+        now = _time("now", now)
         if self._last is None or now > self._last.valid_until:
             return _zero_command(now, "stopped", self.frames)
         return self._last

@@ -85,6 +85,25 @@ def test_jaxvs_calibrate_recovers_the_rendering_camera(tmp_path, capsys):
         calibrate_camera([cv2.imread(str(images / "view00.png"))] * 6, Checkerboard(7, 5, 0.02))
 
 
+def test_implausible_camera_files_are_refused(tmp_path, capsys):
+    """A focal length in metres, a degenerate one, a principal point off the
+    image, a distortion that folds the image: load_camera, tune --check and
+    simulate refuse each (jaxvs.camera.plausibility_problem)."""
+    good = json.loads(io.save_camera(tmp_path / "c.json", TRUE).read_text())
+    cases = {"metres": dict(fx=-0.0036, fy=-0.0036), "tiny": dict(fx=1e-300, fy=1e-300), "off": dict(cx=900.0),
+             "fold": dict(dist_coeffs=[0.0, 0.6, 0.0, 0.0, -3.0]), "aspect": dict(fy=1000.0)}
+    for name, change in cases.items():
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps({**good, **change}))
+        with pytest.raises(ValueError, match="implausible camera"):
+            io.load_camera(path)
+        for argv in (["tune", "--check", "--camera", str(path), "--out", str(tmp_path / "t")],
+                     ["simulate", "--camera", str(path), "--out", str(tmp_path / "s")]):
+            assert cli.main(argv) == 2, (name, argv)
+            assert "implausible camera" in capsys.readouterr().err
+    assert cam.plausibility_problem(TRUE) is None and cam.plausibility_problem(cam.paper_camera()) is None
+
+
 def test_camera_files_round_trip_and_bad_files_raise(tmp_path):
     path = io.save_camera(tmp_path / "c.json", TRUE, calibration={"rms_px": 0.1})
     back = io.load_camera(path)
@@ -151,8 +170,11 @@ def rendered_run(tmp_path_factory):
     estimated with the distorted model): 1 s."""
     import dataclasses
 
+    from jaxvs.sim.limits import command_limits
+
     root = tmp_path_factory.mktemp("servo")
-    gains = io.save_gains(root / "table1.json", paper_gains("sat"))
+    cmd = command_limits()  # the RV-2AJ's at HOME, as jaxvs tune records them
+    gains = io.save_gains(root / "table1.json", paper_gains("sat"), limits={"beta_max": list(cmd.beta_max), "source": cmd.as_dict()})
     lens = dataclasses.replace(cam.paper_camera(pixel_pitch=cam.PAPER_PIXEL_PITCH * 2, width=320, height=240),
                                dist_coeffs=np.array([-0.25, 0.07, 0.0, 0.0, 0.0]))
     camera = io.save_camera(root / "cam320.json", lens)
@@ -262,3 +284,8 @@ def test_servo_status_timeout_and_irregular_frames(rendered_run):
         Servo(str(gains), controller="pbvs")
     with pytest.raises(ValueError, match="camera"):
         Servo(str(gains), camera=str(root / "missing.json"))
+    # The file's limits name the robot they were computed for (limits.source.robot_name).
+    from jaxvs.robot import UR5E
+
+    with pytest.raises(ValueError, match="was tuned for the robot 'rv2aj_gantry'"):
+        Servo(str(gains), camera=str(camera), robot=UR5E)

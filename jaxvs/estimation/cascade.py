@@ -9,7 +9,9 @@ The UKO prior is deliberately broad, not the KF prediction's covariance:
 otherwise the KF would count its own prediction twice.
 
 Frames with fewer than ``min_features`` visible markers skip the
-measurement (the KF only predicts) and are flagged in the estimate.
+measurement (the KF only predicts) and are flagged in the estimate, and so
+do frames the frame gate refuses (:mod:`jaxvs.estimation.gate`: features or
+a pose the target cannot produce); ``Estimate.rejected`` says why.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from .. import camera as camera_mod
 from .._pytree import pytree_dataclass
 from .._validate import check_int, check_positive, check_shape, is_concrete
 from ..camera import Camera
+from . import gate as gate_mod
+from .gate import FrameGate
 from .kf import KFState, ca_process_noise, ca_transition, kf_predict, kf_update, pose_residual
 from .ukf import UKFParams, sigma_points, symmetrize, unscented_transform
 from .uko import DEFAULT_SPREAD, broad_prior, measurement_function, initial_guess, uko_iterate_pose
@@ -68,6 +72,9 @@ class EstimatorConfig:
     blob, a reflection); the min_features markers closest to the prediction
     are always kept (a large real motion is not thrown away), and nothing is
     gated in the frame after a loss. None: no gating.
+    frame_gate: the frame gate's thresholds (:class:`~jaxvs.estimation.gate.FrameGate`;
+    ``FrameGate(enabled=False)`` turns it off): a frame with features or a
+    UKO pose the target cannot produce is not measured.
     """
 
     camera: Camera
@@ -86,8 +93,11 @@ class EstimatorConfig:
     ukf_params: UKFParams = dataclasses.field(default=UKFParams(), metadata=dict(static=True))
     planar: bool | None = dataclasses.field(default=None, metadata=dict(static=True))
     gate: float | None = dataclasses.field(default=GATE_CHI2_2DOF_999, metadata=dict(static=True))
+    frame_gate: FrameGate = dataclasses.field(default=FrameGate(), metadata=dict(static=True))
 
     def __post_init__(self):
+        if not isinstance(self.frame_gate, FrameGate):
+            raise ValueError(f"frame_gate must be a jaxvs.estimation.gate.FrameGate, got {type(self.frame_gate).__name__}")
         if self.gate is not None and not (np.isfinite(self.gate) and self.gate > 0):
             raise ValueError(f"gate must be None or a positive chi-square threshold, got {self.gate!r}")
         if is_concrete(self.points_obj):
@@ -140,7 +150,9 @@ class Estimate:
     posterior (velocity and acceleration are the target's own motion when
     the step was told the commanded motion); cov (18, 18); uko_pose (6,)
     and uko_cov (6, 6): the frame's UKO measurement; measured: whether the
-    KF used it; n_visible: visible markers; uko_iterations."""
+    KF used it; n_visible: visible markers; uko_iterations; rejected
+    (int32): why the frame was not measured, an index into
+    :data:`jaxvs.estimation.gate.REASONS` (0: it was)."""
 
     pose: jax.Array
     velocity: jax.Array
@@ -151,6 +163,7 @@ class Estimate:
     measured: jax.Array
     n_visible: jax.Array
     uko_iterations: jax.Array
+    rejected: jax.Array | int = 0
 
 
 def _visible(config, pixels, visible):
@@ -203,6 +216,11 @@ def init(config: EstimatorConfig, first_pixels, visible=None, init_pose=None) ->
     the KF at that pose with zero velocity and acceleration."""
     vis = _visible(config, first_pixels, visible)
     dtype = jnp.result_type(jnp.asarray(first_pixels), float)
+    fg = config.frame_gate
+    off_image = False
+    if fg.enabled:
+        inside = gate_mod.in_image(fg, config.camera, jnp.where(vis[:, None], jnp.asarray(first_pixels, dtype), 0.0))
+        off_image, vis = jnp.any(vis & ~inside), vis & inside
     if init_pose is None:
         guess = initial_guess(
             config.camera, config.points_obj, jnp.where(vis[:, None], first_pixels, 0.0), vis, planar=bool(config.planar)
@@ -220,6 +238,12 @@ def init(config: EstimatorConfig, first_pixels, visible=None, init_pose=None) ->
     )
     mean = jnp.concatenate([x[:6], jnp.zeros(12, dtype)])
     seen = jnp.sum(vis) >= config.min_features  # a cold start on fewer markers has no pose
+    if fg.enabled:  # nor one on features or a pose the target cannot produce
+        clean = jnp.where(vis[:, None], jnp.asarray(first_pixels, dtype), 0.0)
+        code = gate_mod.feature_code(fg, config.camera, config.points_obj, clean, vis, bool(config.planar))
+        code = jnp.where(code == gate_mod.ACCEPTED, gate_mod.pose_code(
+            fg, config.camera, config.points_obj, clean, vis, x[:6], config.pixel_sigma, x[:6], False, config.dt), code)
+        seen = seen & (code == gate_mod.ACCEPTED) & ~off_image
     return EstimatorState(kf=KFState(mean=mean, cov=cov), frames_lost=jnp.where(seen, 0, 1), measured_once=seen)
 
 
@@ -233,6 +257,11 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     vis = _visible(config, pixels, visible)
     dtype = state.kf.mean.dtype
     dt = config.dt if dt is None else jnp.asarray(dt, dtype)
+    fg = config.frame_gate
+    off_image = jnp.asarray(False)
+    if fg.enabled:  # a marker outside the image cannot have been detected there: the frame is refused
+        inside = gate_mod.in_image(fg, config.camera, jnp.where(vis[:, None], jnp.asarray(pixels, dtype), 0.0))
+        off_image, vis = jnp.any(vis & ~inside), vis & inside
     F = ca_transition(dt, dtype)
     Q = ca_process_noise(dt, jnp.asarray(config.jerk_std, dtype))
     pred = kf_predict(state.kf, F, Q, dt, control)
@@ -260,12 +289,27 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     broad = broad_prior(dtype=dtype)[:6, :6]
     informed = 4.0 * symmetrize(pred.cov[:6, :6]) + 1e-8 * jnp.eye(6, dtype=dtype)
     prior_cov = jnp.where(jnp.sum(vis) < n_pts, informed, broad)
+    if fg.enabled:
+        clean = jnp.where(vis[:, None], jnp.asarray(pixels, dtype), 0.0)
+        code = jnp.where(off_image, gate_mod.OUTSIDE_IMAGE,
+                         gate_mod.feature_code(fg, config.camera, config.points_obj, clean, vis, bool(config.planar)))
     x, P, iters = _uko(config, pixels, vis, pred.mean[:6], config.uko_iters, config.uko_tol, dtype, prior_cov)
     n_visible = jnp.sum(vis)
+    if fg.enabled:
+        code = jnp.where(code == gate_mod.ACCEPTED, gate_mod.pose_code(
+            fg, config.camera, config.points_obj, clean, vis, x[:6], config.pixel_sigma, pred.mean[:6],
+            state.frames_lost == 0, dt), code)
+    else:
+        code = jnp.int32(gate_mod.ACCEPTED)
     # Keep the measured angles on the prediction's branch: no 2 pi jumps.
     z = pred.mean[:6] + pose_residual(x[:6], pred.mean[:6])
     R = symmetrize(P[:6, :6]) + jnp.diag(jnp.square(jnp.asarray(config.r_floor_std, dtype)))
-    valid = (n_visible >= config.min_features) & jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(R))
+    enough = n_visible >= config.min_features
+    finite = jnp.all(jnp.isfinite(z)) & jnp.all(jnp.isfinite(R))
+    valid = enough & finite & (code == gate_mod.ACCEPTED)
+    rejected = jnp.where(off_image, gate_mod.OUTSIDE_IMAGE, jnp.where(
+        ~enough, gate_mod.TOO_FEW_FEATURES, jnp.where(code != gate_mod.ACCEPTED, code, jnp.where(
+            finite, gate_mod.ACCEPTED, gate_mod.NON_FINITE_ESTIMATE))))
     z = jnp.where(valid, z, pred.mean[:6])
     R = jnp.where(valid, R, jnp.eye(6, dtype=dtype))
     post, _ = kf_update(pred, z, R, valid=valid)
@@ -281,5 +325,6 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
         measured=valid,
         n_visible=n_visible,
         uko_iterations=iters,
+        rejected=rejected.astype(jnp.int32),
     )
     return new_state, est

@@ -29,6 +29,7 @@ from .._validate import check_positive, check_shape, is_concrete
 from ..control import PBVS, SMC, Controller, Gains, PBVSConfig, SMCConfig, check_controller, lyapunov, lyapunov_dot_fd, sliding_surface
 from ..estimation import EstimatorConfig, default_estimator_config
 from ..estimation import cascade
+from ..estimation.gate import NON_FINITE_COMMAND
 from ..robot import IKConfig, camera_jacobian, ik_step
 from ..robot.description import RV2AJ, Robot
 from ..robot.kinematics import link_frames
@@ -233,7 +234,10 @@ class Trace:
     Lyapunov function of S and its finite-difference rate; q, qdot (6)
     joints; visible (n,) markers; measured (bool) KF update used; stopped
     (bool) the safe stop held the command at zero this frame
-    (``SimConfig.stop_after_lost``)."""
+    (``SimConfig.stop_after_lost``); rejected (int32) why the frame was not
+    measured or its command not run, an index into
+    :data:`jaxvs.estimation.gate.REASONS` (0: accepted; the frame gate's
+    refusals, or a non-finite command, which is zeroed)."""
 
     true_relative: jax.Array
     est_pose: jax.Array
@@ -252,6 +256,7 @@ class Trace:
     visible: jax.Array
     measured: jax.Array
     stopped: jax.Array | None = None
+    rejected: jax.Array | None = None
 
 
 def error_from_pose(pose, desired_pose):
@@ -377,7 +382,8 @@ class Commanded:
     estimated error; v_target (5,) the target motion; relative_velocity (5,)
     the KF's e-dot; law (the law's SMCOutput: command, surface, limited);
     stopped (bool: the safe stop); u (5,) the command executed now (after
-    latency and the stop) and pending (the latency queue after this frame)."""
+    latency and the stop) and pending (the latency queue after this frame);
+    non_finite (bool): the law's command was not finite (it is zeroed, never queued)."""
 
     e_est: jax.Array
     v_target: jax.Array
@@ -386,6 +392,7 @@ class Commanded:
     stopped: jax.Array
     u: jax.Array
     pending: jax.Array
+    non_finite: jax.Array | bool = False
 
 
 @pytree_dataclass
@@ -411,6 +418,7 @@ class StepRecord:
     visible: jax.Array
     measured: jax.Array
     stopped: jax.Array
+    rejected: jax.Array
 
     def keys(self):
         return tuple(f.name for f in dataclasses.fields(self))
@@ -471,7 +479,8 @@ def control(params, config: SimConfig, state: SimState, estimated: Estimated) ->
     out = command(params, config, e_est, v_target, relative_velocity=relative_velocity,
                   target_acceleration=est.acceleration[:5])
     blind = ~jnp.asarray(est_state.measured_once) | (est_state.frames_lost > config.stop_after_lost)
-    u_now = jnp.where(blind, 0.0, out.u)
+    non_finite = ~jnp.all(jnp.isfinite(out.u))  # never executed, never queued
+    u_now = jnp.where(blind | non_finite, 0.0, out.u)
     if config.max_fault_latency:  # the delay is data: latency + faults.latency frames, a queue of the largest
         n_queue = state.pending.shape[0]
         delay = config.latency + jnp.clip(jnp.asarray(config.faults.latency, jnp.int32), 0, config.max_fault_latency)
@@ -485,7 +494,7 @@ def control(params, config: SimConfig, state: SimState, estimated: Estimated) ->
         # A stop overrides the queue: nothing computed before the loss runs after it.
         u_apply, pending = jnp.where(blind, 0.0, u_apply), jnp.where(blind, 0.0, pending)
     return Commanded(e_est=e_est, v_target=v_target, relative_velocity=relative_velocity, law=out, stopped=blind,
-                     u=u_apply, pending=pending)
+                     u=u_apply, pending=pending, non_finite=non_finite)
 
 
 def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimated: Estimated,
@@ -498,8 +507,12 @@ def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimate
     twist = camera_twist(commanded.u, est.pose[:3])
     q_next, qdot, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik, camera_jac=J_cam,
                                     robot=config.robot)
-    # Stopped, the robot holds still (no null-space motion either).
-    q_next, qdot = jnp.where(blind, state.q, q_next), jnp.where(blind, 0.0, qdot)
+    # Stopped, the robot holds still (no null-space motion either); so it
+    # does on a law's command or joint rates that are not finite (the last
+    # check before motion).
+    bad_rates = ~jnp.all(jnp.isfinite(qdot))
+    hold = blind | commanded.non_finite | bad_rates
+    q_next, qdot = jnp.where(hold, state.q, q_next), jnp.where(hold, 0.0, qdot)
     robot_limited = (ik_info.speed_scale < 1.0) | jnp.any(ik_info.at_limit)
     # The camera motion the robot actually made (after speed / joint limits).
     pose_rate = _pose_rate_from_twist(est.pose, J_cam @ qdot)
@@ -528,6 +541,8 @@ def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimate
         visible=jnp.asarray(sensed.visible, bool),
         measured=est.measured,
         stopped=blind,
+        rejected=jnp.where(commanded.non_finite | bad_rates, NON_FINITE_COMMAND,
+                           jnp.asarray(est.rejected, jnp.int32)).astype(jnp.int32),
     )
     new_state = SimState(q=q_next, estimator=estimated.state, pending=commanded.pending, pose_rate=pose_rate,
                          key=sensed.key, k=state.k + 1, e_true_prev=e_true)
