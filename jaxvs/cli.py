@@ -776,7 +776,8 @@ def _cmd_calibrate(args) -> int:
     board = parse_board(args.board)
     named = read_images(args.images)
     try:
-        result = calibrate_camera([im for _, im in named], board, min_views=args.min_views, names=[n for n, _ in named])
+        result = calibrate_camera([im for _, im in named], board, min_views=args.min_views, names=[n for n, _ in named],
+                                  fix_k3=args.fix_k3, fix_tangential=args.fix_tangential)
     except ValueError as exc:
         raise CLIError(f"--images {args.images}: {str(exc).removeprefix('images: ')}") from exc
     c = result.camera
@@ -787,6 +788,14 @@ def _cmd_calibrate(args) -> int:
           f"{result.rms_px:.3f} px")
     print(f"  {c.width}x{c.height}: fx {c.fx:.3f} fy {c.fy:.3f} cx {c.cx:.3f} cy {c.cy:.3f} px (continuous pixels: "
           f"OpenCV's cx, cy + 0.5); k1, k2, p1, p2, k3 = {d}")
+    sd = result.std
+    print("  std: " + " ".join(f"{k} {sd[k]:.3g}" for k in ("fx", "fy", "cx", "cy") if k in sd) + " px; at the corners "
+          + " ".join(f"{k} {v:.2g}" for k, v in result.corner_std_px().items()) + " px"
+          + (f" ({', '.join(result.fixed)} fixed at 0)" if result.fixed else ""))
+    print(f"  coverage {100 * result.coverage:.0f} % of the image; board tilt {result.tilt_deg[0]:.0f}-{result.tilt_deg[1]:.0f} "
+          f"deg, orientations spanning {result.tilt_spread_deg:.0f} deg")
+    for w in result.warnings():
+        print(f"jaxvs calibrate: warning: {w}", file=sys.stderr)
     if result.rejected:
         print(f"  board not found in: {', '.join(result.rejected)}")
     print(f"wrote {args.out}")
@@ -938,6 +947,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="checkerboard:COLSxROWS:SQUARE_M (inner corners, square side in m) or "
                         "charuco:COLSxROWS:SQUARE_M:MARKER_M[:DICT_4X4_50] (squares, square and marker sides in m)")
     p.add_argument("--min-views", type=_bounded_int(3, 10**4), default=6, help="fewest images with the board found (default 6)")
+    p.add_argument("--fix-k3", action="store_true", help="hold k3 at 0 (views that do not reach the image corners cannot fit it)")
+    p.add_argument("--fix-tangential", action="store_true", help="hold the tangential terms p1, p2 at 0")
     p.add_argument("--out", default="camera.json", help="output camera file (jaxvs.camera JSON)")
     p.set_defaults(func=_cmd_calibrate, out_kind="file")
     p = sub.add_parser("bench", help="throughput of the closed loop, estimator and tuner vs a NumPy + filterpy baseline")

@@ -50,17 +50,27 @@ def test_jaxvs_calibrate_recovers_the_rendering_camera(tmp_path, capsys):
     _check_intrinsics(c)
     data = json.loads(out.read_text())
     assert data["schema"] == "jaxvs.camera" and data["calibration"]["views"] >= 12 and data["calibration"]["rms_px"] < 0.3
+    # OpenCV's standard deviations, the coverage and the tilt range are reported, inside the bounds.
+    report = data["calibration"]
+    assert report["std"]["fx"] < 0.01 * c.fx and max(report["corner_std_px"].values()) < 1.0
+    assert report["coverage"] > 0.5 and report["tilt_spread_deg"] > 10 and report["warnings"] == []
+    assert "std: fx" in capsys.readouterr().out
     # The lens too: rays at the image edge land where TRUE puts them (to a pixel).
     xy = np.array([[-0.7, -0.5], [0.75, 0.55], [0.0, 0.6], [0.8, 0.0]])
     with jax.enable_x64(True):
         got = np.asarray(cam.project_points(c, np.c_[xy, np.ones(4)])[0])
         want = np.asarray(cam.project_points(TRUE, np.c_[xy, np.ones(4)])[0])
     assert np.max(np.abs(got - want)) < 1.0
-    print(capsys.readouterr().out)
     # ChArUco on the same renders is less accurate (measured over 4 seeds:
     # focal within 0.7 %, cy biased by 0.5-2.2 px; README), so a looser check.
+    # Its corners cover 47 % of the image: with k3 free the fitted polynomial
+    # folds before the image corners (refused: the lens would not map the
+    # image into itself), so k3 is held at zero.
     charuco = CharucoBoard(8, 6, 0.03, 0.0225)
-    result = calibrate_camera(_board_images(charuco, 14, (0.28, 0.42), seed=0, tilt=40), charuco)
+    views = _board_images(charuco, 14, (0.28, 0.42), seed=0, tilt=40)
+    with pytest.raises(ValueError, match="do not map the image into itself.*--fix-k3"):
+        calibrate_camera(views, charuco)
+    result = calibrate_camera(views, charuco, fix_k3=True)
     _check_intrinsics(result.camera, rel=0.01, px=3.0)
     assert len(result.views) >= 8 and result.rms_px < 0.5
     # Bad input: a board spec, too few views, an unreadable image, an empty folder.
@@ -83,6 +93,38 @@ def test_jaxvs_calibrate_recovers_the_rendering_camera(tmp_path, capsys):
     # A board that is not in the images: none found.
     with pytest.raises(ValueError, match="found in 0 of"):
         calibrate_camera([cv2.imread(str(images / "view00.png"))] * 6, Checkerboard(7, 5, 0.02))
+
+
+def test_calibrate_refuses_views_that_cannot_determine_the_camera(tmp_path, capsys):
+    """The view sets on which calibration used to exit 0 with a wrong camera
+    (8 copies of one view: fx 1206 / fy 1643 for 500; fronto-parallel views;
+    a board far and central only: k2 0.6, k3 -3) exit 2 with one line."""
+    board = Checkerboard(9, 6, 0.02)
+    one = _board_images(board, 1, (0.3, 0.5))[0]
+    sets = {"copies": ([one] * 8, "orientation spans"),
+            "fronto": (_board_images(board, 8, (0.3, 0.5), seed=3, tilt=0.5), "orientation spans"),
+            "central": ([r for r in _central_views(board)], "moves the image corners")}
+    for name, (images, reason) in sets.items():
+        folder = tmp_path / name
+        folder.mkdir()
+        for i, im in enumerate(images):
+            cv2.imwrite(str(folder / f"v{i}.png"), im[:, :, ::-1])
+        out = tmp_path / f"{name}.json"
+        assert cli.main(["calibrate", "--images", str(folder), "--board", board.spec(), "--out", str(out)]) == 2, name
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and reason in err and "cannot determine the camera" in err, (name, err)
+        assert not out.exists()
+    # --fix-k3 holds k3 at zero (the good set still calibrates).
+    good = calibrate_camera(_board_images(board, 12, (0.3, 0.5)), board, fix_k3=True, fix_tangential=True)
+    assert good.camera.dist_coeffs[4] == 0 and good.camera.dist_coeffs[2] == good.camera.dist_coeffs[3] == 0
+    assert "k3" not in good.std and good.fixed == ("k3", "p1", "p2")
+
+
+def _central_views(board):
+    poses = random_relative_poses(TRUE, board.points_obj, 9, seed=4, z_range=(0.75, 0.9), max_in_plane_deg=20,
+                                  max_tilt_deg=30, margin_px=200)
+    with SceneRenderer(TRUE, target=board, seed=4) as r:
+        return [r.render_relative(p) for p in poses]
 
 
 def test_implausible_camera_files_are_refused(tmp_path, capsys):
