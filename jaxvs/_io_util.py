@@ -8,14 +8,34 @@ import tempfile
 from pathlib import Path
 
 
+#: Every temp file jaxvs writes is named ``.NAME<random>.tmp`` or
+#: ``.NAME<random>.tmp.EXT`` (a video keeps its extension: the encoder picks
+#: its container by it): :func:`remove_stale_temp_files` removes both.
+TEMP_PATTERNS = (".*.tmp", ".*.tmp.*")
+
+
+def temp_file_beside(path, suffix: str = "") -> str:
+    """A new, empty temp file next to ``path`` (its name in :data:`TEMP_PATTERNS`),
+    with the mode of a finished output (0666 less the umask); returns its path."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.stem, suffix=".tmp" + suffix)
+    os.close(fd)
+    os.chmod(tmp, _output_mode())
+    return tmp
+
+
+def _output_mode() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask  # mkstemp makes 0600; outputs are for other programs to read
+
+
 def atomic_write_bytes(path, data: bytes) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
-    umask = os.umask(0)
-    os.umask(umask)
     try:
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs are for other programs to read
+        os.chmod(tmp, _output_mode())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -99,7 +119,8 @@ def read_json(path, what: str):
     Refused: more than :data:`MAX_JSON_BYTES`, nesting deeper than
     :data:`MAX_JSON_DEPTH`, an integer of more than :data:`MAX_INT_DIGITS`
     digits, a number of magnitude above :data:`MAX_JSON_NUMBER` (or NaN /
-    Infinity), bytes that are not UTF-8."""
+    Infinity), bytes that are not UTF-8, an object with a key twice (JSON
+    keeps the last silently: which one a writer meant is unknown)."""
     import math
 
     path = Path(path)
@@ -152,8 +173,16 @@ def read_json(path, what: str):
                     fail(f"nested deeper than {MAX_JSON_DEPTH} levels")
         elif ch in "]}":
             depth -= 1
+    def unique_keys(pairs):
+        obj = {}
+        for k, v in pairs:
+            if k in obj:
+                fail(f"the key {k!r} appears twice in one object")
+            obj[k] = v
+        return obj
+
     try:
-        data = json.loads(text, parse_int=parse_int, parse_float=parse_float,
+        data = json.loads(text, parse_int=parse_int, parse_float=parse_float, object_pairs_hook=unique_keys,
                           parse_constant=lambda c: fail(f"non-finite number {c}"))
     except json.JSONDecodeError as exc:
         fail(f"not valid JSON ({exc})")
@@ -192,11 +221,11 @@ def _pid_alive(pid: int) -> bool:
 
 
 def remove_stale_temp_files(folder) -> list:
-    """Delete the temp files an interrupted atomic write left in ``folder``
-    (``.NAME*.tmp``, see :func:`atomic_write_bytes`); call it under the
-    folder's lock. Returns the removed paths."""
+    """Delete the temp files an interrupted write left in ``folder`` (the
+    names of :data:`TEMP_PATTERNS`: :func:`atomic_write_bytes`, videos); call
+    it under the folder's lock. Returns the removed paths."""
     removed = []
-    for p in Path(folder).glob(".*.tmp"):
+    for p in sorted({p for pattern in TEMP_PATTERNS for p in Path(folder).glob(pattern)}):
         try:
             p.unlink()
             removed.append(p)
@@ -205,12 +234,43 @@ def remove_stale_temp_files(folder) -> list:
     return removed
 
 
+class _Guard:
+    """An OS lock (``flock``) on the folder itself around the check and
+    take-over of its lock file: two processes that find the same stale lock
+    cannot both take it (the one that unlinks second would remove the lock
+    the first just made). The kernel drops it when its process dies, so the
+    guard never goes stale, and it leaves no file behind."""
+
+    def __init__(self, folder):
+        self.path = Path(folder)
+        self.fd = None
+
+    def __enter__(self):
+        try:
+            import fcntl
+        except ImportError:  # no flock (Windows): the O_EXCL lock alone
+            return self
+        self.fd = os.open(self.path, os.O_RDONLY)
+        fcntl.flock(self.fd, fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc):
+        if self.fd is not None:
+            import fcntl
+
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+            os.close(self.fd)
+            self.fd = None
+        return False
+
+
 class OutputLock:
     """An exclusive lock on an output folder (``FOLDER/.jaxvs.lock`` holding
     the owner's pid): a second run on the same folder is refused with a
     ValueError naming the running process; a lock left by a process that no
-    longer exists (killed) is taken over. Entering also removes stale temp
-    files of killed writes. Use as a context manager."""
+    longer exists (killed) is taken over, by one process only (the check
+    and the take-over run under :class:`_Guard`). Entering also removes
+    stale temp files of killed writes. Use as a context manager."""
 
     def __init__(self, folder, what: str = "jaxvs"):
         self.folder = Path(folder)
@@ -220,6 +280,10 @@ class OutputLock:
 
     def __enter__(self):
         self.folder.mkdir(parents=True, exist_ok=True)
+        with _Guard(self.folder):
+            return self._take()
+
+    def _take(self):
         for _ in range(2):
             try:
                 fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)

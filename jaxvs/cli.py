@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
+from ._cli_checks import MAX_FPS, check_outputs_not_inputs, frame_rate
 from ._io_util import OutputLock, check_writable_file, check_writable_folder, jsonable
 from .control import paper_gains
 
@@ -175,6 +176,10 @@ def _trajectories(name: str, runs: int, seed: int, duration: float | None):
 
     from .sim import scenarios as S
 
+    from ._cli_checks import check_evaluation_fits
+
+    default = {"exp1": 5.0, "exp2": 35.0}.get(name, 10.0)
+    check_evaluation_fits(runs, int(round((duration or default) * PAPER_FRAME_RATE)), PAPER_FRAME_RATE)
     keys = jax.random.split(jax.random.key(seed), runs)
     if name == "exp1":
         return S.stack([S.exp1(duration or 5.0)] * runs)
@@ -594,8 +599,11 @@ def _beta_max(text: str) -> list:
         values = [float(v) for v in text.split(",")]
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be 5 comma-separated numbers (x, y, z, A, B), got {text!r}") from None
-    if len(values) != 5 or not all(math.isfinite(v) and v > 0 for v in values):
-        raise argparse.ArgumentTypeError(f"must be 5 positive finite numbers (m/s on x, y, z; rad/s on A, B), got {text!r}")
+    from .io import MAX_GAIN
+
+    if len(values) != 5 or not all(math.isfinite(v) and 0 < v <= MAX_GAIN for v in values):
+        raise argparse.ArgumentTypeError(f"must be 5 positive numbers up to {MAX_GAIN:g} (what a gains file holds; m/s on "
+                                         f"x, y, z; rad/s on A, B), got {text!r}")
     return values
 
 
@@ -706,8 +714,8 @@ def _cmd_servo(args) -> int:
             raise CLIError(f"--video: {video} has no readable frame")
         n_frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
         fps = args.fps or float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        if not fps > 0:
-            raise CLIError(f"--video: {video} does not say its frame rate; pass --fps")
+        if not 0 < fps <= MAX_FPS:  # NaN, inf or none from the container
+            raise CLIError(f"--video: {video} does not say a usable frame rate ({fps:g}); pass --fps")
         target = _render_target(args.target)
         try:
             servo = Servo(args.params, camera=args.camera, target=np.asarray(default_target()) if target is None else target,
@@ -936,7 +944,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=("smc", "pbvs"), default=None, help="refuse a gains file of the other kind")
     p.add_argument("--allow-unlimited", action="store_true",
                    help="accept a gains file without command limits (jaxvs tune writes them; default: refuse it)")
-    p.add_argument("--fps", type=float, default=None, help="frame rate for the timestamps (default: the video's)")
+    p.add_argument("--fps", type=frame_rate, default=None,
+                   help=f"frame rate for the timestamps, up to {MAX_FPS:g} frames/s (default: the video's)")
     p.add_argument("--out", default="runs/servo", help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_servo, out_kind="folder")
@@ -972,7 +981,9 @@ def main(argv: list[str] | None = None) -> int:
     kind = getattr(args, "out_kind", None)
     try:
         _resolve_defaults(args)
-    except CLIError as exc:
+        if getattr(args, "out", None) is not None:
+            check_outputs_not_inputs(args)
+    except (CLIError, ValueError) as exc:
         print(f"jaxvs {args.command}: error: {exc}", file=sys.stderr)
         return 2
     compiles = args.command in _COMPILING_COMMANDS

@@ -234,6 +234,110 @@ def test_divergence_keeps_the_best_gains_and_exits_3(tmp_path, capsys):
     assert summary["diverged"] is True and summary["steps_run"] == 0
     ck = np.load(out / "checkpoint.npz")
     assert all(np.all(np.isfinite(ck[k])) for k in ck.files if k.startswith("leaf") and ck[k].dtype.kind == "f")
+    # Resumed, the diverged run stays diverged: its record and the file's note survive.
+    code = cli.main(["tune", "--config", cfg, "--out", str(out), "--quiet", "--resume"])
+    assert code == cli.EXIT_DIVERGED, capsys.readouterr().err
+    assert json.loads((out / "tune_summary.json").read_text())["diverged"] is True
+    assert "diverged" in io.read_gains_file(out / "tuned_gains.json")["notes"]
+
+
+def test_resume_without_a_checkpoint_does_not_overwrite_a_finished_run(tuned, tmp_path, capsys):
+    out, cfg = tuned
+    copy = tmp_path / "run"
+    copy.mkdir()
+    (copy / "tuned_gains.json").write_bytes((out / "tuned_gains.json").read_bytes())
+    err = _one_line_error(capsys, cli.main(["tune", "--config", str(cfg), "--out", str(copy), "--resume"]))
+    assert "no checkpoint.npz" in err and "--force" in err
+    assert (copy / "tuned_gains.json").read_bytes() == (out / "tuned_gains.json").read_bytes()
+
+
+def test_a_checkpoint_knows_its_camera_files_contents(tmp_path):
+    """The identity a resume must match holds the camera's parameters: the
+    same path with other contents is another run."""
+    from jaxvs import camera as cam
+    from tuning._tune import _checkpoint_identity, _differences
+
+    path = io.save_camera(tmp_path / "cam.json", cam.paper_camera())
+    config = TuneConfig(**TINY, camera=str(path))
+    before = _checkpoint_identity(config, (np.zeros(3),))
+    io.save_camera(path, cam.paper_camera(pixel_pitch=cam.PAPER_PIXEL_PITCH * 1.01))
+    diff = _differences(before, _checkpoint_identity(config, (np.zeros(3),)))
+    assert diff and diff[0].startswith("camera:")
+    assert not _differences(before, before)
+
+
+def test_beta_max_is_bounded_by_what_a_gains_file_holds(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["tune", "--beta-max", "1e300,1,1,1,1", "--check", "--out", str(tmp_path / "t")])
+    assert exc.value.code == 2 and "up to 1e+06" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="at most 1e\\+06"):
+        TuneConfig(beta_max=(1e7, 1.0, 1.0, 1.0, 1.0))
+
+
+def test_no_output_replaces_an_input(tmp_path, capsys):
+    gains = io.save_gains(tmp_path / "g.json", C.paper_gains())
+    before = gains.read_bytes()
+    err = _one_line_error(capsys, cli.main(["evaluate", "--params", str(gains), "--out", str(gains)]))
+    assert "--out" in err and "--params" in err and gains.read_bytes() == before
+    images = tmp_path / "images"
+    images.mkdir()
+    (images / "v0.png").write_bytes(b"an image")
+    err = _one_line_error(capsys, cli.main(["calibrate", "--images", str(images), "--board", "checkerboard:9x6:0.02",
+                                            "--out", str(images / "v0.png")]))
+    assert "--images" in err and (images / "v0.png").read_bytes() == b"an image"
+    out = tmp_path / "sim"
+    err = _one_line_error(capsys, cli.main(["simulate", "--render", "--video", str(out / "camera_raw.mkv"), "--out", str(out)]))
+    assert "--video" in err and "camera_raw.mkv" in err and not out.exists()
+
+
+def test_json_files_with_a_key_twice_or_a_fractional_version_are_refused(tmp_path):
+    path = io.save_gains(tmp_path / "g.json", C.paper_gains())
+    text = path.read_text()
+    path.write_text(text.replace('"switch": "sat"', '"switch": "sat", "switch": "sign"'))
+    with pytest.raises(ValueError, match="'switch' appears twice"):
+        io.load_gains(path)
+    path.write_text(text.replace('"schema_version": 1', '"schema_version": 1.0'))
+    with pytest.raises(ValueError, match="schema_version 1.0"):
+        io.load_gains(path)
+    cam_path = io.save_camera(tmp_path / "c.json", __import__("jaxvs").paper_camera())
+    cam_path.write_text(cam_path.read_text().replace('"schema_version": 1', '"schema_version": 1.0'))
+    with pytest.raises(ValueError, match="schema_version 1.0"):
+        io.load_camera(cam_path)
+
+
+@pytest.mark.parametrize("limits, match", [
+    ({"beta_max": [1.0] * 5, "bogus": 1}, "unknown keys \\['bogus'\\]"),
+    ({"beta_max": [1.0] * 5, "source": 3}, "limits.source"),
+    ({"beta_max": [1.0] * 5, "source": {"robot_name": 7}}, "robot_name"),
+    ({"beta_max": [1.0] * 5, "discrete": "yes"}, "limits.discrete"),
+])
+def test_limits_records_are_checked(tmp_path, limits, match):
+    path = io.save_gains(tmp_path / "g.json", C.paper_gains())
+    data = json.loads(path.read_text())
+    data["limits"] = limits
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=match):
+        io.load_gains(path)
+
+
+def test_a_tiny_surface_scale_cannot_make_eps_infinite(tmp_path):
+    path = io.save_gains(tmp_path / "g.json", C.paper_gains("sat"))
+    data = json.loads(path.read_text())
+    data["surface_scale"] = [1e-300] * 5
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="surface_scale"):
+        io.load_gains(path)
+
+
+def test_evaluate_refuses_sizes_that_cannot_fit_before_making_them(capsys):
+    from jaxvs._cli_checks import check_evaluation_fits
+
+    err = _one_line_error(capsys, cli.main(["evaluate", "--runs", "100000", "--duration", "3600"]))
+    assert "--runs" in err and "--duration" in err and "at most --runs" in err
+    check_evaluation_fits(64, 300, 30.0, available=2**30)  # 64 x 300 frames: 1.8 MiB
+    # half of 8 GiB over 3600 s x 30 frames x 24 B x 4 (generation) per run: 414 runs
+    with pytest.raises(ValueError, match="at most --runs 414 at this duration"):
+        check_evaluation_fits(10**6, 3600 * 30, 30.0, available=2**33)
 
 
 # ---------------------------------------------------------------- output folders
@@ -256,6 +360,68 @@ def test_a_running_process_holds_the_output_folder(tmp_path, capsys):
         assert not (out / ".tuned_gains.json.abc.tmp").exists()
         assert (out / LOCK_NAME).read_text().split()[0] == str(os.getpid())
     assert not (out / LOCK_NAME).exists()
+
+
+_RACE = """
+import sys, time, importlib.util
+spec = importlib.util.spec_from_file_location("_io_util", sys.argv[1])
+m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)
+while time.time() < float(sys.argv[4]):
+    pass
+try:
+    with m.OutputLock(sys.argv[2], "race"):
+        t0 = time.time(); time.sleep(0.15)
+        with open(sys.argv[3], "a") as f:
+            f.write(f"{t0} {time.time()}\\n")
+except ValueError:
+    pass
+"""
+
+
+def test_a_stale_lock_is_taken_over_by_one_process_only(tmp_path):
+    """Six processes find the same stale lock at once: exactly one holds the
+    folder at a time (the check and take-over run under an flock of the
+    folder; without it, 12 of 15 such trials had two holders at once)."""
+    import time
+
+    import jaxvs._io_util as io_util
+
+    script = tmp_path / "race.py"
+    script.write_text(_RACE)
+    for trial in range(5):
+        folder, log = tmp_path / f"out{trial}", tmp_path / f"log{trial}"
+        folder.mkdir()
+        (folder / LOCK_NAME).write_text("999999999 a killed run\n")
+        start = time.time() + 1.0
+        procs = [subprocess.Popen([sys.executable, str(script), io_util.__file__, str(folder), str(log), str(start)])
+                 for _ in range(6)]
+        for p in procs:
+            assert p.wait(timeout=60) == 0
+        spans = sorted(tuple(map(float, line.split())) for line in log.read_text().splitlines())
+        assert spans and all(b[0] >= a[1] for a, b in zip(spans, spans[1:])), spans
+        assert not (folder / LOCK_NAME).exists()
+
+
+def test_killed_video_writes_are_cleaned_and_outputs_share_one_mode(tmp_path):
+    from jaxvs.vision import VideoWriter
+
+    out = tmp_path / "run"
+    out.mkdir()
+    leftovers = [out / ".annotatedq1w2e3.tmp.mp4", out / ".camera_rawx9.tmp.mkv", out / ".tuned_gains.json.abc.tmp"]
+    for p in leftovers:
+        p.write_bytes(b"partial")
+    keep = out / "notes.tmp.txt"  # not a jaxvs temp name
+    keep.write_text("mine")
+    with OutputLock(out):
+        assert not any(p.exists() for p in leftovers) and keep.exists()
+    old = os.umask(0o022)
+    try:
+        with VideoWriter(out / "v.mp4", 30.0, (64, 48)) as w:
+            w.write(np.zeros((48, 64, 3), np.uint8))
+        json_out = io.save_gains(out / "g.json", C.paper_gains())
+    finally:
+        os.umask(old)
+    assert (out / "v.mp4").stat().st_mode & 0o777 == json_out.stat().st_mode & 0o777 == 0o644
 
 
 def test_force_overwrites_a_finished_run(tuned, tmp_path):

@@ -111,6 +111,9 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     if (out / "tuned_gains.json").exists() and not (resume or force):
         raise ValueError(f"{out} already holds a tuned run (tuned_gains.json); pass --resume to continue it, "
                          f"--force to overwrite it, or choose another --out")
+    if resume and not force and (out / "tuned_gains.json").exists() and not (out / "checkpoint.npz").exists():
+        raise ValueError(f"{out} holds a finished run's gains (tuned_gains.json) but no checkpoint.npz to resume; "
+                         f"--resume would start afresh over them: pass --force to overwrite them, or choose another --out")
     if (out / "checkpoint.npz").exists() and not (resume or force):
         raise ValueError(f"{out} holds the checkpoint of an unfinished run; pass --resume to continue it, "
                          f"--force to start afresh, or choose another --out")

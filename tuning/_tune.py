@@ -20,7 +20,7 @@ from jaxvs import control as C
 from jaxvs import sim
 from jaxvs._io_util import atomic_savez
 from jaxvs.camera import PAPER_FRAME_RATE
-from jaxvs.io import load_camera, read_camera_file
+from jaxvs.io import MAX_GAIN, load_camera, read_camera_file
 from jaxvs.sim import scenarios as S
 from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
 from jaxvs.sim import limits as command_limits_mod
@@ -210,6 +210,9 @@ class TuneConfig:
             if (not isinstance(bm, (tuple, list)) or len(bm) != 5
                     or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not np.isfinite(x) or x <= 0 for x in bm)):
                 raise ValueError(f"TuneConfig.beta_max must be None or 5 positive finite numbers (x, y, z, A, B), got {bm!r}")
+            if any(x > MAX_GAIN for x in bm):  # the gains file could not hold the gains tuned inside it
+                raise ValueError(f"TuneConfig.beta_max must be at most {MAX_GAIN:g} on every axis (what a gains file "
+                                 f"holds, jaxvs.io.MAX_GAIN), got {bm!r}")
             object.__setattr__(self, "beta_max", tuple(float(x) for x in bm))
             if self.controller == "smc":
                 C.GainLimits(beta_max=self.beta_max).check(self.phi, name="TuneConfig.beta_max")
@@ -448,17 +451,19 @@ CHECKPOINT_VERSION = 2
 
 def _checkpoint_identity(config: TuneConfig, template) -> dict:
     """What a checkpoint must match to be resumed: the config (all but
-    ``devices``), the controller, and the tree structure and shapes of the
-    optimizer state."""
+    ``devices``; a camera file by its contents), the controller, and the
+    tree structure and shapes of the optimizer state."""
     fields = dataclasses.asdict(config)
     fields.pop("devices")
+    if config.camera is not None:  # the camera's parameters, not the file's name (its contents may change)
+        fields["camera"] = {k: v for k, v in read_camera_file(config.camera).items() if k in _CAMERA_HASH_KEYS}
     leaves, treedef = jax.tree_util.tree_flatten(template)
     identity = {"config": fields, "controller": config.controller, "treedef": str(treedef),
                 "shapes": [list(np.shape(x)) for x in leaves]}
     return json.loads(json.dumps(identity))  # tuples as the lists a stored identity reads back as
 
 
-def _save_checkpoint(path, identity, step, raw, opt_state, best_raw, best_val, history, bad, stopped):
+def _save_checkpoint(path, identity, step, raw, opt_state, best_raw, best_val, history, bad, stopped, diverged=False):
     leaves = jax.tree_util.tree_leaves((raw, opt_state, best_raw))
     if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves if np.issubdtype(np.asarray(x).dtype, np.floating)):
         raise ValueError("refusing to checkpoint non-finite raw gains or optimizer state")
@@ -466,6 +471,7 @@ def _save_checkpoint(path, identity, step, raw, opt_state, best_raw, best_val, h
     arrays.update(version=np.asarray(CHECKPOINT_VERSION), identity=np.asarray(json.dumps(identity, sort_keys=True)),
                   config_hash=np.asarray(_hash_text(identity["config"])),
                   step=np.asarray(step), best_val=np.asarray(best_val), bad=np.asarray(bad), stopped=np.asarray(bool(stopped)),
+                  diverged=np.asarray(bool(diverged)),
                   train_loss=np.asarray(history["train"], float), val_steps=np.asarray([s for s, _ in history["val"]], float),
                   val_loss=np.asarray([v for _, v in history["val"]], float),
                   cond_steps=np.asarray([s for s, _ in history.get("condition", [])], float),
@@ -497,8 +503,9 @@ class _Refused(ValueError):
 
 
 def _load_checkpoint(path, template, identity):
-    """(step, raw, opt_state, best_raw, best_val, history, bad, stopped) from
-    ``path``; ValueError naming the file if it is unreadable, of an older
+    """(step, raw, opt_state, best_raw, best_val, history, bad, stopped,
+    diverged) from ``path`` (diverged: the run stopped on a non-finite
+    objective; False in checkpoints that predate the field); ValueError naming the file if it is unreadable, of an older
     format, or written by a run whose config or structure differs."""
     import zipfile
 
@@ -525,7 +532,7 @@ def _load_checkpoint(path, template, identity):
                        "discrete": (list(zip(data["disc_steps"].astype(int).tolist(), data["disc_margin"].tolist()))
                                     if "disc_steps" in files else [])}
             return (int(data["step"]), raw, opt_state, best_raw, float(data["best_val"]), history, int(data["bad"]),
-                    bool(data["stopped"]))
+                    bool(data["stopped"]), bool(data["diverged"]) if "diverged" in files else False)
     except _Refused:
         raise
     except (OSError, KeyError, EOFError, ValueError, zipfile.BadZipFile) as exc:  # truncated, a pickle, a missing array
@@ -907,8 +914,8 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         start, stopped, diverged = 0, False, False
         resuming = resume and checkpoint is not None and Path(checkpoint).is_file()
         if resuming:  # refused before any compile if it is another run's
-            start, raw, opt_state, best_raw, best_val, history, bad, stopped = _load_checkpoint(
-                checkpoint, (raw, opt_state, raw), identity)
+            start, raw, opt_state, best_raw, best_val, history, bad, stopped, diverged = _load_checkpoint(
+                checkpoint, (raw, opt_state, raw), identity)  # a diverged run stays diverged on resume
         train_step, _, _, train, train_keys = make_train_step(config, initial, optimizer=optimizer, run_objective=run_objective,
                                                               controller=controller, robot=robot, problem=problem)
         train_faults = problem.sets["train"][2]
@@ -971,7 +978,7 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
                 break
         bar.close()
         if diverged and checkpoint is not None:  # the last finite state, so a resume does not redo the bad step blindly
-            _save_checkpoint(checkpoint, identity, done, raw, opt_state, best_raw, best_val, history, bad, True)
+            _save_checkpoint(checkpoint, identity, done, raw, opt_state, best_raw, best_val, history, bad, True, diverged=True)
         best = concrete_gains(physical(jax.tree_util.tree_map(np.asarray, best_raw), phi, controller, limits))
         normalization = None if problem.norm is None else dict(zip(TERMS, (float(v) for v in problem.norm)))
         return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=done, stopped_early=stopped and not diverged,

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +19,7 @@ from .. import camera as camera_mod
 from .. import geometry
 from ..robot import rv2aj
 from ..sim import closed_loop
+from .._io_util import temp_file_beside
 from ..sim.scenarios import Trajectory
 from .features import Detection, detect_markers
 from .render import SceneRenderer, model_to_image_pixels
@@ -222,8 +222,7 @@ class VideoWriter:
         if suffix not in (".mp4", ".mkv", ".avi", ".gif"):
             raise ValueError(f"video path must end in .mp4, .mkv, .avi or .gif, got {self.path}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, self._tmp = tempfile.mkstemp(dir=self.path.parent, prefix="." + self.path.stem, suffix=suffix)
-        os.close(fd)
+        self._tmp = temp_file_beside(self.path, suffix)  # the encoder picks its container by the suffix
         self._frames = []
         self._cv = None
         if suffix != ".gif":
