@@ -1,17 +1,13 @@
 """Up-front checks of ``jaxvs`` command lines that need no JAX: no output
-may replace one of the command's inputs, a frame rate must be one a video
-can have, and a Monte Carlo evaluation must fit in memory before anything
-is generated."""
+may replace one of the command's inputs, and a Monte Carlo evaluation must
+fit in memory before anything is generated."""
 
 from __future__ import annotations
 
-import argparse
-import math
 import os
 from pathlib import Path
 
-__all__ = ["outputs_of", "inputs_of", "check_outputs_not_inputs", "frame_rate", "MAX_FPS",
-           "check_evaluation_fits", "trajectory_bytes"]
+__all__ = ["outputs_of", "inputs_of", "check_outputs_not_inputs", "check_evaluation_fits", "trajectory_bytes"]
 
 #: The files each folder command writes inside its ``--out`` (and the flag
 #: that names a file written elsewhere).
@@ -24,9 +20,7 @@ _FOLDER_OUTPUTS = {
     "servo": ("commands.csv", "commands.json", "annotated.mp4"),
 }
 #: Flags that name a file a command reads.
-_INPUT_FLAGS = ("params", "pbvs_params", "camera", "config", "joints")
-#: The largest frame rate [frames/s] accepted (a video's container holds it; cameras run far below).
-MAX_FPS = 1000.0
+_INPUT_FLAGS = ("params", "pbvs_params", "camera", "config", "joints", "timestamps")
 
 
 def outputs_of(args) -> list:
@@ -48,7 +42,7 @@ def inputs_of(args) -> list:
     """(flag, path) of every file the command in ``args`` reads."""
     files = [(f"--{name.replace('_', '-')}", Path(getattr(args, name))) for name in _INPUT_FLAGS
              if isinstance(getattr(args, name, None), str)]
-    if args.command == "servo":
+    if args.command == "servo" and getattr(args, "video", None):
         files.append(("--video", Path(args.video)))
     if args.command == "calibrate" and Path(args.images).is_dir():
         files.extend(("--images", p) for p in sorted(Path(args.images).iterdir()) if p.is_file())
@@ -80,17 +74,6 @@ def check_outputs_not_inputs(args) -> None:
             if _same(out, path):
                 raise ValueError(f"{out_flag}: {out} is also the input {in_flag} {path}; writing it would replace the "
                                  f"input: choose another output")
-
-
-def frame_rate(text: str) -> float:
-    """An argparse type: a frame rate in (0, MAX_FPS] frames/s."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(v) and 0 < v <= MAX_FPS):
-        raise argparse.ArgumentTypeError(f"must be a frame rate in (0, {MAX_FPS:g}] frames/s, got {text[:40]!r}")
-    return v
 
 
 #: Host bytes of one trajectory frame (a float32 world pose) and how many

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from ._cli_checks import MAX_FPS, check_outputs_not_inputs, frame_rate
+from ._cli_checks import check_outputs_not_inputs
 from ._io_util import OutputLock, check_writable_file, check_writable_folder, jsonable
 from .control import paper_gains
 
@@ -50,6 +50,16 @@ def _positive_float(text):
         raise argparse.ArgumentTypeError(f"not a number: {text!r}")
     if not math.isfinite(v) or v <= 0:
         raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
+    return v
+
+
+def _nonnegative_float(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}")
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
     return v
 
 
@@ -694,49 +704,53 @@ _SERVO_COLUMNS = (["frame", "timestamp", "status", "n_visible"] + [f"twist_{a}" 
 
 
 def _cmd_servo(args) -> int:
-    import cv2
+    import warnings
+
     import numpy as np
 
     from ._io_util import atomic_write_json, atomic_write_text
     from ._progress import progress_bar
     from .camera import default_target
-    from .runtime import Servo
+    from .runtime import STATUSES, Servo
     from .sim.metrics import REPORT_SCALE
     from .vision import VideoWriter, draw_overlay
+    from .vision.capture import FrameSource
 
-    video = Path(args.video)
-    cap = cv2.VideoCapture(str(video)) if video.is_file() else None
-    if cap is None or not cap.isOpened():
-        raise CLIError(f"--video: cannot open {video} as a video")
     try:
-        ok, first = cap.read()
-        if not ok or first is None:
-            raise CLIError(f"--video: {video} has no readable frame")
-        n_frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-        fps = args.fps or float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        if not 0 < fps <= MAX_FPS:  # NaN, inf or none from the container
-            raise CLIError(f"--video: {video} does not say a usable frame rate ({fps:g}); pass --fps")
+        source = FrameSource(video=args.video, capture=args.capture, fps=args.fps, timestamps=args.timestamps,
+                             max_frames=args.max_frames)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    with source:
+        frames = iter(source)
+        first = next(frames, None)
+        if first is None:
+            raise CLIError(f"--{'capture' if source.live else 'video'}: {source.name} has no readable frame")
         target = _render_target(args.target)
         try:
             servo = Servo(args.params, camera=args.camera, target=np.asarray(default_target()) if target is None else target,
-                          controller=args.controller, allow_unlimited=args.allow_unlimited)
+                          controller=args.controller, allow_unlimited=args.allow_unlimited, latency=args.latency)
         except ValueError as exc:
-            flag = "--camera" if str(exc).startswith("camera") else "--params"
-            raise CLIError(f"{flag}: {str(exc).split(': ', 1)[-1]}") from exc
+            text = str(exc)
+            flag = "--camera" if text.startswith("camera") else "--latency" if text.startswith("latency") else "--params"
+            raise CLIError(f"{flag}: {text.split(': ', 1)[-1]}") from exc
         cam = servo.camera
-        if first.shape[:2] != (cam.height, cam.width):
-            raise CLIError(f"--camera: the camera is {cam.width}x{cam.height} but the video's frames are "
-                           f"{first.shape[1]}x{first.shape[0]}")
-        joints = None if args.joints is None else _read_joints(args.joints, max(n_frames, 1), servo.robot.n_joints)
+        if first[0].shape[:2] != (cam.height, cam.width):
+            raise CLIError(f"--camera: the camera is {cam.width}x{cam.height} but the frames are "
+                           f"{first[0].shape[1]}x{first[0].shape[0]}")
+        joints = None if args.joints is None else _read_joints(args.joints, max(source.n_frames or 1, 1), servo.robot.n_joints)
         q = np.asarray(servo.robot.home, np.float64)
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         points = np.asarray(servo.config.estimator.points_obj)
         rows, records = [], []
-        bar = progress_bar(total=n_frames or None, desc="servo replay", unit="frame", disable=args.quiet)
-        with VideoWriter(out / "annotated.mp4", fps, cam.size) as writer:
-            k, bgr = 0, first
-            while bgr is not None:
+        fps = source.fps if source.fps > 0 else 1.0 / float(servo.config.dt)
+        bar = progress_bar(total=source.n_frames, desc="servo " + ("live" if source.live else "replay"), unit="frame",
+                           disable=args.quiet)
+        last_t = None
+        with VideoWriter(out / "annotated.mp4", fps, cam.size) as writer, warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RuntimeWarning)
+            for k, (bgr, t) in enumerate(_chain(first, frames)):
                 if bgr.shape[:2] != (cam.height, cam.width):
                     raise CLIError(f"--video: frame {k} is {bgr.shape[1]}x{bgr.shape[0]}, the camera {cam.width}x{cam.height}")
                 rgb = np.ascontiguousarray(bgr[:, :, ::-1])
@@ -744,36 +758,44 @@ def _cmd_servo(args) -> int:
                     if k >= joints.shape[0]:
                         raise CLIError(f"--joints: {joints.shape[0]} rows for a video of more frames")
                     q = joints[k]
+                elif last_t is not None:  # an ideal robot: it ran the last command's joint velocities until now
+                    q = q + records[-1]["_qdot"] * min(t - last_t, servo.timeout)
                 det = servo.detect(rgb)
-                cmd = servo.update(det, q, k / fps)
-                records.append(cmd.as_dict())
+                cmd = servo.update(det, q, t)
+                last_t = t
+                records.append(dict(cmd.as_dict(), _qdot=np.asarray(cmd.joint_velocities)))
                 rows.append([cmd.frame, f"{cmd.timestamp:.9g}", cmd.status, cmd.n_visible]
                             + [f"{v:.9g}" for v in (*cmd.twist, *cmd.joint_velocities, *cmd.u, *cmd.pose, *cmd.error)])
                 e = np.nan_to_num(cmd.error) * REPORT_SCALE
                 text = (f"t {cmd.timestamp:5.2f} s  {cmd.status}  e x {e[0]:+.1f} y {e[1]:+.1f} z {e[2]:+.1f} cm  "
                         f"A {e[3]:+.1f} B {e[4]:+.1f} deg")
                 writer.write(draw_overlay(rgb, det, cam, points, np.nan_to_num(cmd.pose, nan=0.0), text=text))
-                if joints is None:  # an ideal robot: it ran the joint velocities for one frame
-                    q = q + cmd.joint_velocities / fps
                 bar.update(1)
-                k += 1
-                ok, bgr = cap.read()
-                bgr = bgr if ok else None
         bar.close()
-    finally:
-        cap.release()
+    records = [{k: v for k, v in r.items() if k != "_qdot"} for r in records]
+    notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    for note in notes:
+        print(f"jaxvs servo: warning: {note}", file=sys.stderr)
     csv = ",".join(_SERVO_COLUMNS) + "\n" + "".join(",".join(str(v) for v in r) + "\n" for r in rows)
     atomic_write_text(out / "commands.csv", csv)
-    counts = {s: sum(r["status"] == s for r in records) for s in ("tracking", "target lost", "stopped")}
+    counts = {s: sum(r["status"] == s for r in records) for s in STATUSES}
     atomic_write_json(out / "commands.json", jsonable({
-        "video": str(video), "params": str(args.params), "camera": args.camera, "joints": args.joints, "fps": fps,
-        "frames": len(records), "status_counts": counts, "timeout_s": servo.timeout,
+        "video": args.video, "capture": args.capture, "params": str(args.params), "camera": args.camera, "joints": args.joints,
+        "timestamps": args.timestamps, "fps": fps, "latency_s": servo.latency,
+        "frames": len(records), "status_counts": counts, "timeout_s": servo.timeout, "warnings": notes,
+        "response": servo.response,
         "units": {"twist": "camera optical frame: m/s (vx, vy, vz), rad/s (wx, wy, wz)", "joint_velocities": "m/s (gantry), rad/s",
                   "u": "x, y, z m/s; A, B rad/s", "pose": "target in the camera frame: m, rad", "error": "m, rad"},
         "commands": records}))
-    print(f"{len(records)} frames of {video.name} at {fps:g} fps: " + ", ".join(f"{v} {s}" for s, v in counts.items()))
+    print(f"{len(records)} frames of {source.name}" + ("" if source.live else f" at {fps:g} fps") + ": "
+          + ", ".join(f"{v} {s}" for s, v in counts.items()))
     print(f"wrote {out}/: commands.csv, commands.json, annotated.mp4")
     return 0
+
+
+def _chain(first, rest):
+    yield first
+    yield from rest
 
 
 def _cmd_calibrate(args) -> int:
@@ -783,6 +805,8 @@ def _cmd_calibrate(args) -> int:
 
     board = parse_board(args.board)
     named = read_images(args.images)
+    if args.hand_eye:
+        return _hand_eye(args, board, named)
     try:
         result = calibrate_camera([im for _, im in named], board, min_views=args.min_views, names=[n for n, _ in named],
                                   fix_k3=args.fix_k3, fix_tangential=args.fix_tangential)
@@ -806,6 +830,37 @@ def _cmd_calibrate(args) -> int:
         print(f"jaxvs calibrate: warning: {w}", file=sys.stderr)
     if result.rejected:
         print(f"  board not found in: {', '.join(result.rejected)}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _hand_eye(args, board, named) -> int:
+    import numpy as np
+
+    from . import io
+    from .robot.description import RV2AJ
+    from .vision.handeye import calibrate_hand_eye
+
+    if not args.camera or not args.joints:
+        raise CLIError("--hand-eye needs --camera (the calibrated camera file) and --joints (one row per image)")
+    camera = _load_camera(args.camera)
+    joints = _read_joints(args.joints, len(named), RV2AJ.n_joints)
+    if joints.shape[0] != len(named):
+        raise CLIError(f"--joints: {joints.shape[0]} rows for {len(named)} images (one row per image, in file-name order)")
+    try:
+        result = calibrate_hand_eye([im for _, im in named], board, camera, joints, names=[n for n, _ in named])
+    except ValueError as exc:
+        text = str(exc)
+        raise CLIError(f"--{text}" if text.startswith(("joints", "images")) else text) from exc
+    err = result.mount_error(RV2AJ)
+    io.save_mount(args.out, result.flange_camera, robot_name=RV2AJ.name, mount_error=err,
+                  calibration={**result.report(), "images": str(args.images)},
+                  notes=f"jaxvs calibrate --hand-eye --board {board.spec()}")
+    print(f"{len(result.views)} of {len(named)} views ({result.method}): the board's pose in the base spreads "
+          f"{result.board_spread_mm:.2f} mm / {result.board_spread_deg:.2f} deg over them")
+    print(f"  mount error against {RV2AJ.name}'s nominal mount: x {err[0] * 1e3:+.2f} y {err[1] * 1e3:+.2f} "
+          f"z {err[2] * 1e3:+.2f} mm, roll {np.degrees(err[3]):+.3f} pitch {np.degrees(err[4]):+.3f} "
+          f"yaw {np.degrees(err[5]):+.3f} deg")
     print(f"wrote {args.out}")
     return 0
 
@@ -931,24 +986,39 @@ def build_parser() -> argparse.ArgumentParser:
                    help="runs per scenario in the controller comparison (0: no comparison)")
     sensing_flag(p)
     p.set_defaults(func=_cmd_reproduce, out_kind="folder")
-    p = sub.add_parser("servo", help="replay a recorded video through the servo runtime (jaxvs.runtime.Servo): "
-                                     "per-frame commands (CSV, JSON) and an annotated video")
-    p.add_argument("--video", required=True, help="video file (what the camera recorded; e.g. simulate --render's camera_raw.mkv)")
+    p = sub.add_parser("servo", help="run the servo runtime (jaxvs.runtime.Servo) on a recorded video or a live camera: "
+                                     "per-frame commands (CSV, JSON) and an annotated video; no robot is driven "
+                                     "(a robot program calls Servo.update itself)")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--video", default=None,
+                        help="video file (what the camera recorded; e.g. simulate --render's camera_raw.mkv)")
+    source.add_argument("--capture", default=None, metavar="DEVICE",
+                        help="a live camera: a cv2.VideoCapture device index (0, 1, ...) or a device path; frames are "
+                             "timed by the clock as they arrive")
     p.add_argument("--params", required=True, help="gains file (jaxvs.gains JSON)")
     camera_flag(p)
     p.add_argument("--joints", default=None, metavar="FILE",
                    help="joint positions per frame: a trace .npz (array q, as jaxvs simulate writes) or a CSV of rows; "
                         "default: an ideal robot from HOME that runs each frame's joint velocities")
+    p.add_argument("--timestamps", default=None, metavar="FILE",
+                   help="per-frame times [s] of --video: one a line (text / CSV, first column) or an .npz array t; "
+                        "default: frame k at k / fps")
     p.add_argument("--target", choices=("aruco", "discs"), default="aruco",
                    help="the target in the video: an 8 cm ArUco marker (DICT_4X4_50 id 0, default) or the colour discs")
     p.add_argument("--controller", choices=("smc", "pbvs"), default=None, help="refuse a gains file of the other kind")
     p.add_argument("--allow-unlimited", action="store_true",
                    help="accept a gains file without command limits (jaxvs tune writes them; default: refuse it)")
-    p.add_argument("--fps", type=frame_rate, default=None,
-                   help=f"frame rate for the timestamps, up to {MAX_FPS:g} frames/s (default: the video's)")
+    p.add_argument("--latency", type=_nonnegative_float, default=0.0, metavar="SECONDS",
+                   help="the known latency from exposure to the command running, compensated by predicting the "
+                        "estimate to then (default 0; below the command time-out)")
+    p.add_argument("--fps", type=_positive_float, default=None,
+                   help="frame rate of --video for the timestamps, or asked of --capture (default: the source's)")
+    p.add_argument("--max-frames", type=_bounded_int(1, 10**9), default=None, metavar="N",
+                   help="stop after N frames (a live camera runs until its stream ends or Ctrl-C)")
     p.add_argument("--out", default="runs/servo", help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_servo, out_kind="folder")
+
     p = sub.add_parser("calibrate", help="calibrate a camera (intrinsics, lens distortion) from images of a board; "
                                          "writes a camera file for --camera")
     p.add_argument("--images", required=True, help="folder of board images (.png, .jpg, ...), all the same size")
@@ -958,7 +1028,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-views", type=_bounded_int(3, 10**4), default=6, help="fewest images with the board found (default 6)")
     p.add_argument("--fix-k3", action="store_true", help="hold k3 at 0 (views that do not reach the image corners cannot fit it)")
     p.add_argument("--fix-tangential", action="store_true", help="hold the tangential terms p1, p2 at 0")
-    p.add_argument("--out", default="camera.json", help="output camera file (jaxvs.camera JSON)")
+    p.add_argument("--hand-eye", action="store_true",
+                   help="calibrate the camera's mount on the flange instead (cv2.calibrateHandEye): views of a still "
+                        "board at several robot poses; needs --camera and --joints; writes a jaxvs.mount file")
+    p.add_argument("--camera", default=None, metavar="FILE", help="with --hand-eye: the calibrated camera file")
+    p.add_argument("--joints", default=None, metavar="FILE",
+                   help="with --hand-eye: the robot's joints at each image (CSV rows or a .npz array q, in file-name order)")
+    p.add_argument("--out", default=None, help="output file: the camera file (jaxvs.camera JSON; default camera.json) "
+                                              "or, with --hand-eye, the mount file (default mount.json)")
     p.set_defaults(func=_cmd_calibrate, out_kind="file")
     p = sub.add_parser("bench", help="throughput of the closed loop, estimator and tuner vs a NumPy + filterpy baseline")
     p.add_argument("--device", choices=("cpu", "gpu"), default="cpu")
@@ -1046,6 +1123,13 @@ def _resolve_defaults(args) -> None:
             _exp2_cut_warning(args.duration, "")
     if args.command == "reproduce":
         args.form = args.form or "implicit"
+    if args.command == "calibrate":
+        if args.out is None:
+            args.out = "mount.json" if args.hand_eye else "camera.json"
+        if not args.hand_eye and (args.camera or args.joints):
+            raise CLIError("--camera and --joints are used with --hand-eye; leave them out")
+        if args.hand_eye and (args.fix_k3 or args.fix_tangential):
+            raise CLIError("--fix-k3 / --fix-tangential apply to the camera calibration, not --hand-eye")
 
 
 #: Commands that compile the loop (bench is left out: it measures compile time).

@@ -29,6 +29,27 @@ What :meth:`Servo.update` guarantees:
 * Irregular frames. The Kalman filter predicts over the measured interval
   between timestamps (not the nominal 1/30 s); timestamps must be finite
   numbers and increase.
+* Latency. With ``latency`` [s] (the time from a frame's exposure to its
+  command running on the robot; d = round(latency / frame period) frames,
+  at least 1), the servo keeps the commands in flight: the Kalman filter is
+  told the motion of the command that really ran over the last interval
+  (the one sent d frames before), and the law acts on the estimate
+  predicted to when its command will run
+  (:func:`jaxvs.sim.closed_loop.lead_estimate`: the target's estimated
+  motion over the latency plus the in-flight commands' motion); ``error``
+  is that predicted error, ``pose`` the frame's estimate. It must be
+  shorter than ``timeout``.
+* Replay check. When the image does not follow the commands (a recording
+  played open loop, a camera that is not on the robot), a warning says so,
+  once. :attr:`Servo.response` is the slope of the measured frame-to-frame
+  change of the estimated position on the change the running commands
+  cause, fitted with an intercept over the last ``RESPONSE_WINDOW_S`` (the
+  intercept takes a target moving at a steady speed, so a well-tracked
+  moving target, whose image stands still, is not taken for a replay):
+  about 1 in a real loop, 0 open loop (the largest over the lags an unknown
+  delay of up to ``RESPONSE_MAX_LAG`` frames may put between a command and
+  its image); it is fitted only once the commands have varied enough to
+  tell (``RESPONSE_MIN_VARIATION``), and warned about below ``RESPONSE_WARN``.
 * The frame gate. Features or a pose the target cannot produce
   (:mod:`jaxvs.estimation.gate`: markers outside the image, coincident,
   collinear, swapped or mirrored markers, a pose behind the camera, a
@@ -70,6 +91,15 @@ STATUSES = ("tracking", "target lost", "stopped", "rejected")
 DEFAULT_TIMEOUT_FRAMES = 3
 #: Feature pixels are clipped to +-this [px] before the float32 step.
 _FAR_PX = 1e30
+#: The replay check (module docstring): its window [s], the least spread
+#: [m] of the commanded per-frame position change over it (root of the sum
+#: of squares about its mean) for a fit, and the slope below which it warns.
+RESPONSE_WINDOW_S = 0.5
+RESPONSE_MIN_VARIATION = 0.002
+RESPONSE_WARN = 0.3
+#: The image may answer a command up to this many frames late (a latency
+#: the servo was not told): the slope is the largest over those lags.
+RESPONSE_MAX_LAG = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,11 +195,12 @@ class Servo:
     the other kind is refused); pixel_sigma [px]: the feature noise the
     estimator assumes (default 0.5 px: the rendered discs' and ArUco
     corners' measured errors are 0.11 and ~0.3 px, see README);
-    allow_unlimited: accept a gains file without command limits."""
+    allow_unlimited: accept a gains file without command limits; latency
+    [s]: the known command latency to compensate (default 0)."""
 
     def __init__(self, params, camera=None, target=None, robot=None, *, config=None, timeout: float | None = None,
                  controller: str | None = None, pixel_sigma: float = camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA,
-                 allow_unlimited: bool = False):
+                 allow_unlimited: bool = False, latency: float = 0.0):
         from . import io
         from .sim import default_sim_config
 
@@ -206,12 +237,20 @@ class Servo:
         period = float(config.dt)
         self.timeout = DEFAULT_TIMEOUT_FRAMES * period if timeout is None else timeout
         check_positive("timeout", self.timeout)
+        self.latency = _time("latency", latency)
+        if not 0.0 <= self.latency < self.timeout:
+            raise ValueError(f"latency must be in [0, timeout = {self.timeout:g} s): a command that runs after its "
+                             f"time-out never runs; got {latency!r}")
+        self._window = max(2, int(round(RESPONSE_WINDOW_S / period)))
+        #: Frames from sending a command to its running (0: none modelled).
+        self.latency_frames = 0 if self.latency == 0 else max(1, int(round(self.latency / period)))
         #: The ArUco detector frames go through (None for colour discs).
         self.detector = self.target.detector() if self.target is not None else None
         # The rendered loop's compiled frame step and cold start; a measured
         # interval (step_from_pixels' dt) is a second trace of the same step.
         self._step, self._init = compiled_frame_step()
         self.frames = 0
+        self._warned = False  # the replay check warns once per servo
         self.reset()
 
     # -- set-up -----------------------------------------------------------
@@ -232,6 +271,11 @@ class Servo:
         self._state = None  # the loop's SimState (its joints replaced by the measured ones each frame)
         self._last_t = None
         self._last = None
+        self._motion = []  # (measured, commanded) changes of the estimated position (3,) over the last frames
+        self._inflight = []  # the relative-pose rates (6,) of the commands sent and not yet run, oldest first
+        self._last_pose = None
+        #: The replay check's slope (module docstring; None until the commands varied enough).
+        self.response = None
 
     def stop(self, timestamp: float | None = None) -> Command:
         """Stop now: a zero "stopped" command, and the estimator restarts on the next frame."""
@@ -326,15 +370,24 @@ class Servo:
             dt = t - self._last_t
         self._last_t = t
         state = dataclasses.replace(self._state, q=jnp.asarray(q_j))
+        extra = {}
+        if self.latency_frames:  # the command that ran over the last interval was sent latency_frames ago
+            flight = self._inflight + [np.asarray(state.pose_rate, np.float64)]  # the last one sent, too
+            flight = [np.zeros(6)] * (self.latency_frames + 1 - len(flight)) + flight[-(self.latency_frames + 1):]
+            self._inflight = flight[1:]
+            state = dataclasses.replace(state, pose_rate=jnp.asarray(flight[0], dtype))
+            extra = {"lead": jnp.asarray(self.latency, dtype),
+                     "lead_motion": jnp.asarray(np.sum(self._inflight, 0) * float(self.config.dt), dtype)}
         world = np.zeros(6, dtype)  # the true target pose is unknown here: only the record's "true" fields use it
         # The nominal interval runs the simulator's own compiled frame step
         # (the numbers of the simulated loop, bit for bit); any other
         # interval is data to the Kalman prediction (a second compile, the
         # first time one comes).
         if abs(dt - float(self.config.dt)) <= 1e-6 * float(self.config.dt):
-            new, rec = self._step(self.gains, self.config, state, world, pix_j, visible)
+            new, rec = self._step(self.gains, self.config, state, world, pix_j, visible, **extra)
         else:
-            new, rec = self._step(self.gains, self.config, state, world, pix_j, visible, dt=jnp.asarray(dt, dtype))
+            new, rec = self._step(self.gains, self.config, state, world, pix_j, visible, dt=jnp.asarray(dt, dtype), **extra)
+        self._check_response(state, rec, dt, cold)
         self._state = new
         u, qdot, pose, error = (np.asarray(v, np.float64) for v in (rec.u, rec.qdot, rec.est_pose, rec.e_est))
         n_visible = int(np.sum(np.asarray(rec.visible)))
@@ -361,6 +414,41 @@ class Servo:
         self._last = Command(timestamp=t, status="tracking", twist=twist, joint_velocities=qdot, u=u, pose=pose,
                              error=error, n_visible=n_visible, valid_until=t + self.timeout, frame=frame, reason=reason)
         return self._last
+
+    def _check_response(self, state, rec, dt: float, cold: bool) -> None:
+        """The replay check (module docstring): the measured change of the
+        estimated pose against the change the running command should cause."""
+        import warnings
+
+        if cold or not bool(np.asarray(rec.measured)):
+            self._motion.clear()
+            return
+        position = np.asarray(rec.est_pose, np.float64)[:3]  # the well-estimated part of the pose
+        commanded = np.asarray(state.pose_rate, np.float64)[:3] * dt
+        if self._last_pose is not None:
+            keep = self._window + RESPONSE_MAX_LAG
+            self._motion = (self._motion + [(position - self._last_pose, commanded)])[-keep:]
+        self._last_pose = position
+        lags = RESPONSE_MAX_LAG  # a known latency is in the commanded series already (the command that ran)
+        if len(self._motion) < self._window + lags:
+            return
+        measured_all, cmd_all = (np.stack([m[i] for m in self._motion]) for i in (0, 1))
+        slopes = []
+        for lag in range(lags + 1):  # the image answers a command `lag` frames later (a latency)
+            measured = measured_all[len(measured_all) - self._window:]
+            cmd = cmd_all[len(cmd_all) - self._window - lag:len(cmd_all) - lag]
+            measured, cmd = measured - measured.mean(0), cmd - cmd.mean(0)  # the intercept: a steady target motion
+            spread = float(np.sum(cmd * cmd))
+            if spread >= RESPONSE_MIN_VARIATION**2:  # else the commands have not varied enough to tell
+                slopes.append(float(np.sum(measured * cmd) / spread))
+        if not slopes:
+            return
+        self.response = max(slopes)
+        if self.response < RESPONSE_WARN and not self._warned:
+            self._warned = True
+            warnings.warn(f"the image does not follow the commands: over the last {RESPONSE_WINDOW_S:g} s the target's "
+                          f"image moved {100 * self.response:.0f} % of the way the commands moved the camera (a recording "
+                          f"replayed open loop, or a camera that is not on the robot?)", RuntimeWarning, stacklevel=3)
 
     def command_at(self, now: float) -> Command:
         """The last command while it is valid (``now <= valid_until``), else a zero "stopped" one."""

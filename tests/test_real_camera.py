@@ -331,3 +331,100 @@ def test_servo_status_timeout_and_irregular_frames(rendered_run):
 
     with pytest.raises(ValueError, match="was tuned for the robot 'rv2aj_gantry'"):
         Servo(str(gains), camera=str(camera), robot=UR5E)
+
+
+def test_replay_warns_when_the_image_does_not_follow_the_commands(rendered_run, tmp_path, capsys):
+    """The rendered run replayed with its own joints is a real loop (the
+    measured relative motion is the commanded one); its first frame held for
+    the whole video, with an ideal robot that moves, is a recording played
+    open loop: one warning, on stderr and in commands.json."""
+    from jaxvs.vision import VideoWriter
+
+    root, gains, camera, sim_out = rendered_run
+    closed = tmp_path / "closed"
+    argv = ["servo", "--video", str(sim_out / "camera_raw.mkv"), "--params", str(gains), "--camera", str(camera),
+            "--joints", str(sim_out / "trace.npz"), "--out", str(closed), "--quiet"]
+    assert cli.main(argv) == 0
+    data = json.loads((closed / "commands.json").read_text())
+    assert data["warnings"] == [] and 0.7 < data["response"] < 1.3, data["response"]
+    assert "does not follow" not in capsys.readouterr().err
+    cap = cv2.VideoCapture(str(sim_out / "camera_raw.mkv"))
+    ok, first = cap.read()
+    cap.release()
+    still = tmp_path / "still.mkv"
+    with VideoWriter(still, 30.0, (first.shape[1], first.shape[0])) as w:
+        for _ in range(30):
+            w.write(first[:, :, ::-1])
+    stamps = tmp_path / "t.csv"
+    stamps.write_text("# seconds\n" + "".join(f"{k / 30:.6f}\n" for k in range(30)))
+    opened = tmp_path / "open"
+    argv = ["servo", "--video", str(still), "--params", str(gains), "--camera", str(camera), "--timestamps", str(stamps),
+            "--out", str(opened), "--quiet"]
+    assert cli.main(argv) == 0
+    err = capsys.readouterr().err
+    assert err.count("does not follow the commands") == 1, err
+    data = json.loads((opened / "commands.json").read_text())
+    assert data["response"] < 0.3 and len(data["warnings"]) == 1
+    # A live source runs the same loop (a file given as the device: frames timed by the clock).
+    live = tmp_path / "live"
+    argv = ["servo", "--capture", str(still), "--params", str(gains), "--camera", str(camera), "--max-frames", "5",
+            "--out", str(live), "--quiet"]
+    assert cli.main(argv) == 0
+    data = json.loads((live / "commands.json").read_text())
+    times = [c["timestamp"] for c in data["commands"]]
+    assert data["frames"] == 5 and all(b > a for a, b in zip(times, times[1:]))
+    # Bad timestamps and sources: one line, exit 2.
+    for text, match in (("0\n0.1\n0.05\n", "must increase"), ("0\nnan\n", "finite"), ("0\n0.1\n", "2 times")):
+        stamps.write_text(text)
+        argv = ["servo", "--video", str(still), "--params", str(gains), "--camera", str(camera), "--timestamps", str(stamps),
+                "--out", str(tmp_path / "bad"), "--quiet"]
+        assert cli.main(argv) == 2
+        assert match in capsys.readouterr().err
+    assert cli.main(["servo", "--capture", "/dev/no-such-camera", "--params", str(gains), "--out", str(tmp_path / "b2")]) == 2
+    assert "--capture: cannot open" in capsys.readouterr().err
+
+
+def test_runtime_compensates_a_known_latency():
+    """A robot that runs each command two frames after it was sent,
+    regulating to a still target 3-5 cm and 11 deg off. Not told, the servo
+    oscillates (its filter is told motion that has not happened yet:
+    measured total variation of u 56, the B error still 8 deg after 2 s);
+    told the latency, it keeps the commands in flight, tells the filter the
+    motion that really ran, acts on the estimate predicted to when its
+    command runs, and converges smoothly (TV 0.3, all errors shrinking). A
+    real loop with an unknown delay is no replay: no warning in either."""
+    import warnings
+
+    from jaxvs import geometry
+    from jaxvs.robot.kinematics import link_frames
+    from jaxvs.sim.closed_loop import relative_pose
+
+    def run(latency, delay=2):
+        servo = Servo(paper_gains("sat"), latency=latency)
+        dt, robot = float(servo.config.dt), servo.robot
+        q = np.asarray(robot.home, np.float64)
+        T_wc = np.asarray(link_frames(np.asarray(q, np.float32), robot)[-1], np.float64)
+        start = np.array([0.03, 0.02, 0.23, 0.2, 0.0, 0.0])  # the target 3, 2, 5 cm and 11 deg (A) off
+        world = np.asarray(geometry.transform_to_pose(T_wc @ np.asarray(geometry.pose_to_transform(start))), np.float32)
+        queue, errors, u = [np.zeros(6)] * delay, [], []
+        for k in range(150):
+            rel = np.asarray(relative_pose(link_frames(np.asarray(q, np.float32), robot)[-1], world))
+            px, vis = cam.project(servo.camera, rel, servo.target.points_obj)
+            cmd = servo.update(np.where(np.asarray(vis)[:, None], np.asarray(px, np.float64), np.nan), q, k * dt)
+            assert cmd.status == "tracking", (k, cmd.status, cmd.reason)
+            queue.append(cmd.joint_velocities)
+            q = q + queue.pop(0) * dt  # the command of `delay` frames ago runs now
+            errors.append(np.abs(rel[:5] - [0.0, 0.0, 0.18, 0.0, 0.0]))
+            u.append(cmd.u)
+        return np.array(errors), float(np.abs(np.diff(np.array(u), axis=0)).sum())
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # the replay check must not fire on a real loop
+        plain, tv_plain = run(0.0)
+        comp, tv_comp = run(2 / 30)
+    assert tv_plain > 20 and tv_comp < 2, (tv_plain, tv_comp)
+    late = slice(90, None)  # the last 2 s
+    assert np.all(comp[late].max(0) <= plain[late].max(0)) and comp[late, 4].max() < 0.01 < plain[late, 4].max()
+    assert np.all(comp[-1] <= comp[60] + 1e-4)  # still converging, no oscillation
+    with pytest.raises(ValueError, match="latency must be in"):
+        Servo(paper_gains("sat"), latency=1.0)

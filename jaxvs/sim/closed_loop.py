@@ -39,7 +39,7 @@ from .scenarios import DESIRED_POSE, Trajectory
 from .sensor import Faults
 from .._precision import as_default_float, full_precision
 
-__all__ = ["Faults", "with_faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "sense", "estimate", "control", "actuate", "Sensed", "Estimated", "Commanded", "StepRecord", "init", "step_from_pixels", "init_from_pixels", "trace_from_records", "error_from_pose", "camera_twist", "relative_pose", "default_sim_config", "command", "controller_of", "CONTROLLERS", "STOP_AFTER_LOST"]
+__all__ = ["Faults", "with_faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "sense", "estimate", "control", "actuate", "Sensed", "Estimated", "Commanded", "StepRecord", "init", "step_from_pixels", "init_from_pixels", "lead_estimate", "trace_from_records", "error_from_pose", "camera_twist", "relative_pose", "default_sim_config", "command", "controller_of", "CONTROLLERS", "STOP_AFTER_LOST"]
 
 
 CONTROLLERS = ("smc", "pbvs")
@@ -559,20 +559,41 @@ def step(params, config: SimConfig, state: SimState, world_pose):
     return actuate(params, config, state, sensed, estimated, commanded)
 
 
+def lead_estimate(estimated: Estimated, lead, motion=None) -> Estimated:
+    """The estimate predicted ``lead`` [s] ahead, to the time a command
+    computed now will run (a known command latency): the KF's target
+    motion (velocity, acceleration) over ``lead`` plus ``motion`` (6,)
+    [m, rad], the relative-pose change the commands still in flight until
+    then make. The filter's state is unchanged (only the controller sees
+    the lead)."""
+    est = estimated.output
+    lead = jnp.asarray(lead, est.pose.dtype)
+    pose = est.pose + est.velocity * lead + 0.5 * est.acceleration * lead**2
+    if motion is not None:
+        pose = pose + jnp.asarray(motion, est.pose.dtype)
+    return dataclasses.replace(estimated, output=dataclasses.replace(est, pose=pose))
+
+
 @full_precision
-def step_from_pixels(params, config: SimConfig, state: SimState, world_pose, pixels, visible, dt=None):
+def step_from_pixels(params, config: SimConfig, state: SimState, world_pose, pixels, visible, dt=None, lead=None,
+                     lead_motion=None):
     """Steps 3-6 of one frame (estimate, control, robot) on measured
     ``pixels`` (n, 2) [px] with ``visible`` (n,) bool: the loop's frame
     after the camera, for features from a real or rendered image. Masked
     pixels must be finite (their value is not used). ``dt`` [s]: the
     measured time since the last frame for the Kalman prediction (data;
-    None: the nominal ``config.dt``, the simulator's own program). Returns
-    (state, record)."""
+    None: the nominal ``config.dt``, the simulator's own program). ``lead``
+    [s], ``lead_motion`` (6,): the command latency to compensate and the
+    relative-pose change of the commands in flight meanwhile (data; None:
+    none): the law acts on the estimate predicted to when its command will
+    run (:func:`lead_estimate`); the record's ``est_pose`` stays the frame's.
+    Returns (state, record)."""
     T_wc, J_cam = _kinematics(config, state.q)
     sensed = Sensed(pixels=pixels, visible=visible, true_relative=relative_pose(T_wc, world_pose), camera_jacobian=J_cam,
                     key=state.key)
     estimated = estimate(config, state, sensed, dt=dt)
-    commanded = control(params, config, state, estimated)
+    ahead = estimated if lead is None else lead_estimate(estimated, lead, lead_motion)
+    commanded = control(params, config, state, ahead)
     return actuate(params, config, state, sensed, estimated, commanded)
 
 

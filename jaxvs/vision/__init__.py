@@ -32,3 +32,5 @@ from .calibration import (
     random_relative_poses as random_relative_poses,
     summarize_pixel_error as summarize_pixel_error,
 )
+from .capture import FrameSource as FrameSource, read_timestamps as read_timestamps
+from .handeye import HandEye as HandEye, calibrate_hand_eye as calibrate_hand_eye
