@@ -9,6 +9,7 @@ theme:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Reliability: reliability.md
   - Notebooks:
       - Reproduce the paper: notebooks/01_reproduce_paper.ipynb
       - Monte Carlo: notebooks/02_monte_carlo.ipynb

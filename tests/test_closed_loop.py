@@ -412,15 +412,20 @@ def test_filter_told_the_measured_small_pixel_noise_stays_finite_in_float32():
     program XLA's default CPU code gives, not for every rounding: compiled
     with XLA's legacy CPU emitters, run 3's estimate jumps 22 mm / 14 deg at
     frame 27 and is NaN from frame 35 (README, issue 21), so this runs under
-    XLA's defaults (tests/conftest.py)."""
+    XLA's defaults (tests/conftest.py). A UKO pass this confident sometimes
+    ends unconverged (measured: 12.6 px of residual and 12 deg off in one
+    frame): the frame gate refuses such a pass instead of fusing it."""
     from jaxvs.estimation import default_estimator_config
+    from jaxvs.estimation.gate import RESIDUAL
 
     cfg = sim.default_sim_config(estimator=default_estimator_config(pixel_sigma=0.12), pixel_sigma=0.12)
     trajs = S.random_smooth_batch(jax.random.split(jax.random.key(0), 4), 60)
     keys = jax.random.split(jax.random.key(1), 4)
     traces = jax.jit(jax.vmap(lambda t, k: sim.rollout(C.paper_gains("sat"), cfg, t, k)))(trajs, keys)
     assert traces.est_pose.dtype == jnp.float32
-    assert np.isfinite(np.asarray(traces.est_pose)).all() and np.asarray(traces.measured).all()
+    rejected = np.asarray(traces.rejected)
+    assert np.isfinite(np.asarray(traces.est_pose)).all()
+    assert np.all(np.asarray(traces.measured) | (rejected == RESIDUAL)) and (rejected == RESIDUAL).sum() <= 8
     # After the start-up (a filter this confident has a transient: 2 cm in
     # one of these runs at frame 5, one more reason the default assumes 0.5 px).
     err = np.asarray(traces.est_pose)[:, 15:, :3] - np.asarray(traces.true_relative)[:, 15:, :3]

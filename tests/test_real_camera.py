@@ -399,18 +399,26 @@ def test_runtime_compensates_a_known_latency():
     from jaxvs.robot.kinematics import link_frames
     from jaxvs.sim.closed_loop import relative_pose
 
+    servo = Servo(paper_gains("sat"))
+    robot, camera, points = servo.robot, servo.camera, servo.target.points_obj
+
+    @jax.jit
+    def plant(q, world):  # the camera's view of the still target at joints q: relative pose, pixels (NaN unseen)
+        rel = relative_pose(link_frames(q, robot)[-1], world)
+        px, vis = cam.project_points(camera, geometry.transform_points(geometry.pose_to_transform(rel), points))
+        return rel, jax.numpy.where(vis[:, None], px, jax.numpy.nan)
+
     def run(latency, delay=2):
         servo = Servo(paper_gains("sat"), latency=latency)
-        dt, robot = float(servo.config.dt), servo.robot
+        dt = float(servo.config.dt)
         q = np.asarray(robot.home, np.float64)
         T_wc = np.asarray(link_frames(np.asarray(q, np.float32), robot)[-1], np.float64)
         start = np.array([0.03, 0.02, 0.23, 0.2, 0.0, 0.0])  # the target 3, 2, 5 cm and 11 deg (A) off
         world = np.asarray(geometry.transform_to_pose(T_wc @ np.asarray(geometry.pose_to_transform(start))), np.float32)
         queue, errors, u = [np.zeros(6)] * delay, [], []
         for k in range(150):
-            rel = np.asarray(relative_pose(link_frames(np.asarray(q, np.float32), robot)[-1], world))
-            px, vis = cam.project(servo.camera, rel, servo.target.points_obj)
-            cmd = servo.update(np.where(np.asarray(vis)[:, None], np.asarray(px, np.float64), np.nan), q, k * dt)
+            rel, px = (np.asarray(v, np.float64) for v in plant(np.asarray(q, np.float32), world))
+            cmd = servo.update(px, q, k * dt)
             assert cmd.status == "tracking", (k, cmd.status, cmd.reason)
             queue.append(cmd.joint_velocities)
             q = q + queue.pop(0) * dt  # the command of `delay` frames ago runs now

@@ -134,11 +134,15 @@ def default_estimator_config(camera: Camera | None = None, points_obj=None, **kw
 class EstimatorState:
     """kf: the 18-state filter; frames_lost: consecutive frames without a
     measurement; measured_once: whether any frame so far (the cold start
-    included) had a measurement (before that, the pose is a guess from no data)."""
+    included) had a measurement (before that, the pose is a guess from no
+    data); refused: the frame gate refused the last frame (the next UKO then
+    starts from the frame's own cold-start guess, not from the prediction
+    that may have led it astray)."""
 
     kf: KFState
     frames_lost: jax.Array
     measured_once: jax.Array | bool = True
+    refused: jax.Array | bool = False
 
 
 @jax.tree_util.register_dataclass
@@ -196,9 +200,10 @@ def gate_features(config, pixels, visible, pred_mean, pred_cov):
 
 
 def _uko(config, pixels, visible, prior_pose, iters, tol, dtype, prior_cov=None):
-    """The pose UKO (6 states, :func:`~jaxvs.estimation.uko.uko_iterate_pose`):
-    the cascade's priors never correlate pose and velocity, so the 12-state
-    form's velocity block would come back unchanged. Returns (pose, cov (6, 6), iterations)."""
+    """The pose UKO (6 states, :func:`~jaxvs.estimation.uko.uko_iterate_pose`),
+    started at its prior mean: the cascade's priors never correlate pose and
+    velocity, so the 12-state form's velocity block would come back
+    unchanged. Returns (pose, cov (6, 6), iterations)."""
     clean = jnp.where(visible[:, None], jnp.asarray(pixels, dtype), 0.0)
     cov = broad_prior(dtype=dtype)[:6, :6] if prior_cov is None else prior_cov
     return uko_iterate_pose(
@@ -289,11 +294,21 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     broad = broad_prior(dtype=dtype)[:6, :6]
     informed = 4.0 * symmetrize(pred.cov[:6, :6]) + 1e-8 * jnp.eye(6, dtype=dtype)
     prior_cov = jnp.where(jnp.sum(vis) < n_pts, informed, broad)
+    start = pred.mean[:6]
     if fg.enabled:
         clean = jnp.where(vis[:, None], jnp.asarray(pixels, dtype), 0.0)
         code = jnp.where(off_image, gate_mod.OUTSIDE_IMAGE,
                          gate_mod.feature_code(fg, config.camera, config.points_obj, clean, vis, bool(config.planar)))
-    x, P, iters = _uko(config, pixels, vis, pred.mean[:6], config.uko_iters, config.uko_tol, dtype, prior_cov)
+        # After a refused frame the prediction may be what led the UKO astray
+        # (a residual it could not close in uko_iters iterations): start from
+        # the frame's own cold-start guess, with the broad prior. Measured on
+        # outlier runs: without this, two of 32 runs stayed refused for 100+
+        # frames while the target was in view.
+        reseed = jnp.asarray(state.refused)
+        guess = initial_guess(config.camera, config.points_obj, clean, vis, planar=bool(config.planar))
+        start = jnp.where(reseed, guess, start)
+        prior_cov = jnp.where(reseed, broad, prior_cov)
+    x, P, iters = _uko(config, pixels, vis, start, config.uko_iters, config.uko_tol, dtype, prior_cov)
     n_visible = jnp.sum(vis)
     if fg.enabled:
         code = jnp.where(code == gate_mod.ACCEPTED, gate_mod.pose_code(
@@ -313,8 +328,9 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     z = jnp.where(valid, z, pred.mean[:6])
     R = jnp.where(valid, R, jnp.eye(6, dtype=dtype))
     post, _ = kf_update(pred, z, R, valid=valid)
+    refused = (rejected >= gate_mod.OUTSIDE_IMAGE) & (rejected != gate_mod.NON_FINITE_COMMAND)
     new_state = EstimatorState(kf=post, frames_lost=jnp.where(valid, 0, state.frames_lost + 1),
-                               measured_once=jnp.asarray(state.measured_once) | valid)
+                               measured_once=jnp.asarray(state.measured_once) | valid, refused=refused)
     est = Estimate(
         pose=post.mean[:6],
         velocity=post.mean[6:12],

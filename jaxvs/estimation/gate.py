@@ -29,7 +29,13 @@ loss (the prediction is stale), as the per-marker outlier gate is not.
 
 The thresholds are far outside what a real view gives: on the clean,
 mismatched, occluded and dropped-frame runs of ``tests/test_gate.py`` the
-gated loop gives the ungated loop's numbers bit for bit.
+gated loop gives the ungated loop's numbers bit for bit. What it does
+refuse on real views is a UKO pass that ended unconverged: an estimator
+told much less pixel noise than the images have (0.12 px) sometimes ends
+one 12 px of residual and 12 deg off (``tests/test_closed_loop.py``). After
+a refused frame the cascade starts the next UKO from the frame's own
+cold-start guess (``EstimatorState.refused``), so a wrong prediction cannot
+keep it refusing.
 """
 
 from __future__ import annotations
