@@ -302,8 +302,8 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
         # After a refused frame the prediction may be what led the UKO astray
         # (a residual it could not close in uko_iters iterations): start from
         # the frame's own cold-start guess, with the broad prior. Measured on
-        # outlier runs: without this, two of 32 runs stayed refused for 100+
-        # frames while the target was in view.
+        # 32 random runs with 5 % outliers: without this, two runs went 34
+        # and 138 frames without a measurement; with it, 3 each.
         reseed = jnp.asarray(state.refused)
         guess = initial_guess(config.camera, config.points_obj, clean, vis, planar=bool(config.planar))
         start = jnp.where(reseed, guess, start)
