@@ -747,7 +747,7 @@ def _cmd_servo(args) -> int:
         fps = source.fps if source.fps > 0 else 1.0 / float(servo.config.dt)
         bar = progress_bar(total=source.n_frames, desc="servo " + ("live" if source.live else "replay"), unit="frame",
                            disable=args.quiet)
-        last_t = None
+        last_t, last_qdot = None, None
         with VideoWriter(out / "annotated.mp4", fps, cam.size) as writer, warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", RuntimeWarning)
             for k, (bgr, t) in enumerate(_chain(first, frames)):
@@ -759,11 +759,11 @@ def _cmd_servo(args) -> int:
                         raise CLIError(f"--joints: {joints.shape[0]} rows for a video of more frames")
                     q = joints[k]
                 elif last_t is not None:  # an ideal robot: it ran the last command's joint velocities until now
-                    q = q + records[-1]["_qdot"] * min(t - last_t, servo.timeout)
+                    q = q + last_qdot * min(t - last_t, servo.timeout)
                 det = servo.detect(rgb)
                 cmd = servo.update(det, q, t)
-                last_t = t
-                records.append(dict(cmd.as_dict(), _qdot=np.asarray(cmd.joint_velocities)))
+                last_t, last_qdot = t, np.asarray(cmd.joint_velocities)
+                records.append(cmd.as_dict())
                 rows.append([cmd.frame, f"{cmd.timestamp:.9g}", cmd.status, cmd.n_visible]
                             + [f"{v:.9g}" for v in (*cmd.twist, *cmd.joint_velocities, *cmd.u, *cmd.pose, *cmd.error)])
                 e = np.nan_to_num(cmd.error) * REPORT_SCALE
@@ -772,7 +772,6 @@ def _cmd_servo(args) -> int:
                 writer.write(draw_overlay(rgb, det, cam, points, np.nan_to_num(cmd.pose, nan=0.0), text=text))
                 bar.update(1)
         bar.close()
-    records = [{k: v for k, v in r.items() if k != "_qdot"} for r in records]
     notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
     for note in notes:
         print(f"jaxvs servo: warning: {note}", file=sys.stderr)

@@ -429,12 +429,12 @@ class Servo:
             keep = self._window + RESPONSE_MAX_LAG
             self._motion = (self._motion + [(position - self._last_pose, commanded)])[-keep:]
         self._last_pose = position
-        lags = RESPONSE_MAX_LAG  # a known latency is in the commanded series already (the command that ran)
-        if len(self._motion) < self._window + lags:
+        # A known latency is in the commanded series already (the command that ran).
+        if len(self._motion) < self._window + RESPONSE_MAX_LAG:
             return
         measured_all, cmd_all = (np.stack([m[i] for m in self._motion]) for i in (0, 1))
         slopes = []
-        for lag in range(lags + 1):  # the image answers a command `lag` frames later (a latency)
+        for lag in range(RESPONSE_MAX_LAG + 1):  # the image answers a command `lag` frames later (a latency)
             measured = measured_all[len(measured_all) - self._window:]
             cmd = cmd_all[len(cmd_all) - self._window - lag:len(cmd_all) - lag]
             measured, cmd = measured - measured.mean(0), cmd - cmd.mean(0)  # the intercept: a steady target motion

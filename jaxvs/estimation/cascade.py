@@ -328,7 +328,7 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     z = jnp.where(valid, z, pred.mean[:6])
     R = jnp.where(valid, R, jnp.eye(6, dtype=dtype))
     post, _ = kf_update(pred, z, R, valid=valid)
-    refused = (rejected >= gate_mod.OUTSIDE_IMAGE) & (rejected != gate_mod.NON_FINITE_COMMAND)
+    refused = jnp.isin(rejected, jnp.asarray(gate_mod.REFUSED))
     new_state = EstimatorState(kf=post, frames_lost=jnp.where(valid, 0, state.frames_lost + 1),
                                measured_once=jnp.asarray(state.measured_once) | valid, refused=refused)
     est = Estimate(
