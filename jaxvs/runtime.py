@@ -225,6 +225,9 @@ class Servo:
                 config = default_sim_config(controller="pbvs", estimator=estimator, **extra)
             else:
                 config = default_sim_config(law=law, switch=switch, estimator=estimator, **extra)
+            # The real arm is the servo and the latency: the frame step sends
+            # the command it computes now (the stop condition stays).
+            config = dataclasses.replace(config, servo_time_constant=0.0, acceleration_time=0.0, latency=0)
         elif robot is not None and robot is not config.robot:
             raise ValueError("robot: pass the robot or a config that has it, not both")
         self.config = config
@@ -389,7 +392,7 @@ class Servo:
             new, rec = self._step(self.gains, self.config, state, world, pix_j, visible, dt=jnp.asarray(dt, dtype), **extra)
         self._check_response(state, rec, dt, cold)
         self._state = new
-        u, qdot, pose, error = (np.asarray(v, np.float64) for v in (rec.u, rec.qdot, rec.est_pose, rec.e_est))
+        u, qdot, pose, error = (np.asarray(v, np.float64) for v in (rec.u, rec.qdot_command, rec.est_pose, rec.e_est))
         n_visible = int(np.sum(np.asarray(rec.visible)))
         code = int(np.asarray(rec.rejected))
         held = dataclasses.replace(new, pending=jnp.zeros_like(new.pending), pose_rate=jnp.zeros_like(new.pose_rate))

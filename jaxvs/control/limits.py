@@ -39,21 +39,47 @@ from .smc import AXES, BETA0_MIN, N_AXES, PAPER_SURFACE_SCALE, Gains, RawGains, 
 __all__ = ["GainLimits", "discrete_rho_max", "DISCRETE_LAWS"]
 
 #: Laws with a linear in-layer region, to which the sampled-data condition applies.
-DISCRETE_LAWS = ("implicit", "explicit", "explicit-relative", "law2")
+DISCRETE_LAWS = ("implicit", "explicit", "explicit-relative", "law2", "paper")
 
 #: How far inside the set the bounded maps stay (relative), so that a
 #: round trip and float32 rounding never land on a bound.
 _INSIDE = 1e-6
 
 
-def discrete_rho_max(latency: int = 0) -> float:
-    """Largest per-sample loop gain rho for which e_{k+1} = e_k - rho e_{k-d}
-    converges with ``d = latency`` frames of delay: 2 sin(pi / (2 (2d + 1)))
-    (Jury's test on z^{d+1} - z^d + rho; 2 without delay, 1 with one frame,
-    0.618 with two)."""
+def discrete_rho_max(latency: int = 0, servo: float = 0.0) -> float:
+    """Largest per-sample loop gain rho for which the sampled loop converges
+    with ``d = latency`` frames of delay and a joint servo of time constant
+    ``servo`` frames (tau / T; 0: none).
+
+    Without a servo the loop is e_{k+1} = e_k - rho e_{k-d}, and the bound
+    is 2 sin(pi / (2 (2d + 1))) (Jury's test on z^{d+1} - z^d + rho; 2
+    without delay, 1 with one frame, 0.618 with two). With a servo the
+    arm's rate follows the delayed command through v_k = a v_{k-1} + (1 - a)
+    u_{k-d}, a = exp(-1 / servo) (:func:`jaxvs.sim.actuator.servo_step`),
+    and e_{k+1} = e_k - T v_k: the characteristic polynomial
+    (z - 1)(z - a) z^d + (1 - a) rho z, whose roots leave the unit circle
+    at the rho found here by bisection."""
     if isinstance(latency, bool) or not isinstance(latency, int) or latency < 0:
         raise ValueError(f"latency must be an integer number of frames >= 0, got {latency!r}")
-    return 2.0 * math.sin(math.pi / (2 * (2 * latency + 1)))
+    if isinstance(servo, bool) or not np.isfinite(servo) or servo < 0:
+        raise ValueError(f"servo must be a time constant in frames >= 0, got {servo!r}")
+    if servo == 0:
+        return 2.0 * math.sin(math.pi / (2 * (2 * latency + 1)))
+    return _rho_max_servo(latency, math.exp(-1.0 / servo))
+
+
+def _stable(rho: float, latency: int, a: float) -> bool:
+    p = np.polymul(np.polymul([1.0, -1.0], [1.0, -a]), np.eye(1, latency + 1).ravel())  # (z - 1)(z - a) z^d
+    p[-2] += (1.0 - a) * rho  # + (1 - a) rho z
+    return bool(np.max(np.abs(np.roots(p))) < 1.0)
+
+
+def _rho_max_servo(latency: int, a: float) -> float:
+    lo, hi = 0.0, 4.0 / (1.0 - a) + 4.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _stable(mid, latency, a) else (lo, mid)
+    return lo
 
 
 def _axes_tuple(name, value, positive=True):
@@ -73,13 +99,16 @@ class GainLimits:
     law, :data:`DISCRETE_LAWS`), latency [frames] (the delay the discrete
     condition allows for), min_margin in [0, 1): the least
     ``discrete_margin`` kept (0.5: rho <= rho_max / 2, e.g. monotone
-    in-layer convergence without delay); surface_scale c; beta0_min."""
+    in-layer convergence without delay); surface_scale c; beta0_min;
+    servo_time_constant [s] (the arm's servo lag the condition allows for,
+    with dt; 0: the ideal arm)."""
 
     beta_max: tuple
     dt: float | None = None
     law: str = "implicit"
     latency: int = 0
     min_margin: float = 0.5
+    servo_time_constant: float = 0.0
     surface_scale: tuple = PAPER_SURFACE_SCALE
     beta0_min: float = BETA0_MIN
 
@@ -90,6 +119,8 @@ class GainLimits:
             raise ValueError(f"GainLimits.dt must be None or a positive number of seconds, got {self.dt!r}")
         if self.law not in DISCRETE_LAWS:
             raise ValueError(f"GainLimits.law must be one of {DISCRETE_LAWS}, got {self.law!r}")
+        if isinstance(self.servo_time_constant, bool) or not np.isfinite(self.servo_time_constant) or self.servo_time_constant < 0:
+            raise ValueError(f"GainLimits.servo_time_constant must be >= 0 [s], got {self.servo_time_constant!r}")
         discrete_rho_max(self.latency)  # validates latency
         if isinstance(self.min_margin, bool) or not np.isfinite(self.min_margin) or not 0 <= self.min_margin < 1:
             raise ValueError(f"GainLimits.min_margin must be in [0, 1), got {self.min_margin!r}")
@@ -100,13 +131,14 @@ class GainLimits:
     @property
     def rho_allowed(self) -> float:
         """Largest per-sample in-layer loop gain kept: rho_max(latency) (1 - min_margin)."""
-        return discrete_rho_max(self.latency) * (1.0 - self.min_margin)
+        servo = self.servo_time_constant / self.dt if self.dt else 0.0
+        return discrete_rho_max(self.latency, servo) * (1.0 - self.min_margin)
 
     @property
     def lambda_max(self):
         """Cap on lambda_ [1/s] (5,), or None where lambda_ is not capped
         (no dt, or the explicit law, which keeps the condition through eps)."""
-        if self.dt is None or self.law not in ("implicit", "law2"):
+        if self.dt is None or self.law not in ("implicit", "law2", "paper"):
             return None
         return np.full(N_AXES, self.rho_allowed / self.dt)
 
@@ -178,7 +210,8 @@ class GainLimits:
 
         if self.dt is None:
             return np.full(N_AXES, np.nan)
-        return np.asarray(discrete_margin(gains, self.dt, self.law, np.asarray(self.surface_scale), latency=self.latency))
+        return np.asarray(discrete_margin(gains, self.dt, self.law, np.asarray(self.surface_scale), latency=self.latency,
+                                          servo_time_constant=self.servo_time_constant))
 
     def to_raw(self, gains: Gains) -> RawGains:
         """The raw values that map to ``gains`` (inside the set; ValueError
@@ -213,5 +246,5 @@ class GainLimits:
     def as_dict(self) -> dict:
         """JSON-ready record (for the exported gains file)."""
         return {"beta_max": list(self.beta_max), "dt": self.dt, "law": self.law, "latency": self.latency,
-                "min_margin": self.min_margin, "rho_allowed": self.rho_allowed if self.dt is not None else None,
+                "min_margin": self.min_margin, "servo_time_constant": self.servo_time_constant, "rho_allowed": self.rho_allowed if self.dt is not None else None,
                 "lambda_max": None if self.lambda_max is None else float(self.lambda_max[0])}

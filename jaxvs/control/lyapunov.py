@@ -139,7 +139,7 @@ def discrete_loop_gain(gains: Gains, dt: float, law: str = "implicit", scale=PAP
     c = jnp.asarray(scale)
     if law in ("explicit", "explicit-relative"):
         g = gains.beta * c * gains.lambda_ / gains.eps
-    elif law == "implicit":
+    elif law in ("implicit", "paper"):
         g = gains.lambda_ * gains.beta / (gains.beta + gains.eps / c)
     elif law == "law2":
         g = gains.lambda_
@@ -149,7 +149,7 @@ def discrete_loop_gain(gains: Gains, dt: float, law: str = "implicit", scale=PAP
 
 
 def discrete_margin(gains: Gains, dt: float, law: str = "implicit", scale=PAPER_SURFACE_SCALE, *, monotone: bool = False,
-                    latency: int = 0):
+                    latency: int = 0, servo_time_constant: float = 0.0):
     """Sampled-data stability margin 1 - rho / rho_max per axis (5,): > 0
     where the in-layer error converges at period ``dt`` (rho_max = 2; with
     ``monotone`` rho_max = 1, no sign alternation), < 0 where it ends in a
@@ -157,12 +157,14 @@ def discrete_margin(gains: Gains, dt: float, law: str = "implicit", scale=PAPER_
     measurement and the command's execution: rho_max = 2 sin(pi / (2 (2d + 1)))
     (:func:`jaxvs.control.limits.discrete_rho_max`; 1 for one frame, 0.618
     for two), where the delayed loop e_{k+1} = e_k - rho e_{k-d} starts to
-    oscillate without bound."""
+    oscillate without bound. ``servo_time_constant`` [s]: the joint servo's
+    first-order lag (:func:`jaxvs.control.limits.discrete_rho_max` with
+    tau / dt frames; 0: the ideal arm)."""
     from .limits import discrete_rho_max
 
-    if monotone and latency:
-        raise ValueError("discrete_margin: monotone applies without latency only")
-    rho_max = 1.0 if monotone else discrete_rho_max(latency)
+    if monotone and (latency or servo_time_constant):
+        raise ValueError("discrete_margin: monotone applies without latency and servo lag only")
+    rho_max = 1.0 if monotone else discrete_rho_max(latency, float(servo_time_constant) / float(dt))
     return 1.0 - discrete_loop_gain(gains, dt, law, scale) / rho_max
 
 

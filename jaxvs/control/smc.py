@@ -27,6 +27,7 @@ __all__ = [
     "SI_SURFACE_SCALE",
     "SWITCHES",
     "LAWS",
+    "IMPLICIT_LAWS",
     "sliding_surface",
     "switch",
     "law1",
@@ -216,7 +217,10 @@ PAPER_SURFACE_SCALE = (100.0, 100.0, 100.0, 180.0 / np.pi, 180.0 / np.pi)
 SI_SURFACE_SCALE = (1.0,) * N_AXES
 
 SWITCHES = ("sign", "sat", "tanh", "rational")
-LAWS = ("implicit", "explicit", "explicit-relative", "law2")
+LAWS = ("implicit", "explicit", "explicit-relative", "law2", "paper")
+#: Laws whose command solves u = -beta switch(c (u + v_t + lambda e) / eps)
+#: ("paper": eq. 17 with e-dot from eq. 10, e-dot = u + v_t; the same solver).
+IMPLICIT_LAWS = ("implicit", "paper")
 
 
 def sliding_surface(e, e_dot, lambda_, scale=PAPER_SURFACE_SCALE):
@@ -367,7 +371,12 @@ def smooth_deadband(e, width, sharpness: float = 0.25):
 class SMCConfig:
     """Fixed controller settings (hashable, static under jit).
 
-    law: "implicit" (default; solves for the current command), "explicit"
+    law: "implicit" (default; solves for the current command), "paper"
+    (eq. 17 as the paper's robot runs it: S = c (e_dot + lambda e) with
+    e_dot = u + v_t from eq. 10, the rate the command itself makes, so
+    u = -beta switch(S / eps) is solved for u each frame; the implicit
+    law's solver, and with ``default_sim_config`` the paper's arm: servo,
+    latency, stop condition; docs/paper-law.md compares the readings), "explicit"
     (paper-like law 1 on the target-motion surface S = c (v_t_hat + lambda e),
     chatters), "explicit-relative" (law 1 on last frame's relative-velocity
     estimate: the literal reading, which limit-cycles at 30 Hz; kept to show
@@ -430,7 +439,7 @@ def smc_command(
     c = jnp.asarray(config.surface_scale)
     e = jnp.asarray(e)
     v_t = jnp.asarray(target_velocity)
-    if config.law == "implicit":
+    if config.law in IMPLICIT_LAWS:
         a = v_t + gains.lambda_ * e
         u = implicit_law(a, gains.beta, gains.eps, c, config.switch)
     elif config.law == "explicit":
@@ -447,9 +456,9 @@ def smc_command(
         u = law2(S_ctrl, e_ddot, -v_t, gains.lambda_, gains.beta0, gains.eps, config.switch)
     u, limited = apply_velocity_limit(u, None if config.velocity_limit is None else jnp.asarray(config.velocity_limit))
     if config.switch == "sat":  # the switch at its bound (sign is always there; tanh / rational never)
-        saturated = jnp.abs(a) >= gains.beta + gains.eps / c if config.law == "implicit" else jnp.abs(S_ctrl) >= gains.eps
+        saturated = jnp.abs(a) >= gains.beta + gains.eps / c if config.law in IMPLICIT_LAWS else jnp.abs(S_ctrl) >= gains.eps
         limited = limited | saturated
-    if config.law == "implicit":
+    if config.law in IMPLICIT_LAWS:
         # The surface the implicit law solved for: S(u) = c (u + v_t + lambda e).
         S_ctrl = sliding_surface(e, u + v_t, gains.lambda_, c)
     return SMCOutput(u=u, S=S_ctrl, limited=limited)

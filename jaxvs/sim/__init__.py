@@ -17,4 +17,5 @@ from .workspace import check_reachable as check_reachable
 from . import limits as limits
 from .limits import CommandLimits as CommandLimits, command_limits as command_limits
 from . import mismatch as mismatch
+from . import actuator as actuator
 from .mismatch import Mismatch as Mismatch, speed_up as speed_up

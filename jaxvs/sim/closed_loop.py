@@ -34,7 +34,8 @@ from ..robot import IKConfig, camera_jacobian, ik_step
 from ..robot.description import RV2AJ, Robot
 from ..robot.kinematics import link_frames
 from ..robot.mjx import make_forward_kinematics
-from . import sensor
+from . import actuator, sensor
+from .actuator import StopState
 from .scenarios import DESIRED_POSE, Trajectory
 from .sensor import Faults
 from .._precision import as_default_float, full_precision
@@ -87,7 +88,18 @@ class SimConfig:
     max_fault_latency (the largest ``faults.latency`` the command queue
     holds; 0: none, the queue of ``latency`` alone), estimator_gradient
     ("exact" or "straight-through": how derivatives pass the estimator,
-    :func:`estimate`; the values are the same)."""
+    :func:`estimate`; the values are the same). The arm and the stop
+    condition (:mod:`jaxvs.sim.actuator`): servo_time_constant [s] (each
+    joint's rate follows the IK's command through this first-order lag;
+    0, the default: at once, the ideal integrator), acceleration_time [s]
+    (a joint reaches its speed limit from rest in this time at the most;
+    0: no bound), stop_band (5,) [m, m, m, rad, rad] or None (the paper's
+    stop condition: an axis whose low-passed estimated error is inside its
+    band holds still and resumes outside ``stop_release`` times the band;
+    ``stop_filter`` [s] the filter's time constant; None, the default: no
+    stop condition). ``default_sim_config(law="paper")`` turns all three
+    on with the RV-2AJ's values and one frame of latency
+    (:mod:`jaxvs.sim.actuator`)."""
 
     estimator: EstimatorConfig
     desired_pose: jax.Array = dataclasses.field(default_factory=lambda: DESIRED_POSE.astype(np.float32))
@@ -104,8 +116,15 @@ class SimConfig:
     robot: Robot = dataclasses.field(default=RV2AJ, metadata=dict(static=True))
     max_fault_latency: int = dataclasses.field(default=0, metadata=dict(static=True))
     estimator_gradient: str = dataclasses.field(default="exact", metadata=dict(static=True))
+    servo_time_constant: float = dataclasses.field(default=0.0, metadata=dict(static=True))
+    acceleration_time: float = dataclasses.field(default=0.0, metadata=dict(static=True))
+    stop_band: tuple | None = dataclasses.field(default=None, metadata=dict(static=True))
+    stop_release: float = dataclasses.field(default=actuator.STOP_RELEASE, metadata=dict(static=True))
+    stop_filter: float = dataclasses.field(default=actuator.STOP_FILTER, metadata=dict(static=True))
 
     def __post_init__(self):
+        actuator.check_servo_settings(self.servo_time_constant, self.acceleration_time)
+        object.__setattr__(self, "stop_band", actuator.check_stop_settings(self.stop_band, self.stop_release, self.stop_filter))
         if isinstance(self.stop_after_lost, bool) or not isinstance(self.stop_after_lost, int) or self.stop_after_lost < 0:
             raise ValueError(f"stop_after_lost must be an integer number of frames >= 0, got {self.stop_after_lost!r}")
         if isinstance(self.controller, str):
@@ -178,6 +197,10 @@ SENSING = {
     "ideal": Sensing(camera_mod.DEFAULT_PIXEL_SIGMA, camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA,
                      "calibrated on ideal MuJoCo renders (0.12 px; estimator told 0.5 px)"),
 }
+#: The arm ``default_sim_config(law="paper")`` runs on (SimConfig fields;
+#: the reasoning behind each value is in :mod:`jaxvs.sim.actuator`).
+PAPER_ARM = dict(servo_time_constant=actuator.SERVO_TIME_CONSTANT, acceleration_time=actuator.ACCELERATION_TIME,
+                 latency=actuator.DEFAULT_LATENCY, stop_band=actuator.STOP_BAND)
 #: The default preset of default_sim_config, jaxvs reproduce and jaxvs tune.
 DEFAULT_SENSING = "paper"
 
@@ -196,6 +219,9 @@ def default_sim_config(law: str = "implicit", switch: str = "sat", *, sensing: s
     estimator = kwargs.pop("estimator", None) or default_estimator_config(camera=camera, pixel_sigma=preset.assumed_pixel_sigma)
     smc = kwargs.pop("smc", None) or SMCConfig(law=law, switch=switch)
     kwargs.setdefault("pixel_sigma", preset.pixel_sigma)
+    if smc.law == "paper":  # the paper's law runs on the paper's robot: a servo, a latency, the stop condition
+        for name, value in PAPER_ARM.items():
+            kwargs.setdefault(name, value)
     return SimConfig(estimator=estimator, smc=smc, **kwargs)
 
 
@@ -205,7 +231,11 @@ class SimState:
     """q (6,) joints; estimator state; pending (max(latency + max_fault_latency, 1), 5) the
     commands computed but not yet executed (oldest first); pose_rate (6,) the relative-pose rate the last camera motion
     caused (told to the KF); key; k the frame index; e_true_prev (5,) last
-    frame's true error (for the true surface; 0 before the first frame)."""
+    frame's true error (for the true surface; 0 before the first frame);
+    joint_velocity (6,) the rates the joints move at (the servo's state);
+    stop: the stop condition's state (:class:`jaxvs.sim.actuator.StopState`).
+    The last three default to None (a state built without them: zero rates,
+    no axis holding)."""
 
     q: jax.Array
     estimator: cascade.EstimatorState
@@ -214,6 +244,8 @@ class SimState:
     key: jax.Array
     k: jax.Array | int = 0
     e_true_prev: jax.Array | None = None
+    joint_velocity: jax.Array | None = None
+    stop: StopState | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -237,7 +269,10 @@ class Trace:
     (``SimConfig.stop_after_lost``); rejected (int32) why the frame was not
     measured or its command not run, an index into
     :data:`jaxvs.estimation.gate.REASONS` (0: accepted; the frame gate's
-    refusals, or a non-finite command, which is zeroed)."""
+    refusals, or a non-finite command, which is zeroed); held (5,) bool: the
+    stop condition held the axis (``SimConfig.stop_band``); qdot_command
+    (6,) the joint rates the IK commanded (``qdot`` is what the arm made,
+    through its servo)."""
 
     true_relative: jax.Array
     est_pose: jax.Array
@@ -257,6 +292,8 @@ class Trace:
     measured: jax.Array
     stopped: jax.Array | None = None
     rejected: jax.Array | None = None
+    held: jax.Array | None = None
+    qdot_command: jax.Array | None = None
 
 
 def error_from_pose(pose, desired_pose):
@@ -337,7 +374,7 @@ def init_from_pixels(config: SimConfig, q, pixels, visible, key) -> SimState:
     est = cascade.init(config.estimator, jnp.asarray(pixels, dtype), visible)
     pending = jnp.zeros((max(config.latency + config.max_fault_latency, 1), 5), dtype)
     return SimState(q=q, estimator=est, pending=pending, pose_rate=jnp.zeros(6, dtype), key=key, k=jnp.int32(0),
-                    e_true_prev=jnp.zeros(5, dtype))
+                    e_true_prev=jnp.zeros(5, dtype), joint_velocity=jnp.zeros(6, dtype), stop=actuator.stop_init(dtype))
 
 
 def _kinematics(config: SimConfig, q):
@@ -383,7 +420,9 @@ class Commanded:
     the KF's e-dot; law (the law's SMCOutput: command, surface, limited);
     stopped (bool: the safe stop); u (5,) the command executed now (after
     latency and the stop) and pending (the latency queue after this frame);
-    non_finite (bool): the law's command was not finite (it is zeroed, never queued)."""
+    non_finite (bool): the law's command was not finite (it is zeroed, never
+    queued); held (5,) bool: the stop condition held the axis; stop: its
+    state after this frame."""
 
     e_est: jax.Array
     v_target: jax.Array
@@ -393,6 +432,8 @@ class Commanded:
     u: jax.Array
     pending: jax.Array
     non_finite: jax.Array | bool = False
+    held: jax.Array | None = None
+    stop: StopState | None = None
 
 
 @pytree_dataclass
@@ -419,6 +460,8 @@ class StepRecord:
     measured: jax.Array
     stopped: jax.Array
     rejected: jax.Array
+    held: jax.Array
+    qdot_command: jax.Array
 
     def keys(self):
         return tuple(f.name for f in dataclasses.fields(self))
@@ -480,7 +523,15 @@ def control(params, config: SimConfig, state: SimState, estimated: Estimated) ->
                   target_acceleration=est.acceleration[:5])
     blind = ~jnp.asarray(est_state.measured_once) | (est_state.frames_lost > config.stop_after_lost)
     non_finite = ~jnp.all(jnp.isfinite(out.u))  # never executed, never queued
-    u_now = jnp.where(blind | non_finite, 0.0, out.u)
+    stop = state.stop if state.stop is not None else actuator.stop_init(e_est.dtype)
+    if config.stop_band is None:
+        held = jnp.zeros(5, bool)
+    else:  # the paper's stop condition: no motion on noise near the desired pose
+        stop, held = actuator.stop_step(stop, jnp.where(jnp.isfinite(e_est), e_est, jnp.inf), est.measured,
+                                        band=config.stop_band, release=config.stop_release,
+                                        filter_time=config.stop_filter, dt=config.dt)
+        held = held & ~blind
+    u_now = jnp.where(blind | non_finite | held, 0.0, out.u)
     if config.max_fault_latency:  # the delay is data: latency + faults.latency frames, a queue of the largest
         n_queue = state.pending.shape[0]
         delay = config.latency + jnp.clip(jnp.asarray(config.faults.latency, jnp.int32), 0, config.max_fault_latency)
@@ -494,7 +545,7 @@ def control(params, config: SimConfig, state: SimState, estimated: Estimated) ->
         # A stop overrides the queue: nothing computed before the loss runs after it.
         u_apply, pending = jnp.where(blind, 0.0, u_apply), jnp.where(blind, 0.0, pending)
     return Commanded(e_est=e_est, v_target=v_target, relative_velocity=relative_velocity, law=out, stopped=blind,
-                     u=u_apply, pending=pending, non_finite=non_finite)
+                     u=u_apply, pending=pending, non_finite=non_finite, held=held, stop=stop)
 
 
 def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimated: Estimated,
@@ -505,14 +556,19 @@ def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimate
     dtype = state.q.dtype
     est, J_cam, blind = estimated.output, sensed.camera_jacobian, commanded.stopped
     twist = camera_twist(commanded.u, est.pose[:3])
-    q_next, qdot, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik, camera_jac=J_cam,
-                                    robot=config.robot)
-    # Stopped, the robot holds still (no null-space motion either); so it
-    # does on a law's command or joint rates that are not finite (the last
-    # check before motion).
-    bad_rates = ~jnp.all(jnp.isfinite(qdot))
-    hold = blind | commanded.non_finite | bad_rates
-    q_next, qdot = jnp.where(hold, state.q, q_next), jnp.where(hold, 0.0, qdot)
+    q_ideal, qdot_cmd, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik, camera_jac=J_cam,
+                                   robot=config.robot)
+    # Stopped, the robot is commanded to stand still (no null-space motion
+    # either). A law's command or joint rates that are not finite stop it
+    # at once (the last check before motion).
+    bad_rates = ~jnp.all(jnp.isfinite(qdot_cmd))
+    halt = commanded.non_finite | bad_rates
+    qdot_cmd = jnp.where(blind | halt, 0.0, qdot_cmd)
+    if config.servo_time_constant > 0 or config.acceleration_time > 0:
+        q_next, qdot = _servo(config, state, qdot_cmd)
+    else:  # the ideal arm: the IK's (speed- and position-limited) step, exactly
+        q_next, qdot = jnp.where(blind, state.q, q_ideal), qdot_cmd
+    q_next, qdot = jnp.where(halt, state.q, q_next), jnp.where(halt, 0.0, qdot)
     robot_limited = (ik_info.speed_scale < 1.0) | jnp.any(ik_info.at_limit)
     # The camera motion the robot actually made (after speed / joint limits).
     pose_rate = _pose_rate_from_twist(est.pose, J_cam @ qdot)
@@ -543,10 +599,30 @@ def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimate
         stopped=blind,
         rejected=jnp.where(commanded.non_finite | bad_rates, NON_FINITE_COMMAND,
                            jnp.asarray(est.rejected, jnp.int32)).astype(jnp.int32),
+        held=jnp.zeros(5, bool) if commanded.held is None else commanded.held,
+        qdot_command=qdot_cmd,
     )
     new_state = SimState(q=q_next, estimator=estimated.state, pending=commanded.pending, pose_rate=pose_rate,
-                         key=sensed.key, k=state.k + 1, e_true_prev=e_true)
+                         key=sensed.key, k=state.k + 1, e_true_prev=e_true, joint_velocity=qdot,
+                         stop=commanded.stop if commanded.stop is not None else state.stop)
     return new_state, record
+
+
+def _servo(config: SimConfig, state: SimState, qdot_command):
+    """(q_next, qdot): the arm one frame later, its joint rates following the
+    command through the servo model (:func:`jaxvs.sim.actuator.servo_step`;
+    the real lag is ``servo_time_constant * faults.servo_lag_scale``),
+    never past a position limit."""
+    robot, dt = config.robot, config.dt
+    dtype = state.q.dtype
+    v = jnp.zeros(6, dtype) if state.joint_velocity is None else state.joint_velocity
+    tau = jnp.asarray(config.servo_time_constant, dtype) * jnp.asarray(config.faults.servo_lag_scale, dtype)
+    v = actuator.servo_step(v, qdot_command, dt, tau, np.asarray(robot.speed) * config.ik.speed_limit_scale,
+                            config.acceleration_time)
+    lo = jnp.asarray(np.asarray(robot.lower), dtype) + config.ik.limit_margin
+    hi = jnp.asarray(np.asarray(robot.upper), dtype) - config.ik.limit_margin
+    q_next = jnp.clip(state.q + dt * v, jnp.minimum(lo, state.q), jnp.maximum(hi, state.q))
+    return q_next, (q_next - state.q) / dt
 
 
 @full_precision

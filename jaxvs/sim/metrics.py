@@ -54,6 +54,7 @@ METRIC_NAMES = (
     "peak_velocity",
     "frames_lost",
     "joint_limit_margin",
+    "held_fraction",
 )
 
 
@@ -61,6 +62,15 @@ def has_surface(params) -> bool:
     """Whether a controller's parameters define a sliding surface (SMC: eps,
     lambda_, beta0); PBVS has none, so its reaching and Lyapunov metrics are NaN."""
     return not isinstance(params, PBVSGains) and all(hasattr(params, n) for n in ("eps", "lambda_", "beta0"))
+
+
+def _held(record):
+    """The frame's stop-condition holds (5,) bool (none in a record without them)."""
+    try:
+        held = record["held"]
+    except (KeyError, TypeError):
+        held = None
+    return jnp.zeros(5, bool) if held is None else jnp.asarray(held, bool)
 
 
 def _window(dt: float, config: MetricsConfig) -> int:
@@ -73,7 +83,7 @@ def metrics_init(n_steps: int, dtype=jnp.float32) -> dict:
     previous surfaces (for the central-difference V-dot). O(1) in the horizon."""
     z5, i5 = jnp.zeros(5, dtype), jnp.zeros(5, jnp.int32)
     return dict(k=jnp.int32(0), sq=z5, final=z5, last_out=i5 - 1, reach=i5 + n_steps, tv=z5, u1=z5, peak=z5, S1=z5, S2=z5,
-                n_out=i5, n_viol=i5, lost=jnp.int32(0), margin=jnp.asarray(jnp.inf, dtype), finite=jnp.bool_(True),
+                n_out=i5, n_viol=i5, held=i5, lost=jnp.int32(0), margin=jnp.asarray(jnp.inf, dtype), finite=jnp.bool_(True),
                 diverged=jnp.bool_(False))
 
 
@@ -92,6 +102,7 @@ def metrics_update(acc: dict, record, params, *, n_steps: int, dt: float, surfac
     frame's e_true (5,), S (5,), u (5,), measured (bool) and q (joints), as the
     loop's step returns it or a :class:`Trace` row holds it."""
     e_true, S, u, q = (jnp.asarray(record[n]) for n in ("e_true", "S", "u", "q"))
+    held = _held(record)
     dtype = acc["sq"].dtype
     scale = jnp.asarray(REPORT_SCALE, dtype)
     tol = jnp.asarray(config.settle_tolerance, dtype)
@@ -118,6 +129,7 @@ def metrics_update(acc: dict, record, params, *, n_steps: int, dt: float, surfac
         S2=acc["S1"],
         n_out=acc["n_out"] + jnp.where(check, o, 0),
         n_viol=acc["n_viol"] + jnp.where(check, v, 0),
+        held=acc["held"] + held.astype(jnp.int32),
         lost=acc["lost"] + (~jnp.asarray(record["measured"], bool)).astype(jnp.int32),
         margin=jnp.minimum(acc["margin"], jnp.min(jnp.minimum(q - lo, hi - q))),
         finite=acc["finite"] & jnp.all(jnp.isfinite(e_true)) & jnp.all(jnp.isfinite(u)) & jnp.all(jnp.isfinite(q)),
@@ -147,6 +159,7 @@ def metrics_finalize(acc: dict, params, *, n_steps: int, dt: float, surface_scal
         peak_velocity=acc["peak"],
         frames_lost=acc["lost"],
         joint_limit_margin=acc["margin"],
+        held_fraction=acc["held"] / n,
         finite=acc["finite"],
         diverged=acc["diverged"],
         target_lost=acc["lost"] > config.max_lost_fraction * n,
@@ -167,7 +180,8 @@ def run_metrics(trace, gains, dt: float, surface_scale, config: MetricsConfig = 
     samples outside the layer violating eq. 15, with the central-difference
     V-dot of S), peak_velocity |u| max, frames_lost (scalar),
     joint_limit_margin (scalar, min distance of any joint to a limit
-    [m | rad]), finite / diverged / target_lost (scalar bools; target_lost:
+    [m | rad]), held_fraction (the fraction of frames the stop condition
+    held the axis, ``SimConfig.stop_band``), finite / diverged / target_lost (scalar bools; target_lost:
     frames_lost > max_lost_fraction of the run; the limits are ``robot``'s).
     For PBVS gains (no sliding surface) reaching_time and lyapunov_violation are NaN."""
     n = int(np.shape(trace.e_true)[0])
@@ -175,6 +189,8 @@ def run_metrics(trace, gains, dt: float, surface_scale, config: MetricsConfig = 
         raise ValueError(f"trace must hold at least 2 frames for the metrics, got {n}")
     kw = dict(n_steps=n, dt=dt, surface_scale=surface_scale, config=config, robot=robot)
     records = {name: getattr(trace, name) for name in ("e_true", "S", "u", "measured", "q")}
+    if getattr(trace, "held", None) is not None:
+        records["held"] = trace.held
     acc, _ = jax.lax.scan(lambda a, r: (metrics_update(a, r, gains, **kw), None),
                           metrics_init(n, jnp.asarray(trace.e_true).dtype), records)
     return metrics_finalize(acc, gains, **kw)

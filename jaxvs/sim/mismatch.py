@@ -58,7 +58,10 @@ class Mismatch:
     target_speed: the target's peak speed as a fraction of phi, in [low,
     high] (the trajectories' own is :data:`PEAK_SPEED` = 0.8; they are
     played speed / 0.8 times faster, :func:`speed_up`: the same paths and
-    excursions, faster). Widths must be >= 0."""
+    excursions, faster); servo_lag: the real arm's servo time constant is
+    this factor (in [low, high]) times ``SimConfig.servo_time_constant``
+    (:attr:`Faults.servo_lag_scale`; no effect on the ideal arm). Widths
+    must be >= 0."""
 
     focal_error: float = 0.0
     mount_translation: float = 0.0
@@ -66,6 +69,7 @@ class Mismatch:
     latency: tuple = (0, 0)
     pixel_noise: tuple = (1.0, 1.0)
     target_speed: tuple = (PEAK_SPEED, PEAK_SPEED)
+    servo_lag: tuple = (1.0, 1.0)
 
     def __post_init__(self):
         for name, hi in (("focal_error", 0.5), ("mount_translation", 0.1), ("mount_rotation", 30.0)):
@@ -80,6 +84,7 @@ class Mismatch:
         object.__setattr__(self, "latency", _interval("latency", self.latency, 0, 10, integer=True))
         object.__setattr__(self, "pixel_noise", _interval("pixel_noise", self.pixel_noise, 0.0, 100.0))
         object.__setattr__(self, "target_speed", _interval("target_speed", self.target_speed, 0.0, 10.0))
+        object.__setattr__(self, "servo_lag", _interval("servo_lag", self.servo_lag, 0.0, 20.0))
 
     @property
     def max_latency(self) -> int:
@@ -124,10 +129,13 @@ class Mismatch:
         noise = u(k_p, (n,), *self.pixel_noise) if self.pixel_noise[0] != self.pixel_noise[1] else np.full(n, self.pixel_noise[0], dtype)
         ts = self.target_speed
         speed = u(k_s, (n,), *ts) if ts[0] != ts[1] else np.full(n, ts[0], dtype)
+        sl = self.servo_lag  # its own key: the other draws stay those of a Mismatch without it
+        lag = u(jax.random.fold_in(key, 7), (n,), *sl) if sl[0] != sl[1] else np.full(n, sl[0], dtype)
         zeros_f, zeros_i = np.zeros(n, dtype), np.zeros(n, np.int32)
         faults = Faults(outlier_prob=zeros_f, outlier_min_px=np.full(n, 20.0, dtype), outlier_max_px=np.full(n, 100.0, dtype),
                         occlusion_start=zeros_i, occlusion_length=zeros_i, occluded_markers=zeros_i, focal_error=focal,
-                        mount_error=np.concatenate([trans, rot], 1).astype(dtype), pixel_noise_scale=noise, latency=latency)
+                        mount_error=np.concatenate([trans, rot], 1).astype(dtype), pixel_noise_scale=noise, latency=latency,
+                        servo_lag_scale=lag)
         return faults, (speed / PEAK_SPEED).astype(dtype)
 
 

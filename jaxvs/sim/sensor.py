@@ -41,7 +41,9 @@ class Faults:
     (the estimator keeps assuming its own R). latency [frames]: extra
     delay of the real robot's command path, on top of
     ``SimConfig.latency`` (data, so runs of one batch may differ; at most
-    ``SimConfig.max_fault_latency``, which sizes the command queue). A plain pytree (checks
+    ``SimConfig.max_fault_latency``, which sizes the command queue);
+    servo_lag_scale: the real arm's servo time constant is this times
+    ``SimConfig.servo_time_constant`` (a slower or faster drive). A plain pytree (checks
     run when user code builds one, not on tree operations): a batch stacks
     one value per run on every field (mount_error (B, 6)) and is vmapped over."""
 
@@ -55,11 +57,13 @@ class Faults:
     mount_error: jax.Array = dataclasses.field(default_factory=lambda: np.zeros(6, np.float32))
     pixel_noise_scale: jax.Array | float = 1.0
     latency: jax.Array | int = 0
+    servo_lag_scale: jax.Array | float = 1.0
 
     def __post_init__(self):
         checks = (("outlier_prob", 0.0, 1.0), ("outlier_min_px", 0.0, None), ("outlier_max_px", 0.0, None),
                   ("occlusion_start", 0, None), ("occlusion_length", 0, None), ("occluded_markers", 0, None),
-                  ("focal_error", -0.5, 0.5), ("pixel_noise_scale", 0.0, 100.0), ("latency", 0, 10))
+                  ("focal_error", -0.5, 0.5), ("pixel_noise_scale", 0.0, 100.0), ("latency", 0, 10),
+                  ("servo_lag_scale", 0.0, 20.0))
         for name, lo, hi in checks:
             v = getattr(self, name)
             if not is_concrete(v):

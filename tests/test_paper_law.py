@@ -1,0 +1,191 @@
+"""The paper's law (eq. 17 with e-dot from eq. 10) on the paper's arm: a
+joint servo, a command latency and the stop condition (jaxvs.sim.actuator)."""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from jaxvs.control import Gains, paper_gains
+from jaxvs.control.limits import GainLimits, discrete_rho_max
+from jaxvs.control.lyapunov import discrete_loop_gain, discrete_margin
+from jaxvs.sim import Faults, Mismatch, actuator, closed_loop as cl, scenarios as sc
+
+REPORT = np.array([100.0, 100.0, 100.0, 180 / np.pi, 180 / np.pi])
+
+
+def _rollouts(config, gains, traj, seeds):
+    keys = jax.random.split(jax.random.key(0), seeds)
+    return jax.jit(jax.vmap(lambda k: cl.rollout(gains, config, traj, k)))(keys)
+
+
+def test_paper_law_runs_on_the_paper_arm():
+    cfg = cl.default_sim_config(law="paper")
+    assert cfg.servo_time_constant == actuator.SERVO_TIME_CONSTANT > 0
+    assert cfg.latency == actuator.DEFAULT_LATENCY == 1
+    assert cfg.stop_band == actuator.STOP_BAND
+    # The other laws keep the ideal arm unless asked.
+    ideal = cl.default_sim_config(law="implicit")
+    assert (ideal.servo_time_constant, ideal.latency, ideal.stop_band) == (0.0, 0, None)
+    # An explicit keyword wins over the paper arm's value.
+    assert cl.default_sim_config(law="paper", latency=2).latency == 2
+
+
+def test_paper_law_exp1_converges_and_stays():
+    """Exp. I, Table-1 sat gains, paper sensing: every axis ends inside
+    0.5 cm / 1.5 deg (A) / 2 deg (B) and stays there."""
+    cfg = cl.default_sim_config(law="paper", switch="sat", sensing="paper")
+    tr = _rollouts(cfg, paper_gains("sat"), sc.exp1(), 2)
+    es = np.abs(np.asarray(tr.e_true, np.float64)) * REPORT
+    tol = np.array([0.5, 0.5, 0.5, 1.5, 2.0])
+    out = es > tol
+    settle = [max((np.nonzero(o[:, i])[0].max() + 1) / 30 if o[:, i].any() else 0.0 for o in out) for i in range(5)]
+    print("Exp. I settling time [s] (x, y, z, A, B):", np.round(settle, 2), "(the paper: about 0.8 s)")
+    assert max(settle) < 4.5  # inside the band well before the 5 s run ends, and stays (no later exit)
+    assert not np.asarray(tr.stopped).any()
+
+
+def test_paper_law_exp2_tracks_every_move():
+    """Exp. II: no loss (safe stop in <= 3 % of frames) and each move's axis
+    back within 1 cm / 3 deg within 5 s of the move's start."""
+    cfg = cl.default_sim_config(law="paper", switch="sat", sensing="paper")
+    tr = _rollouts(cfg, paper_gains("sat"), sc.exp2(jax.random.key(1)), 2)
+    assert float(np.asarray(tr.stopped).mean()) <= 0.03
+    es = np.abs(np.asarray(tr.e_true, np.float64)) * REPORT
+    starts = [t0 for t0, _ in sc.EXP2_TIMING] + [35.0]
+    for m, (axis, tol) in enumerate(zip((0, 1, 2, 3, 3, 4), (1.0, 1.0, 1.0, 3.0, 3.0, 3.0))):
+        a, b = int(round(starts[m] * 30)), int(round(starts[m + 1] * 30))
+        late = np.abs(es[:, a + 5 * 30:b, axis]) > tol
+        assert not late.any(), f"move {m} (axis {axis}) not back within {tol} 5 s after it started"
+
+
+@pytest.mark.parametrize("law", ["paper", "implicit"])
+def test_stop_condition_holds_the_arm_at_rest(law):
+    """Target at rest near the desired pose, paper sensing: after the start-up
+    no joint moves faster than 1 deg/s RMS (without the stop condition the
+    estimate noise moves J4 at ~28 deg/s RMS)."""
+    extra = {} if law == "paper" else dict(stop_band=actuator.STOP_BAND)
+    cfg = cl.default_sim_config(law=law, switch="sat", sensing="paper", **extra)
+    traj = sc.static(sc.DESIRED_POSE + np.array([0.002, 0.001, 0.001, 0.005, 0.005, 0.0]), 300)
+    tr = _rollouts(cfg, paper_gains("sat"), traj, 3)
+    qdot = np.rad2deg(np.asarray(tr.qdot, np.float64)[:, 60:, 1:])
+    rms = np.sqrt((qdot**2).mean(axis=1))
+    assert rms.max() <= 1.0, rms
+    assert np.asarray(tr.held)[:, 60:].mean() > 0.9
+    # The metrics count the holds.
+    from jaxvs.sim.metrics import run_metrics
+
+    m = run_metrics(jax.tree_util.tree_map(lambda x: x[0], tr), paper_gains("sat"), cfg.dt, cfg.smc.surface_scale)
+    assert np.all(np.asarray(m["held_fraction"]) > 0.5)
+
+
+def test_stop_step_hysteresis():
+    band = (0.003,) * 3 + (0.01, 0.01)
+    st = actuator.stop_init()
+    kw = dict(band=band, release=2.0, filter_time=0.0, dt=1 / 30)
+    st, held = actuator.stop_step(st, np.full(5, 0.004), True, **kw)
+    assert not np.asarray(held)[:3].any()  # outside the band: no hold
+    st, held = actuator.stop_step(st, np.full(5, 0.002), True, **kw)
+    assert np.asarray(held).all()  # inside: hold
+    st, held = actuator.stop_step(st, np.full(5, 0.005), True, **kw)
+    assert np.asarray(held)[:3].all()  # between band and release: still holding
+    st, held = actuator.stop_step(st, np.full(5, 0.007), True, **kw)
+    assert not np.asarray(held)[:3].any()  # past release x band: resumes
+
+
+def test_servo_step_is_a_first_order_lag_within_limits():
+    tau, dt = 0.05, 1 / 30
+    speed = np.full(6, 10.0)
+    v = np.zeros(6)
+    for k in range(1, 10):
+        v = np.asarray(actuator.servo_step(v, np.ones(6), dt, tau, speed, 0.0))
+        np.testing.assert_allclose(v, 1.0 - math.exp(-k * dt / tau), rtol=1e-5)
+    # Acceleration bound: speed / acceleration_time per second.
+    v = np.asarray(actuator.servo_step(np.zeros(6), np.full(6, 5.0), dt, 0.0, speed, 0.2))
+    np.testing.assert_allclose(v, dt * 10.0 / 0.2, rtol=1e-6)
+    # Speed bound.
+    v = np.asarray(actuator.servo_step(np.zeros(6), np.full(6, 50.0), dt, 0.0, speed, 0.0))
+    np.testing.assert_allclose(v, 10.0)
+
+
+@pytest.mark.parametrize("latency", [0, 1, 2])
+@pytest.mark.parametrize("servo", [0.0, 0.7, 1.5, 3.0])
+def test_rho_max_matches_the_sampled_recursion(latency, servo):
+    """discrete_rho_max against the scalar loop it describes, simulated."""
+    rho_max = discrete_rho_max(latency, servo)
+    a = math.exp(-1.0 / servo) if servo else 0.0
+
+    def final(rho, n=4000):
+        e, v, u = [1.0] * (latency + 1), 0.0, [0.0] * (latency + 1)
+        for _ in range(n):
+            u.append(rho * e[-1])
+            v = a * v + (1 - a) * u[-1 - latency]
+            e.append(e[-1] - v)
+        return abs(e[-1])
+
+    assert final(0.97 * rho_max) < 1e-3
+    assert not final(1.03 * rho_max) < 1.0  # grows (to inf or nan)
+
+
+def test_discrete_condition_predicts_the_delayed_servo_loop():
+    """The 30 Hz condition with the servo lag, against the closed loop: the
+    explicit sat law in its layer (a static target 1.5 mm off, no pixel
+    noise) converges at 0.8 x rho_max and keeps oscillating at 1.25 x,
+    where rho_max with a 50 ms servo and no latency is 3.1x the ideal arm's 2."""
+    tau = 0.05
+    cfg = cl.default_sim_config(law="explicit", switch="sat", pixel_sigma=0.0, servo_time_constant=tau)
+    rho_max = discrete_rho_max(0, tau / cfg.dt)
+    assert rho_max > 2.0
+    eps = 0.2  # cm/s: in the layer for |e| < 2 mm
+    gains = []
+    for f in (0.8, 1.25):
+        beta = f * rho_max * eps / (cfg.dt * 100.0 * 1.0)
+        gains.append(Gains.create(lambda_=1.0, beta0=beta - 0.1, eps=eps, phi=0.1))
+    margin = [float(np.asarray(discrete_margin(g, cfg.dt, "explicit", latency=0, servo_time_constant=tau))[0]) for g in gains]
+    assert margin[0] > 0 > margin[1]
+    np.testing.assert_allclose(np.asarray(discrete_loop_gain(gains[0], cfg.dt, "explicit"))[0], 0.8 * rho_max, rtol=1e-6)
+    stacked = jax.tree_util.tree_map(lambda *x: np.stack(x), *gains)
+    traj = sc.static(sc.DESIRED_POSE + np.array([0.0015, 0, 0, 0, 0, 0]), 150)
+    tr = jax.jit(jax.vmap(lambda g: cl.rollout(g, cfg, traj, jax.random.key(0))))(stacked)
+    tail = np.abs(np.asarray(tr.e_true, np.float64)[:, -30:, 0]).max(axis=1)
+    assert tail[0] < 1e-4, tail  # stable: converged
+    assert tail[1] > 5e-4, tail  # unstable: still swinging at the end
+
+
+def test_gain_limits_allow_for_the_servo():
+    lim = GainLimits(beta_max=(0.5,) * 5, dt=1 / 30, law="paper", latency=1, servo_time_constant=0.05)
+    assert lim.rho_allowed == pytest.approx(discrete_rho_max(1, 1.5) * 0.5)
+    assert lim.as_dict()["servo_time_constant"] == 0.05
+
+
+def test_servo_lag_is_a_mismatch_range():
+    faults, _ = Mismatch(servo_lag=(0.5, 2.0)).sample(jax.random.key(0), 64)
+    lag = np.asarray(faults.servo_lag_scale)
+    assert lag.shape == (64,) and lag.min() >= 0.5 and lag.max() <= 2.0 and lag.std() > 0.2
+    # The other draws are those of the same mismatch without it.
+    f0, _ = Mismatch().sample(jax.random.key(0), 8)
+    f1, _ = Mismatch(servo_lag=(0.5, 2.0)).sample(jax.random.key(0), 8)
+    np.testing.assert_array_equal(np.asarray(f0.latency), np.asarray(f1.latency))
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(servo_time_constant=-0.01), "servo_time_constant"),
+    (dict(servo_time_constant=float("nan")), "servo_time_constant"),
+    (dict(acceleration_time=-1.0), "acceleration_time"),
+    (dict(stop_band=(-0.001, 0.003, 0.003, 0.01, 0.01)), "stop_band"),
+    (dict(stop_band=(0.003, 0.003)), "stop_band"),
+    (dict(stop_band=actuator.STOP_BAND, stop_release=0.5), "stop_release"),
+    (dict(stop_filter=-0.1), "stop_filter"),
+    (dict(latency=cl.MAX_LATENCY + 1), "latency"),
+])
+def test_bad_arm_settings_name_the_argument(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        cl.default_sim_config(**kwargs)
+
+
+def test_bad_servo_lag_fault_names_the_field():
+    with pytest.raises(ValueError, match="servo_lag_scale"):
+        Faults(servo_lag_scale=-1.0)
+    with pytest.raises(ValueError, match="servo_lag"):
+        Mismatch(servo_lag=(2.0, 1.0))
