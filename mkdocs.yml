@@ -10,6 +10,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Reliability: reliability.md
+  - The paper's law: paper-law.md
   - Notebooks:
       - Reproduce the paper: notebooks/01_reproduce_paper.ipynb
       - Monte Carlo: notebooks/02_monte_carlo.ipynb

@@ -124,7 +124,7 @@ def _runs(text):
     return v
 
 
-_FORMS = ("implicit", "explicit")
+_FORMS = ("implicit", "explicit", "paper")
 _SWITCH_CHOICES = ("sign", "sat")
 
 
@@ -148,7 +148,7 @@ class _Once(argparse.Action):
 
 class _LawAction(_Once):
     """``--law``: the control-law form, as the API's ``law=`` (implicit |
-    explicit). Its old meaning, the switching function (``--law sign|sat``,
+    explicit | paper). Its old meaning, the switching function (``--law sign|sat``,
     now ``--switch``), still works."""
 
     def __init__(self, *args, allow_switch: bool = True, **kwargs):
@@ -162,7 +162,7 @@ class _LawAction(_Once):
             self._store(parser, namespace, "switch", value, option_string)
         else:
             extra = " (sign and sat, the old meaning of --law, are --switch)" if self.allow_switch else ""
-            parser.error(f"argument --law: invalid choice {value!r}; choose implicit or explicit{extra}")
+            parser.error(f"argument --law: invalid choice {value!r}; choose implicit, explicit or paper{extra}")
 
 
 def _gains(args):
@@ -536,7 +536,7 @@ def _cmd_reproduce(args) -> int:
     exp2 = S.exp2(jax.random.key(args.seed))
     trace = run(gains, cfg, exp2, jax.random.key(args.seed))
     tables["table3"] = _table3(trace, dt)
-    other = "explicit" if args.form != "explicit" else "implicit"  # the paper's law next to the default
+    other = "paper" if args.form != "paper" else "implicit"  # the paper's law on the paper's arm next to the default
     tables["table3_" + other] = _table3(run(gains, _sim_config("sat", None, other, sensing=args.sensing), exp2, jax.random.key(args.seed)), dt)
     plots.plot_pose(trace, dt, out / "exp2_pose.png", desired=cfg.desired_pose, title="Exp. II: estimated relative pose (Fig. 11)")
     plots.plot_surface_control_vdot(trace, dt, out / "exp2_S_u_Vdot.png", axes=("y", "B"), eps=gains.eps, title="Exp. II (Figs. 12-13)")
@@ -896,8 +896,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     def law_flags(p, allow_switch=True):
         p.add_argument("--law", action=_LawAction, allow_switch=allow_switch, dest="form", default=None,
-                       metavar="{implicit,explicit}",
-                       help="control-law form, the API's law= (default: the gains file's, else implicit)"
+                       metavar="{implicit,explicit,paper}",
+                       help="control-law form, the API's law= (default: the gains file's, else implicit; paper: eq. 17 "
+                            "on the paper's arm, a servo lag, one frame of latency and the stop condition)"
                             + ("; the old --law sign|sat still sets --switch" if allow_switch else ""))
         p.add_argument("--form", choices=_FORMS, action=_Once, default=None, help="old name of --law")
         p.add_argument("--no-compile-cache", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)

@@ -219,10 +219,11 @@ def test_flags_are_named_as_the_api_and_old_flags_still_work(capsys):
     assert parsed("evaluate").scenario == "random"  # a Monte Carlo over random trajectories by default
     assert parsed("evaluate", "--scenario", "exp1").scenario == "exp1"
     assert parsed("reproduce").form == "implicit" and parsed("reproduce", "--law", "explicit").form == "explicit"
+    assert parsed("simulate", "--law", "paper").form == "paper"  # the paper's law on the paper's arm
     for argv, match in ((["evaluate", "--switch", "sat", "--law", "sign"], "--law sign: conflicts with --switch sat"),
                         (["simulate", "--form", "explicit", "--law", "implicit"], "--law implicit: conflicts with --form explicit"),
-                        (["evaluate", "--law", "tanh"], "choose implicit or explicit"),
-                        (["reproduce", "--law", "sat"], "choose implicit or explicit")):
+                        (["evaluate", "--law", "tanh"], "choose implicit, explicit or paper"),
+                        (["reproduce", "--law", "sat"], "choose implicit, explicit or paper")):
         with pytest.raises(SystemExit) as exc:  # argparse's exit, status 2, one line
             cli.main(argv)
         assert exc.value.code == 2 and match in capsys.readouterr().err
