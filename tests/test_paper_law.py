@@ -15,9 +15,13 @@ from jaxvs.sim import Faults, Mismatch, actuator, closed_loop as cl, scenarios a
 REPORT = np.array([100.0, 100.0, 100.0, 180 / np.pi, 180 / np.pi])
 
 
+#: One jitted batch of rollouts for the whole module: calls with the same
+#: config and shapes (Exp. I and the target at rest) trace and compile once.
+_BATCH = jax.jit(jax.vmap(cl.rollout, in_axes=(None, None, None, 0)))
+
+
 def _rollouts(config, gains, traj, seeds):
-    keys = jax.random.split(jax.random.key(0), seeds)
-    return jax.jit(jax.vmap(lambda k: cl.rollout(gains, config, traj, k)))(keys)
+    return _BATCH(gains, config, traj, jax.random.split(jax.random.key(0), seeds))
 
 
 def test_paper_law_runs_on_the_paper_arm():
@@ -67,8 +71,9 @@ def test_stop_condition_holds_the_arm_at_rest(law):
     estimate noise moves J4 at ~28 deg/s RMS)."""
     extra = {} if law == "paper" else dict(stop_band=actuator.STOP_BAND)
     cfg = cl.default_sim_config(law=law, switch="sat", sensing="paper", **extra)
-    traj = sc.static(sc.DESIRED_POSE + np.array([0.002, 0.001, 0.001, 0.005, 0.005, 0.0]), 300)
-    tr = _rollouts(cfg, paper_gains("sat"), traj, 3)
+    # 5 s, 2 seeds: Exp. I's program (the trajectory is data), compiled once for both.
+    traj = sc.static(sc.DESIRED_POSE + np.array([0.002, 0.001, 0.001, 0.005, 0.005, 0.0]), sc.exp1().n_steps)
+    tr = _rollouts(cfg, paper_gains("sat"), traj, 2)
     qdot = np.rad2deg(np.asarray(tr.qdot, np.float64)[:, 60:, 1:])
     rms = np.sqrt((qdot**2).mean(axis=1))
     assert rms.max() <= 1.0, rms
