@@ -60,6 +60,12 @@ def test_moved_names_keep_their_old_import_paths():
     from jaxvs.sim import closed_loop, sensor
 
     assert closed_loop.Faults is sensor.Faults is sim.Faults
+    from jaxvs.sim import config, records
+
+    # The loop's settings and records moved out of closed_loop, which re-exports them.
+    assert closed_loop.SimConfig is config.SimConfig is sim.SimConfig
+    assert closed_loop.default_sim_config is config.default_sim_config and closed_loop.SENSING is config.SENSING
+    assert closed_loop.Trace is records.Trace and closed_loop.StepRecord is records.StepRecord
     from jaxvs.control import smc
     from jaxvs._validate import per_axis
 

@@ -1,6 +1,8 @@
 """The closed loop: scenarios, the step / rollout, metrics, batched Monte Carlo."""
 
 from . import closed_loop as closed_loop
+from . import config as config
+from . import records as records
 from . import scenarios as scenarios
 from . import metrics as metrics
 from . import monte_carlo as monte_carlo

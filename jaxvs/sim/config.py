@@ -1,0 +1,208 @@
+"""The closed loop's settings: :class:`SimConfig`, the sensing presets and
+:func:`default_sim_config` (the paper's camera, target and estimator; with
+``law="paper"`` the paper's arm)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+
+from .. import camera as camera_mod
+from .._pytree import pytree_dataclass
+from .._validate import check_positive, check_shape, is_concrete
+from ..control import PBVS, SMC, Controller, PBVSConfig, SMCConfig, check_controller
+from ..estimation import EstimatorConfig, default_estimator_config
+from ..robot import IKConfig
+from ..robot.description import RV2AJ, Robot
+from . import actuator
+from .scenarios import DESIRED_POSE
+from .sensor import Faults
+
+__all__ = ["SimConfig", "Sensing", "SENSING", "DEFAULT_SENSING", "PAPER_ARM", "default_sim_config", "command",
+           "controller_of", "CONTROLLERS", "MAX_LATENCY", "ESTIMATOR_GRADIENTS", "STOP_AFTER_LOST"]
+
+
+CONTROLLERS = ("smc", "pbvs")
+MAX_LATENCY = 10  # frames
+#: How derivatives pass the estimator (SimConfig.estimator_gradient).
+ESTIMATOR_GRADIENTS = ("exact", "straight-through")
+#: Default of SimConfig.stop_after_lost [frames]: 0.1 s at 30 fps without a
+#: measurement and the servo stops (a dropped frame or two does not).
+STOP_AFTER_LOST = 3
+
+
+def controller_of(config: "SimConfig") -> Controller:
+    """The loop's controller object: ``config.controller`` itself, or for the
+    names ``"smc"`` / ``"pbvs"`` the built-in :class:`~jaxvs.control.SMC`
+    (with ``config.smc``) / :class:`~jaxvs.control.PBVS` (``config.pbvs``)."""
+    c = config.controller
+    if isinstance(c, str):
+        return SMC(config.smc) if c == "smc" else PBVS(config.pbvs)
+    return c
+
+
+def command(params, config: "SimConfig", e, v_target, *, relative_velocity=None, target_acceleration=None):
+    """The configured controller's command (a :class:`~jaxvs.control.ControlOutput`)."""
+    return controller_of(config).command(params, e, v_target, relative_velocity=relative_velocity,
+                                         target_acceleration=target_acceleration)
+
+
+@pytree_dataclass
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Fixed settings of the loop. Data fields: estimator (camera, target,
+    filter noise), desired_pose (6,) (the target in the camera frame the servo
+    drives to: in front of the camera and inside its image, see
+    :func:`jaxvs.sim.workspace.check_desired_pose`), pixel_sigma [px] (the simulated camera's
+    noise), frame_drop_prob. Static: controller ("smc" or "pbvs", the
+    built-in laws with the ``smc`` / ``pbvs`` settings, or any object that
+    implements :class:`jaxvs.control.Controller`), smc, ik, latency (0 to MAX_LATENCY
+    frames between a command and its execution),
+    fk_backend ("dh" | "mjx"), stop_after_lost (the safe stop: the controller
+    commands zero while the estimator has had no measurement for more than
+    this many consecutive frames, default :data:`STOP_AFTER_LOST`, and
+    before the target was ever measured; it resumes on the next measured frame),
+    robot (a :class:`jaxvs.robot.Robot`, default the RV-2AJ + gantry; place
+    a scenario for another one with :func:`jaxvs.sim.scenarios.for_robot`),
+    max_fault_latency (the largest ``faults.latency`` the command queue
+    holds; 0: none, the queue of ``latency`` alone), estimator_gradient
+    ("exact" or "straight-through": how derivatives pass the estimator,
+    :func:`estimate`; the values are the same). The arm and the stop
+    condition (:mod:`jaxvs.sim.actuator`): servo_time_constant [s] (each
+    joint's rate follows the IK's command through this first-order lag;
+    0, the default: at once, the ideal integrator), acceleration_time [s]
+    (a joint reaches its speed limit from rest in this time at the most;
+    0: no bound), stop_band (5,) [m, m, m, rad, rad] or None (the paper's
+    stop condition: an axis whose low-passed estimated error is inside its
+    band holds still and resumes outside ``stop_release`` times the band;
+    ``stop_filter`` [s] the filter's time constant; None, the default: no
+    stop condition). ``default_sim_config(law="paper")`` turns all three
+    on with the RV-2AJ's values and one frame of latency
+    (:mod:`jaxvs.sim.actuator`)."""
+
+    estimator: EstimatorConfig
+    desired_pose: jax.Array = dataclasses.field(default_factory=lambda: DESIRED_POSE.astype(np.float32))
+    pixel_sigma: jax.Array | float = camera_mod.DEFAULT_PIXEL_SIGMA
+    frame_drop_prob: jax.Array | float = 0.0
+    smc: SMCConfig = dataclasses.field(default=SMCConfig(), metadata=dict(static=True))
+    ik: IKConfig = dataclasses.field(default=IKConfig(), metadata=dict(static=True))
+    latency: int = dataclasses.field(default=0, metadata=dict(static=True))
+    fk_backend: str = dataclasses.field(default="dh", metadata=dict(static=True))
+    faults: Faults = dataclasses.field(default_factory=Faults)
+    controller: str | Controller = dataclasses.field(default="smc", metadata=dict(static=True))
+    pbvs: PBVSConfig = dataclasses.field(default=PBVSConfig(), metadata=dict(static=True))
+    stop_after_lost: int = dataclasses.field(default=STOP_AFTER_LOST, metadata=dict(static=True))
+    robot: Robot = dataclasses.field(default=RV2AJ, metadata=dict(static=True))
+    max_fault_latency: int = dataclasses.field(default=0, metadata=dict(static=True))
+    estimator_gradient: str = dataclasses.field(default="exact", metadata=dict(static=True))
+    servo_time_constant: float = dataclasses.field(default=0.0, metadata=dict(static=True))
+    acceleration_time: float = dataclasses.field(default=0.0, metadata=dict(static=True))
+    stop_band: tuple | None = dataclasses.field(default=None, metadata=dict(static=True))
+    stop_release: float = dataclasses.field(default=actuator.STOP_RELEASE, metadata=dict(static=True))
+    stop_filter: float = dataclasses.field(default=actuator.STOP_FILTER, metadata=dict(static=True))
+
+    def __post_init__(self):
+        actuator.check_servo_settings(self.servo_time_constant, self.acceleration_time)
+        object.__setattr__(self, "stop_band", actuator.check_stop_settings(self.stop_band, self.stop_release, self.stop_filter))
+        if isinstance(self.stop_after_lost, bool) or not isinstance(self.stop_after_lost, int) or self.stop_after_lost < 0:
+            raise ValueError(f"stop_after_lost must be an integer number of frames >= 0, got {self.stop_after_lost!r}")
+        if isinstance(self.controller, str):
+            if self.controller not in CONTROLLERS:
+                raise ValueError(f"unknown controller {self.controller!r}; choose one of {CONTROLLERS} or pass a "
+                                 f"controller object (jaxvs.control.Controller)")
+        else:
+            check_controller(self.controller)
+        if is_concrete(self.desired_pose):
+            check_shape("desired_pose", self.desired_pose, (6,))
+            cam = self.estimator.camera
+            if all(is_concrete(v) for v in (cam.fx, cam.fy, cam.cx, cam.cy, self.estimator.points_obj)):
+                from .workspace import check_desired_pose  # workspace builds on this module
+
+                with jax.ensure_compile_time_eval():  # a SimConfig built (with concrete values) inside a jit trace
+                    check_desired_pose(self.desired_pose, cam, self.estimator.points_obj)
+        if is_concrete(self.pixel_sigma):
+            check_positive("pixel_sigma", self.pixel_sigma, allow_zero=True)
+        if is_concrete(self.frame_drop_prob) and not 0.0 <= float(np.asarray(self.frame_drop_prob)) < 1.0:
+            raise ValueError(f"frame_drop_prob must be in [0, 1), got {self.frame_drop_prob!r}")
+        if isinstance(self.latency, bool) or not isinstance(self.latency, int) or not 0 <= self.latency <= MAX_LATENCY:
+            raise ValueError(f"latency must be an integer number of frames in [0, {MAX_LATENCY}], got {self.latency!r}")
+        if (isinstance(self.max_fault_latency, bool) or not isinstance(self.max_fault_latency, int)
+                or not 0 <= self.max_fault_latency <= MAX_LATENCY):
+            raise ValueError(f"max_fault_latency must be an integer number of frames in [0, {MAX_LATENCY}], got {self.max_fault_latency!r}")
+        if is_concrete(self.faults.latency) and np.any(np.asarray(self.faults.latency) > self.max_fault_latency):
+            raise ValueError(f"faults.latency ({self.faults.latency!r}) exceeds max_fault_latency ({self.max_fault_latency}), "
+                             f"the command queue's extra length; raise SimConfig.max_fault_latency")
+        if self.estimator_gradient not in ESTIMATOR_GRADIENTS:
+            raise ValueError(f"estimator_gradient must be one of {ESTIMATOR_GRADIENTS}, got {self.estimator_gradient!r}")
+        if self.fk_backend not in ("dh", "mjx"):
+            raise ValueError(f"unknown fk_backend {self.fk_backend!r}; choose 'dh' or 'mjx'")
+        if not isinstance(self.robot, Robot):
+            raise ValueError(f"robot must be a jaxvs.robot.Robot description, got {type(self.robot).__name__}")
+        if self.fk_backend == "mjx" and self.robot.mjcf is None:
+            raise ValueError(f"fk_backend 'mjx' needs an MJCF file of robot {self.robot.name!r} (Robot.mjcf)")
+
+    @property
+    def dt(self) -> float:
+        return self.estimator.dt
+
+
+@dataclasses.dataclass(frozen=True)
+class Sensing:
+    """A sensing preset: the simulated camera's white pixel noise
+    ``pixel_sigma`` [px] and the noise the estimator assumes (its R),
+    ``assumed_pixel_sigma`` [px]; ``note`` says where the numbers come from."""
+
+    pixel_sigma: float
+    assumed_pixel_sigma: float
+    note: str
+
+
+#: Named sensing presets (``default_sim_config(sensing=...)``, ``--sensing``).
+SENSING = {
+    # Table 2 of the paper (estimated vs real relative pose before the robot
+    # moves, a 640x480 webcam and a PCA feature extractor): 0.22 cm on Z,
+    # 1.09 deg on A, 2.02 deg on B. White noise of 1.3 px on the 8 cm target
+    # gives first-frame errors (RMS over 300 seeds at Exp. I's start) of
+    # 0.32 cm, 0.62 deg and 2.00 deg: 1.44x, 0.57x and 0.99x the paper's
+    # (tests/test_closed_loop.py::test_paper_sensing_matches_table_2). No
+    # white-noise level gives the paper's A / B mix (our A is the better
+    # estimated angle by 3.2x, the paper's by 1.9x); 1.3 px keeps all three
+    # within 2x. The estimator is told the same 1.3 px.
+    "paper": Sensing(1.3, 1.3, "Table 2's first-frame estimate errors (1.3 px white pixel noise)"),
+    # An ideal renderer: the measured RMS error of OpenCV centroids on
+    # MuJoCo-rendered discs (0.11 px at 15-30 cm, rounded up; README, "Image
+    # in the loop"); the estimator assumes 0.5 px, because that error is a
+    # perspective bias that persists frame to frame.
+    "ideal": Sensing(camera_mod.DEFAULT_PIXEL_SIGMA, camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA,
+                     "calibrated on ideal MuJoCo renders (0.12 px; estimator told 0.5 px)"),
+}
+#: The arm ``default_sim_config(law="paper")`` runs on (SimConfig fields;
+#: the reasoning behind each value is in :mod:`jaxvs.sim.actuator`).
+PAPER_ARM = dict(servo_time_constant=actuator.SERVO_TIME_CONSTANT, acceleration_time=actuator.ACCELERATION_TIME,
+                 latency=actuator.DEFAULT_LATENCY, stop_band=actuator.STOP_BAND)
+#: The default preset of default_sim_config, jaxvs reproduce and jaxvs tune.
+DEFAULT_SENSING = "paper"
+
+
+def default_sim_config(law: str = "implicit", switch: str = "sat", *, sensing: str = DEFAULT_SENSING,
+                       camera=None, **kwargs) -> SimConfig:
+    """Paper camera (or ``camera``), 8 cm target, default estimator, the
+    given SMC law / switch and sensing preset (:data:`SENSING`: ``"paper"``,
+    the default, or ``"ideal"``), other SimConfig fields as keywords (e.g.
+    ``controller="pbvs"``; an explicit ``pixel_sigma`` or ``estimator``
+    overrides the preset's: an estimator passed in keeps its own assumed
+    pixel noise)."""
+    if not isinstance(sensing, str) or sensing not in SENSING:
+        raise ValueError(f"unknown sensing preset {sensing!r}; choose one of {tuple(SENSING)}")
+    preset = SENSING[sensing]
+    estimator = kwargs.pop("estimator", None) or default_estimator_config(camera=camera, pixel_sigma=preset.assumed_pixel_sigma)
+    smc = kwargs.pop("smc", None) or SMCConfig(law=law, switch=switch)
+    kwargs.setdefault("pixel_sigma", preset.pixel_sigma)
+    if smc.law == "paper":  # the paper's law runs on the paper's robot: a servo, a latency, the stop condition
+        for name, value in PAPER_ARM.items():
+            kwargs.setdefault(name, value)
+    return SimConfig(estimator=estimator, smc=smc, **kwargs)
+
+
