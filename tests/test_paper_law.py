@@ -194,3 +194,29 @@ def test_bad_servo_lag_fault_names_the_field():
         Faults(servo_lag_scale=-1.0)
     with pytest.raises(ValueError, match="servo_lag"):
         Mismatch(servo_lag=(2.0, 1.0))
+
+
+def test_tuning_the_paper_law_keeps_the_condition_of_its_arm():
+    """TuneConfig(law="paper") tunes on the paper's arm, and its gain set
+    keeps the 30 Hz condition of that arm's latency and servo lag; the
+    implicit law's set is the ideal arm's, as before."""
+    from tuning import TuneConfig
+    from tuning._tune import gain_limits
+
+    paper, _ = gain_limits(TuneConfig(law="paper", beta_max=(0.5,) * 5))
+    assert (paper.latency, paper.servo_time_constant) == (actuator.DEFAULT_LATENCY, actuator.SERVO_TIME_CONSTANT)
+    assert paper.rho_allowed == pytest.approx(discrete_rho_max(1, actuator.SERVO_TIME_CONSTANT * 30) * (1 - paper.min_margin))
+    ideal, _ = gain_limits(TuneConfig(law="implicit", beta_max=(0.5,) * 5))
+    assert (ideal.latency, ideal.servo_time_constant) == (0, 0.0) and ideal.rho_allowed == pytest.approx(2 * (1 - ideal.min_margin))
+
+
+def test_the_runtime_runs_the_paper_law_with_its_stop_condition_and_no_simulated_arm(tmp_path):
+    """A gains file for law "paper": the runtime's frame step keeps the stop
+    condition and simulates no servo and no latency (the real arm has both)."""
+    from jaxvs import io
+    from jaxvs.runtime import Servo
+
+    path = io.save_gains(tmp_path / "paper.json", paper_gains("sat"), switch="sat", law="paper")
+    servo = Servo(path, allow_unlimited=True)
+    assert servo.config.smc.law == "paper" and servo.config.stop_band == actuator.STOP_BAND
+    assert (servo.config.latency, servo.config.servo_time_constant, servo.config.acceleration_time) == (0, 0.0, 0.0)

@@ -331,14 +331,17 @@ def gain_limits(config: "TuneConfig", controller=None, robot=None):
     if controller is not None or config.controller != "smc":
         return None, None
     cmd = None
+    sim_config = sim_config_for(config, robot=robot)
     if config.beta_max is not None:
         beta_max = config.beta_max
     else:
-        cmd = sim.command_limits(sim_config_for(config, robot=robot), robot_margin=config.robot_margin,
-                                 max_image_motion=config.max_image_motion)
+        cmd = sim.command_limits(sim_config, robot_margin=config.robot_margin, max_image_motion=config.max_image_motion)
         beta_max = {"robot+camera": cmd.beta_max, "robot": cmd.robot, "camera": cmd.camera}[config.command_bound]
     dt = 1.0 / PAPER_FRAME_RATE if (config.discrete_condition and config.switch == "sat") else None
-    limits = C.GainLimits(beta_max=beta_max, dt=dt, law=config.law, min_margin=config.min_discrete_margin)
+    # The condition allows for the simulated arm's own latency and servo lag
+    # (law="paper" runs on the paper's arm; the other laws on the ideal one).
+    limits = C.GainLimits(beta_max=beta_max, dt=dt, law=config.law, min_margin=config.min_discrete_margin,
+                          latency=sim_config.latency, servo_time_constant=sim_config.servo_time_constant)
     limits.check(config.phi, name="beta_max (TuneConfig.beta_max or the robot's and camera's command limits)")
     return limits, cmd
 
