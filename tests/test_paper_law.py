@@ -220,3 +220,15 @@ def test_the_runtime_runs_the_paper_law_with_its_stop_condition_and_no_simulated
     servo = Servo(path, allow_unlimited=True)
     assert servo.config.smc.law == "paper" and servo.config.stop_band == actuator.STOP_BAND
     assert (servo.config.latency, servo.config.servo_time_constant, servo.config.acceleration_time) == (0, 0.0, 0.0)
+
+
+def test_a_servo_lag_range_changes_the_tune_hash_and_its_absence_does_not():
+    """A tuning run's checkpoints are tied to its config hash: a config
+    without a servo-lag range hashes as configs did before the range
+    existed (its runs still resume); one with a range hashes differently."""
+    from tuning import TuneConfig
+    from tuning._tune import config_hash
+
+    base = config_hash(TuneConfig())
+    assert base == "aaf17c3e3830f5ac"  # TuneConfig()'s hash before Mismatch.servo_lag existed
+    assert config_hash(TuneConfig(mismatch=Mismatch(servo_lag=(0.5, 2.0)))) != base

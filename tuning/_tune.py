@@ -222,6 +222,9 @@ def config_hash(config: TuneConfig) -> str:
     """sha256 of the config's JSON (first 16 hex digits)."""
     fields = dataclasses.asdict(config)
     fields.pop("devices")  # where it runs does not change the result
+    for name in ("mismatch", "test_mismatch"):  # no servo-lag range: the hash configs had before it existed
+        if tuple(fields[name].get("servo_lag", (1.0, 1.0))) == (1.0, 1.0):
+            fields[name].pop("servo_lag", None)
     if config.camera is None:
         fields.pop("camera")  # the paper camera: the hash configs had before camera files existed
     else:  # the camera's parameters, not the file's name
