@@ -28,6 +28,7 @@ explicit-law eps, say) just inside first.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -74,6 +75,7 @@ def _stable(rho: float, latency: int, a: float) -> bool:
     return bool(np.max(np.abs(np.roots(p))) < 1.0)
 
 
+@functools.lru_cache(maxsize=64)  # GainLimits asks on every rho_allowed / lambda_max / eps floor
 def _rho_max_servo(latency: int, a: float) -> float:
     lo, hi = 0.0, 4.0 / (1.0 - a) + 4.0
     for _ in range(60):

@@ -47,6 +47,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._validate import check_positive
+from ..control.smc import DeadbandState, deadband_step
+
 __all__ = ["SERVO_TIME_CONSTANT", "ACCELERATION_TIME", "DEFAULT_LATENCY", "STOP_BAND", "STOP_RELEASE", "STOP_FILTER",
            "StopState", "stop_init", "stop_step", "servo_step", "check_servo_settings", "check_stop_settings"]
 
@@ -90,11 +93,11 @@ def stop_step(state: StopState, e, measured, *, band, release: float, filter_tim
     measured = jnp.asarray(measured, bool)
     filtered = jnp.where(state.started, state.filtered + jnp.where(measured, alpha * (e - state.filtered), 0.0), e)
     band = jnp.asarray(band, e.dtype)
-    mag = jnp.abs(filtered)
-    # Released by the filtered error past release x band, or at once by a
-    # frame's error past twice that (a target that starts to move).
-    keep = (mag <= release * band) & (jnp.abs(e) <= 2.0 * release * band)
-    holding = jnp.where(state.holding, keep, mag < band)
+    # The hysteresis of the filtered error (control.smc.deadband_step); a
+    # hold is also released at once by a frame's error past twice the
+    # release band (a target that starts to move).
+    db, _ = deadband_step(DeadbandState(holding=state.holding), filtered, band, release * band)
+    holding = db.holding & ~(state.holding & (jnp.abs(e) > 2.0 * release * band))
     return StopState(holding=holding, filtered=filtered, started=jnp.bool_(True)), holding
 
 
@@ -115,13 +118,12 @@ def servo_step(v, qdot_command, dt: float, time_constant, speed, acceleration_ti
     return jnp.clip(v + dv, -speed, speed)
 
 
-def _number(name, value, *, allow_zero=True):
+def _number(name, value):
+    """A finite number >= 0 (a static setting), as a float."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise ValueError(f"{name} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ValueError(f"{name} must be finite and {'>= 0' if allow_zero else '> 0'}, got {value!r}")
-    return v
+    check_positive(name, value, allow_zero=True)
+    return float(value)
 
 
 def check_servo_settings(time_constant, acceleration_time) -> None:
