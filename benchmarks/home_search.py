@@ -12,8 +12,8 @@ the IK's null space moves the arm off a candidate within the first poses,
 so a candidate stands for the posture the null space leads it to. Prints
 the best candidates.
 
-    python benchmarks/home_search.py --j1 0     # the arm's plane across the gantry (HOME today)
-    python benchmarks/home_search.py --j1 80    # the gantry nearly along the reach
+    python benchmarks/home_search.py --j1 0     # the arm's plane across the gantry (the HOME before this one)
+    python benchmarks/home_search.py --j1 90    # the reach along the gantry (rv2aj.HOME's waist)
 
 This is a kinematic bound, not the closed loop: the servo's path between
 the poses can come closer to a limit.

@@ -18,6 +18,7 @@ PAPER_FRAME_RATE = 30.0
 
 _SCENARIO_CHOICES = ("exp1", "exp2", "random")
 _SENSING_CHOICES = ("paper", "ideal")  # jaxvs.sim.SENSING (kept here: no jax import to parse flags; tested equal)
+_ARM_CHOICES = ("paper", "ideal", "runtime")  # jaxvs.sim.ARMS (the same; tested equal)
 
 # Table 2 and Table 3 of the paper, for the reproduction report.
 PAPER_TABLE2 = {
@@ -199,10 +200,11 @@ def _trajectories(name: str, runs: int, seed: int, duration: float | None):
     return S.random_smooth_batch(keys, n_steps)
 
 
-def _sim_config(switch: str, law: str | None, form: str | None, camera=None, sensing: str | None = None):
-    from .sim import DEFAULT_SENSING, default_sim_config
+def _sim_config(switch: str, law: str | None, form: str | None, camera=None, sensing: str | None = None,
+                arm: str | None = None):
+    from .sim import DEFAULT_ARM, DEFAULT_SENSING, default_sim_config
 
-    kwargs = {"camera": camera, "sensing": sensing or DEFAULT_SENSING}
+    kwargs = {"camera": camera, "sensing": sensing or DEFAULT_SENSING, "arm": arm or DEFAULT_ARM}
     if law == "pbvs":  # a PBVS gains file
         return default_sim_config(controller="pbvs", **kwargs)
     return default_sim_config(law=form or law or "implicit", switch=switch, **kwargs)
@@ -246,7 +248,7 @@ def _cmd_compare(args) -> int:
 
     smc = _load_typed(args.params, "--params", "Gains") if args.params else None
     pbvs = _load_typed(args.pbvs_params, "--pbvs-params", "PBVSGains") if args.pbvs_params else None
-    controllers = K.default_controllers(smc, pbvs, law=args.form or "implicit", sensing=args.sensing)
+    controllers = K.default_controllers(smc, pbvs, law=args.form or "implicit", sensing=args.sensing, arm=args.arm)
     d = args.duration
     scenarios = K.default_scenarios(args.runs, args.seed, exp1_duration=d or 5.0, exp2_duration=d or 35.0,
                                     random_duration=d or 10.0, exp2_runs=max(1, min(args.runs, 8)))
@@ -281,7 +283,8 @@ def _cmd_simulate(args) -> int:
         camera = paper_camera(pixel_pitch=PAPER_PIXEL_PITCH * 640 / width, width=width, height=height)
     # Rendered images carry the renderer's own pixel error: the analytic run
     # beside them uses the preset calibrated on those renders.
-    cfg = _sim_config(switch, law, args.form, camera, sensing=args.sensing or ("ideal" if args.render else None))
+    cfg = _sim_config(switch, law, args.form, camera, sensing=args.sensing or ("ideal" if args.render else None),
+                      arm=args.arm)
     if args.video and not args.render:
         raise CLIError("--video needs --render")
     if args.target and not args.render:
@@ -417,7 +420,7 @@ def _cmd_faults(args) -> int:
     gains = {"Table 1 (sat)": paper_gains("sat")}
     if args.params:
         gains[f"tuned ({Path(args.params).name})"] = _load_typed(args.params, "--params", "Gains")
-    cfg = _sim_config("sat", None, args.form, sensing=args.sensing)
+    cfg = _sim_config("sat", None, args.form, sensing=args.sensing, arm=args.arm)
     report = R.robustness_report(gains, cfg, runs=args.runs, duration=args.duration or 5.0, seed=args.seed, faults=faults)
     out = Path(args.out)
     atomic_write_json(out, jsonable({"runs": args.runs, "seed": args.seed, "gains": list(gains), "report": report}))
@@ -440,7 +443,7 @@ def _cmd_evaluate(args) -> int:
     if args.pbvs_params:
         raise CLIError("--pbvs-params is used with --compare (pass a PBVS file alone with --params)")
     gains, switch, law, source = _gains(args)
-    cfg = _sim_config(switch, law, args.form, _load_camera(args.camera) if args.camera else None, sensing=args.sensing)
+    cfg = _sim_config(switch, law, args.form, _load_camera(args.camera) if args.camera else None, sensing=args.sensing, arm=args.arm)
     trajs = _trajectories(args.scenario, args.runs, args.seed, args.duration)
     keys = jax.random.split(jax.random.key(args.seed + 1), args.runs)
     res = evaluate(gains, cfg, trajs, keys, chunk_size=args.chunk_size, progress=not args.quiet)
@@ -511,7 +514,7 @@ def _cmd_reproduce(args) -> int:
     k_final = int(round(0.5 / dt))
     for switch in ("sign", "sat"):
         gains = paper_gains(switch)
-        cfg = _sim_config(switch, None, args.form, sensing=args.sensing)
+        cfg = _sim_config(switch, None, args.form, sensing=args.sensing, arm=args.arm)
         trace = run(gains, cfg, S.exp1(5.0), jax.random.key(args.seed))
         m = jax.device_get(run_metrics(trace, gains, dt, cfg.smc.surface_scale))
         true0 = np.asarray(trace.true_relative[0])
@@ -532,12 +535,12 @@ def _cmd_reproduce(args) -> int:
         plots.plot_surface_control_vdot(trace, dt, out / f"exp1_{switch}_S_u_Vdot.png", eps=gains.eps, title=f"Exp. I, {args.form} {switch} law (Figs. {'5-7' if switch == 'sign' else '8-10'})")
         plots.plot_pose(trace, dt, out / f"exp1_{switch}_pose.png", desired=cfg.desired_pose, title=f"Exp. I, {switch}")
     gains = paper_gains("sat")
-    cfg = _sim_config("sat", None, args.form, sensing=args.sensing)
+    cfg = _sim_config("sat", None, args.form, sensing=args.sensing, arm=args.arm)
     exp2 = S.exp2(jax.random.key(args.seed))
     trace = run(gains, cfg, exp2, jax.random.key(args.seed))
     tables["table3"] = _table3(trace, dt)
     other = "paper" if args.form != "paper" else "implicit"  # the paper's law on the paper's arm next to the default
-    tables["table3_" + other] = _table3(run(gains, _sim_config("sat", None, other, sensing=args.sensing), exp2, jax.random.key(args.seed)), dt)
+    tables["table3_" + other] = _table3(run(gains, _sim_config("sat", None, other, sensing=args.sensing, arm=args.arm), exp2, jax.random.key(args.seed)), dt)
     plots.plot_pose(trace, dt, out / "exp2_pose.png", desired=cfg.desired_pose, title="Exp. II: estimated relative pose (Fig. 11)")
     plots.plot_surface_control_vdot(trace, dt, out / "exp2_S_u_Vdot.png", axes=("y", "B"), eps=gains.eps, title="Exp. II (Figs. 12-13)")
     atomic_write_json(out / "tables.json", jsonable(tables))
@@ -584,7 +587,7 @@ def _cmd_reproduce(args) -> int:
     smc = _load_typed(args.params, "--params", "Gains") if args.params else None
     pbvs = _load_typed(args.pbvs_params, "--pbvs-params", "PBVSGains") if args.pbvs_params else None
     n = args.compare_runs
-    comparison = K.compare_controllers(K.default_controllers(smc, pbvs, law=args.form, sensing=args.sensing),
+    comparison = K.compare_controllers(K.default_controllers(smc, pbvs, law=args.form, sensing=args.sensing, arm=args.arm),
                                        K.default_scenarios(n, args.seed, exp2_runs=max(1, min(n, 4))))
     tables["comparison"] = comparison
     atomic_write_json(out / "tables.json", jsonable(tables))
@@ -893,6 +896,10 @@ def build_parser() -> argparse.ArgumentParser:
     def sensing_flag(p, default_help="paper"):
         p.add_argument("--sensing", choices=_SENSING_CHOICES, default=None,
                        help=f"sensing preset: simulated pixel noise and the estimator's assumed noise (default {default_help})")
+        p.add_argument("--arm", choices=_ARM_CHOICES, default=None,
+                       help=f"the simulated arm: paper (a 50 ms servo lag, one frame of latency, the stop condition), "
+                            f"ideal (each frame's joint rates at once) or runtime (the stop condition alone: what "
+                            f"jaxvs servo computes, the real arm being the servo) (default {default_help})")
 
     def law_flags(p, allow_switch=True):
         p.add_argument("--law", action=_LawAction, allow_switch=allow_switch, dest="form", default=None,
@@ -963,8 +970,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=("smc", "pbvs"), default=None,
                    help="tune the sliding-mode gains (default) or the classical PBVS gains")
     p.add_argument("--mismatch", choices=("default", "none"), default=None,
-                   help="train on model mismatch drawn per run (default: 2%% focal, 2 mm / 1 deg hand-eye, 0-2 frames "
-                        "latency, 1-1.5x noise, targets up to phi) or on the nominal model (none)")
+                   help="train on model mismatch drawn per run (default, jaxvs.sim.mismatch.TRAIN_MISMATCH: 1%% focal, "
+                        "1 mm / 0.5 deg hand-eye, 0-1 frames of extra latency, a 0.7-1.5x servo lag, 1-1.5x noise, "
+                        "targets at 0.6-1 phi) or on the nominal model (none)")
     p.add_argument("--beta-max", type=_beta_max, default=None, metavar="X,Y,Z,A,B",
                    help="command limits [m/s, rad/s] beta stays under (default: from the robot's joint speeds and the camera)")
     p.add_argument("--gradient", choices=("straight-through", "exact"), default=None,

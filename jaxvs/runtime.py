@@ -221,13 +221,12 @@ class Servo:
             check_positive("pixel_sigma", pixel_sigma)
             extra = {} if robot is None else {"robot": robot}
             estimator = default_estimator_config(camera=self.camera, points_obj=points, pixel_sigma=float(pixel_sigma))
-            if kind == "pbvs":
-                config = default_sim_config(controller="pbvs", estimator=estimator, **extra)
-            else:
-                config = default_sim_config(law=law, switch=switch, estimator=estimator, **extra)
             # The real arm is the servo and the latency: the frame step sends
             # the command it computes now (the stop condition stays).
-            config = dataclasses.replace(config, servo_time_constant=0.0, acceleration_time=0.0, latency=0)
+            if kind == "pbvs":
+                config = default_sim_config(controller="pbvs", estimator=estimator, arm="runtime", **extra)
+            else:
+                config = default_sim_config(law=law, switch=switch, estimator=estimator, arm="runtime", **extra)
         elif robot is not None and robot is not config.robot:
             raise ValueError("robot: pass the robot or a config that has it, not both")
         self.config = config

@@ -144,10 +144,14 @@ def test_cli_sim_config_follows_the_sensing_preset():
 def test_sensing_flag_names_the_presets():
     from jaxvs.sim import SENSING
 
+    from jaxvs.sim import ARMS
+
     assert cli._SENSING_CHOICES == tuple(SENSING)
+    assert cli._ARM_CHOICES == tuple(ARMS)
     parser = cli.build_parser()
     for command in ("simulate", "evaluate", "reproduce", "tune"):
         assert parser.parse_args([command, "--sensing", "ideal"]).sensing == "ideal"
+        assert parser.parse_args([command, "--arm", "ideal"]).arm == "ideal"
         assert parser.parse_args([command]).sensing is None
     with pytest.raises(SystemExit) as exc:
         parser.parse_args(["evaluate", "--sensing", "webcam"])

@@ -73,8 +73,10 @@ def test_exp1_sat_converges_and_reports_settling(run):
     assert np.all(np.asarray(tr.measured))
     # The paper-like explicit law: the paper's S_x = c (e_dot_hat + lambda e)
     # enters the boundary layer within 2 s (paper: about 0.2 s, on cleaner
-    # velocity estimates than Table 2's sensing gives ours).
-    tr_exp = run(g, sim.default_sim_config(law="explicit"), traj, jax.random.key(0))
+    # velocity estimates than Table 2's sensing gives ours). On the ideal
+    # arm: with the paper arm's frame of latency Table 1's explicit sat
+    # gains are outside the 30 Hz condition (rho 1.53 > 1; docs/paper-law.md).
+    tr_exp = run(g, sim.default_sim_config(law="explicit", arm="ideal"), traj, jax.random.key(0))
     S_x = np.abs(np.asarray(tr_exp.S)[:, 0])
     t_reach = np.argmax(S_x <= 0.5) * DT
     print("explicit sat: |S_x| <= eps at", round(t_reach, 3), "s; final |e|", np.round(_final(tr_exp), 3))
@@ -294,7 +296,10 @@ def test_outlier_gating_keeps_pose_error_within_2x_of_clean():
     g = C.paper_gains("sat")
 
     def rms(gate, p):
-        cfg = sim.default_sim_config(sensing="ideal", estimator=E.default_estimator_config(gate=gate), faults=sim.Faults(outlier_prob=p))
+        # The ideal arm passes the estimate's errors straight to the camera
+        # (the paper arm's lag and stop condition smooth part of them away).
+        cfg = sim.default_sim_config(sensing="ideal", arm="ideal", estimator=E.default_estimator_config(gate=gate),
+                                     faults=sim.Faults(outlier_prob=p))
         res = sim.evaluate(g, cfg, trajs, keys)
         # A random corner of the new (camera-down) workspace can take the
         # target out of view or a joint to its limit: allow 2 of 32 flagged.
@@ -329,7 +334,7 @@ def test_multi_frame_latency_delays_the_command_by_that_many_frames():
     tr = S.exp1(1.0)
     run = jax.jit(sim.rollout)
     g = C.paper_gains("sat")
-    base = run(g, sim.default_sim_config(pixel_sigma=0.0), tr, jax.random.key(0))
+    base = run(g, sim.default_sim_config(pixel_sigma=0.0, latency=0), tr, jax.random.key(0))
     late = run(g, sim.default_sim_config(pixel_sigma=0.0, latency=3), tr, jax.random.key(0))
     u0, u3 = np.asarray(base.u), np.asarray(late.u)
     assert np.all(u3[:3] == 0.0)  # nothing executes before the first command arrives

@@ -57,9 +57,14 @@ def test_a_users_controller_runs_through_rollout_evaluate_and_compare():
     # Exp. I's error (9, 6.5, 10 cm, 25 deg) closed to within 0.5 cm / 1.5 deg in 3 s.
     assert np.all(e[-15:].mean(0) < [0.005, 0.005, 0.005, 0.026, 0.026])
     # The law really is the user's: the first command is -kp e - kd e_dot - v_t on the first
-    # estimate, where e_dot = v_t (no command has moved the camera yet).
+    # estimate, where e_dot = v_t (no command has moved the camera yet); the
+    # arm's latency runs it cfg.latency frames later (trace.u is what ran), and
+    # the stop condition holds an axis already inside its band (B starts at 0).
     u0 = -1.5 * np.asarray(trace.e_est[0]) - 1.05 * np.asarray(trace.est_velocity[0, :5])
-    np.testing.assert_allclose(np.asarray(trace.u[0]), np.clip(u0, -0.25, 0.25), atol=1e-6)
+    expected = np.where(np.asarray(trace.held[0]), 0.0, np.clip(u0, -0.25, 0.25))
+    assert np.asarray(trace.held[0]).sum() <= 1
+    np.testing.assert_allclose(np.asarray(trace.u[cfg.latency]), expected, atol=1e-6)
+    assert cfg.latency == 1 and np.all(np.asarray(trace.u[0]) == 0.0)
     trajs = S.random_smooth_batch(jax.random.split(jax.random.key(1), 4), 30)
     keys = jax.random.split(jax.random.key(2), 4)
     res = sim.evaluate(params, cfg, trajs, keys)

@@ -64,7 +64,7 @@ def test_home_looks_down_with_camera_y_on_the_pitch_axis():
     R = F[-1, :3, :3]
     np.testing.assert_allclose(R[:, 2], [0.0, 0.0, -1.0], atol=1e-12)  # optical axis along base -z
     np.testing.assert_allclose(np.abs(R[:, 1]), np.abs(F[2, :3, 2]), atol=1e-12)  # camera y = J2-J4 axis
-    np.testing.assert_allclose(np.abs(rv2aj.GANTRY_AXIS @ R[:, 1]), 1.0, atol=1e-12)  # the gantry is lateral
+    np.testing.assert_allclose(np.abs(rv2aj.GANTRY_AXIS @ R[:, 0]), 1.0, atol=1e-12)  # the gantry is along the reach
     # At HOME no joint can rotate the camera about its x axis: that row is 0.
     np.testing.assert_allclose(J[K.UNCONTROLLED_ROW], 0.0, atol=1e-12)
     # The task Jacobian is well conditioned there.
@@ -73,57 +73,73 @@ def test_home_looks_down_with_camera_y_on_the_pitch_axis():
 
 
 def test_unit_commands_move_one_axis_at_home_and_along_the_experiments(experiment_configurations):
+    """Each unit task command moves its axis alone (to 1e-2) at HOME and at
+    every pose Exp. I and II visit. The rotation about camera x it adds (the
+    one the 5-DOF arm cannot make) is 0 at HOME. Elsewhere it is the price
+    of the redundancy spent on the joint limits: with the camera tilted, the
+    waist's sideways turn has a component about camera x (sin(tilt) per
+    radian of waist, 1 / 0.28 rad per metre); with the wrist rolled, a B
+    command adds tan(roll). Looking straight down B's is exactly tan(roll)."""
     with jax.enable_x64(True):
         configs = [rv2aj.HOME] + list(experiment_configurations)
-        tilt_threshold = None
-        worst_cross, worst_wx_tilted, worst_wx = 0.0, 0.0, 0.0
+        worst_cross, worst_wx = 0.0, np.zeros(5)
         for i, q in enumerate(configs):
-            tilt = _tilt(q)
             twists = _realized(q)
             for axis in range(5):
                 xi = twists[axis]
                 np.testing.assert_allclose(xi[axis], 1.0, atol=1e-3)
-                cross = np.delete(np.abs(xi[:5]), axis).max()
-                worst_cross = max(worst_cross, cross)
-                worst_wx = max(worst_wx, abs(xi[5]))
+                worst_cross = max(worst_cross, np.delete(np.abs(xi[:5]), axis).max())
+                worst_wx[axis] = max(worst_wx[axis], abs(xi[5]))
                 if i == 0:
                     assert abs(xi[5]) * COMMAND < 1e-9, "HOME: no command may rotate about camera x"
-                if tilt > np.deg2rad(1.0):  # past the decoupling threshold: w_x solved to 0
-                    worst_wx_tilted = max(worst_wx_tilted, abs(xi[5]) * COMMAND)
+                if axis == 4 and _tilt(q) < np.deg2rad(0.5):
+                    assert abs(abs(xi[5]) - abs(np.tan(q[5] - rv2aj.HOME[5]))) < 0.02
         tilts = np.degrees([_tilt(q) for q in configs])
     print(f"tilts visited {tilts.min():.2f}-{tilts.max():.2f} deg; worst cross-coupling {worst_cross:.2e}, "
-          f"w_x per unit command {worst_wx:.2e} (tilted > 1 deg: {worst_wx_tilted:.2e} rad/s)")
+          f"worst w_x per unit command (x, y, z, A, B) {np.round(worst_wx, 3)}")
     assert tilts.max() > 15.0  # Exp. II's B move was visited
     assert worst_cross < 0.01
-    assert worst_wx < 0.01  # within 0.5 deg of straight down: w_x <= sin(tilt) * A rate
-    assert worst_wx_tilted < 1e-6
+    # y: sin(21 deg) / 0.28 m = 1.3 at Exp. II's largest tilt; B: tan(24 deg) = 0.45 at its largest roll.
+    assert worst_wx[1] < np.sin(np.deg2rad(tilts.max())) / 0.25 and worst_wx[4] < 0.5
+    assert max(worst_wx[0], worst_wx[2], worst_wx[3]) < 0.25
 
 
-def test_lateral_motion_is_the_gantry_alone():
-    """At HOME a lateral command adds a carriage motion and nothing else
-    (to the null-space drift that a zero command makes)."""
+def test_sideways_motion_turns_the_waist_and_the_wrist_roll_takes_its_turn_back():
+    """At HOME the reach is along the gantry, so a sideways command (camera
+    y) turns the waist, and the wrist roll turns back by as much so that A
+    does not move (to the null-space drift that a zero command makes)."""
     with jax.enable_x64(True):
         _, qdot, _ = ik_step(jnp.asarray(rv2aj.HOME), jnp.array([0.0, COMMAND, 0.0, 0.0, 0.0]), DT)
         _, drift, _ = ik_step(jnp.asarray(rv2aj.HOME), jnp.zeros(5), DT)
     qdot = np.asarray(qdot) - np.asarray(drift)
-    assert abs(abs(qdot[0]) - COMMAND) < 1e-3 * COMMAND
-    np.testing.assert_allclose(qdot[1:], 0.0, atol=1e-3 * COMMAND)
+    T = np.asarray(forward_kinematics(jnp.asarray(rv2aj.HOME, jnp.float32)), np.float64)
+    reach = float(np.linalg.norm(T[:2, 3] - rv2aj.HOME[0] * rv2aj.GANTRY_AXIS[:2]))  # [m] waist axis to camera
+    assert abs(abs(qdot[1]) - COMMAND / reach) < 0.05 * COMMAND / reach  # the waist makes it
+    # The wrist roll cancels the waist's turn about the optical axis (J5's
+    # axis points down, the waist's up: the same rate).
+    np.testing.assert_allclose(qdot[5], qdot[1], rtol=1e-6)
+    np.testing.assert_allclose(qdot[[0, 2, 3, 4]], 0.0, atol=1e-3 * COMMAND)
 
 
-def test_a_rotation_looking_down_turns_the_waist_and_keeps_the_wrist_aligned():
-    """Looking straight down, an A command is the waist (carriage and pitch
-    joints holding the camera still), not the wrist roll: J5 stays at home so
-    a later B command is still the pitch joints alone."""
+def test_a_rotation_looking_down_turns_the_wrist_roll():
+    """Looking straight down, an A command is the wrist roll J5 (the waist
+    would move the camera sideways): the waist, the carriage and the pitch
+    joints stay. A B command afterwards still moves B alone on the five task
+    axes, and turns the camera about its x axis by tan(roll) per unit: with
+    the wrist rolled, camera y is off the pitch axis and the arm has no
+    joint for the rest (the one rotation a 5-DOF arm cannot make)."""
     with jax.enable_x64(True):
         step = jax.jit(lambda q, tw: ik_step(q, tw, DT)[0])
         q = jnp.asarray(rv2aj.HOME)
         for _ in range(30):  # 1 s at 0.4 rad/s
             q = step(q, jnp.array([0.0, 0.0, 0.0, 0.4, 0.0]))
         q = np.asarray(q)
-        assert abs(q[1] - rv2aj.HOME[1]) > 0.3  # the waist turned
-        assert abs(q[5] - rv2aj.HOME[5]) < 0.01  # the wrist roll did not (0.6 deg of 23)
+        assert abs(abs(q[5] - rv2aj.HOME[5]) - 0.4) < 0.01  # the wrist roll turned by A
+        assert abs(q[1] - rv2aj.HOME[1]) < 0.01  # the waist did not
         xi = _realized(q)[4]  # now a B command
-    assert np.delete(np.abs(xi), 4).max() < 0.01
+        roll = float(q[5] - rv2aj.HOME[5])
+    assert np.delete(np.abs(xi), 4)[:4].max() < 0.01
+    np.testing.assert_allclose(abs(xi[5]), abs(np.tan(roll)), rtol=1e-3)
 
 
 def test_circling_target_is_tracked_as_well_on_y_as_on_x():

@@ -111,7 +111,7 @@ def test_robot_limit_is_where_the_ik_starts_scaling_and_camera_limit_matches_ope
         before = cv2.projectPoints(P, np.zeros(3), np.zeros(3), K, None)[0][:, 0]
         after = cv2.projectPoints(moved, np.zeros(3), np.zeros(3), K, None)[0][:, 0]
         assert np.max(np.linalg.norm(after - before, axis=1)) == pytest.approx(1.0, rel=0.02), i
-    assert LIMITS.limiting() == ["camera", "camera", "robot", "robot", "robot"]
+    assert LIMITS.limiting() == ["camera", "camera", "robot", "robot", "camera"]
     # Table 1's beta = 0.23 is executable on every axis.
     assert np.all(np.asarray(LIMITS.beta_max) > 0.23)
 
@@ -120,7 +120,7 @@ def test_latency_as_data_is_the_static_latency_and_faults_apply_per_run():
     cfg = sim.default_sim_config()
     traj, key, g = S.exp1(0.4), jax.random.key(0), C.paper_gains()
     run = jax.jit(sim.rollout)
-    static = run(g, dataclasses.replace(cfg, latency=2), traj, key)
+    static = run(g, dataclasses.replace(cfg, latency=cfg.latency + 2), traj, key)  # the arm's own latency, and 2 frames more
     data = run(g, dataclasses.replace(cfg, max_fault_latency=3, faults=sim.Faults(latency=2)), traj, key)
     np.testing.assert_array_equal(np.asarray(static.u), np.asarray(data.u))
     with pytest.raises(ValueError, match="max_fault_latency"):
@@ -146,7 +146,10 @@ def test_mismatch_samples_stay_in_their_ranges_and_bad_ones_are_refused():
     assert np.all(np.abs(faults.focal_error) <= 0.01) and np.abs(faults.focal_error).max() > 0.0095
     assert np.all(np.abs(faults.mount_error[:, :3]) <= 0.001)
     assert np.all(np.abs(faults.mount_error[:, 3:]) <= np.deg2rad(0.5) + 1e-7)
-    assert set(np.unique(faults.latency).tolist()) == {0, 1, 2}
+    lo, hi = TRAIN_MISMATCH.latency
+    assert set(np.unique(faults.latency).tolist()) == set(range(lo, hi + 1))
+    lag = np.asarray(faults.servo_lag_scale)
+    assert lag.min() >= TRAIN_MISMATCH.servo_lag[0] and lag.max() <= TRAIN_MISMATCH.servo_lag[1] and np.ptp(lag) > 0.7
     assert np.all((faults.pixel_noise_scale >= 1.0) & (faults.pixel_noise_scale <= 1.5))
     assert np.all((speed >= 0.6 / 0.8 - 1e-6) & (speed <= 1.0 / 0.8 + 1e-6))
     # Faster targets: the same path played faster (world angles that wrap at
@@ -193,7 +196,7 @@ def test_bad_tune_configs_name_the_field_and_export_nothing(tmp_path, capsys):
     assert cli.main(["tune", "--beta-max", "0.3,0.3,0.05,1,1", "--out", str(tmp_path / "out")]) == 2
     assert "on axes ['z']" in capsys.readouterr().err and not list((tmp_path / "out").glob("*.json"))
     assert cli.main(["tune", "--check", "--mismatch", "none", "--out", str(tmp_path / "ok")]) == 0
-    assert "beta_max: 0.288 0.288 0.2948 1.973 1.427  (camera camera robot robot robot)" in capsys.readouterr().out
+    assert "beta_max: 0.288 0.288 0.4149 2.932 1.523  (camera camera robot robot camera)" in capsys.readouterr().out
 
 
 def test_gains_file_beyond_its_beta_max_is_refused(tmp_path):

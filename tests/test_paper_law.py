@@ -10,6 +10,7 @@ import pytest
 from jaxvs.control import Gains, paper_gains
 from jaxvs.control.limits import GainLimits, discrete_rho_max
 from jaxvs.control.lyapunov import discrete_loop_gain, discrete_margin
+from jaxvs.robot.description import RV2AJ
 from jaxvs.sim import Faults, Mismatch, actuator, closed_loop as cl, scenarios as sc
 
 REPORT = np.array([100.0, 100.0, 100.0, 180 / np.pi, 180 / np.pi])
@@ -24,16 +25,20 @@ def _rollouts(config, gains, traj, seeds):
     return _BATCH(gains, config, traj, jax.random.split(jax.random.key(0), seeds))
 
 
-def test_paper_law_runs_on_the_paper_arm():
-    cfg = cl.default_sim_config(law="paper")
-    assert cfg.servo_time_constant == actuator.SERVO_TIME_CONSTANT > 0
-    assert cfg.latency == actuator.DEFAULT_LATENCY == 1
-    assert cfg.stop_band == actuator.STOP_BAND
-    # The other laws keep the ideal arm unless asked.
-    ideal = cl.default_sim_config(law="implicit")
-    assert (ideal.servo_time_constant, ideal.latency, ideal.stop_band) == (0.0, 0, None)
-    # An explicit keyword wins over the paper arm's value.
+def test_every_law_runs_on_the_paper_arm_unless_asked():
+    for law in ("paper", "implicit", "explicit"):
+        cfg = cl.default_sim_config(law=law)
+        assert cfg.servo_time_constant == actuator.SERVO_TIME_CONSTANT > 0
+        assert cfg.latency == actuator.DEFAULT_LATENCY == 1
+        assert cfg.stop_band == actuator.STOP_BAND
+    assert cl.default_sim_config(controller="pbvs").stop_band == actuator.STOP_BAND
+    # The ideal arm on request: SimConfig's own defaults.
+    ideal = cl.default_sim_config(law="implicit", arm="ideal")
+    assert (ideal.servo_time_constant, ideal.acceleration_time, ideal.latency, ideal.stop_band) == (0.0, 0.0, 0, None)
+    # An explicit keyword wins over the arm's value.
     assert cl.default_sim_config(law="paper", latency=2).latency == 2
+    with pytest.raises(ValueError, match="arm"):
+        cl.default_sim_config(arm="perfect")
 
 
 def test_paper_law_exp1_converges_and_stays():
@@ -48,6 +53,7 @@ def test_paper_law_exp1_converges_and_stays():
     print("Exp. I settling time [s] (x, y, z, A, B):", np.round(settle, 2), "(the paper: about 0.8 s)")
     assert max(settle) < 4.5  # inside the band well before the 5 s run ends, and stays (no later exit)
     assert not np.asarray(tr.stopped).any()
+    assert _least_joint_margin_deg(tr) >= 15.0  # every joint keeps 15 deg from its limits
 
 
 def test_paper_law_exp2_tracks_every_move():
@@ -62,26 +68,43 @@ def test_paper_law_exp2_tracks_every_move():
         a, b = int(round(starts[m] * 30)), int(round(starts[m + 1] * 30))
         late = np.abs(es[:, a + 5 * 30:b, axis]) > tol
         assert not late.any(), f"move {m} (axis {axis}) not back within {tol} 5 s after it started"
+    assert _least_joint_margin_deg(tr) >= 15.0  # every joint keeps 15 deg from its limits
 
 
-@pytest.mark.parametrize("law", ["paper", "implicit"])
+def _least_joint_margin_deg(trace):
+    q = np.asarray(trace.q, np.float64)
+    lo, hi = np.asarray(RV2AJ.lower), np.asarray(RV2AJ.upper)
+    return float(np.rad2deg(np.minimum(q - lo, hi - q)[..., 1:]).min())
+
+
+@pytest.mark.parametrize("law", ["paper", "implicit", "explicit", "explicit-relative", "pbvs"])
 def test_stop_condition_holds_the_arm_at_rest(law):
-    """Target at rest near the desired pose, paper sensing: after the start-up
-    no joint moves faster than 1 deg/s RMS (without the stop condition the
-    estimate noise moves J4 at ~28 deg/s RMS)."""
-    extra = {} if law == "paper" else dict(stop_band=actuator.STOP_BAND)
-    cfg = cl.default_sim_config(law=law, switch="sat", sensing="paper", **extra)
+    """Target at rest near the desired pose, paper sensing, every law on the
+    default (paper's) arm: after the start-up no joint moves faster than
+    1 deg/s RMS (without the stop condition the estimate noise moved J4 at
+    ~28 deg/s RMS), and no joint comes within 10 deg of a limit. (law2 with
+    Table-1 gains is left out: its B wanders 12 deg at rest on the ideal arm
+    too; no stop condition holds a loop that does not settle.)"""
+    if law == "pbvs":
+        from jaxvs.control import VISP_ADAPTIVE
+
+        cfg, gains = cl.default_sim_config(controller="pbvs", sensing="paper"), VISP_ADAPTIVE
+    else:
+        cfg, gains = cl.default_sim_config(law=law, switch="sat", sensing="paper"), paper_gains("sat")
     # 5 s, 2 seeds: Exp. I's program (the trajectory is data), compiled once for both.
     traj = sc.static(sc.DESIRED_POSE + np.array([0.002, 0.001, 0.001, 0.005, 0.005, 0.0]), sc.exp1().n_steps)
-    tr = _rollouts(cfg, paper_gains("sat"), traj, 2)
+    tr = _rollouts(cfg, gains, traj, 2)
     qdot = np.rad2deg(np.asarray(tr.qdot, np.float64)[:, 60:, 1:])
     rms = np.sqrt((qdot**2).mean(axis=1))
     assert rms.max() <= 1.0, rms
     assert np.asarray(tr.held)[:, 60:].mean() > 0.9
+    assert _least_joint_margin_deg(tr) >= 10.0
+    if law != "paper":
+        return
     # The metrics count the holds.
     from jaxvs.sim.metrics import run_metrics
 
-    m = run_metrics(jax.tree_util.tree_map(lambda x: x[0], tr), paper_gains("sat"), cfg.dt, cfg.smc.surface_scale)
+    m = run_metrics(jax.tree_util.tree_map(lambda x: x[0], tr), gains, cfg.dt, cfg.smc.surface_scale)
     assert np.all(np.asarray(m["held_fraction"]) > 0.5)
 
 
@@ -139,7 +162,7 @@ def test_discrete_condition_predicts_the_delayed_servo_loop():
     noise) converges at 0.8 x rho_max and keeps oscillating at 1.25 x,
     where rho_max with a 50 ms servo and no latency is 3.1x the ideal arm's 2."""
     tau = 0.05
-    cfg = cl.default_sim_config(law="explicit", switch="sat", pixel_sigma=0.0, servo_time_constant=tau)
+    cfg = cl.default_sim_config(law="explicit", switch="sat", pixel_sigma=0.0, arm="ideal", servo_time_constant=tau)
     rho_max = discrete_rho_max(0, tau / cfg.dt)
     assert rho_max > 2.0
     eps = 0.2  # cm/s: in the layer for |e| < 2 mm
@@ -197,16 +220,18 @@ def test_bad_servo_lag_fault_names_the_field():
 
 
 def test_tuning_the_paper_law_keeps_the_condition_of_its_arm():
-    """TuneConfig(law="paper") tunes on the paper's arm, and its gain set
-    keeps the 30 Hz condition of that arm's latency and servo lag; the
-    implicit law's set is the ideal arm's, as before."""
+    """TuneConfig() tunes on the paper's arm (any law), and its gain set
+    keeps the 30 Hz condition of that arm's latency and servo lag; with
+    arm="ideal" the set is the ideal arm's."""
     from tuning import TuneConfig
     from tuning._tune import gain_limits
 
     paper, _ = gain_limits(TuneConfig(law="paper", beta_max=(0.5,) * 5))
     assert (paper.latency, paper.servo_time_constant) == (actuator.DEFAULT_LATENCY, actuator.SERVO_TIME_CONSTANT)
     assert paper.rho_allowed == pytest.approx(discrete_rho_max(1, actuator.SERVO_TIME_CONSTANT * 30) * (1 - paper.min_margin))
-    ideal, _ = gain_limits(TuneConfig(law="implicit", beta_max=(0.5,) * 5))
+    implicit, _ = gain_limits(TuneConfig(law="implicit", beta_max=(0.5,) * 5))
+    assert implicit.rho_allowed == pytest.approx(paper.rho_allowed)
+    ideal, _ = gain_limits(TuneConfig(law="implicit", arm="ideal", beta_max=(0.5,) * 5))
     assert (ideal.latency, ideal.servo_time_constant) == (0, 0.0) and ideal.rho_allowed == pytest.approx(2 * (1 - ideal.min_margin))
 
 
@@ -222,13 +247,14 @@ def test_the_runtime_runs_the_paper_law_with_its_stop_condition_and_no_simulated
     assert (servo.config.latency, servo.config.servo_time_constant, servo.config.acceleration_time) == (0, 0.0, 0.0)
 
 
-def test_a_servo_lag_range_changes_the_tune_hash_and_its_absence_does_not():
-    """A tuning run's checkpoints are tied to its config hash: a config
-    without a servo-lag range hashes as configs did before the range
-    existed (its runs still resume); one with a range hashes differently."""
+def test_the_arm_and_a_servo_lag_range_change_the_tune_hash():
+    """A tuning run's record names its model: the arm and the servo-lag
+    range are in the config hash, and a bad arm name is refused."""
     from tuning import TuneConfig
     from tuning._tune import config_hash
 
     base = config_hash(TuneConfig())
-    assert base == "aaf17c3e3830f5ac"  # TuneConfig()'s hash before Mismatch.servo_lag existed
-    assert config_hash(TuneConfig(mismatch=Mismatch(servo_lag=(0.5, 2.0)))) != base
+    assert config_hash(TuneConfig(arm="ideal")) != base
+    assert config_hash(TuneConfig(mismatch=Mismatch(servo_lag=(0.5, 2.0)))) != config_hash(TuneConfig(mismatch=Mismatch()))
+    with pytest.raises(ValueError, match="TuneConfig.arm"):
+        TuneConfig(arm="perfect")

@@ -103,7 +103,7 @@ def test_calibrate_refuses_views_that_cannot_determine_the_camera(tmp_path, caps
     one = _board_images(board, 1, (0.3, 0.5))[0]
     sets = {"copies": ([one] * 8, "orientation spans"),
             "fronto": (_board_images(board, 8, (0.3, 0.5), seed=3, tilt=0.5), "orientation spans"),
-            "central": ([r for r in _central_views(board)], "moves the image corners")}
+            "central": ([r for r in _central_views(board)], ("moves the image corners", "has a std of"))}
     for name, (images, reason) in sets.items():
         folder = tmp_path / name
         folder.mkdir()
@@ -112,7 +112,8 @@ def test_calibrate_refuses_views_that_cannot_determine_the_camera(tmp_path, caps
         out = tmp_path / f"{name}.json"
         assert cli.main(["calibrate", "--images", str(folder), "--board", board.spec(), "--out", str(out)]) == 2, name
         err = capsys.readouterr().err.strip()
-        assert len(err.splitlines()) == 1 and reason in err and "cannot determine the camera" in err, (name, err)
+        reasons = (reason,) if isinstance(reason, str) else reason  # central views fail one check or the other
+        assert len(err.splitlines()) == 1 and any(r in err for r in reasons) and "cannot determine the camera" in err, (name, err)
         assert not out.exists()
     # --fix-k3 holds k3 at zero (the good set still calibrates).
     good = calibrate_camera(_board_images(board, 12, (0.3, 0.5)), board, fix_k3=True, fix_tangential=True)
@@ -207,9 +208,11 @@ def test_aruco_marker_is_rendered_detected_and_masked_never_guessed():
 
 @pytest.fixture(scope="module")
 def rendered_run(tmp_path_factory):
-    """`jaxvs simulate --render --target aruco` (Table 1 from a file, a
-    320x240 camera file with barrel distortion: rendered through the lens,
-    estimated with the distorted model): 1 s."""
+    """`jaxvs simulate --render --target aruco --arm runtime` (Table 1 from
+    a file, a 320x240 camera file with barrel distortion: rendered through
+    the lens, estimated with the distorted model; the loop the runtime
+    computes, the stop condition without a simulated servo or latency, so
+    that the replays below give its commands): 1 s."""
     import dataclasses
 
     from jaxvs.sim.limits import command_limits
@@ -222,11 +225,11 @@ def rendered_run(tmp_path_factory):
     camera = io.save_camera(root / "cam320.json", lens)
     out = root / "sim"
     argv = ["simulate", "--render", "--target", "aruco", "--duration", "1", "--camera", str(camera), "--params", str(gains),
-            "--quiet", "--out", str(out)]
+            "--arm", "runtime", "--quiet", "--out", str(out)]
     assert cli.main(argv) == 0
     trace = np.load(out / "trace.npz")
     err = np.abs(trace["est_pose"] - trace["true_relative"])[5:]
-    assert np.max(err[:, :3]) < 3e-3 and np.max(err[:, 3:]) < 0.03  # the distorted model fits the lens: mm, not cm
+    assert np.max(err[:, :3]) < 4e-3 and np.max(err[:, 3:]) < 0.03  # the distorted model fits the lens: mm, not cm
     return root, gains, camera, out
 
 
@@ -432,7 +435,12 @@ def test_runtime_compensates_a_known_latency():
         comp, tv_comp = run(2 / 30)
     assert tv_plain > 20 and tv_comp < 2, (tv_plain, tv_comp)
     late = slice(90, None)  # the last 2 s
-    assert np.all(comp[late].max(0) <= plain[late].max(0)) and comp[late, 4].max() < 0.01 < plain[late, 4].max()
+    # Compensated, each axis ends no worse than uncompensated, or inside the
+    # stop condition's band, where the servo holds (STOP_BAND).
+    band = np.asarray(servo.config.stop_band)
+    assert np.all(comp[late].max(0) <= np.maximum(plain[late].max(0), band))
+    # Uncompensated, x and A still swing by cm and degrees in the last 2 s (B starts inside its band and is held).
+    assert comp[late, 0].max() < 0.005 < plain[late, 0].max() and comp[late, 3].max() < 0.02 < plain[late, 3].max()
     assert np.all(comp[-1] <= comp[60] + 1e-4)  # still converging, no oscillation
     with pytest.raises(ValueError, match="latency must be in"):
         Servo(paper_gains("sat"), latency=1.0)

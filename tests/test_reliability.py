@@ -222,7 +222,9 @@ def test_damaged_checkpoints_are_refused(tuned, tmp_path, capsys, damage, match)
 
 
 def test_divergence_keeps_the_best_gains_and_exits_3(tmp_path, capsys):
-    cfg = _config(tmp_path, learning_rate=1e6, clip_norm=1e6)
+    # A 1e6 step on the ideal arm makes the objective non-finite at once (on
+    # the paper's arm its servo lag keeps this 6-frame run finite).
+    cfg = _config(tmp_path, learning_rate=1e6, clip_norm=1e6, arm="ideal")
     out = tmp_path / "run"
     code = cli.main(["tune", "--config", cfg, "--out", str(out), "--quiet"])
     captured = capsys.readouterr()

@@ -53,8 +53,13 @@ def test_lost_target_stops_after_the_configured_frames_and_resumes(run, latency)
     expected[10 + sim.closed_loop.STOP_AFTER_LOST:30] = True
     np.testing.assert_array_equal(stopped, expected)
     u, q = np.asarray(tr.u), np.asarray(tr.q)
-    assert np.all(u[stopped] == 0.0) and np.all(np.asarray(tr.qdot)[stopped] == 0.0)
-    np.testing.assert_array_equal(q[14:31], np.tile(q[13], (17, 1)))  # q[k] is the joints at the start of frame k
+    # Stopped, nothing is commanded; the arm's servo (50 ms lag) brings the
+    # joints to rest from the speed they had: each frame slower, and still
+    # within 0.3 s (q[k] is the joints at the start of frame k).
+    assert np.all(u[stopped] == 0.0) and np.all(np.asarray(tr.qdot_command)[stopped] == 0.0)
+    speed = np.abs(np.asarray(tr.qdot, np.float64))[stopped]
+    assert np.all(speed[1:] <= speed[:-1] + 1e-9)
+    np.testing.assert_allclose(q[23:31], np.tile(q[22], (8, 1)), atol=1e-4)  # [rad]: what is left of the coast
     assert np.all(np.abs(u[:10 + latency]).sum(-1)[latency:] > 0)  # moving before the loss
     assert np.abs(u[30 + latency:]).sum() > 0  # and after it
     # A shorter gap than the threshold does not stop the servo.

@@ -40,7 +40,7 @@ def _reference(key, n_steps, frame_rate=30.0, phi=0.1, segment=2.0, initial_offs
 @pytest.mark.parametrize("kwargs", [{}, dict(phi=0.3, segment=0.7, tremor=False)])
 def test_batch_equals_the_one_by_one_definition(kwargs):
     keys = jax.random.split(jax.random.key(11), 12)
-    batch = S.random_smooth_batch(keys, 95, **kwargs)
+    batch = S.random_smooth_batch(keys, 95, reach_margin=None, **kwargs)  # the motion as drawn (the reach scaling: test_joint_margins.py)
     assert batch.world_poses.shape == (12, 95, 6) and batch.initial_relative.shape == (12, 6)
     for i, k in enumerate(keys):
         p, R, rel = _reference(k, 95, **kwargs)
@@ -49,7 +49,7 @@ def test_batch_equals_the_one_by_one_definition(kwargs):
         got_R = Rotation.from_euler("ZYX", np.asarray(got[:, 3:], np.float64)).as_matrix()
         np.testing.assert_allclose(got_R, R, atol=2e-6)
         np.testing.assert_allclose(batch.initial_relative[i], rel[0], atol=1e-6)
-        one = S.random_smooth(k, 95, **kwargs)  # a batch of one: the same trajectory
+        one = S.random_smooth(k, 95, reach_margin=None, **kwargs)  # a batch of one: the same trajectory
         np.testing.assert_allclose(one.world_poses, got, atol=1e-6)
 
 

@@ -86,13 +86,15 @@ class TuneConfig:
     ``controller="pbvs"`` tunes the classical PBVS gains (lambda_0,
     lambda_inf, lambda_slope from ViSP's adaptive defaults) with the same
     objective (no Lyapunov term: PBVS has no sliding surface) and budget.
-    ``sensing``: the sensing preset trained on (:data:`jaxvs.sim.SENSING`).
+    ``sensing``: the sensing preset trained on (:data:`jaxvs.sim.SENSING`); ``arm``: the
+    simulated arm (:data:`jaxvs.sim.ARMS`; the paper's by default, whatever the law).
     ``devices``: shard each minibatch over that many local devices (the
     gradient's mean is all-reduced by XLA); None: the default device.
 
     Robust tuning: ``mismatch`` (a :class:`jaxvs.sim.Mismatch`; default
-    :data:`~jaxvs.sim.mismatch.TRAIN_MISMATCH`: 2 % focal, 2 mm / 1 deg
-    hand-eye, 0-2 frames of latency, 1-1.5x pixel noise, targets up to phi)
+    :data:`~jaxvs.sim.mismatch.TRAIN_MISMATCH`: 1 % focal, 1 mm / 0.5 deg
+    hand-eye, 0-1 frames of extra latency, a 0.7-1.5x servo lag, 1-1.5x
+    pixel noise, targets at 0.6-1 phi)
     is drawn once per training and validation run; ``NO_MISMATCH`` tunes on
     the nominal model. ``test_mismatch`` is the held-out mismatch set's
     (wider and shifted, never trained on).
@@ -134,6 +136,7 @@ class TuneConfig:
     devices: int | None = None
     weights: ObjectiveWeights = ObjectiveWeights()
     sensing: str = sim.DEFAULT_SENSING
+    arm: str = sim.DEFAULT_ARM
     mismatch: Mismatch = TRAIN_MISMATCH
     test_mismatch: Mismatch = TEST_MISMATCH
     beta_max: tuple | None = None
@@ -164,7 +167,7 @@ class TuneConfig:
                 raise ValueError(f"TuneConfig.{name} must be at most {most}, got {getattr(self, name)!r}")
         if not isinstance(self.float64, bool):
             raise ValueError(f"TuneConfig.float64 must be true or false, got {self.float64!r}")
-        for name in ("law", "switch", "controller", "sensing"):
+        for name in ("law", "switch", "controller", "sensing", "arm"):
             if not isinstance(getattr(self, name), str):
                 raise ValueError(f"TuneConfig.{name} must be a string, got {getattr(self, name)!r}")
         if not isinstance(self.weights, ObjectiveWeights):
@@ -181,6 +184,8 @@ class TuneConfig:
             raise ValueError(f"TuneConfig.controller must be one of {sim.closed_loop.CONTROLLERS}, got {self.controller!r}")
         if self.sensing not in sim.SENSING:
             raise ValueError(f"TuneConfig.sensing must be one of {tuple(sim.SENSING)}, got {self.sensing!r}")
+        if self.arm not in sim.ARMS:
+            raise ValueError(f"TuneConfig.arm must be one of {tuple(sim.ARMS)}, got {self.arm!r}")
         for name in ("mismatch", "test_mismatch"):
             if not isinstance(getattr(self, name), Mismatch):
                 raise ValueError(f"TuneConfig.{name} must be a jaxvs.sim.Mismatch, got {getattr(self, name)!r}")
@@ -321,7 +326,7 @@ def sim_config_for(config: "TuneConfig", dtype=np.float32, controller=None, robo
         extra["camera"] = load_camera(config.camera)
     return sim.default_sim_config(law=config.law, switch=config.switch,
                                   controller=config.controller if controller is None else controller,
-                                  sensing=config.sensing, desired_pose=S.DESIRED_POSE.astype(dtype),
+                                  sensing=config.sensing, arm=config.arm, desired_pose=S.DESIRED_POSE.astype(dtype),
                                   max_fault_latency=_fault_capacity(config), estimator_gradient=config.gradient, **extra)
 
 
@@ -342,7 +347,7 @@ def gain_limits(config: "TuneConfig", controller=None, robot=None):
         beta_max = {"robot+camera": cmd.beta_max, "robot": cmd.robot, "camera": cmd.camera}[config.command_bound]
     dt = 1.0 / PAPER_FRAME_RATE if (config.discrete_condition and config.switch == "sat") else None
     # The condition allows for the simulated arm's own latency and servo lag
-    # (law="paper" runs on the paper's arm; the other laws on the ideal one).
+    # (config.arm: the paper's by default, for every law).
     limits = C.GainLimits(beta_max=beta_max, dt=dt, law=config.law, min_margin=config.min_discrete_margin,
                           latency=sim_config.latency, servo_time_constant=sim_config.servo_time_constant)
     limits.check(config.phi, name="beta_max (TuneConfig.beta_max or the robot's and camera's command limits)")

@@ -182,13 +182,22 @@ class IKConfig:
 
     The null-space coordinate is chosen by least squares on
     w_x^2 + s * ||q_dot - q_dot_0||_W^2, with s = (1 - (h / h0)^2)_+^2 and
-    h = |w_x| per unit null-space motion: once the camera is tilted away
-    from straight down (h >= h0, ``decouple_threshold``; about 0.5 deg of
-    tilt) the uncontrolled rotation w_x is exactly 0 for any task command
-    (6 joints, 6 conditions); looking straight down w_x cannot be excited
-    at all and the redundancy goes to the secondary objective, so an A
-    rotation there turns the waist (with the carriage and the pitch joints
-    holding the camera's position) and keeps the wrist roll aligned.
+    h = |w_x| per unit null-space motion: where the null-space motion turns
+    the camera about its x axis strongly (h >= h0, ``decouple_threshold``)
+    the uncontrolled rotation w_x is exactly 0 for any task command (6
+    joints, 6 conditions); below, the redundancy goes more and more to the
+    secondary objective. On the RV-2AJ at HOME the null space is the
+    carriage against the pitch joints along the reach, which does not turn
+    the camera at all (h = 0), so the redundancy keeps the joints off their
+    limits; h grows once the waist has turned the reach off the gantry and
+    the camera is tilted. A threshold of 0.05 lets the joint-limit barrier
+    decide there too; with 0.006 (an earlier default) the w_x = 0 condition
+    takes the redundancy wherever the waist has turned, and drives joints
+    into their limits (``python -m benchmarks.joint_margins``).
+    The wrist roll's pull back to HOME (``alignment_weight``) is weighted
+    10 against the barrier's 1 per joint: enough to keep the wrist roll
+    from drifting, little enough that A is made by J5 where the waist is
+    needed for the sideways motion.
     speed_limit_scale in (0, 1] scales the joint speed limits (a slower
     drive, or a saturation fault). joint_weights: the null-space metric
     per joint (None: the robot's ``ik_weights``; the RV-2AJ's weight the
@@ -201,8 +210,8 @@ class IKConfig:
     limit_margin: float = 1e-4
     speed_limit_scale: float = 1.0
     alignment_gain: float = 2.0
-    alignment_weight: float = 100.0
-    decouple_threshold: float = 0.006
+    alignment_weight: float = 10.0
+    decouple_threshold: float = 0.05
 
     def __post_init__(self):
         if not (np.isfinite(self.speed_limit_scale) and 0 < self.speed_limit_scale <= 1):

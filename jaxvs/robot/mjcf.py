@@ -28,6 +28,8 @@ ASSET = Path(__file__).resolve().parent / "assets" / "rv2aj_gantry.xml"
 #: Plausible link masses [kg] (the RV-2AJ arm weighs about 17 kg).
 LINK_MASSES = (5.0, 4.0, 2.5, 1.0, 0.5)
 CARRIAGE_MASS = 8.0
+#: Distance of the gantry rail beside the robot base, along world -x [m] (drawn only).
+RAIL_OFFSET = 0.3
 CAMERA_MASS = 0.1
 #: Radius of a rendered marker disc [m].
 MARKER_DISC_RADIUS = 0.006
@@ -136,11 +138,15 @@ def build_mjcf(target_points=None, camera=None, *, texture=None) -> str:
         f'    <geom name="floor" type="plane" pos="0 0 {rv2aj.TABLE_HEIGHT - 0.75:.6g}" size="2 2 0.01" rgba="0.5 0.5 0.5 1" contype="0" conaffinity="0"/>',
         # No table top is drawn at TABLE_HEIGHT: the pixel-noise calibration
         # renders the target up to 60 cm below the camera, through it.
-        # The gantry rail along GANTRY_AXIS (world y), under the carriage.
-        f'    <geom name="rail" type="box" pos="0 0 -0.02" size="0.06 {rv2aj.GANTRY_TRAVEL + 0.1} 0.02" material="joint" contype="0" conaffinity="0"/>',
+        # The gantry rail along GANTRY_AXIS (world y), beside the robot
+        # (RAIL_OFFSET along world -x; the carriage reaches over with a
+        # bracket): at HOME the arm reaches along the gantry, and the table
+        # in front of it is never under the rail.
+        f'    <geom name="rail" type="box" pos="{-RAIL_OFFSET:.6g} 0 -0.02" size="0.06 {rv2aj.GANTRY_TRAVEL + 0.1} 0.02" material="joint" contype="0" conaffinity="0"/>',
         '    <body name="carriage" pos="0 0 0">',
         f'      <joint name="gantry" type="slide" axis="{_fmt(rv2aj.GANTRY_AXIS)}" range="{-rv2aj.GANTRY_TRAVEL} {rv2aj.GANTRY_TRAVEL}"/>',
         f'      <geom type="box" size="0.1 0.1 0.02" mass="{CARRIAGE_MASS}" material="joint" contype="0" conaffinity="0"/>',
+        f'      <geom name="bracket" type="box" pos="{-RAIL_OFFSET / 2:.6g} 0 -0.02" size="{RAIL_OFFSET / 2:.6g} 0.05 0.015" mass="0" material="joint" contype="0" conaffinity="0"/>',
     ]
     indent = "      "
     T_prev_fixed = np.eye(4)  # fixed part of the previous link (identity at the base)

@@ -2,12 +2,15 @@
 
 Joint vector q (6,): ``[gantry (m), J1, J2, J3, J4, J5 (rad)]``.
 
-* Gantry: a prismatic axis along the world y axis (lateral: across the
-  arm's reach) carrying the robot base; travel +-0.5 m, speed 0.5 m/s (our
-  choice; the paper does not give one). The base frame is the world frame
-  shifted by q[0] along y. At HOME the camera's y axis is world y, so a
-  lateral task motion is the carriage alone: no joint rotates and nothing
-  excites the rotation the arm cannot make.
+* Gantry: a prismatic axis along the world y axis carrying the robot base;
+  travel +-0.5 m, speed 0.5 m/s (our choice; the paper does not give one).
+  The base frame is the world frame shifted by q[0] along y. At HOME the
+  waist J1 turns the arm's reach along the gantry (J1 = 90 deg; the rail is
+  drawn beside the robot, ``mjcf.RAIL_OFFSET``), so the
+  carriage and the pitch joints J2-J4 share the motion along the reach and
+  the height: the one redundant degree of freedom, which the IK's null
+  space spends on keeping the joints away from their limits
+  (``kinematics.IKConfig``).
 * Arm: standard DH (Craig's "distal" form, T_i = Rz(theta_i) Tz(d_i)
   Tx(a_i) Rx(alpha_i)), from the RV-2AJ manual as given in DESIGN.md:
   J1 d = 300 mm, alpha = -90 deg; J2 theta - 90 deg, a = 250 mm;
@@ -18,10 +21,11 @@ Joint vector q (6,): ``[gantry (m), J1, J2, J3, J4, J5 (rad)]``.
   y down) along the tool axis z5, 40 mm beyond the flange, x / y aligned
   with x5 / y5 (see ``T_FLANGE_CAMERA`` for why). At HOME it looks straight
   down (optical axis along world -z) at a target lying on the table, as in
-  the paper: A (about the optical axis) is a rotation about base z (wrist
-  roll J5, or the waist J1), B (about camera y) the pitch of J2-J4, and the
-  rotation about camera x (horizontal, along the arm's reach) is the one the
-  5-DOF arm cannot make.
+  the paper: A (about the optical axis) is the wrist roll J5 (the waist J1
+  makes the sideways motion, camera y, and J5 takes back the turn it gives
+  the camera), B (about camera y) the pitch of J2-J4, and the rotation about
+  camera x (horizontal, along the arm's reach) is the one the 5-DOF arm
+  cannot make.
 """
 
 from __future__ import annotations
@@ -81,18 +85,20 @@ T_FLANGE_CAMERA = np.array(
     [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, CAMERA_OFFSET], [0.0, 0.0, 0.0, 1.0]]
 )
 
-#: Home: gantry centred, arm reaching forward with the camera at
-#: (0.205, 0, 0.077) m looking straight down (J2 = 80, J3 = 115, J4 = -15
-#: deg: the pitch joints sum to 180 deg so the tool axis points along world
-#: -z), a target lying 28 cm below it (Exp. I) on a table at z = -0.205 m.
-#: The camera pose fixes the pitch joints (three joints for x, z and B), and
-#: the small arm (links 250 / 160 mm, J3 <= 120 deg, |J4| <= 90 deg) has
-#: little room: HOME comes from a search over J2, J3 for the largest joint
-#: margin over Exp. I's end pose (camera 9 cm back, 10 cm down) and Exp.
-#: II's (6 cm out, 5 cm up from the desired height, then B 22 deg while
-#: turning about the target 18 cm below), 5 deg at the worst of them; corners
-#: of the random scenarios' box (7 cm, 17 deg of B at once) stop a joint at
-#: its limit.
-HOME = np.concatenate([[0.0], np.deg2rad([0.0, 80.0, 115.0, -15.0, 0.0])])
+#: Home: the waist turned so the arm reaches along the gantry (J1 = 90 deg),
+#: the carriage 14 cm back, the camera at (0, 0.215, 0.100) m looking
+#: straight down (J2 = 83, J3 = 55, J4 = 42 deg: the pitch joints sum to
+#: 180 deg so the tool axis points along world -z), a target lying 28 cm
+#: below it (Exp. I) on a table at z = -0.180 m. With the reach along the
+#: gantry the carriage and the pitch joints share the motion along the reach
+#: (the one redundant degree); this HOME is where the IK's null space comes
+#: to rest (its joint-limit barrier at its least along the self-motion, to
+#: 0.05 deg/s), so the arm starts still. Across the gantry (J1 = 0) the
+#: pitch joints alone fix x, z and B and the small arm (links 250 / 160 mm,
+#: J3 <= 120 deg, |J4| <= 90 deg) keeps at best about 8 deg of margin over
+#: Exp. I and II (``python benchmarks/home_search.py --j1 0``). This HOME
+#: keeps >= 20 deg on every joint over Exp. I and II in the closed loop
+#: (``python -m benchmarks.joint_margins``; tests/test_joint_margins.py).
+HOME = np.concatenate([[-0.14], np.deg2rad([90.0, 83.0, 55.0, 42.0, 0.0])])
 #: Height of the table the target lies on at HOME [m] (world z).
-TABLE_HEIGHT = -0.205
+TABLE_HEIGHT = -0.180

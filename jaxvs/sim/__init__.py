@@ -13,6 +13,7 @@ from .scenarios import Trajectory as Trajectory
 from . import compare as compare
 from .closed_loop import Faults as Faults
 from .closed_loop import DEFAULT_SENSING as DEFAULT_SENSING, SENSING as SENSING, Sensing as Sensing
+from .closed_loop import ARMS as ARMS, DEFAULT_ARM as DEFAULT_ARM, IDEAL_ARM as IDEAL_ARM, PAPER_ARM as PAPER_ARM, RUNTIME_ARM as RUNTIME_ARM
 from . import robustness as robustness
 from . import workspace as workspace
 from .workspace import check_reachable as check_reachable

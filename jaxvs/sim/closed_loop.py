@@ -35,14 +35,14 @@ from ..robot import camera_jacobian, ik_step
 from ..robot.kinematics import link_frames
 from ..robot.mjx import make_forward_kinematics
 from . import actuator, sensor
-from .config import (CONTROLLERS, DEFAULT_SENSING, ESTIMATOR_GRADIENTS, MAX_LATENCY, PAPER_ARM, SENSING, STOP_AFTER_LOST,
+from .config import (ARMS, CONTROLLERS, DEFAULT_ARM, DEFAULT_SENSING, ESTIMATOR_GRADIENTS, IDEAL_ARM, MAX_LATENCY, PAPER_ARM, RUNTIME_ARM, SENSING, STOP_AFTER_LOST,
                      Sensing, SimConfig, command, controller_of, default_sim_config)
 from .records import Commanded, Estimated, Sensed, SimState, StepRecord, Trace
 from .scenarios import Trajectory
 from .sensor import Faults
 from .._precision import as_default_float, full_precision
 
-__all__ = ["Faults", "with_faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "sense", "estimate", "control", "actuate", "Sensed", "Estimated", "Commanded", "StepRecord", "init", "step_from_pixels", "init_from_pixels", "lead_estimate", "trace_from_records", "error_from_pose", "camera_twist", "relative_pose", "default_sim_config", "command", "controller_of", "CONTROLLERS", "STOP_AFTER_LOST", "PAPER_ARM", "MAX_LATENCY", "ESTIMATOR_GRADIENTS"]
+__all__ = ["Faults", "with_faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "sense", "estimate", "control", "actuate", "Sensed", "Estimated", "Commanded", "StepRecord", "init", "step_from_pixels", "init_from_pixels", "lead_estimate", "trace_from_records", "error_from_pose", "camera_twist", "relative_pose", "default_sim_config", "command", "controller_of", "CONTROLLERS", "STOP_AFTER_LOST", "PAPER_ARM", "IDEAL_ARM", "RUNTIME_ARM", "ARMS", "DEFAULT_ARM", "MAX_LATENCY", "ESTIMATOR_GRADIENTS"]
 
 
 def error_from_pose(pose, desired_pose):
@@ -220,11 +220,14 @@ def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimate
     q_ideal, qdot_cmd, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik, camera_jac=J_cam,
                                    robot=config.robot)
     # Stopped, the robot is commanded to stand still (no null-space motion
-    # either). A law's command or joint rates that are not finite stop it
-    # at once (the last check before motion).
+    # either); so it is once the stop condition holds every axis and no
+    # command is left to run (the null space would otherwise keep turning
+    # the joints with the camera at rest). A law's command or joint rates
+    # that are not finite stop it at once (the last check before motion).
     bad_rates = ~jnp.all(jnp.isfinite(qdot_cmd))
     halt = commanded.non_finite | bad_rates
-    qdot_cmd = jnp.where(blind | halt, 0.0, qdot_cmd)
+    at_rest = (jnp.all(commanded.held) & jnp.all(commanded.u == 0)) if commanded.held is not None else False
+    qdot_cmd = jnp.where(blind | halt | at_rest, 0.0, qdot_cmd)
     if config.servo_time_constant > 0 or config.acceleration_time > 0:
         q_next, qdot = _servo(config, state, qdot_cmd)
     else:  # the ideal arm: the IK's (speed- and position-limited) step, exactly

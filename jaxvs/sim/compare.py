@@ -75,16 +75,18 @@ def compare_controllers(controllers: dict, scenarios: dict, *, metrics_config: M
     return out
 
 
-def default_controllers(smc_tuned=None, pbvs_tuned=None, law: str = "implicit", sensing: str | None = None) -> dict:
+def default_controllers(smc_tuned=None, pbvs_tuned=None, law: str = "implicit", sensing: str | None = None,
+                        arm: str | None = None) -> dict:
     """Table-1 SMC, ViSP-like PBVS (constant 0.5, adaptive 4/0.4/30), and the
     tuned gains if given, each with its SimConfig (``sensing`` preset,
-    default :data:`~jaxvs.sim.DEFAULT_SENSING`)."""
+    default :data:`~jaxvs.sim.DEFAULT_SENSING`; ``arm``, default
+    :data:`~jaxvs.sim.DEFAULT_ARM`, the same for every controller)."""
     from ..control import VISP_ADAPTIVE, VISP_CONSTANT, paper_gains
-    from .closed_loop import DEFAULT_SENSING, default_sim_config
+    from .closed_loop import DEFAULT_ARM, DEFAULT_SENSING, default_sim_config
 
-    sensing = sensing or DEFAULT_SENSING
-    smc_cfg = default_sim_config(law=law, switch="sat", sensing=sensing)
-    pbvs_cfg = default_sim_config(controller="pbvs", sensing=sensing)
+    sensing, arm = sensing or DEFAULT_SENSING, arm or DEFAULT_ARM
+    smc_cfg = default_sim_config(law=law, switch="sat", sensing=sensing, arm=arm)
+    pbvs_cfg = default_sim_config(controller="pbvs", sensing=sensing, arm=arm)
     out = {"SMC (Table 1)": (paper_gains("sat"), smc_cfg)}
     if smc_tuned is not None:
         out["SMC (tuned)"] = (smc_tuned, smc_cfg)

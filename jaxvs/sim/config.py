@@ -11,7 +11,7 @@ import numpy as np
 
 from .. import camera as camera_mod
 from .._pytree import pytree_dataclass
-from .._validate import check_positive, check_shape, is_concrete
+from .._validate import check_choice, check_positive, check_shape, is_concrete
 from ..control import PBVS, SMC, Controller, PBVSConfig, SMCConfig, check_controller
 from ..estimation import EstimatorConfig, default_estimator_config
 from ..robot import IKConfig
@@ -20,7 +20,7 @@ from . import actuator
 from .scenarios import DESIRED_POSE
 from .sensor import Faults
 
-__all__ = ["SimConfig", "Sensing", "SENSING", "DEFAULT_SENSING", "PAPER_ARM", "default_sim_config", "command",
+__all__ = ["SimConfig", "Sensing", "SENSING", "DEFAULT_SENSING", "PAPER_ARM", "IDEAL_ARM", "RUNTIME_ARM", "ARMS", "DEFAULT_ARM", "default_sim_config", "command",
            "controller_of", "CONTROLLERS", "MAX_LATENCY", "ESTIMATOR_GRADIENTS", "STOP_AFTER_LOST"]
 
 
@@ -178,31 +178,49 @@ SENSING = {
     "ideal": Sensing(camera_mod.DEFAULT_PIXEL_SIGMA, camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA,
                      "calibrated on ideal MuJoCo renders (0.12 px; estimator told 0.5 px)"),
 }
-#: The arm ``default_sim_config(law="paper")`` runs on (SimConfig fields;
-#: the reasoning behind each value is in :mod:`jaxvs.sim.actuator`).
+#: The paper's arm, the one default_sim_config builds for every law
+#: (SimConfig fields; the reasoning behind each value is in
+#: :mod:`jaxvs.sim.actuator`): a 50 ms joint servo lag, 0.2 s to full
+#: speed, one frame of command latency and the stop condition.
 PAPER_ARM = dict(servo_time_constant=actuator.SERVO_TIME_CONSTANT, acceleration_time=actuator.ACCELERATION_TIME,
                  latency=actuator.DEFAULT_LATENCY, stop_band=actuator.STOP_BAND)
+#: An ideal arm: each frame's joint rates exactly, at once, and no stop
+#: condition (SimConfig's own field defaults; the arm of jaxvs before 0.9).
+IDEAL_ARM = dict(servo_time_constant=0.0, acceleration_time=0.0, latency=0, stop_band=None)
+#: The loop :class:`jaxvs.runtime.Servo` computes: the stop condition, and
+#: no simulated servo or latency (on a cell the real arm supplies both).
+#: Simulate with it to replay a run through the runtime command for command.
+RUNTIME_ARM = dict(servo_time_constant=0.0, acceleration_time=0.0, latency=0, stop_band=actuator.STOP_BAND)
+#: The arms of default_sim_config(arm=...).
+ARMS = {"paper": PAPER_ARM, "ideal": IDEAL_ARM, "runtime": RUNTIME_ARM}
+#: The default arm of default_sim_config, jaxvs reproduce and jaxvs tune.
+DEFAULT_ARM = "paper"
 #: The default preset of default_sim_config, jaxvs reproduce and jaxvs tune.
 DEFAULT_SENSING = "paper"
 
 
 def default_sim_config(law: str = "implicit", switch: str = "sat", *, sensing: str = DEFAULT_SENSING,
-                       camera=None, **kwargs) -> SimConfig:
+                       camera=None, arm: str = DEFAULT_ARM, **kwargs) -> SimConfig:
     """Paper camera (or ``camera``), 8 cm target, default estimator, the
     given SMC law / switch and sensing preset (:data:`SENSING`: ``"paper"``,
     the default, or ``"ideal"``), other SimConfig fields as keywords (e.g.
     ``controller="pbvs"``; an explicit ``pixel_sigma`` or ``estimator``
     overrides the preset's: an estimator passed in keeps its own assumed
-    pixel noise)."""
+    pixel noise). ``arm`` (:data:`ARMS`): ``"paper"``, the default for every
+    law, a servo lag, one frame of latency and the stop condition
+    (:data:`PAPER_ARM`); ``"ideal"`` the perfect integrator (:data:`IDEAL_ARM`);
+    ``"runtime"`` the stop condition alone, the loop the servo runtime
+    computes on a real arm (:data:`RUNTIME_ARM`).
+    The arm's fields passed as keywords win over the preset's."""
     if not isinstance(sensing, str) or sensing not in SENSING:
         raise ValueError(f"unknown sensing preset {sensing!r}; choose one of {tuple(SENSING)}")
     preset = SENSING[sensing]
     estimator = kwargs.pop("estimator", None) or default_estimator_config(camera=camera, pixel_sigma=preset.assumed_pixel_sigma)
     smc = kwargs.pop("smc", None) or SMCConfig(law=law, switch=switch)
     kwargs.setdefault("pixel_sigma", preset.pixel_sigma)
-    if smc.law == "paper":  # the paper's law runs on the paper's robot: a servo, a latency, the stop condition
-        for name, value in PAPER_ARM.items():
-            kwargs.setdefault(name, value)
+    check_choice("arm", arm, tuple(ARMS))
+    for name, value in ARMS[arm].items():  # a field passed in wins over the arm's
+        kwargs.setdefault(name, value)
     return SimConfig(estimator=estimator, smc=smc, **kwargs)
 
 

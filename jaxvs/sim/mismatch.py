@@ -142,17 +142,19 @@ class Mismatch:
 #: No mismatch: the nominal model.
 NO_MISMATCH = Mismatch()
 #: What ``jaxvs tune`` trains on by default: 1 % focal, 1 mm / 0.5 deg
-#: hand-eye, 0-2 frames of extra latency, 1-1.5x pixel noise, targets at
-#: 0.6-1 phi. (The calibration errors stay small enough that their bias
+#: hand-eye, 0-1 frames of latency beyond the arm's own one frame (1-2 in
+#: all), a servo lag 0.7-1.5x the arm's 50 ms, 1-1.5x pixel noise, targets
+#: at 0.6-1 phi. (The calibration errors stay small enough that their bias
 #: alone leaves the final error inside the 0.5 cm / 1.5 deg / 2 deg band:
 #: a 1 deg hand-eye rotation alone moves the estimated position by 3 mm at
 #: 18 cm; no gain removes a bias.)
-TRAIN_MISMATCH = Mismatch(focal_error=0.01, mount_translation=0.001, mount_rotation=0.5, latency=(0, 2),
-                          pixel_noise=(1.0, 1.5), target_speed=(0.6, 1.0))
+TRAIN_MISMATCH = Mismatch(focal_error=0.01, mount_translation=0.001, mount_rotation=0.5, latency=(0, 1),
+                          pixel_noise=(1.0, 1.5), target_speed=(0.6, 1.0), servo_lag=(0.7, 1.5))
 #: The held-out mismatch set: wider and shifted (1.5 % focal, 1.5 mm /
-#: 0.75 deg, 1-3 frames, 1.5-2x noise, targets at 0.9-1.2 phi), never trained on.
-TEST_MISMATCH = Mismatch(focal_error=0.015, mount_translation=0.0015, mount_rotation=0.75, latency=(1, 3),
-                         pixel_noise=(1.5, 2.0), target_speed=(0.9, 1.2))
+#: 0.75 deg, 0-2 extra frames (1-3 in all), a 0.5-2x servo lag, 1.5-2x
+#: noise, targets at 0.9-1.2 phi), never trained on.
+TEST_MISMATCH = Mismatch(focal_error=0.015, mount_translation=0.0015, mount_rotation=0.75, latency=(0, 2),
+                         pixel_noise=(1.5, 2.0), target_speed=(0.9, 1.2), servo_lag=(0.5, 2.0))
 
 
 def speed_up(trajectories: Trajectory, speed, n_steps: int) -> Trajectory:

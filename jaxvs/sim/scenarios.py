@@ -17,9 +17,13 @@ import numpy as np
 
 from .. import geometry
 from ..camera import PAPER_FRAME_RATE
-from .._validate import check_choice, check_int, check_positive, check_shape
+from .._validate import check_choice, check_finite, check_int, check_positive, check_shape
 from ..robot import forward_kinematics
 from ..robot.description import RV2AJ, Robot
+
+#: Least joint margin [rad] random_smooth keeps by default (10 deg;
+#: :data:`jaxvs.sim.workspace.REACH_MARGIN`, which is this value).
+REACH_MARGIN = float(np.deg2rad(10.0))
 
 __all__ = [
     "Trajectory",
@@ -33,6 +37,8 @@ __all__ = [
     "from_relative",
     "random_smooth",
     "random_smooth_batch",
+    "circle",
+    "REACH_MARGIN",
     "hand_tremor",
     "minimum_jerk",
     "stack",
@@ -181,9 +187,29 @@ def exp2(key=None, duration: float = 35.0, frame_rate: float = PAPER_FRAME_RATE,
     return from_relative(rel)
 
 
+def circle(duration: float = 16.0, *, radius: float = 0.025, angular_rate: float = 0.5, a_rate: float = 0.04,
+           frame_rate: float = PAPER_FRAME_RATE) -> Trajectory:
+    """A target circling in the image plane about the desired pose (x, y on
+    a circle of ``radius`` [m] at ``angular_rate`` [rad/s], from (radius, 0))
+    while it turns about the optical axis at ``a_rate`` [rad/s] (A ramps
+    from 0): a slow motion that keeps the arm moving on every axis but B,
+    and winds A up over the run (0.64 rad in the default 16 s). It checks
+    that the redundancy keeps the joints off their limits over a long
+    motion (tests/test_joint_margins.py)."""
+    check_positive("duration", duration)
+    check_positive("radius", radius)
+    check_positive("angular_rate", angular_rate, allow_zero=True)
+    check_finite("a_rate", a_rate)
+    check_positive("frame_rate", frame_rate)
+    t = np.arange(max(int(round(duration * frame_rate)), 2)) / frame_rate
+    rel = np.tile(DESIRED_POSE, (t.size, 1))
+    rel[:, 0], rel[:, 1], rel[:, 3] = radius * np.cos(angular_rate * t), radius * np.sin(angular_rate * t), a_rate * t
+    return from_relative(rel)
+
+
 def random_smooth(key, n_steps: int, *, frame_rate: float = PAPER_FRAME_RATE, phi: float = 0.1, segment: float = 2.0,
                   initial_offset=(0.06, 0.05, 0.06, 0.35, 0.2, 0.05), excursion=(0.04, 0.04, 0.04, 0.25, 0.2, 0.0),
-                  tremor: bool = True) -> Trajectory:
+                  tremor: bool = True, reach_margin: float | None = REACH_MARGIN) -> Trajectory:
     """A random smooth target trajectory (relative poses about the desired pose).
 
     Start: the desired pose plus a uniform random offset within
@@ -194,21 +220,34 @@ def random_smooth(key, n_steps: int, *, frame_rate: float = PAPER_FRAME_RATE, ph
     limited so the peak speed 1.875 |delta| / segment stays below 0.8 phi
     [m/s | rad/s] and the peak acceleration below 5.77 |delta| / segment^2,
     so the target never outruns the Lyapunov bound. Optional hand tremor.
+
+    Reachable with a margin: the start and every waypoint are solved by
+    the loop's IK from HOME (:func:`jaxvs.sim.workspace.joint_margin`, the
+    RV-2AJ); unless each leaves every arm joint ``reach_margin`` [rad]
+    (default :data:`REACH_MARGIN`, 10 deg) from its limits with no task
+    error left, the whole motion (start offset and waypoints) is scaled
+    towards the desired pose by the largest of 0.8, 0.6, 0.4, 0.2 that
+    does, else 0 (the target rests at the desired pose). Scaling keeps the
+    path's shape and lowers its speeds. ``reach_margin=None``: no check
+    (the box as drawn).
     For many trajectories use :func:`random_smooth_batch` (the same
     trajectories, built in one call)."""
     keys = jnp.asarray(key)[None]
     batch = random_smooth_batch(keys, n_steps, frame_rate=frame_rate, phi=phi, segment=segment,
-                                initial_offset=initial_offset, excursion=excursion, tremor=tremor)
+                                initial_offset=initial_offset, excursion=excursion, tremor=tremor,
+                                reach_margin=reach_margin)
     return jax.tree_util.tree_map(lambda x: x[0], batch)
 
 
 def random_smooth_batch(keys, n_steps: int, *, frame_rate: float = PAPER_FRAME_RATE, phi: float = 0.1, segment: float = 2.0,
                         initial_offset=(0.06, 0.05, 0.06, 0.35, 0.2, 0.05), excursion=(0.04, 0.04, 0.04, 0.25, 0.2, 0.0),
-                        tremor: bool = True) -> Trajectory:
+                        tremor: bool = True, reach_margin: float | None = REACH_MARGIN) -> Trajectory:
     """B :func:`random_smooth` trajectories, one per key of ``keys`` (B,)
-    (``jax.random.split(key, B)``), in one jitted call: no Python loop over
-    the batch (1e5 trajectories of 300 frames in seconds, against 25 ms per
-    trajectory built one by one). Trajectory arrays get a leading axis B;
+    (``jax.random.split(key, B)``), in jitted calls: no Python loop over
+    the batch (the motions of 1e5 trajectories of 300 frames in seconds,
+    against 25 ms per trajectory built one by one; the reach check solves
+    the IK for the start and every waypoint, about 4 ms per trajectory on a
+    CPU core, after a one-time compile). Trajectory arrays get a leading axis B;
     trajectory i equals ``random_smooth(keys[i], ...)`` to float32 rounding
     (XLA vectorizes a batch of one differently; tests/test_scenarios.py)."""
     check_int("n_steps", n_steps, minimum=2)
@@ -222,20 +261,77 @@ def random_smooth_batch(keys, n_steps: int, *, frame_rate: float = PAPER_FRAME_R
         check_shape(name, np.asarray(v), (6,))
         if not np.all(np.isfinite(np.asarray(v, float))) or np.any(np.asarray(v, float) < 0):
             raise ValueError(f"{name} must be 6 finite numbers >= 0, got {v!r}")
-    world, initial = _random_smooth_jit(keys, int(n_steps), float(frame_rate), float(phi), float(segment),
-                                        tuple(float(v) for v in initial_offset), tuple(float(v) for v in excursion),
-                                        bool(tremor))
+    if reach_margin is not None:
+        check_positive("reach_margin", reach_margin, allow_zero=True)
+    motion, tremor_rel, waypoints = _random_smooth_jit(
+        keys, int(n_steps), float(frame_rate), float(phi), float(segment), tuple(float(v) for v in initial_offset),
+        tuple(float(v) for v in excursion), bool(tremor))
+    scale = np.ones(keys.shape[0]) if reach_margin is None else _reach_scale(np.asarray(waypoints), float(reach_margin))
+    world, initial = _place(motion, tremor_rel, jnp.asarray(scale, motion.dtype))
     return Trajectory(world_poses=np.asarray(world, np.float32), initial_relative=np.asarray(initial, np.float32))
+
+
+#: The scale factors random_smooth tries, largest first, until the motion is
+#: within reach with the margin (then 0: the target at rest).
+_REACH_SCALES = (1.0, 0.8, 0.6, 0.4, 0.2)
+#: Task error [m | rad] the reach check's IK may leave at a reachable pose.
+_REACH_RESIDUAL = 1e-3
+#: Poses per call of the reach check (one compile for any batch).
+_REACH_CHUNK = 256
+
+
+@jax.jit
+def _margin_chunk(poses):
+    from .workspace import joint_margin  # here: workspace imports this module
+
+    margin, residual = joint_margin(poses)
+    return margin, jnp.max(jnp.abs(residual), axis=-1)
+
+
+def _reach_scale(waypoints: np.ndarray, reach_margin: float) -> np.ndarray:
+    """Per trajectory (B,), the largest of :data:`_REACH_SCALES` whose
+    scaled start and waypoints ``waypoints`` (B, K, 6, about the desired
+    pose) all keep ``reach_margin`` with no task error left, else 0. Only
+    the trajectories a larger scale fails are solved again."""
+    B, K, _ = waypoints.shape
+    scale = np.zeros(B)
+    todo = np.arange(B)
+    for f in _REACH_SCALES:
+        if todo.size == 0:
+            break
+        poses = (DESIRED_POSE + f * waypoints[todo]).reshape(-1, 6)
+        ok = np.ones(poses.shape[0], bool)
+        for i in range(0, poses.shape[0], _REACH_CHUNK):  # fixed-size chunks: one compile
+            chunk = poses[i:i + _REACH_CHUNK]
+            pad = np.concatenate([chunk, np.tile(DESIRED_POSE, (_REACH_CHUNK - chunk.shape[0], 1))])
+            margin, residual = _margin_chunk(jnp.asarray(pad, jnp.result_type(float)))
+            ok[i:i + chunk.shape[0]] = ((np.asarray(margin) >= reach_margin) & (np.asarray(residual) <= _REACH_RESIDUAL))[:chunk.shape[0]]
+        ok = ok.reshape(todo.size, K).all(axis=1)
+        scale[todo[ok]] = f
+        todo = todo[~ok]
+    return scale
+
+
+@jax.jit
+def _place(motion, tremor_rel, scale):
+    """World poses (B, N, 6) and first relative poses (B, 6) of the motions
+    about the desired pose, scaled per trajectory, with their tremor."""
+    dtype = motion.dtype
+    rel = jnp.asarray(DESIRED_POSE, dtype) + scale[:, None, None] * motion + tremor_rel
+    T_wc = jnp.asarray(_home_camera(), dtype)
+    world = jax.vmap(lambda r: geometry.transform_to_pose(T_wc @ geometry.pose_to_transform(r)))(rel)
+    return world, rel[:, 0]
 
 
 @functools.partial(jax.jit, static_argnums=tuple(range(1, 8)))
 def _random_smooth_jit(keys, n_steps, frame_rate, phi, segment, initial_offset, excursion, tremor):
+    """(motion (B, N, 6) about the desired pose, tremor (B, N, 6), start and
+    waypoints (B, n_seg + 1, 6) about the desired pose)."""
     t = np.arange(n_steps) / frame_rate
     n_seg = int(np.ceil(t[-1] / segment)) + 1
     max_step = 0.8 * phi * segment / 1.875
     dtype = jnp.result_type(float)  # float32, or float64 under jax_enable_x64 (the draws too, as one by one)
     profiles = jnp.asarray(np.stack([minimum_jerk(t, (i + 0.5) * segment, segment) for i in range(n_seg)]), dtype)
-    T_wc = jnp.asarray(_home_camera(), dtype)
     init_off, exc = jnp.asarray(initial_offset, dtype), jnp.asarray(excursion, dtype)
 
     def one(key):
@@ -249,11 +345,10 @@ def _random_smooth_jit(keys, n_steps, frame_rate, phi, segment, initial_offset, 
             return prev + step, step
 
         _, steps = jax.lax.scan(clipped, jnp.zeros(6, dtype), way)
-        rel = jnp.asarray(DESIRED_POSE, dtype) + offset + profiles.T @ steps
-        if tremor:
-            rel = rel + hand_tremor(k_trem, n_steps, frame_rate)
-        world = geometry.transform_to_pose(T_wc @ geometry.pose_to_transform(rel))
-        return world, rel[0]
+        motion = offset + profiles.T @ steps
+        waypoints = jnp.concatenate([offset[None], offset + jnp.cumsum(steps, axis=0)])
+        trem = hand_tremor(k_trem, n_steps, frame_rate) if tremor else jnp.zeros((n_steps, 6), dtype)
+        return motion, jnp.asarray(trem, dtype), waypoints
 
     return jax.vmap(one)(keys)
 
@@ -267,7 +362,7 @@ def stack(trajectories) -> Trajectory:
     return jax.tree_util.tree_map(lambda *xs: np.stack(xs), *trajectories)
 
 
-SCENARIOS = {"exp1": exp1, "exp2": exp2}
+SCENARIOS = {"exp1": exp1, "exp2": exp2, "circle": circle}
 
 
 def make(name: str, **kwargs) -> Trajectory:

@@ -14,11 +14,12 @@
   </asset>
   <worldbody>
     <light pos="0.3 0 1.5" dir="0 0 -1" directional="true"/>
-    <geom name="floor" type="plane" pos="0 0 -0.955" size="2 2 0.01" rgba="0.5 0.5 0.5 1" contype="0" conaffinity="0"/>
-    <geom name="rail" type="box" pos="0 0 -0.02" size="0.06 0.6 0.02" material="joint" contype="0" conaffinity="0"/>
+    <geom name="floor" type="plane" pos="0 0 -0.93" size="2 2 0.01" rgba="0.5 0.5 0.5 1" contype="0" conaffinity="0"/>
+    <geom name="rail" type="box" pos="-0.3 0 -0.02" size="0.06 0.6 0.02" material="joint" contype="0" conaffinity="0"/>
     <body name="carriage" pos="0 0 0">
       <joint name="gantry" type="slide" axis="0 1 0" range="-0.5 0.5"/>
       <geom type="box" size="0.1 0.1 0.02" mass="8.0" material="joint" contype="0" conaffinity="0"/>
+      <geom name="bracket" type="box" pos="-0.15 0 -0.02" size="0.15 0.05 0.015" mass="0" material="joint" contype="0" conaffinity="0"/>
       <body name="link1" pos="0 0 0" quat="1 0 0 0">
         <joint name="J1" type="hinge" axis="0 0 1" range="-2.61799387799 2.61799387799"/>
         <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.035" mass="5.0" material="link" contype="0" conaffinity="0"/>
@@ -44,7 +45,7 @@
         </body>
       </body>
     </body>
-    <body name="target" mocap="true" pos="0.204790891037 5.48112772356e-17 -0.20313608779" quat="6.15042968302e-17 -1.98444168369e-34 1 6.12323399574e-17">
+    <body name="target" mocap="true" pos="-3.16717176272e-17 0.215197434928 -0.180435836225" quat="-6.58387841584e-17 -0.707106781187 0.707106781187 4.62126284249e-17">
       <geom name="plate" type="box" pos="0 0 0.002" size="0.06 0.06 0.001" material="plate" contype="0" conaffinity="0"/>
       <site name="marker0" pos="-0.0399999991059 -0.0399999991059 0" size="0.006"/>
       <geom name="marker0_disc" type="cylinder" pos="-0.0399999991059 -0.0399999991059 5e-05" size="0.006 5e-05" material="marker0" contype="0" conaffinity="0"/>
