@@ -9,8 +9,15 @@ theme:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
-  - Reliability: reliability.md
+  - Reproducing the paper: reproduction.md
   - The paper's law: paper-law.md
+  - Tuning: tuning.md
+  - SMC vs classical PBVS: comparison.md
+  - Robustness: robustness.md
+  - Image in the loop: image-in-the-loop.md
+  - Benchmarks: benchmarks.md
+  - Reliability: reliability.md
+  - Testing: testing.md
   - Notebooks:
       - Reproduce the paper: notebooks/01_reproduce_paper.ipynb
       - Monte Carlo: notebooks/02_monte_carlo.ipynb
@@ -49,6 +56,5 @@ markdown_extensions:
       permalink: true
 exclude_docs: |
   build.py
-  images/render_exp1_frames.jpg
 not_in_nav: |
   images/*
