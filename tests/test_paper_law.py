@@ -32,6 +32,14 @@ def test_every_law_runs_on_the_paper_arm_unless_asked():
         assert cfg.latency == actuator.DEFAULT_LATENCY == 1
         assert cfg.stop_band == actuator.STOP_BAND
     assert cl.default_sim_config(controller="pbvs").stop_band == actuator.STOP_BAND
+    # "implicit" and "paper" are the same loop but for the law's name.
+    from jaxvs.control.smc import IMPLICIT_LAWS
+
+    a, b = cl.default_sim_config(law="implicit"), cl.default_sim_config(law="paper")
+    assert {"implicit", "paper"} <= set(IMPLICIT_LAWS)  # one solver
+    fields = ("servo_time_constant", "acceleration_time", "latency", "stop_band", "stop_release", "stop_filter", "ik", "robot")
+    assert all(getattr(a, f) == getattr(b, f) for f in fields)
+    assert (a.smc.switch, a.smc.surface_scale, a.smc.velocity_limit) == (b.smc.switch, b.smc.surface_scale, b.smc.velocity_limit)
     # The ideal arm on request: SimConfig's own defaults.
     ideal = cl.default_sim_config(law="implicit", arm="ideal")
     assert (ideal.servo_time_constant, ideal.acceleration_time, ideal.latency, ideal.stop_band) == (0.0, 0.0, 0, None)
@@ -77,14 +85,15 @@ def _least_joint_margin_deg(trace):
     return float(np.rad2deg(np.minimum(q - lo, hi - q)[..., 1:]).min())
 
 
-@pytest.mark.parametrize("law", ["paper", "implicit", "explicit", "explicit-relative", "pbvs"])
+@pytest.mark.parametrize("law", ["paper", "explicit", "explicit-relative", "pbvs"])
 def test_stop_condition_holds_the_arm_at_rest(law):
     """Target at rest near the desired pose, paper sensing, every law on the
     default (paper's) arm: after the start-up no joint moves faster than
     1 deg/s RMS (without the stop condition the estimate noise moved J4 at
-    ~28 deg/s RMS), and no joint comes within 10 deg of a limit. (law2 with
-    Table-1 gains is left out: its B wanders 12 deg at rest on the ideal arm
-    too; no stop condition holds a loop that does not settle.)"""
+    ~28 deg/s RMS), and no joint comes within 10 deg of a limit. ("implicit"
+    is "paper"'s command on the same arm, test_every_law_runs_on_the_paper_arm;
+    law2 with Table-1 gains is left out: its B wanders 12 deg at rest on the
+    ideal arm too, and no stop condition holds a loop that does not settle.)"""
     if law == "pbvs":
         from jaxvs.control import VISP_ADAPTIVE
 

@@ -196,6 +196,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
 def _describe(m) -> str:
     if m.is_none:
         return "no mismatch"
+    lag = "" if tuple(m.servo_lag) == (1.0, 1.0) else f"servo lag x{m.servo_lag[0]:g}-{m.servo_lag[1]:g}, "
     return (f"focal +-{m.focal_error * 100:g}%, hand-eye +-{m.mount_translation * 1e3:g} mm / +-{m.mount_rotation:g} deg, "
-            f"latency {m.latency[0]}-{m.latency[1]} frames, noise x{m.pixel_noise[0]:g}-{m.pixel_noise[1]:g}, "
+            f"latency +{m.latency[0]}-{m.latency[1]} frames, {lag}noise x{m.pixel_noise[0]:g}-{m.pixel_noise[1]:g}, "
             f"target {m.target_speed[0]:g}-{m.target_speed[1]:g} phi")
