@@ -44,10 +44,9 @@ def _realized(q):
 def experiment_configurations():
     """Joint configurations visited by Exp. I and Exp. II (Table-1 sat gains,
     ideal sensing: the path the kinematics is asked to follow), every 0.5 s.
-    (With the paper's sensing the noisy B estimates make the camera wobble
-    through the 0.5 deg cone around straight down with the wrist roll turned,
-    where a B command does rotate about camera x: the arm has no joint for it;
-    README, "The robot".)"""
+    (With the paper's sensing the noisy B estimates tilt the camera with the
+    wrist roll turned, where a B command does rotate about camera x: the arm
+    has no joint for it; docs/paper-law.md, "Joint margins".)"""
     gains, config = C.paper_gains("sat"), sim.default_sim_config(sensing="ideal")
     run = jax.jit(sim.rollout)
     qs = []

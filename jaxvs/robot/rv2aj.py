@@ -62,7 +62,7 @@ DH_THETA_OFFSET = np.deg2rad([0.0, -90.0, 0.0, 90.0, 0.0])
 
 GANTRY_TRAVEL = 0.5  # [m], symmetric
 GANTRY_SPEED = 0.5  # [m/s]
-#: Direction of the gantry's travel in the world frame (lateral).
+#: Direction of the gantry's travel in the world frame (along the reach at HOME).
 GANTRY_AXIS = np.array([0.0, 1.0, 0.0])
 
 #: Joint limits: gantry [m], then J1..J5 [rad].

@@ -246,8 +246,8 @@ def random_smooth_batch(keys, n_steps: int, *, frame_rate: float = PAPER_FRAME_R
     (``jax.random.split(key, B)``), in jitted calls: no Python loop over
     the batch (the motions of 1e5 trajectories of 300 frames in seconds,
     against 25 ms per trajectory built one by one; the reach check solves
-    the IK for the start and every waypoint, about 4 ms per trajectory on a
-    CPU core, after a one-time compile). Trajectory arrays get a leading axis B;
+    the IK for the start and every waypoint: 2.3 s for 256 trajectories of
+    300 frames on 2 CPU cores, after a compile of about 8 s). Trajectory arrays get a leading axis B;
     trajectory i equals ``random_smooth(keys[i], ...)`` to float32 rounding
     (XLA vectorizes a batch of one differently; tests/test_scenarios.py)."""
     check_int("n_steps", n_steps, minimum=2)

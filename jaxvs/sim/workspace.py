@@ -45,8 +45,8 @@ IMAGE_MARGIN = 0.05
 #: robot's reach and refused as bad input. A frame the loop's IK gets to
 #: within that (a joint at its limit near the edge of the workspace) makes a
 #: run that may miss its tolerance, which the metrics report. Reachable
-#: frames are reached to < 1e-4; jaxvs's own random trajectories come within
-#: 4.8 cm of their worst frame (J3 at HOME is 5 deg from its limit).
+#: frames are reached to < 1e-4; jaxvs's own random trajectories are scaled
+#: into reach with a joint margin (scenarios.random_smooth_batch's reach_margin).
 REACH_TOLERANCE = (0.10, 0.10, 0.10, np.deg2rad(20.0), np.deg2rad(20.0))
 #: Least distance [rad] of every arm joint to its limits that the random
 #: scenarios keep at their start and waypoints (:func:`joint_margin`;
