@@ -11,6 +11,16 @@ lifts each pivot below ``floor`` to the floor and decouples that direction
 (a modified Cholesky), so a matrix that is not positive definite in
 floating point gets a tiny diagonal lift instead of NaN.
 
+Scale: the default floor of column j is relative to A's own diagonal entry
+A_jj (:func:`pivot_floor`), not to a mean over the diagonal. The
+filters' covariances mix units (m^2, rad^2, (m/s^2)^2: diagonals 1e-8 to
+1e2 apart), and a floor taken from the mean would lift every pivot of the
+small-unit states. A per-column relative floor is what a factorization of
+the Jacobi-scaled matrix D^-1 A D^-1 (D = sqrt(diag A)) with a uniform
+floor does, and the rest of the algorithm is invariant to that scaling in
+floating point (van der Sluis), so the factorization needs no explicit
+scaling: it is scale-aware by construction.
+
 Two forms of the same algorithm, picked per backend when the program is
 lowered (``jax.lax.platform_dependent``):
 
@@ -32,7 +42,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["cholesky", "solve_lower", "solve_upper", "cho_solve", "pivot_floor", "UNROLL_MAX"]
+__all__ = ["cholesky", "solve_lower", "solve_upper", "cho_solve", "pivot_floor", "lstsq", "UNROLL_MAX",
+           "RELATIVE_PIVOT_FLOOR"]
 
 #: Largest n unrolled off CPU (the loop filters factor at most 8x8 per frame).
 UNROLL_MAX = 12
@@ -53,19 +64,28 @@ def _per_backend(looped, unrolled, n, *args):
     return jax.lax.platform_dependent(*args, cpu=looped, default=unrolled)
 
 
+#: A pivot below this fraction of its own diagonal entry marks a degenerate
+#: direction: about 10 units in the last place of each format (float64, float32).
+RELATIVE_PIVOT_FLOOR = {"float64": 1e-12, "float32": 1e-7}
+
+
 def pivot_floor(A):
-    """Default pivot floor: 1e-12 (float64) or 1e-7 (float32) times mean |diag|, > 0."""
-    rel = 1e-12 if A.dtype == jnp.float64 else 1e-7
-    scale = jnp.mean(jnp.abs(jnp.diagonal(A, axis1=-2, axis2=-1)), axis=-1)
-    return jnp.maximum(rel * scale, jnp.finfo(A.dtype).tiny)
+    """Default pivot floors (n,): :data:`RELATIVE_PIVOT_FLOOR` of the format
+    times |A_jj| for each column j, and > 0 (scale-aware: each state's floor is
+    in its own units)."""
+    rel = RELATIVE_PIVOT_FLOOR["float64" if A.dtype == jnp.float64 else "float32"]
+    return jnp.maximum(rel * jnp.abs(jnp.diagonal(A, axis1=-2, axis2=-1)), jnp.finfo(A.dtype).tiny)
 
 
 def cholesky(A, floor=None):
-    """Lower L with L L^T = A for symmetric A (n, n); pivots below floor lifted."""
+    """Lower L with L L^T = A for symmetric A (n, n); pivots below floor lifted.
+
+    ``floor``: a scalar or per-column (n,) pivot floor in A's units (default
+    :func:`pivot_floor`, relative to each diagonal entry)."""
     A = jnp.asarray(A)
     if floor is None:
         floor = pivot_floor(A)
-    floor = jnp.asarray(floor, A.dtype)
+    floor = jnp.broadcast_to(jnp.asarray(floor, A.dtype), A.shape[-1:])
     return _per_backend(_cholesky_looped, _cholesky_unrolled, A.shape[-1], A, floor)
 
 
@@ -80,8 +100,8 @@ def _cholesky_looped(A, floor):
         pivot = v[j]
         # A pivot at or below the floor marks a degenerate direction: lift it
         # to the floor and decouple it (zero sub-column), so nothing blows up.
-        degenerate = pivot <= floor
-        d = jnp.sqrt(jnp.maximum(pivot, floor))
+        degenerate = pivot <= floor[j]
+        d = jnp.sqrt(jnp.maximum(pivot, floor[j]))
         below = jnp.where(degenerate, 0.0, v / d)
         col = jnp.where(idx > j, below, jnp.where(idx == j, d, 0.0))
         return L.at[:, j].set(col)
@@ -100,8 +120,8 @@ def _cholesky_unrolled(A, floor):
         for k in range(j):
             v = v - cols[k] * cols[k][j]
         pivot = v[j]
-        degenerate = pivot <= floor
-        d = jnp.sqrt(jnp.maximum(pivot, floor))
+        degenerate = pivot <= floor[j]
+        d = jnp.sqrt(jnp.maximum(pivot, floor[j]))
         below = jnp.where(degenerate, 0.0, v / d)
         cols.append(jnp.where(idx > j, below, jnp.where(idx == j, d, 0.0)))
     return jnp.stack(cols, axis=-1)
@@ -170,3 +190,43 @@ def _solve_upper_looped(U, B):
 def cho_solve(L, B):
     """X with (L L^T) X = B."""
     return solve_upper(L.T, solve_lower(L, B))
+
+
+def lstsq(A, b):
+    """x minimizing |A x - b| for A (m, n), m >= n, b (m,), by Householder QR
+    (no normal equations: the error grows with cond(A), not cond(A)^2).
+
+    In plain jnp ops like the rest of this module (a loop over the columns;
+    unrolled off CPU for n <= UNROLL_MAX). A rank-deficient A gets a
+    non-finite x in the null directions (a caller checks ``isfinite``)."""
+    A = jnp.asarray(A)
+    b = jnp.asarray(b, A.dtype)
+    if A.ndim != 2 or A.shape[0] < A.shape[1] or b.shape != A.shape[:1]:
+        raise ValueError(f"lstsq needs A (m, n) with m >= n and b (m,), got {A.shape} and {b.shape}")
+    Rb = _per_backend(_householder_looped, _householder_unrolled, A.shape[1], jnp.concatenate([A, b[:, None]], 1))
+    n = A.shape[1]
+    return solve_upper(Rb[:n, :n], Rb[:n, n])
+
+
+def _reflect(M, j):
+    """M with the Householder reflection that zeroes column j below row j applied
+    (rows < j untouched). Returns the new M."""
+    m = M.shape[0]
+    rows = jnp.arange(m)
+    x = jnp.where(rows >= j, M[:, j], 0.0)
+    alpha = jnp.sqrt(jnp.sum(x * x))
+    sign = jnp.where(x[j] < 0, -1.0, 1.0)
+    v = x.at[j].add(sign * alpha)  # v = x + sign(x_j) |x| e_j: no cancellation
+    vv = jnp.sum(v * v)
+    beta = jnp.where(vv > 0, 2.0 / jnp.where(vv > 0, vv, 1.0), 0.0)
+    return M - beta * v[:, None] * (v @ M)[None, :]
+
+
+def _householder_looped(M):
+    return jax.lax.fori_loop(0, M.shape[1] - 1, lambda j, M: _reflect(M, j), M)
+
+
+def _householder_unrolled(M):
+    for j in range(M.shape[1] - 1):
+        M = _reflect(M, j)
+    return M

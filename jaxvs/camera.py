@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _random
 from . import geometry
 from ._pytree import pytree_dataclass
 from ._validate import check_finite, check_int, check_positive, check_shape, is_concrete
@@ -262,7 +263,7 @@ def add_pixel_noise(key, pixels, sigma=DEFAULT_PIXEL_SIGMA):
     """pixels (..., 2) + N(0, sigma^2) [px], seeded by an explicit PRNG key."""
     check_positive("sigma", sigma, allow_zero=True)
     pixels = jnp.asarray(pixels)
-    return pixels + sigma * jax.random.normal(key, pixels.shape, pixels.dtype)
+    return pixels + sigma * _random.normal(key, pixels.shape, pixels.dtype)
 
 
 def square_target(side: float = DEFAULT_TARGET_SIDE):

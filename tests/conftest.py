@@ -64,23 +64,28 @@ def _legacy_emitters_on() -> bool:
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_pyfunc_call(pyfuncitem):
-    """A test marked ``xla_defaults`` checks a property of the program XLA's
-    default CPU code gives (one that another rounding does not keep): under
-    the session's legacy emitters it runs in a pytest subprocess with XLA's
-    defaults instead."""
-    if pyfuncitem.get_closest_marker("xla_defaults") is None or not _legacy_emitters_on():
+    """A test marked ``both_emitters`` checks a property that must not depend
+    on how XLA's CPU code rounds: besides running here, it runs in a pytest
+    subprocess with the other emitters (XLA's defaults under the session's
+    legacy emitters, and the legacy ones under XLA's defaults)."""
+    if pyfuncitem.get_closest_marker("both_emitters") is None or os.environ.get("JAXVS_TEST_OTHER_EMITTERS") == "1":
         return None
     import subprocess
     import sys
 
-    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if f != _LEGACY_EMITTERS)
-    env = dict(os.environ, XLA_FLAGS=flags, JAXVS_TEST_XLA_DEFAULTS="1")
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if f != _LEGACY_EMITTERS]
+    if not _legacy_emitters_on():
+        if not _probe_xla_flag(_LEGACY_EMITTERS):
+            return None  # an XLA without the legacy emitters: there is only one
+        flags.append(_LEGACY_EMITTERS)
+    env = dict(os.environ, XLA_FLAGS=" ".join(flags), JAXVS_TEST_XLA_DEFAULTS="1", JAXVS_TEST_OTHER_EMITTERS="1")
     env.pop("PYTEST_XDIST_WORKER", None)
     run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-n", "0", pyfuncitem.nodeid],
                          cwd=str(pyfuncitem.config.rootpath), env=env, capture_output=True, text=True)
     if run.returncode != 0:
-        pytest.fail(f"{pyfuncitem.nodeid} under XLA's default CPU code:\n{run.stdout[-6000:]}\n{run.stderr[-2000:]}", pytrace=False)
-    return True
+        pytest.fail(f"{pyfuncitem.nodeid} with XLA_FLAGS={env['XLA_FLAGS']!r}:\n{run.stdout[-6000:]}\n{run.stderr[-2000:]}",
+                    pytrace=False)
+    return None  # and the test runs here too
 
 hypothesis.settings.register_profile("ci", deadline=None, max_examples=60, derandomize=True)
 hypothesis.settings.load_profile("ci")

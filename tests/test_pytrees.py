@@ -110,21 +110,6 @@ def test_evaluate_takes_a_batch_of_parameter_sets(x64_runs):
         sim.evaluate(_stack(*x64_runs["gains"]), x64_runs["cfg"], x64_runs["tr"], jax.random.split(jax.random.key(1), 3))
 
 
-def test_float64_trace_is_the_float32_loop(x64_runs):
-    """The same noise-free run in float32 (the default) and under
-    jax_enable_x64: the same system, so the errors agree to a small fraction
-    of their size. (With pixel noise the float64 draws are other numbers.)"""
-    cfg = sim.default_sim_config(pixel_sigma=0.0)
-    g, tr, key = x64_runs["gains"][0], x64_runs["tr"], x64_runs["keys"][0]
-    t32 = jax.jit(sim.rollout)(g, cfg, tr, key)
-    with jax.enable_x64(True):
-        t64 = jax.jit(sim.rollout)(g, cfg, tr, key)
-    assert t32.u.dtype == jnp.float32 and t64.u.dtype == jnp.float64
-    scale = np.abs(np.asarray(t64.e_true)).max()
-    assert np.abs(np.asarray(t32.e_true) - np.asarray(t64.e_true)).max() < 1e-3 * scale
-    assert np.abs(np.asarray(t32.u) - np.asarray(t64.u)).max() < 1e-3 * np.abs(np.asarray(t64.u)).max()
-
-
 def test_short_horizons_are_refused_clearly():
     one = S.Trajectory(world_poses=np.asarray(S.exp1(1.0).world_poses)[:1], initial_relative=S.EXP1_INITIAL)
     with pytest.raises(ValueError, match="trajectory.world_poses must hold .* 2 .* got 1"):

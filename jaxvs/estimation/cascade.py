@@ -38,6 +38,16 @@ __all__ = ["EstimatorConfig", "EstimatorState", "Estimate", "init", "step", "def
 
 #: chi-square 2-dof quantile at p = 0.999: a marker's squared Mahalanobis distance above it is an outlier.
 GATE_CHI2_2DOF_999 = 13.815510557964274
+#: Median of the chi-square 2-dof distribution (2 ln 2): the gate's robust scale
+#: divides the markers' median distance by it.
+CHI2_2DOF_MEDIAN = 1.3862943611198906
+#: With fewer markers than the target has, the UKO's prior is the KF
+#: prediction's pose covariance times this (a prior that keeps the planar
+#: target's mirror solution out, but does not count the prediction as data).
+PARTIAL_PRIOR_INFLATION = 4.0
+#: ... plus this on its diagonal [m^2 | rad^2] (0.1 mm, 0.1 mrad): a floor for
+#: a prediction that has become over-confident.
+PARTIAL_PRIOR_JITTER = 1e-8
 
 
 @pytree_dataclass
@@ -279,9 +289,9 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
         srt = jnp.sort(d2)
         # Robust scale: a common prediction error (the target's own motion the
         # KF did not foresee) inflates every marker's distance alike; an
-        # outlier stands out from the median of the others (chi2_2 median 1.386).
+        # outlier stands out from the median of the others (CHI2_2DOF_MEDIAN).
         med = srt[(np.shape(config.points_obj)[0] - 1) // 2]
-        threshold = config.gate * jnp.maximum(1.0, med / 1.386)
+        threshold = config.gate * jnp.maximum(1.0, med / CHI2_2DOF_MEDIAN)
         kept = vis & (d2 <= jnp.maximum(threshold, srt[config.min_features - 1]))
         vis = jnp.where(state.frames_lost == 0, kept, vis)
     # With every marker seen the UKO gets a broad prior (the KF fuses its own
@@ -292,7 +302,7 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     # diverged with the broad prior, 0 with this one.
     n_pts = np.shape(config.points_obj)[0]
     broad = broad_prior(dtype=dtype)[:6, :6]
-    informed = 4.0 * symmetrize(pred.cov[:6, :6]) + 1e-8 * jnp.eye(6, dtype=dtype)
+    informed = PARTIAL_PRIOR_INFLATION * symmetrize(pred.cov[:6, :6]) + PARTIAL_PRIOR_JITTER * jnp.eye(6, dtype=dtype)
     prior_cov = jnp.where(jnp.sum(vis) < n_pts, informed, broad)
     start = pred.mean[:6]
     if fg.enabled:

@@ -61,6 +61,13 @@ DEFAULT_MAX_ITERS = 20
 DEFAULT_SPREAD = 0.1
 #: Stop when the pose update step norm (m and rad mixed) falls below this.
 DEFAULT_TOL = 1e-6
+#: Below this norm [m | rad] a step is not scaled by the trust region (no 0/0).
+_MIN_STEP_NORM = 1e-12
+#: The fronto-parallel guess's smallest pixel spread [px] (a degenerate frame
+#: gives a far but finite depth, not inf).
+_MIN_PIXEL_SPREAD = 1e-6
+#: Hartley normalization's smallest point spread (coincident points: no 0/0).
+_MIN_POINT_SPREAD = 1e-12
 #: Trust region of one iteration: at most 5 cm and 0.3 rad per step; the
 #: fixed point (step -> 0) is unchanged, cold starts cannot jump behind the camera.
 MAX_STEP_TRANSLATION = 0.05
@@ -123,18 +130,33 @@ def _norm(x):
 def _clip_step(step):
     t = step[:3]
     r = step[3:6]
-    t = t * jnp.minimum(1.0, MAX_STEP_TRANSLATION / jnp.maximum(_norm(t), 1e-12))
-    r = r * jnp.minimum(1.0, MAX_STEP_ROTATION / jnp.maximum(_norm(r), 1e-12))
+    t = t * jnp.minimum(1.0, MAX_STEP_TRANSLATION / jnp.maximum(_norm(t), _MIN_STEP_NORM))
+    r = r * jnp.minimum(1.0, MAX_STEP_ROTATION / jnp.maximum(_norm(r), _MIN_STEP_NORM))
     return jnp.concatenate([t, r, step[6:]])
 
 
 def _iteration(h, z, mask, R, prior_mean, prior_cov, params, spread):
-    """One iterated-UKF step: (x_i, P_i) -> (x_{i+1}, P_{i+1}, |step|)."""
+    """One iterated-UKF step: (x_i, P_i) -> (x_{i+1}, P_{i+1}, |step|).
+
+    In information form: with W = (Omega + R)^-1 (masked rows inert) and
+    J = P0^-1 + H^T W H, the step is the Gauss-Newton step
+    J^-1 (H^T W y) and the posterior is J^-1 -- the same gain and Joseph
+    covariance as the covariance form K = P0 H^T (H P0 H^T + Omega + R)^-1
+    (the matrix inversion lemma), but without its innovation covariance.
+    With the cascade's broad prior (0.2 m, 1 rad) that matrix has a condition
+    number of 2e5 at Exp. I's start (1.3 px; ten times that at 0.5 px):
+    float32 solved it to ~1e-3 rad, and the iterate wandered by that much
+    from one iteration to the next instead of converging. J is the 6 x 6
+    posterior information (condition 34 once its units are scaled out; the
+    Cholesky floor is per state, :func:`jaxvs._linalg.pivot_floor`, which is
+    that scaling). benchmarks/numerics.py measures both."""
     n = prior_mean.shape[-1]
-    wm, wc, _ = sigma_weights(n, params)
+    wm, wc, gamma = sigma_weights(n, params)
     wm = jnp.asarray(wm, prior_mean.dtype)
     wc = jnp.asarray(wc, prior_mean.dtype)
     m = mask.astype(prior_mean.dtype)
+    eye = jnp.eye(n, dtype=prior_mean.dtype)
+    prior_info = _linalg.cho_solve(safe_cholesky(prior_cov), eye)
 
     def body(x_i, P_i):
         P_lin = (spread * spread) * P_i
@@ -143,25 +165,25 @@ def _iteration(h, z, mask, R, prior_mean, prior_cov, params, spread):
         zs = jax.vmap(h)(sig)
         z_bar = wm @ zs
         dz = zs - z_bar
-        dx = sig - x_i
+        # The offsets themselves, not sig - x_i: in float32 that difference
+        # loses ~1e-3 of a 1e-5 m offset at |x| = 0.2 m.
+        off = gamma * L.T
+        dx = jnp.concatenate([jnp.zeros((1, n), off.dtype), off, -off])
         Pzz = (wc[:, None] * dz).T @ dz
         Pxz = (wc[:, None] * dx).T @ dz
         H = _linalg.cho_solve(L, Pxz).T  # statistical linearization (m, n)
         omega = symmetrize(Pzz - H @ P_lin @ H.T)  # linearization error
-        S = H @ prior_cov @ H.T + omega + R
-        S = masked_innovation_cov(symmetrize(S), mask)
+        Rw = masked_innovation_cov(symmetrize(omega + R), mask)
+        Hm = H * m[:, None]
         y = (z - z_bar - H @ (prior_mean - x_i)) * m
-        PHt = (prior_cov @ H.T) * m[None, :]
-        K = _linalg.cho_solve(safe_cholesky(S), PHt.T).T
-        target = prior_mean + K @ y
+        L_r = safe_cholesky(Rw)
+        A = _linalg.solve_lower(L_r, Hm)  # whitened Jacobian
+        b = _linalg.solve_lower(L_r, y)
+        L_j = safe_cholesky(prior_info + A.T @ A)
+        target = prior_mean + _linalg.cho_solve(L_j, A.T @ b)
         step = _clip_step(target - x_i)
         x_next = x_i + step
-        # Joseph form: P = (I - K H) P0 (I - K H)^T + K (Omega + R) K^T, equal to
-        # P0 - K S K^T for this gain but a sum of PSD terms. The subtraction
-        # form loses the posterior in float32 when it is 1e-7 of a broad prior
-        # (0.12 px pixel noise: negative eigenvalues, then a KF blow-up).
-        I_KH = jnp.eye(n, dtype=prior_mean.dtype) - K @ (H * m[:, None])
-        P_next = symmetrize(I_KH @ prior_cov @ I_KH.T + K @ (omega + R) @ K.T)
+        P_next = symmetrize(_linalg.cho_solve(L_j, eye))
         return x_next, P_next, _norm(step[:6])
 
     return body
@@ -286,7 +308,7 @@ def _fronto_parallel_guess(camera, points_obj, pixels, w):
     spread_pix = jnp.sqrt(jnp.sum(w * jnp.sum((pixels - c_pix) ** 2, -1)) / wsum)
     spread_obj = jnp.sqrt(jnp.sum(w * jnp.sum((points_obj[:, :2] - c_obj) ** 2, -1)) / wsum)
     f = jnp.sqrt(jnp.abs(camera.fx * camera.fy))
-    Z = f * spread_obj / jnp.maximum(spread_pix, 1e-6)
+    Z = f * spread_obj / jnp.maximum(spread_pix, _MIN_PIXEL_SPREAD)
     X = (c_pix[0] - camera.cx) * Z / camera.fx - c_obj[0]
     Y = (c_pix[1] - camera.cy) * Z / camera.fy - c_obj[1]
     zeros = jnp.zeros_like(Z)
@@ -295,7 +317,9 @@ def _fronto_parallel_guess(camera, points_obj, pixels, w):
 
 def _homography_guess(camera, points_obj, pixels, w):
     """Planar (z = 0) target: DLT homography (h33 = 1, Hartley-normalized,
-    solved by normal equations) decomposed as H ~ [r1 r2 t], Gram-Schmidt on R."""
+    solved by Householder QR, :func:`jaxvs._linalg.lstsq`) decomposed as
+    H ~ [r1 r2 t], Gram-Schmidt on R. (Normal equations A^T A would square
+    the DLT's condition number, which float32 cannot afford.)"""
     xn = (pixels[:, 0] - camera.cx) / camera.fx
     yn = (pixels[:, 1] - camera.cy) / camera.fy
     X, Y = points_obj[:, 0], points_obj[:, 1]
@@ -303,7 +327,7 @@ def _homography_guess(camera, points_obj, pixels, w):
 
     def normalizer(a, b):
         ma, mb = jnp.sum(w * a) / wsum, jnp.sum(w * b) / wsum
-        s = jnp.sqrt(2.0) / jnp.maximum(jnp.sqrt(jnp.sum(w * ((a - ma) ** 2 + (b - mb) ** 2)) / wsum), 1e-12)
+        s = jnp.sqrt(2.0) / jnp.maximum(jnp.sqrt(jnp.sum(w * ((a - ma) ** 2 + (b - mb) ** 2)) / wsum), _MIN_POINT_SPREAD)
         return ma, mb, s
 
     mx, my, sx = normalizer(X, Y)
@@ -315,7 +339,7 @@ def _homography_guess(camera, points_obj, pixels, w):
     rows_v = jnp.stack([zero, zero, zero, a, b, one, -v * a, -v * b], -1)
     A = jnp.concatenate([rows_u, rows_v]) * jnp.concatenate([w, w])[:, None]
     rhs = jnp.concatenate([u, v]) * jnp.concatenate([w, w])
-    h = _linalg.cho_solve(safe_cholesky(A.T @ A), A.T @ rhs)
+    h = _linalg.lstsq(A, rhs)
     Hn = jnp.concatenate([h, jnp.ones((1,), h.dtype)]).reshape(3, 3)
     T_obj = jnp.array([[sx, 0.0, -sx * mx], [0.0, sx, -sx * my], [0.0, 0.0, 1.0]], dtype=h.dtype)
     T_img_inv = jnp.array([[1.0 / su, 0.0, mu], [0.0, 1.0 / su, mv], [0.0, 0.0, 1.0]], dtype=h.dtype)

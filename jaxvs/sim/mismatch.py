@@ -125,7 +125,7 @@ class Mismatch:
         w = np.deg2rad(self.mount_rotation)
         rot = u(k_r, (n, 3), -w, w) if w else np.zeros((n, 3), dtype)
         lo, hi = self.latency
-        latency = np.asarray(jax.random.randint(k_l, (n,), lo, hi + 1), np.int32)
+        latency = np.asarray(jax.random.randint(k_l, (n,), lo, hi + 1, jnp.int32), np.int32)  # int32 in every mode: the same draw under x64
         noise = u(k_p, (n,), *self.pixel_noise) if self.pixel_noise[0] != self.pixel_noise[1] else np.full(n, self.pixel_noise[0], dtype)
         ts = self.target_speed
         speed = u(k_s, (n,), *ts) if ts[0] != ts[1] else np.full(n, ts[0], dtype)

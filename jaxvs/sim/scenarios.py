@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _random
 from .. import geometry
 from ..camera import PAPER_FRAME_RATE
 from .._validate import check_choice, check_finite, check_int, check_positive, check_shape
@@ -130,9 +131,9 @@ def hand_tremor(key, n_steps: int, frame_rate: float = PAPER_FRAME_RATE, amplitu
     RMS ``amplitude`` per axis."""
     check_int("n_steps", n_steps, minimum=1)
     k1, k2, k3 = jax.random.split(key, 3)
-    freqs = jax.random.uniform(k1, (8, 6), minval=4.0, maxval=12.0)
-    phases = jax.random.uniform(k2, (8, 6), maxval=2 * np.pi)
-    weights = jax.random.uniform(k3, (8, 6), minval=0.5, maxval=1.0)
+    freqs = _random.uniform(k1, (8, 6), minval=4.0, maxval=12.0)
+    phases = _random.uniform(k2, (8, 6), maxval=2 * np.pi)
+    weights = _random.uniform(k3, (8, 6), minval=0.5, maxval=1.0)
     t = jnp.arange(n_steps) / frame_rate
     waves = jnp.sum(weights * jnp.sin(2 * np.pi * freqs * t[:, None, None] + phases), axis=1)
     rms = jnp.sqrt(jnp.sum(weights**2, axis=0) / 2.0)
@@ -336,9 +337,9 @@ def _random_smooth_jit(keys, n_steps, frame_rate, phi, segment, initial_offset, 
 
     def one(key):
         k_off, k_way, k_trem = jax.random.split(key, 3)
-        offset = jax.random.uniform(k_off, (6,), minval=-1.0, maxval=1.0) * init_off
+        offset = _random.uniform(k_off, (6,), dtype, -1.0, 1.0) * init_off
         offset = offset.at[2].set(offset[2] + init_off[2])  # depth offset in [0, 2 * initial_offset_z]
-        way = jax.random.uniform(k_way, (n_seg, 6), minval=-1.0, maxval=1.0) * exc
+        way = _random.uniform(k_way, (n_seg, 6), dtype, -1.0, 1.0) * exc
 
         def clipped(prev, w):  # each waypoint step limited to max_step per axis
             step = jnp.clip(w - prev, -max_step, max_step)

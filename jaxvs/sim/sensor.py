@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _random
 from .. import camera as camera_mod
 from .. import geometry
 from .._pytree import pytree_dataclass
@@ -101,15 +102,15 @@ def observe(camera, points_obj, faults: Faults, pixel_sigma, frame_drop_prob, re
     T_real = geometry.pose_to_transform(jnp.asarray(f.mount_error, rel_pose.dtype))  # real camera in model camera
     T_rel = geometry.invert(T_real) @ geometry.pose_to_transform(rel_pose)
     pixels, visible = camera_mod.project_points(true_camera(camera, f), geometry.transform_points(T_rel, points_obj))
-    pixels = pixels + (pixel_sigma * f.pixel_noise_scale) * jax.random.normal(k_noise, pixels.shape, pixels.dtype)
+    pixels = pixels + (pixel_sigma * f.pixel_noise_scale) * _random.normal(k_noise, pixels.shape, pixels.dtype)
     n = pixels.shape[0]
     if not drop:
         return pixels, visible
-    jump = jax.random.uniform(k_out, (n,)) < f.outlier_prob
-    mag = jax.random.uniform(k_mag, (n,), pixels.dtype, f.outlier_min_px, f.outlier_max_px)
-    ang = jax.random.uniform(k_dir, (n,), pixels.dtype, 0.0, 2 * np.pi)
+    jump = _random.uniform(k_out, (n,), pixels.dtype) < f.outlier_prob
+    mag = _random.uniform(k_mag, (n,), pixels.dtype, f.outlier_min_px, f.outlier_max_px)
+    ang = _random.uniform(k_dir, (n,), pixels.dtype, 0.0, 2 * np.pi)
     pixels = pixels + jnp.where(jump, mag, 0.0)[:, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
     occluded = (k >= f.occlusion_start) & (k < f.occlusion_start + f.occlusion_length) & (jnp.arange(n) < f.occluded_markers)
     visible = visible & ~occluded
-    dropped = jax.random.uniform(k_drop) < frame_drop_prob
+    dropped = _random.uniform(k_drop, (), pixels.dtype) < frame_drop_prob
     return pixels, visible & ~dropped

@@ -84,6 +84,7 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
     the colour discs: rendered as a texture and found by its own detector;
     its points must be the config's markers (an occlusion then hides it whole)."""
     import jax
+    import jax.numpy as jnp
 
     world = np.asarray(trajectory.world_poses)
     if world.ndim != 2 or world.shape[1] != 6:
@@ -105,7 +106,7 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
             raise ValueError(f"config.faults.occluded_markers: a printed target is hidden whole (0 or {n}), got {occluded}")
     own = renderer is None
     if own:  # the image noise is drawn from the run's key: a run is a function of (params, config, key)
-        seed = int(np.asarray(jax.random.randint(jax.random.fold_in(key, 0x1A6E), (), 0, 2**31 - 1)))
+        seed = int(np.asarray(jax.random.randint(jax.random.fold_in(key, 0x1A6E), (), 0, 2**31 - 1, jnp.int32)))
         renderer = SceneRenderer(cam, None if target is not None else points, target=target, seed=seed)
     elif renderer.camera.size != cam.size or not np.allclose(renderer.target_points, points):
         raise ValueError("renderer: its camera size and target points must be the config's")
