@@ -653,6 +653,8 @@ def _cmd_tune(args) -> int:
             config = dataclasses.replace(config, discrete_condition=False)
         if args.gradient:
             config = dataclasses.replace(config, gradient=args.gradient)
+        if args.float64:
+            config = dataclasses.replace(config, float64=True)
         if args.camera:
             _load_camera(args.camera)
             config = dataclasses.replace(config, camera=str(args.camera))
@@ -977,6 +979,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="command limits [m/s, rad/s] beta stays under (default: from the robot's joint speeds and the camera)")
     p.add_argument("--gradient", choices=("straight-through", "exact"), default=None,
                    help="derivatives through the estimator: as the identity on the pose (default, 3x cheaper) or exact")
+    p.add_argument("--float64", action="store_true",
+                   help="tune in float64 (default float32: the same runs, gradients within 1 %% in direction; "
+                        "docs/numerics.md)")
     camera_flag(p)
     p.add_argument("--no-discrete-condition", action="store_true",
                    help="do not keep the 30 Hz sampled-data margin (default: kept >= 0.5 for the sat switch)")

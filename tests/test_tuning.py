@@ -92,17 +92,18 @@ def test_short_tuning_run_improves_validation_and_keeps_constraint(tmp_path):
     # `jaxvs bench` times) takes them (with the per-run faults and the normalization) after the keys.
     from tuning._tune import make_train_step
 
-    with jax.enable_x64(True):
-        step, raw, opt, train, keys = make_train_step(config)
-        other, *_ = make_train_step(dataclasses.replace(config, learning_rate=0.3, steps=9))
-        sub = jax.tree_util.tree_map(lambda x: x[:2], train)
-        r1, _, l1 = step(raw, opt, sub, keys[:2])
-        r2, _, l2 = other(raw, opt, sub, keys[:2])
-        assert other.jitted is step.jitted and float(l1) == float(l2)
-        d1, d2 = (np.asarray(r.lambda_) - np.asarray(raw.lambda_) for r in (r1, r2))
-        np.testing.assert_allclose(d2, 3.0 * d1, rtol=1e-9)  # Adam's first step: the rate times sign(g)
-        r3, _, l3 = step.lower(raw, opt, sub, keys[:2]).compile()(raw, opt, sub, keys[:2], *step.extra_args(keys[:2]))
-        np.testing.assert_array_equal(np.asarray(r3.lambda_), np.asarray(r1.lambda_))
+    # (float32, the config's default: the tuner's own compiled step.)
+    step, raw, opt, train, keys = make_train_step(config)
+    other, *_ = make_train_step(dataclasses.replace(config, learning_rate=0.3, steps=9))
+    sub = jax.tree_util.tree_map(lambda x: x[:2], train)
+    r1, _, l1 = step(raw, opt, sub, keys[:2])
+    r2, _, l2 = other(raw, opt, sub, keys[:2])
+    assert other.jitted is step.jitted and float(l1) == float(l2)
+    assert np.asarray(r1.lambda_).dtype == np.float32
+    d1, d2 = (np.asarray(r.lambda_, np.float64) - np.asarray(raw.lambda_, np.float64) for r in (r1, r2))
+    np.testing.assert_allclose(d2, 3.0 * d1, rtol=1e-4)  # Adam's first step: the rate times sign(g) (float32)
+    r3, _, l3 = step.lower(raw, opt, sub, keys[:2]).compile()(raw, opt, sub, keys[:2], *step.extra_args(keys[:2]))
+    np.testing.assert_array_equal(np.asarray(r3.lambda_), np.asarray(r1.lambda_))
 
 
 def test_objective_terms_are_normalized_to_table1_on_the_training_set():
@@ -113,7 +114,7 @@ def test_objective_terms_are_normalized_to_table1_on_the_training_set():
     from tuning._tune import FAILURE_WINDOW, TERMS, U_REF, make_problem, take_runs, weighted
 
     config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=4, validate_every=2,
-                        checkpoint_every=2, learning_rate=0.1)
+                        checkpoint_every=2, learning_rate=0.1, float64=True)
     with jax.enable_x64(True):
         problem = make_problem(config)
         trajs, keys, faults = problem.sets["train"]
@@ -155,7 +156,7 @@ def test_tune_takes_an_optax_optimizer_a_custom_objective_and_callbacks():
     # gradient="exact": the SGD step is then the objective's own gradient (the
     # default straight-through one is a surrogate, tested against it above).
     config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=5, validate_every=2,
-                        gradient="exact")
+                        gradient="exact", float64=True)  # float64: the identities below hold to 1e-10
     seen = []
 
     def stop_at_3(info):

@@ -17,7 +17,7 @@ from jaxvs.sim import scenarios as S
 from jaxvs.sim.compare import summarize
 from jaxvs.sim.mismatch import NO_MISMATCH, Mismatch
 
-from ._tune import ObjectiveWeights, TuneConfig, config_hash, sim_config_for, tune
+from ._tune import ObjectiveWeights, TuneConfig, config_hash, initial_gains, sim_config_for, tune
 
 __all__ = ["load_tune_config", "run_tune"]
 
@@ -61,6 +61,40 @@ def _held_out(gains, config, data):
     out = dict(res.aggregate)
     out["success_rate"] = summarize(res)["success_rate"]
     return out
+
+
+#: The Exp. I figure's rollout (one jitted function: the warm-up compiles what the figure calls).
+_rollout = jax.jit(sim.rollout)
+
+
+def _warm_up(config: TuneConfig):
+    """Compile the held-out evaluation and the Exp. I figure's rollout with the
+    shapes run_tune will call them with (Exp. I's start held still as the
+    runs), so that their compiles overlap the optimizer steps instead of
+    following them."""
+    n_steps = int(round(config.duration * S.PAPER_FRAME_RATE))
+    trajs = jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x)[None], config.test_runs, 0), S.static(S.EXP1_INITIAL, n_steps))
+    keys = jax.random.split(jax.random.key(0), config.test_runs)
+    gains = initial_gains(config)
+    with jax.enable_x64(config.float64):
+        faults = config.test_mismatch.sample(jax.random.key(0), config.test_runs, np.float64 if config.float64 else np.float32)[0]
+        _held_out(gains, config, (jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64 if config.float64 else np.float32), trajs),
+                                  keys, faults))
+    jax.block_until_ready(_rollout(gains, sim_config_for(config), S.exp1(5.0), jax.random.key(config.seed)))
+
+
+def _warm_up_after_first_step(config: TuneConfig):
+    """A tune() callback that starts :func:`_warm_up` in a thread after the first step."""
+    import threading
+
+    started = []
+
+    def callback(info):
+        if not started and config.controller == "smc":
+            started.append(threading.Thread(target=_warm_up, args=(config,), name="jaxvs-warm-up", daemon=True))
+            started[0].start()
+
+    return callback
 
 
 def _as32(tree):
@@ -121,7 +155,8 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     if force and not resume:
         (out / "checkpoint.npz").unlink(missing_ok=True)
     t0 = time.perf_counter()
-    result = tune(config, checkpoint=out / "checkpoint.npz", resume=resume, progress=progress)
+    result = tune(config, checkpoint=out / "checkpoint.npz", resume=resume, progress=progress,
+                  callbacks=[_warm_up_after_first_step(config)])
     with jax.enable_x64(config.float64):
         problem = result.problem  # the run's sets and normalization
         sets = {"nominal": problem.sets["test"], "mismatch": problem.sets["test_mismatch"]}
@@ -165,7 +200,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     atomic_savefig(fig, out / "loss.png", dpi=110)
     # Before / after on Exp. I.
     cfg32 = sim_config_for(config)
-    run = jax.jit(sim.rollout)
+    run = _rollout
     traces = {_start_label(config): run(result.initial_gains, cfg32, S.exp1(5.0), jax.random.key(config.seed)),
               "tuned": run(result.gains, cfg32, S.exp1(5.0), jax.random.key(config.seed))}
     plots.plot_errors(traces, cfg32.dt, out / "exp1_before_after.png", title=f"Exp. I true error: {_start_label(config)} vs tuned")

@@ -90,6 +90,9 @@ class TuneConfig:
     simulated arm (:data:`jaxvs.sim.ARMS`; the paper's by default, whatever the law).
     ``devices``: shard each minibatch over that many local devices (the
     gradient's mean is all-reduced by XLA); None: the default device.
+    ``float64``: run the loop and its gradient in float64 (default float32:
+    the same runs, the simulator draws its noise in float32 in both, and the
+    gradients agree in direction to a cosine of >= 0.99; docs/numerics.md).
 
     Robust tuning: ``mismatch`` (a :class:`jaxvs.sim.Mismatch`; default
     :data:`~jaxvs.sim.mismatch.TRAIN_MISMATCH`: 1 % focal, 1 mm / 0.5 deg
@@ -131,7 +134,7 @@ class TuneConfig:
     phi: float = 0.1
     law: str = "implicit"
     switch: str = "sat"
-    float64: bool = True
+    float64: bool = False
     controller: str = "smc"
     devices: int | None = None
     weights: ObjectiveWeights = ObjectiveWeights()
@@ -238,12 +241,26 @@ def config_hash(config: TuneConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+#: Trajectories per call of the scenario generator: every run set is built
+#: in calls of this size (the last one padded), so one compile serves them all.
+SET_CHUNK = 16
+
+
 def make_dataset(n: int, seed: int, duration: float, dtype=np.float32, robot=None):
     """n random smooth trajectories and n noise keys from ``seed`` (placed
-    for ``robot``'s camera at its HOME, :func:`jaxvs.sim.scenarios.for_robot`)."""
+    for ``robot``'s camera at its HOME, :func:`jaxvs.sim.scenarios.for_robot`).
+    Built in calls of :data:`SET_CHUNK` trajectories (each trajectory is a
+    function of its own key only)."""
     k_traj, k_noise = jax.random.split(jax.random.key(seed))
     steps = int(round(duration * PAPER_FRAME_RATE))
-    trajs = S.random_smooth_batch(jax.random.split(k_traj, n), steps)
+    keys = jax.random.split(k_traj, n)
+    parts = []
+    for a in range(0, n, SET_CHUNK):
+        idx = np.arange(a, a + SET_CHUNK)
+        real = int(np.sum(idx < n))
+        idx[real:] = 0  # the last call is padded with the first key's trajectory, dropped below
+        parts.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:real], S.random_smooth_batch(keys[idx], steps)))
+    trajs = jax.tree_util.tree_map(lambda *x: np.concatenate(x), *parts)
     if robot is not None:
         trajs = S.for_robot(trajs, robot)
     trajs = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), trajs)
@@ -550,17 +567,15 @@ def _load_checkpoint(path, template, identity):
         raise ValueError(f"checkpoint {path} is unreadable ({type(exc).__name__}: {exc}); start afresh without --resume") from None
 
 
-def _mismatch_data(mismatch: Mismatch, n: int, seed: int, duration: float, dtype, robot=None):
+def _mismatch_data(mismatch: Mismatch, n: int, seed: int, duration: float, dtype, robot=None, top_speed=None):
     """(trajectories, keys, one Faults per run) of a run set: random smooth
-    trajectories played at the drawn target speeds (:func:`~jaxvs.sim.speed_up`)."""
+    trajectories played at the drawn target speeds (:func:`~jaxvs.sim.speed_up`).
+    ``top_speed``: the fastest speed factor of any set built alongside (the
+    source trajectories' length depends on it only, so every set and seed
+    has the same source shapes: one compile of the generator)."""
     faults, speed = mismatch.sample(jax.random.key(seed + 7919), n, dtype)
-    if np.all(speed == 1.0):
-        trajs, keys = make_dataset(n, seed, duration, dtype, robot)
-        return trajs, keys, faults
     n_steps = int(round(duration * PAPER_FRAME_RATE))
-    # The source length depends on the distribution's top speed only, so
-    # every seed gives the same shapes (one compile of the generator).
-    top = max(mismatch.target_speed[1] / PEAK_SPEED, 1.0)
+    top = max(mismatch.target_speed[1] / PEAK_SPEED, 1.0) if top_speed is None else top_speed
     long_duration = frames_needed(n_steps, top) / PAPER_FRAME_RATE
     trajs, keys = make_dataset(n, seed, long_duration, dtype, robot)
     return speed_up(trajs, speed, n_steps), keys, faults
@@ -573,10 +588,11 @@ def make_sets(config: TuneConfig, dtype=np.float32, robot=None) -> dict:
     "test_mismatch" (``seed + 3000``) with ``config.test_mismatch``; all
     disjoint."""
     out = {}
+    top = max(config.mismatch.target_speed[1] / PEAK_SPEED, config.test_mismatch.target_speed[1] / PEAK_SPEED, 1.0)
     for name, n, offset, mm in (("train", config.train_runs, 0, config.mismatch), ("val", config.val_runs, 1000, config.mismatch),
                                 ("test", config.test_runs, 2000, NO_MISMATCH),
                                 ("test_mismatch", config.test_runs, 3000, config.test_mismatch)):
-        out[name] = _mismatch_data(mm, n, config.seed + offset, config.duration, dtype, robot)
+        out[name] = _mismatch_data(mm, n, config.seed + offset, config.duration, dtype, robot, top)
     return out
 
 
@@ -814,6 +830,15 @@ class _Compiled(TrainStep):
         return self.compiled(raw, opt_state, trajs, keys, *self.extra_args(keys, faults))
 
 
+def _minibatch_like(config: TuneConfig, dtype):
+    """A training minibatch's (trajectories, keys, faults) with the shapes
+    and dtypes of the real ones (:func:`make_sets`), zeros for values: what
+    the optimizer step's program is compiled for before the sets are built."""
+    n_steps, b = int(round(config.duration * PAPER_FRAME_RATE)), config.batch
+    trajs = S.Trajectory(world_poses=np.zeros((b, n_steps, 6), dtype), initial_relative=np.zeros((b, 6), dtype))
+    return trajs, jax.random.split(jax.random.key(0), b), config.mismatch.sample(jax.random.key(0), b, dtype)[0]
+
+
 #: Ahead-of-time compiled optimizer steps, per (jitted step, argument shapes).
 _COMPILED: dict = {}
 
@@ -927,15 +952,17 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         if resuming:  # refused before any compile if it is another run's
             start, raw, opt_state, best_raw, best_val, history, bad, stopped, diverged = _load_checkpoint(
                 checkpoint, (raw, opt_state, raw), identity)  # a diverged run stays diverged on resume
+        # The optimizer step compiles in a thread (for a minibatch's shapes,
+        # before the run sets exist) while the sets are built and the
+        # normalization and the first validation compile and run here (XLA
+        # compiles outside the GIL: on 2 cores the compiles overlap).
+        pending = None if (mesh is not None or stopped) else _compile_in_background(
+            _train_step_for(config, optimizer, run_objective, controller, robot, limits), raw, opt_state,
+            _minibatch_like(config, problem.dtype), None if not problem.normalized else np.ones(len(TERMS), problem.dtype),
+            config.float64)
         train_step, _, _, train, train_keys = make_train_step(config, initial, optimizer=optimizer, run_objective=run_objective,
                                                               controller=controller, robot=robot, problem=problem)
         train_faults = problem.sets["train"][2]
-        # The optimizer step compiles in a thread while the normalization
-        # and the first validation compile and run here (XLA compiles
-        # outside the GIL: on 2 cores the two compiles overlap).
-        pending = None if (mesh is not None or stopped) else _compile_in_background(
-            train_step, raw, opt_state, take_runs((train, train_keys, train_faults), np.arange(config.batch)),
-            None if not problem.normalized else np.ones(len(TERMS), problem.dtype), config.float64)
         train_step.norm = problem.normalize()
         if not resuming:
             best_raw, best_val, bad = raw, float(val_loss_fn(raw)), 0
@@ -991,6 +1018,9 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         if diverged and checkpoint is not None:  # the last finite state, so a resume does not redo the bad step blindly
             _save_checkpoint(checkpoint, identity, done, raw, opt_state, best_raw, best_val, history, bad, True, diverged=True)
         best = concrete_gains(physical(jax.tree_util.tree_map(np.asarray, best_raw), phi, controller, limits))
+        if all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(jax.tree_util.tree_leaves(best_raw),
+                                                                          jax.tree_util.tree_leaves(problem.raw0()))):
+            best = concrete_gains(problem.start)  # no improvement: the start itself, not its float32 round trip
         normalization = None if problem.norm is None else dict(zip(TERMS, (float(v) for v in problem.norm)))
         return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=done, stopped_early=stopped and not diverged,
                           diverged=diverged, normalization=normalization, limits=limits, command_limits=problem.command_limits,
