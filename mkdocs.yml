@@ -17,6 +17,7 @@ nav:
   - Image in the loop: image-in-the-loop.md
   - Benchmarks: benchmarks.md
   - Reliability: reliability.md
+  - Numerics: numerics.md
   - Testing: testing.md
   - Notebooks:
       - Reproduce the paper: notebooks/01_reproduce_paper.ipynb

@@ -45,6 +45,17 @@ def test_objective_gradient_matches_central_differences():
         assert float(v_st) == float(f(raw))
         g_st = np.asarray(ravel_pytree(g_st)[0])
         g_full = np.asarray(g)
+    # The tuner's default, float32, on the same runs (the same draws in both
+    # dtypes): it points where the float64 gradient does (issue 33; over 32
+    # training batches: python -m benchmarks.gradient_precision).
+    raw32 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), raw)
+    trajs32 = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), trajs)
+    g32 = jax.jit(jax.grad(lambda r: objective(r, st_cfg, trajs32, keys, w, 0.1)))(raw32)
+    g32 = np.asarray(ravel_pytree(g32)[0], np.float64)
+    assert g32.dtype == np.float64 and np.asarray(ravel_pytree(raw32)[0]).dtype == np.float32
+    cos32 = g32 @ g_st / (np.linalg.norm(g32) * np.linalg.norm(g_st))
+    print("float32 vs float64 straight-through gradient: cosine", cos32)
+    assert cos32 >= 0.99
     g = np.asarray(g)[idx]
     rel = np.linalg.norm(g - fd) / np.linalg.norm(fd)
     print("grad", g, "fd", fd, "relative error", rel)
