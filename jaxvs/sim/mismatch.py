@@ -20,10 +20,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..camera import PAPER_FRAME_RATE
 from .scenarios import Trajectory
 from .sensor import Faults
 
-__all__ = ["Mismatch", "NO_MISMATCH", "TRAIN_MISMATCH", "TEST_MISMATCH", "speed_up", "frames_needed", "PEAK_SPEED"]
+__all__ = ["Mismatch", "NO_MISMATCH", "TRAIN_MISMATCH", "TEST_MISMATCH", "speed_up", "frames_needed", "PEAK_SPEED",
+           "come_to_rest", "REST_RAMP"]
 
 #: Peak target speed of the random smooth trajectories, as a fraction of phi.
 PEAK_SPEED = 0.8
@@ -109,6 +111,15 @@ class Mismatch:
         except ValueError as exc:
             raise ValueError(f"{name}: {exc}") from None
 
+    def describe(self) -> str:
+        """One line in words (what ``jaxvs tune`` prints and its help says)."""
+        if self.is_none:
+            return "no mismatch"
+        lag = "" if tuple(self.servo_lag) == (1.0, 1.0) else f"servo lag x{self.servo_lag[0]:g}-{self.servo_lag[1]:g}, "
+        return (f"focal +-{self.focal_error * 100:g}%, hand-eye +-{self.mount_translation * 1e3:g} mm / "
+                f"+-{self.mount_rotation:g} deg, latency +{self.latency[0]}-{self.latency[1]} frames, {lag}"
+                f"noise x{self.pixel_noise[0]:g}-{self.pixel_noise[1]:g}, target {self.target_speed[0]:g}-{self.target_speed[1]:g} phi")
+
     def as_dict(self) -> dict:
         return {f.name: (list(v) if isinstance(v, tuple) else v) for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
 
@@ -174,14 +185,50 @@ def speed_up(trajectories: Trajectory, speed, n_steps: int) -> Trajectory:
     need = frames_needed(n_steps, speed.max())
     if wp.shape[1] < need:
         raise ValueError(f"trajectories have {wp.shape[1]} frames; {n_steps} frames at speed {speed.max():.3g} need {need}")
+    t = np.arange(n_steps)[None, :] * speed[:, None]  # (B, n) source times in frames
+    return dataclasses.replace(trajectories, world_poses=_play(wp, t))
+
+
+def _play(wp, t):
+    """World poses (B, N, 6) at source times ``t`` (B, n) [frames], linearly interpolated."""
+    dtype = wp.dtype
     wp = wp.astype(np.float64)
     wp[..., 3:] = np.unwrap(wp[..., 3:], axis=1)  # world angles may wrap at +-pi: interpolate the continuous ones
-    t = np.arange(n_steps)[None, :] * speed[:, None]  # (B, n) source times in frames
-    i0 = np.minimum(np.floor(t).astype(int), wp.shape[1] - 2)
+    i0 = np.clip(np.floor(t).astype(int), 0, wp.shape[1] - 2)
     frac = (t - i0)[..., None]
     b = np.arange(wp.shape[0])[:, None]
     out = (1 - frac) * wp[b, i0] + frac * wp[b, i0 + 1]
-    return dataclasses.replace(trajectories, world_poses=out.astype(np.asarray(trajectories.world_poses).dtype))
+    return out.astype(dtype)
+
+
+#: How long the target takes to come to rest in :func:`come_to_rest` [s].
+REST_RAMP = 0.5
+
+
+def come_to_rest(trajectories: Trajectory, rest_frames: int, ramp_frames: int | None = None) -> Trajectory:
+    """Each trajectory (B, N, 6) slowed smoothly to a stop and held still for
+    its last ``rest_frames`` frames: a time warp whose rate falls from 1 to 0
+    as a half cosine over the ``ramp_frames`` before the rest (default
+    :data:`REST_RAMP` at the paper's 30 fps), so the path up to the stop is the
+    trajectory's own and the velocity stays continuous. 0 frames: unchanged."""
+    wp = np.asarray(trajectories.world_poses)
+    if wp.ndim != 3:
+        raise ValueError(f"trajectories must be a batch (B, N, 6), got world_poses of shape {wp.shape}")
+    n = wp.shape[1]
+    ramp = int(round(REST_RAMP * PAPER_FRAME_RATE)) if ramp_frames is None else ramp_frames
+    for name, v in (("rest_frames", rest_frames), ("ramp_frames", ramp)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
+    if rest_frames == 0:
+        return trajectories
+    if rest_frames + ramp > n - 1:
+        raise ValueError(f"rest_frames ({rest_frames}) + ramp_frames ({ramp}) must leave at least one moving frame of the {n}")
+    moving = n - rest_frames - ramp
+    rate = np.ones(n - 1)
+    rate[moving - 1:moving - 1 + ramp] = 0.5 * (1 + np.cos(np.pi * (np.arange(ramp) + 1) / (ramp + 1)))
+    rate[moving - 1 + ramp:] = 0.0
+    t = np.concatenate([[0.0], np.cumsum(rate)])
+    return dataclasses.replace(trajectories, world_poses=_play(wp, np.broadcast_to(t, wp.shape[:2])))
 
 
 def frames_needed(n_steps: int, speed: float) -> int:
