@@ -29,13 +29,23 @@ serial link; the paper gives no servo data):
   in a few hundred milliseconds;
 * latency = 1 frame (33 ms at 30 fps): exposure, USB transfer, the
   estimator and the serial command of the paper's PC;
-* stop band 3 mm on x, y, z, 1 deg on A and 1.5 deg on B, released at 2.5
-  times that: Table 2's final estimated errors (0.25, 0.24, 0.10 cm, 1.00,
-  0.81 deg) are the residuals a stop band of this size leaves. B is the
-  worst estimated angle (Table 2: 2.02 deg on the first frame; the paper
-  sensing's estimate of it varies by 1.5 deg RMS frame to frame at rest,
-  0.44 deg filtered over 0.5 s), so its band is the widest; filtered over
-  0.5 s the estimate noise at rest stays inside the release band.
+* stop band 3 mm on x, y, z, 1 deg on A and 1.5 deg on B: Table 2's final
+  estimated errors (0.25, 0.24, 0.10 cm, 1.00, 0.81 deg) are the residuals
+  a stop band of this size leaves. B is the worst estimated angle (Table 2:
+  2.02 deg on the first frame; the paper sensing's estimate of it varies by
+  1.5 deg RMS frame to frame at rest, 0.44 deg filtered over 0.5 s), so its
+  band is the widest.
+* released at 4/3 of the band (4 mm, 1.33 deg, 2 deg): inside the success
+  band (0.5 cm / 1.5 deg / 2 deg, Exp. I's acceptance bounds), so a held
+  axis rests inside it (up to the estimate's own error). A wider release
+  leaves a hold that began while the target moved resting outside the band
+  once the target stops (at 2.5 times the band, up to 7.5 mm / 2.5 deg /
+  3.75 deg; ``python -m benchmarks.stop_condition``). The price is at
+  rest: now and then a noisy frame (past twice the release: 8 mm / 2.7 deg
+  / 4 deg) or a filtered excursion releases an axis for a short correction
+  (``python -m benchmarks.joint_margins``: at rest the worst joint moves at
+  1.25 deg/s RMS, against 0 with the 2.5 release and ~28 deg/s without a
+  stop condition; ``tests/test_paper_law.py`` bounds it at 1 deg/s).
 """
 
 from __future__ import annotations
@@ -61,8 +71,9 @@ ACCELERATION_TIME = 0.2
 DEFAULT_LATENCY = 1
 #: Default stop band per task axis [m, m, m, rad, rad] (SimConfig.stop_band).
 STOP_BAND = (0.003, 0.003, 0.003, math.radians(1.0), math.radians(1.5))
-#: The hold releases at this multiple of the band (SimConfig.stop_release).
-STOP_RELEASE = 2.5
+#: The hold releases at this multiple of the band (SimConfig.stop_release): 4 mm / 1.33 deg / 2 deg,
+#: inside the success band.
+STOP_RELEASE = 4.0 / 3.0
 #: Time constant of the error filter the stop condition decides on [s] (SimConfig.stop_filter).
 STOP_FILTER = 0.5
 
