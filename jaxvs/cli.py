@@ -655,6 +655,10 @@ def _cmd_tune(args) -> int:
             config = dataclasses.replace(config, gradient=args.gradient)
         if args.float64:
             config = dataclasses.replace(config, float64=True)
+        if args.objective:
+            config = dataclasses.replace(config, objective=args.objective)
+        if args.final_rest is not None:
+            config = dataclasses.replace(config, final_rest=args.final_rest)
         if args.camera:
             _load_camera(args.camera)
             config = dataclasses.replace(config, camera=str(args.camera))
@@ -666,8 +670,14 @@ def _cmd_tune(args) -> int:
         limits, cmd = gain_limits(config)  # beta_max from the robot and camera: refused here if phi + beta0 cannot fit
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
+    from tuning import check_out
+
+    try:
+        plan = check_out(args.out, resume=args.resume, force=args.force)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
     if args.check:
-        print(f"tune config OK (hash {config_hash(config)}); --out {args.out} is writable")
+        print(f"tune config OK (hash {config_hash(config)}); {plan}")
         if limits is not None:
             print("beta_max: " + " ".join(f"{v:.4g}" for v in limits.beta_max)
                   + ("" if cmd is None else "  (" + " ".join(cmd.limiting()) + ")"))
@@ -971,13 +981,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check", action="store_true", help="validate the config and --out, print the config, and stop")
     p.add_argument("--controller", choices=("smc", "pbvs"), default=None,
                    help="tune the sliding-mode gains (default) or the classical PBVS gains")
+    from jaxvs.sim.mismatch import REST_RAMP, TRAIN_MISMATCH
+    from tuning._tune import DEFAULT_FINAL_REST, MIN_RESTING_DURATION, OBJECTIVES, RUN_CAP
+
     p.add_argument("--mismatch", choices=("default", "none"), default=None,
-                   help="train on model mismatch drawn per run (default, jaxvs.sim.mismatch.TRAIN_MISMATCH: 1%% focal, "
-                        "1 mm / 0.5 deg hand-eye, 0-1 frames of extra latency, a 0.7-1.5x servo lag, 1-1.5x noise, "
-                        "targets at 0.6-1 phi) or on the nominal model (none)")
+                   help="train on model mismatch drawn per run (default, jaxvs.sim.mismatch.TRAIN_MISMATCH: "
+                        + TRAIN_MISMATCH.describe().replace("%", "%%") + ") or on the nominal model (none)")
+    p.add_argument("--objective", choices=OBJECTIVES, default=None,
+                   help=f"{OBJECTIVES[0]} (default: each run's terms saturate at {RUN_CAP:g}x Table 1's mean, so a lost or "
+                        f"diverged run adds a bounded cost) or {OBJECTIVES[1]} (the plain means, the earlier objective)")
+    p.add_argument("--final-rest", type=_nonnegative_float, default=None, metavar="SECONDS",
+                   help=f"seconds at the end of every run with the target at rest (it stops over {REST_RAMP:g} s first), "
+                        f"so the success band is judged at rest (default {DEFAULT_FINAL_REST:g} on runs of "
+                        f"{MIN_RESTING_DURATION:g} s or more; 0: moving to the end)")
     p.add_argument("--beta-max", type=_beta_max, default=None, metavar="X,Y,Z,A,B",
                    help="command limits [m/s, rad/s] beta stays under (default: from the robot's joint speeds and the camera)")
-    p.add_argument("--gradient", choices=("straight-through", "exact"), default=None,
+    from jaxvs.sim.closed_loop import ESTIMATOR_GRADIENTS
+
+    p.add_argument("--gradient", choices=ESTIMATOR_GRADIENTS, default=None,
                    help="derivatives through the estimator: as the identity on the pose (default, 3x cheaper) or exact")
     p.add_argument("--float64", action="store_true",
                    help="tune in float64 (default float32: the same runs, gradients within 1 %% in direction; "

@@ -196,7 +196,16 @@ def test_bad_tune_configs_name_the_field_and_export_nothing(tmp_path, capsys):
     assert cli.main(["tune", "--beta-max", "0.3,0.3,0.05,1,1", "--out", str(tmp_path / "out")]) == 2
     assert "on axes ['z']" in capsys.readouterr().err and not list((tmp_path / "out").glob("*.json"))
     assert cli.main(["tune", "--check", "--mismatch", "none", "--out", str(tmp_path / "ok")]) == 0
-    assert "beta_max: 0.288 0.288 0.4149 2.932 1.523  (camera camera robot robot camera)" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "beta_max: 0.288 0.288 0.4149 2.932 1.523  (camera camera robot robot camera)" in printed
+    assert f"--out {tmp_path / 'ok'}: a new run" in printed
+    # --check says what the run would do with a folder that holds a finished run: refuse it, or overwrite with --force.
+    (tmp_path / "ok" / "tuned_gains.json").write_text("{}")
+    assert cli.main(["tune", "--check", "--out", str(tmp_path / "ok")]) == 2
+    assert "already holds a tuned run" in capsys.readouterr().err
+    assert cli.main(["tune", "--check", "--force", "--out", str(tmp_path / "ok")]) == 0
+    assert "overwritten (--force)" in capsys.readouterr().out
+    assert (tmp_path / "ok" / "tuned_gains.json").read_text() == "{}"  # --check writes nothing
 
 
 def test_gains_file_beyond_its_beta_max_is_refused(tmp_path):

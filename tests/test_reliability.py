@@ -436,6 +436,37 @@ def test_force_overwrites_a_finished_run(tuned, tmp_path):
     assert summary["steps_run"] == TINY["steps"]
 
 
+def test_a_run_whose_validation_never_improves_warns_and_says_so_in_the_file(tuned, tmp_path, monkeypatch, capsys):
+    """Gradient ascent (optax.sgd with a negative rate) never improves on
+    the start: tune() warns (TuningWarning) and returns the start itself;
+    jaxvs tune prints one warning line and records it in the gains file."""
+    import functools
+
+    import optax
+
+    import tuning._cli
+    from tuning import TuningWarning
+
+    config = TuneConfig(**TINY)
+    with pytest.warns(TuningWarning, match="validation never improved"):
+        res = tune(config, progress=False, optimizer=optax.sgd(-0.5))
+    assert not res.improved and len(res.warnings) == 1
+    np.testing.assert_array_equal(np.asarray(res.gains.lambda_), np.asarray(res.initial_gains.lambda_))
+    vals = [v for _, v in res.history["val"]]
+    assert min(vals[1:]) >= vals[0]
+    monkeypatch.setattr(tuning._cli, "tune", functools.partial(tune, optimizer=optax.sgd(-0.5)))
+    summary = run_tune(config, tmp_path / "run", progress=False)
+    printed = capsys.readouterr().out
+    assert sum(line.startswith("warning: validation never improved") for line in printed.splitlines()) == 1
+    assert summary["validation_improved"] is False and summary["warnings"] == list(res.warnings)
+    record = json.loads((tmp_path / "run" / "tuned_gains.json").read_text())
+    assert record["metrics"]["validation_improved"] is False
+    assert record["metrics"]["warnings"][0].startswith("validation never improved") and "WARNING" in record["notes"]
+    # A run that improves records that too (the fixture's run).
+    out, _ = tuned
+    assert json.loads((out / "tuned_gains.json").read_text())["metrics"]["validation_improved"] is True
+
+
 _bad_numbers = st.one_of(st.integers(max_value=-1).map(str), st.integers(min_value=2**30 + 1).map(str),
                          st.sampled_from(["nan", "inf", "-inf", "", "1e999", "0x10", "1.5.2", "9" * 400, "0", "-0.0"]),
                          st.text(max_size=6).filter(lambda t: _not_a_number(t)))

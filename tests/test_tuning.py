@@ -149,8 +149,18 @@ def test_objective_terms_are_normalized_to_table1_on_the_training_set():
         np.testing.assert_allclose(problem.norm, table1, rtol=1e-9)
         assert set(TERMS) == {f.name for f in dataclasses.fields(ObjectiveWeights)}
         w = config.weights
+        plain = weighted(problem.terms(problem.raw0(), "train", form="mean-square"), w, problem.norm)
+        assert float(plain) == pytest.approx(sum(getattr(w, k) for k in TERMS), rel=1e-12)
+        # The bounded objective (the default) counts each run's normalized term
+        # x as x / (1 + x / RUN_CAP), the failure indicator as it is.
+        from tuning._tune import RUN_CAP
+
+        x = np.asarray(rows) / table1
+        x[:, :5] = x[:, :5] / (1 + x[:, :5] / RUN_CAP)
+        wv = np.array([getattr(w, k) for k in TERMS])
         total = weighted(problem.terms(problem.raw0(), "train"), w, problem.norm)
-        assert float(total) == pytest.approx(sum(getattr(w, k) for k in TERMS), rel=1e-12)
+        assert float(total) == pytest.approx(float(np.mean(x @ wv)), rel=1e-12)
+        np.testing.assert_allclose(problem.run_losses(problem.raw0(), "train"), x @ wv, rtol=1e-12)
         assert problem.loss(problem.raw0(), "val") != pytest.approx(float(total))  # other runs, other values
 
 
@@ -301,3 +311,45 @@ def test_malformed_gains_files_raise_value_errors(tmp_path_factory, key, value):
         assert "gains file" in str(exc)
     else:  # the mutation happened to be valid
         assert np.all(np.asarray(g.beta) >= np.asarray(g.phi) + np.asarray(g.beta0))
+
+
+def test_one_diverged_run_moves_the_bounded_objective_by_at_most_its_bound():
+    """Issue 34: one run replaced by a 30 cm divergence (the target jumps
+    30 cm away, out of the camera's view) moves the bounded objective's mean
+    over n runs by at most run_cost_bound / n; the mean-square objective moves
+    past that bound (the squared error of tens of centimetres)."""
+    from tuning._tune import make_problem, objective_run_terms_jit, run_cost_bound, saturate, weighted
+
+    config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=2)
+    problem = make_problem(config, normalize=False)
+    trajs, keys, faults = problem.sets["train"]
+    wp = np.array(trajs.world_poses)
+    wp[0, 5:, 0] += 0.30  # the first run's target jumps 30 cm after frame 5
+    lost = dataclasses.replace(trajs, world_poses=wp)
+    raw = problem.raw0()
+    terms = {name: np.asarray(objective_run_terms_jit(raw, problem.sim_config, t, keys, config.phi, faults=faults,
+                                                      limits=problem.limits), np.float64)
+             for name, t in (("before", trajs), ("after", lost))}
+    assert terms["after"][0, 0] > 1000  # tracking: mean squared error in tolerances (0.5 cm), > 16 cm RMS
+    np.testing.assert_allclose(terms["after"][1:], terms["before"][1:], rtol=1e-6)  # the other runs are untouched
+    norm = terms["before"].mean(0)
+    w, n = config.weights, len(keys)
+
+    def mean(t, form):
+        return float(np.mean(weighted(saturate(t, norm, form), w, norm)))
+
+    bound = run_cost_bound(w, norm)
+    moved = mean(terms["after"], "bounded") - mean(terms["before"], "bounded")
+    print("bounded objective moved by", moved, "bound / n", bound / n)
+    assert 0 < moved <= bound / n
+    plain = mean(terms["after"], "mean-square") - mean(terms["before"], "mean-square")
+    assert plain > bound / n and plain > 3 * moved  # the old objective has no such bound
+    # A run with a non-finite term counts at the caps, never as NaN.
+    bad = terms["before"].copy()
+    bad[0, :] = np.nan
+    counted = np.asarray(saturate(bad, norm))
+    assert np.all(np.isfinite(counted))
+    np.testing.assert_allclose(float(weighted(counted[0], w, norm)), bound, rtol=1e-6)
+    # Ordinary runs (x ~ 1 Table-1 mean) count nearly as they are, and never more.
+    x = np.asarray(saturate(terms["before"], norm)) / norm
+    assert np.all(x <= terms["before"] / norm + 1e-12) and np.all(x[:, :5] >= 0.5 * terms["before"][:, :5] / norm[:5])

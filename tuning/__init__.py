@@ -18,6 +18,9 @@ from ._tune import (
     objective as objective,
     objective_jit as objective_jit,
     tune as tune,
+    TuningWarning as TuningWarning,
+    OBJECTIVES as OBJECTIVES,
+    run_cost_bound as run_cost_bound,
 )
-from ._cli import load_tune_config as load_tune_config, run_tune as run_tune
+from ._cli import check_out as check_out, load_tune_config as load_tune_config, run_tune as run_tune
 from ._baselines import BASELINE_METHODS as BASELINE_METHODS, gradient_free as gradient_free

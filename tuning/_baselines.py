@@ -28,7 +28,7 @@ from jax.flatten_util import ravel_pytree
 
 from jaxvs import control as C
 
-from ._tune import TERMS, TuneConfig, TuneResult, take_runs, concrete_gains, make_problem, objective
+from ._tune import TERMS, TuneConfig, TuneResult, TuneStep, take_runs, concrete_gains, make_problem, objective
 
 __all__ = ["gradient_free", "BASELINE_METHODS"]
 
@@ -50,16 +50,16 @@ def _unflattener(raw_type: type):
     return unflat
 
 
-@functools.partial(jax.jit, static_argnames=("weights", "phi", "unflat", "limits"))
-def _population_loss(xs, sim_config, trajs, keys, weights, phi, unflat, faults=None, limits=None, norm=None):
+@functools.partial(jax.jit, static_argnames=("weights", "phi", "unflat", "limits", "form"))
+def _population_loss(xs, sim_config, trajs, keys, weights, phi, unflat, faults=None, limits=None, norm=None, form="bounded"):
     # Module-level jit: one compile per shape, shared by both methods and calls.
     return jax.vmap(lambda x: objective(unflat(x), sim_config, trajs, keys, weights, phi, faults=faults, limits=limits,
-                                        norm=norm))(xs)
+                                        norm=norm, form=form))(xs)
 
 
 def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int | None = None,
                   population: int = 12, sigma: float = 0.5, progress: bool = True,
-                  initial: C.Gains | None = None) -> TuneResult:
+                  initial: C.Gains | None = None, callbacks=()) -> TuneResult:
     """Tune the gains without gradients at a budget of simulated trajectories.
 
     method: ``"random"`` (Gaussian samples around the initial raw gains with
@@ -71,7 +71,10 @@ def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int
     ``"train"`` (best minibatch objective per round), ``"val"`` as
     (training trajectories used, validation objective) pairs and
     ``"seconds"`` (wall time since the start at each of them, compiles included), and
-    ``steps_run`` counts rounds.
+    ``steps_run`` counts rounds. Each of ``callbacks`` is called with a
+    :class:`~tuning.TuneStep` after every round (its ``gains``: the round's
+    pick, the CMA-ES mean or the best random candidate; its ``val_loss``:
+    their validation objective); one that returns True ends the search.
     """
     import time
 
@@ -103,7 +106,8 @@ def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int
         w, phi = config.weights, config.phi
 
         def population_loss(xs, trajs, keys, faults):
-            return _population_loss(jnp.asarray(xs, dtype), sim_config, trajs, keys, w, phi, unflat, faults, limits, norm)
+            return _population_loss(jnp.asarray(xs, dtype), sim_config, trajs, keys, w, phi, unflat, faults, limits, norm,
+                                    config.objective)
 
         def val_loss(x):
             return problem.loss(unflat(jnp.asarray(x, dtype)), "val")
@@ -137,6 +141,12 @@ def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int
             if v < best_val:
                 best_val, best_x = v, pick
             bar.set_postfix(round_best=f"{np.min(losses):.3f}", val=f"{v:.3f}", best=f"{best_val:.3f}")
+            if callbacks:
+                info = TuneStep(step=r + 1, loss=float(np.min(losses)), val_loss=v, best_val=best_val,
+                                gains=concrete_gains(problem.physical(unflat(jnp.asarray(pick, dtype)))), raw=unflat(pick))
+                if any([cb(info) is True for cb in callbacks]):
+                    rounds = r + 1
+                    break
         bar.close()
         best = concrete_gains(problem.physical(unflat(jnp.asarray(best_x, dtype))))
     return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=rounds, stopped_early=False,

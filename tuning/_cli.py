@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -14,12 +15,12 @@ from jaxvs import io, plots, sim
 from jaxvs._io_util import jsonable, read_json
 from jaxvs.sim import scenarios as S
 
-from jaxvs.sim.compare import summarize
+from jaxvs.stats import PairedComparison, bootstrap_interval
 from jaxvs.sim.mismatch import NO_MISMATCH, Mismatch
 
-from ._tune import ObjectiveWeights, TuneConfig, config_hash, initial_gains, sim_config_for, tune
+from ._tune import ObjectiveWeights, TuneConfig, TuningWarning, config_hash, initial_gains, sim_config_for, tune
 
-__all__ = ["load_tune_config", "run_tune"]
+__all__ = ["load_tune_config", "run_tune", "check_out"]
 
 
 def load_tune_config(path) -> TuneConfig:
@@ -53,14 +54,16 @@ def load_tune_config(path) -> TuneConfig:
         raise ValueError(f"tune config {path}: {exc}") from exc
 
 
-def _held_out(gains, config, data):
+def _held_out(gains, config, data, result: bool = False):
     """Aggregate metrics plus the success rate (valid and the final error
-    inside the settle tolerance on every axis) of gains on a run set."""
+    inside the settle tolerance on every axis) and its Wilson interval of
+    gains on a run set (``result``: also the EvalResult)."""
     trajs, keys, faults = data
     res = sim.evaluate(gains, sim_config_for(config), trajs, keys, faults=_as32(faults))
     out = dict(res.aggregate)
-    out["success_rate"] = summarize(res)["success_rate"]
-    return out
+    iv = res.success_interval()
+    out["success_rate"], out["success_interval"] = iv.value, [iv.lo, iv.hi]
+    return (out, res) if result else out
 
 
 #: The Exp. I figure's rollout (one jitted function: the warm-up compiles what the figure calls).
@@ -117,6 +120,9 @@ def _table(cols: dict) -> str:
         lines.append(f"{label:<30}" + "".join(f"{v:>{width}{fmt}}" if v is not None else f"{'-':>{width}}" for v in values))
 
     row("success rate", [cols[n]["success_rate"] for n in names], ".0%")
+    if all("success_interval" in cols[n] for n in names):
+        lines.append(f"{'  95 % interval':<30}" + "".join(
+            f"{'[{:.0f}, {:.0f}]'.format(*(100 * np.asarray(cols[n]['success_interval']))):>{width}}" for n in names))
     lines.append(f"{'runs target lost / diverged':<30}" + "".join(
         f"{str(cols[n].get('n_target_lost', 0)) + ' / ' + str(cols[n].get('n_diverged', 0)):>{width}}" for n in names))
     for i, a in enumerate(axes):
@@ -129,7 +135,57 @@ def _table(cols: dict) -> str:
         row("Lyapunov violations (mean)", [float(np.mean(cols[n]["lyapunov_violation"])) for n in names], ".3f")
     if all("objective" in cols[n] for n in names):
         row("objective (normalized)", [cols[n]["objective"] for n in names], ".3f")
+    if all("objective_interval" in cols[n] for n in names):
+        lines.append(f"{'  95 % interval':<30}" + "".join(
+            f"{'[{:.2f}, {:.2f}]'.format(*cols[n]['objective_interval']):>{width}}" for n in names))
     return "\n".join(lines)
+
+
+def _p(p: float) -> str:
+    return "p < 0.001" if p < 0.001 else f"p = {p:.3f}"
+
+
+def _paired_lines(label: str, comparisons: dict) -> list:
+    """One line per held-out set: the start against tuned, paired on the same runs."""
+    out = [f"paired on the same runs, tuned against {label} (McNemar's exact test on success; "
+           f"sign-flip test and bootstrap interval on the objective):"]
+    for which, c in comparisons.items():
+        ds = c.success_b.value - c.success_a.value
+        d = c.value_difference
+        out.append(f"  {which:<9} success {ds * 100:+.0f} points (only tuned {c.success_only_b}, only {label} "
+                   f"{c.success_only_a} runs), {_p(c.success_p)}; objective {d.value:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}], "
+                   f"{_p(c.value_p)}: {c.verdict().replace('B better', 'tuned better').replace('A better', label + ' better')}")
+    return out
+
+
+def check_out(out, *, resume: bool = False, force: bool = False) -> str:
+    """What :func:`run_tune` will do with folder ``out`` (one line, for
+    ``jaxvs tune --check``), or ValueError saying why it would refuse it: a
+    finished run's gains without ``resume`` or ``force``, an unfinished run's
+    checkpoint without either, a folder that cannot be written."""
+    import os
+
+    out = Path(out)
+    gains, checkpoint = (out / "tuned_gains.json").exists(), (out / "checkpoint.npz").exists()
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
+    if gains and not (resume or force):
+        raise ValueError(f"{out} already holds a tuned run (tuned_gains.json); pass --resume to continue it, "
+                         f"--force to overwrite it, or choose another --out")
+    if resume and not force and gains and not checkpoint:
+        raise ValueError(f"{out} holds a finished run's gains (tuned_gains.json) but no checkpoint.npz to resume; "
+                         f"--resume would start afresh over them: pass --force to overwrite them, or choose another --out")
+    if checkpoint and not (resume or force):
+        raise ValueError(f"{out} holds the checkpoint of an unfinished run; pass --resume to continue it, "
+                         f"--force to start afresh, or choose another --out")
+    existing = next(p for p in (out, *out.parents) if p.exists())
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {out}: {existing} is not writable")
+    if resume and checkpoint and not force:
+        return f"--out {out}: continues the checkpoint there (a checkpoint of another config is refused when the run starts)"
+    if force and (gains or checkpoint):
+        return f"--out {out}: the run there is overwritten (--force)"
+    return f"--out {out}: a new run" + ("" if out.exists() else " (the folder is created)")
 
 
 def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: bool = True, force: bool = False) -> dict:
@@ -142,31 +198,34 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     from jaxvs._io_util import atomic_savefig, atomic_write_json, new_figure
 
     out = Path(out)
-    if (out / "tuned_gains.json").exists() and not (resume or force):
-        raise ValueError(f"{out} already holds a tuned run (tuned_gains.json); pass --resume to continue it, "
-                         f"--force to overwrite it, or choose another --out")
-    if resume and not force and (out / "tuned_gains.json").exists() and not (out / "checkpoint.npz").exists():
-        raise ValueError(f"{out} holds a finished run's gains (tuned_gains.json) but no checkpoint.npz to resume; "
-                         f"--resume would start afresh over them: pass --force to overwrite them, or choose another --out")
-    if (out / "checkpoint.npz").exists() and not (resume or force):
-        raise ValueError(f"{out} holds the checkpoint of an unfinished run; pass --resume to continue it, "
-                         f"--force to start afresh, or choose another --out")
+    check_out(out, resume=resume, force=force)
     out.mkdir(parents=True, exist_ok=True)
     if force and not resume:
         (out / "checkpoint.npz").unlink(missing_ok=True)
     t0 = time.perf_counter()
-    result = tune(config, checkpoint=out / "checkpoint.npz", resume=resume, progress=progress,
-                  callbacks=[_warm_up_after_first_step(config)])
+    with warnings.catch_warnings():  # printed below in one line, with the table
+        warnings.simplefilter("ignore", TuningWarning)
+        result = tune(config, checkpoint=out / "checkpoint.npz", resume=resume, progress=progress,
+                      callbacks=[_warm_up_after_first_step(config)])
     with jax.enable_x64(config.float64):
         problem = result.problem  # the run's sets and normalization
         sets = {"nominal": problem.sets["test"], "mismatch": problem.sets["test_mismatch"]}
-        cols, objectives = {}, {}
+        cols, objectives, comparisons = {}, {}, {}
         for which, data in sets.items():
+            per_run = {}
             for who, g in (("table1", result.initial_gains), ("tuned", result.gains)):
-                agg = _held_out(g, config, data)
-                agg["objective"] = problem.gains_loss(g, "test" if which == "nominal" else "test_mismatch")
+                agg, res = _held_out(g, config, data, result=True)
+                losses = problem.gains_run_losses(g, "test" if which == "nominal" else "test_mismatch")
+                agg["objective"] = float(np.mean(losses))
+                if len(losses) >= 2:  # one run has no spread to resample
+                    iv = bootstrap_interval(losses, seed=config.seed)
+                    agg["objective_interval"] = [iv.lo, iv.hi]
                 cols[(which, who)] = agg
                 objectives[f"{who}_{which}"] = agg["objective"]
+                per_run[who] = (res.success, losses)
+            if config.test_runs >= 2:
+                comparisons[which] = PairedComparison.of(per_run["table1"][0], per_run["tuned"][0], per_run["table1"][1],
+                                                         per_run["tuned"][1], seed=config.seed)
     before, after = cols[("nominal", "table1")], cols[("nominal", "tuned")]
     obj_before, obj_after = objectives["table1_nominal"], objectives["tuned_nominal"]
     limits = result.limits
@@ -180,12 +239,15 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     metrics = {"held_out_runs": config.test_runs, "objective": {"table1": obj_before, "tuned": obj_after, **objectives},
                "table1": before, "tuned": after, "mismatch": {"table1": cols[("mismatch", "table1")], "tuned": cols[("mismatch", "tuned")],
                                                                "distribution": config.test_mismatch.as_dict()},
-               "training_mismatch": config.mismatch.as_dict(), "normalization": result.normalization}
+               "training_mismatch": config.mismatch.as_dict(), "normalization": result.normalization,
+               "objective_form": config.objective, "paired": {k: c.as_dict() for k, c in comparisons.items()},
+               "validation_improved": result.improved, "warnings": list(result.warnings)}
     gains_path = io.save_gains(out / "tuned_gains.json", result.gains, switch=config.switch, law=config.law,
                                metrics=jsonable(metrics), config_hash=config_hash(config), limits=jsonable(limits_record),
                                normalization=result.normalization,
                                notes=f"jaxvs tune, {result.steps_run} steps, seed {config.seed}"
-                                     + (" (stopped: the objective diverged; best gains before it)" if result.diverged else ""))
+                                     + (" (stopped: the objective diverged; best gains before it)" if result.diverged else "")
+                                     + "".join(f" WARNING: {w}" for w in result.warnings))
     # Loss curve.
     fig, ax = new_figure(figsize=(7, 4))
     ax.plot(np.arange(1, len(result.history["train"]) + 1), result.history["train"], lw=1, label="training minibatch")
@@ -205,6 +267,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
               "tuned": run(result.gains, cfg32, S.exp1(5.0), jax.random.key(config.seed))}
     plots.plot_errors(traces, cfg32.dt, out / "exp1_before_after.png", title=f"Exp. I true error: {_start_label(config)} vs tuned")
     summary = {"config": dataclasses.asdict(config), "config_hash": config_hash(config), "steps_run": result.steps_run,
+               "validation_improved": result.improved, "warnings": list(result.warnings),
                "stopped_early": result.stopped_early, "diverged": result.diverged, "seconds": time.perf_counter() - t0, "metrics": jsonable(metrics),
                "gains_file": str(gains_path)}
     atomic_write_json(out / "tune_summary.json", summary)
@@ -213,7 +276,12 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     print(_table({f"{label} nom": before, "tuned nom": after, f"{label} mism": cols[("mismatch", "table1")],
                   "tuned mism": cols[("mismatch", "tuned")]}))
     print(f"(nom: {config.test_runs} held-out runs of the nominal model; mism: {config.test_runs} others with "
-          f"{_describe(config.test_mismatch)}; trained on {_describe(config.mismatch)})")
+          f"{_describe(config.test_mismatch)}; trained on {_describe(config.mismatch)}"
+          + (f"; the target comes to rest for the last {config.rest:g} s of each run" if config.rest else "") + ")")
+    if comparisons:
+        print("\n".join(_paired_lines(label, comparisons)))
+    for w in result.warnings:
+        print(f"warning: {w}")
     g = result.gains.as_dict()
     print("tuned gains (x, y, z, A, B): " + " | ".join(f"{k} " + " ".join(f"{v:.3g}" for v in g[k])
                                                       for k in g if k not in ("phi", "margin")))
@@ -229,9 +297,4 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
 
 
 def _describe(m) -> str:
-    if m.is_none:
-        return "no mismatch"
-    lag = "" if tuple(m.servo_lag) == (1.0, 1.0) else f"servo lag x{m.servo_lag[0]:g}-{m.servo_lag[1]:g}, "
-    return (f"focal +-{m.focal_error * 100:g}%, hand-eye +-{m.mount_translation * 1e3:g} mm / +-{m.mount_rotation:g} deg, "
-            f"latency +{m.latency[0]}-{m.latency[1]} frames, {lag}noise x{m.pixel_noise[0]:g}-{m.pixel_noise[1]:g}, "
-            f"target {m.target_speed[0]:g}-{m.target_speed[1]:g} phi")
+    return m.describe()

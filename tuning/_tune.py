@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import warnings
 from pathlib import Path
 
 import jax
@@ -25,12 +26,14 @@ from jaxvs.sim import scenarios as S
 from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
 from jaxvs.sim import limits as command_limits_mod
 from jaxvs.sim.metrics import REPORT_SCALE
-from jaxvs.sim.mismatch import NO_MISMATCH, PEAK_SPEED, TEST_MISMATCH, TRAIN_MISMATCH, Mismatch, frames_needed, speed_up
+from jaxvs.sim.mismatch import (NO_MISMATCH, PEAK_SPEED, REST_RAMP, TEST_MISMATCH, TRAIN_MISMATCH, Mismatch, come_to_rest,
+                                frames_needed, speed_up)
 
 #: Which command limits bound beta (TuneConfig.command_bound).
 COMMAND_BOUNDS = ("robot+camera", "robot", "camera")
 
 __all__ = ["ObjectiveWeights", "TuneConfig", "objective", "objective_jit", "objective_terms", "objective_terms_jit", "make_dataset",
+           "objective_run_terms", "saturate", "run_cost_bound", "OBJECTIVES", "RUN_CAP", "TuningWarning",
            "make_problem", "TuningProblem", "gain_limits", "tune", "TuneResult", "TuneStep", "config_hash", "concrete_gains",
            "TERMS", "take_runs", "make_sets", "NO_MISMATCH", "TRAIN_MISMATCH", "TEST_MISMATCH"]
 
@@ -60,12 +63,21 @@ class ObjectiveWeights:
     failure: float = 1.0
 
 
+#: The objective's forms (``TuneConfig.objective``).
+OBJECTIVES = ("bounded", "mean-square")
 #: The objective's terms, in the order of :func:`objective_terms`.
 TERMS = ("tracking", "settling", "chattering", "effort", "lyapunov", "failure")
 #: Smallest normalization per term (a term that is ~0 at Table 1, e.g. no
 #: failure on the training set, is then counted in these units).
 NORM_FLOOR = (1e-9, 1e-9, 1e-9, 1e-9, 1e-9, 0.02)
 
+
+#: The target's rest at the end of each run by default (``TuneConfig.final_rest``
+#: None) [s]: 1 s to converge after it stops, then the 0.5 s the success band
+#: is judged on (``MetricsConfig.final_window``).
+DEFAULT_FINAL_REST = 1.5
+#: Runs shorter than this [s] keep the target moving to the end by default.
+MIN_RESTING_DURATION = 3.0
 
 #: Largest seed a TuneConfig takes (the validation and test sets use seed +
 #: 1000 and + 2000; JAX keys take 32-bit seeds without x64).
@@ -95,9 +107,8 @@ class TuneConfig:
     gradients agree in direction to a cosine of >= 0.99; docs/numerics.md).
 
     Robust tuning: ``mismatch`` (a :class:`jaxvs.sim.Mismatch`; default
-    :data:`~jaxvs.sim.mismatch.TRAIN_MISMATCH`: 1 % focal, 1 mm / 0.5 deg
-    hand-eye, 0-1 frames of extra latency, a 0.7-1.5x servo lag, 1-1.5x
-    pixel noise, targets at 0.6-1 phi)
+    :data:`~jaxvs.sim.mismatch.TRAIN_MISMATCH`, whose ranges
+    ``TRAIN_MISMATCH.describe()`` gives in words)
     is drawn once per training and validation run; ``NO_MISMATCH`` tunes on
     the nominal model. ``test_mismatch`` is the held-out mismatch set's
     (wider and shifted, never trained on).
@@ -117,7 +128,19 @@ class TuneConfig:
     1.6x a forward pass instead of 4.9x) or "exact"; objective values are
     the same either way. ``camera``: a camera file (``jaxvs calibrate``,
     :func:`jaxvs.io.load_camera`) the loop's camera and estimator use
-    instead of the paper camera (None)."""
+    instead of the paper camera (None). ``objective``: "bounded" (default:
+    each run's normalized terms saturate at :data:`RUN_CAP` times Table 1's
+    mean, so a lost or diverged run adds at most :func:`run_cost_bound` / n
+    to the mean; :func:`saturate`) or "mean-square" (the plain means of the
+    terms, the objective before the bounded one: one 30 cm divergence
+    outweighs every other run). ``final_rest``: seconds at the end of every
+    run (training, validation and held-out) with the target at rest
+    (:func:`jaxvs.sim.mismatch.come_to_rest`: it slows to a stop over
+    :data:`~jaxvs.sim.mismatch.REST_RAMP` s first), so that the success band,
+    Exp. I's acceptance bounds for a target at rest, is judged at rest; None
+    (default): :data:`DEFAULT_FINAL_REST` on runs of at least
+    :data:`MIN_RESTING_DURATION` s, none on shorter ones (:attr:`rest`); 0:
+    moving to the end (the runs before the rest existed)."""
 
     train_runs: int = 48
     val_runs: int = 16
@@ -151,6 +174,17 @@ class TuneConfig:
     normalize: bool = True
     gradient: str = "straight-through"
     camera: str | None = None
+    objective: str = "bounded"
+    final_rest: float | None = None
+
+    @property
+    def rest(self) -> float:
+        """Seconds at the end of each run with the target at rest: ``final_rest``,
+        or with None :data:`DEFAULT_FINAL_REST` on runs of at least
+        :data:`MIN_RESTING_DURATION` s and none on shorter ones."""
+        if self.final_rest is not None:
+            return float(self.final_rest)
+        return DEFAULT_FINAL_REST if self.duration >= MIN_RESTING_DURATION else 0.0
 
     def __post_init__(self):
         for name in ("train_runs", "val_runs", "test_runs", "batch", "steps", "validate_every", "patience", "checkpoint_every"):
@@ -163,6 +197,12 @@ class TuneConfig:
                 raise ValueError(f"TuneConfig.{name} must be a positive finite number, got {v!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed <= MAX_SEED:
             raise ValueError(f"TuneConfig.seed must be an integer in [0, {MAX_SEED}], got {self.seed!r}")
+        v = self.final_rest
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0):
+            raise ValueError(f"TuneConfig.final_rest must be None or a finite number of seconds >= 0, got {v!r}")
+        if v and _rest_frames(self) + round(REST_RAMP * PAPER_FRAME_RATE) > round(self.duration * PAPER_FRAME_RATE) - 2:
+            raise ValueError(f"TuneConfig.final_rest ({v} s) plus the {REST_RAMP} s the target takes to stop must leave "
+                             f"part of the duration ({self.duration} s) moving")
         if round(self.duration * PAPER_FRAME_RATE) < 2 or self.duration > 3600:
             raise ValueError(f"TuneConfig.duration must give at least 2 frames at 30 fps and at most an hour, got {self.duration!r} s")
         for name, most in (("train_runs", 10**6), ("val_runs", 10**6), ("test_runs", 10**6), ("steps", 10**6), ("batch", 10**6)):
@@ -201,6 +241,8 @@ class TuneConfig:
         for name in ("discrete_condition", "normalize"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"TuneConfig.{name} must be true or false, got {getattr(self, name)!r}")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"TuneConfig.objective must be one of {OBJECTIVES}, got {self.objective!r}")
         if self.gradient not in sim.closed_loop.ESTIMATOR_GRADIENTS:
             raise ValueError(f"TuneConfig.gradient must be one of {sim.closed_loop.ESTIMATOR_GRADIENTS}, got {self.gradient!r}")
         if self.camera is not None:
@@ -233,6 +275,11 @@ def config_hash(config: TuneConfig) -> str:
     for name in ("mismatch", "test_mismatch"):  # no servo-lag range: the hash configs had before it existed
         if tuple(fields[name].get("servo_lag", (1.0, 1.0))) == (1.0, 1.0):
             fields[name].pop("servo_lag", None)
+    if config.objective == "mean-square":
+        fields.pop("objective")  # the objective configs had before the bounded one existed
+    fields["final_rest"] = config.rest
+    if not config.rest:
+        fields.pop("final_rest")  # targets moving to the end: the runs configs had before the rest existed
     if config.camera is None:
         fields.pop("camera")  # the paper camera: the hash configs had before camera files existed
     else:  # the camera's parameters, not the file's name
@@ -295,8 +342,43 @@ def _run_terms(trace, gains, dt, scale, has_surface=True):
     return jnp.stack([tracking, settling, chattering, effort, lyap, failure])
 
 
-def _run_objective(trace, gains, weights: ObjectiveWeights, dt, scale, has_surface=True, norm=None):
-    return weighted(_run_terms(trace, gains, dt, scale, has_surface), weights, norm)
+#: The bounded objective counts a run's normalized term x (1 at Table 1's
+#: training mean) as x / (1 + x / RUN_CAP): ~x for ordinary runs, never more
+#: than RUN_CAP for a lost or diverged one.
+RUN_CAP = 10.0
+_FAILURE = TERMS.index("failure")
+
+
+def saturate(terms, norm=None, form: str = "bounded"):
+    """Per-run terms (..., 6) in raw units as the objective of ``form``
+    counts them: unchanged for "mean-square"; for "bounded" every term but
+    the failure indicator (already in [0, 1]) becomes ``n * s(t / n)`` with
+    ``s(x) = x / (1 + x / RUN_CAP)`` and ``n`` the normalization (1 without
+    one), and a run with a non-finite term counts at the caps (``n *
+    RUN_CAP``, failure 1). Works on traced and NumPy arrays alike."""
+    if form not in OBJECTIVES:
+        raise ValueError(f"objective form must be one of {OBJECTIVES}, got {form!r}")
+    if form == "mean-square":
+        return terms
+    dtype = jnp.result_type(terms)
+    n = jnp.ones(len(TERMS), dtype) if norm is None else jnp.asarray(norm, dtype)
+    x = terms / n
+    finite = jnp.isfinite(x)
+    safe = jnp.where(finite, x, 0.0)
+    bounded = jnp.where(finite, safe / (1.0 + safe / RUN_CAP), RUN_CAP)
+    failure = jnp.where(finite[..., _FAILURE], safe[..., _FAILURE], 1.0 / n[_FAILURE])
+    return bounded.at[..., _FAILURE].set(failure) * n
+
+
+def run_cost_bound(weights: "ObjectiveWeights", norm=None) -> float:
+    """The most one run can add to the bounded objective's sum over runs
+    (its mean moves by at most this / n when one run is lost or diverges):
+    RUN_CAP times each weight, the failure weight over its normalization."""
+    n = np.ones(len(TERMS)) if norm is None else np.asarray(norm, float)
+    w = np.asarray([getattr(weights, k) for k in TERMS], float)
+    caps = np.full(len(TERMS), RUN_CAP)
+    caps[_FAILURE] = 1.0 / n[_FAILURE]
+    return float(np.sum(w * caps))
 
 
 def weighted(terms, weights: ObjectiveWeights, norm=None):
@@ -377,10 +459,11 @@ def _one_run(sim_config, gains, traj, key, f, fn):
     return fn(sim.rollout(gains, cfg, traj, key), cfg)
 
 
-def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None):
-    """The mean over runs of each objective term (:data:`TERMS`, (6,)) for
-    raw gains; ``faults`` one :class:`~jaxvs.sim.Faults` per run (model
-    mismatch), ``limits`` the parametrization (:func:`physical`)."""
+def objective_run_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None):
+    """Each run's raw objective terms (B, 6) (:data:`TERMS`, before
+    :func:`saturate`) for raw gains; ``faults`` one
+    :class:`~jaxvs.sim.Faults` per run (model mismatch), ``limits`` the
+    parametrization (:func:`physical`)."""
     controller = sim.closed_loop.controller_of(sim_config)
     gains = physical(raw, phi, controller, limits)
     scale = jnp.asarray(sim_config.smc.surface_scale)
@@ -389,20 +472,33 @@ def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=N
         return _one_run(sim_config, gains, traj, key, f,
                         lambda trace, cfg: _run_terms(trace, gains, cfg.dt, scale, controller.has_surface))
 
-    return jnp.mean(jax.vmap(one)(trajectories, keys, faults), 0)
+    return jax.vmap(one)(trajectories, keys, faults)
+
+
+def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None, norm=None,
+                    form: str = "mean-square"):
+    """The mean over runs of each objective term (:data:`TERMS`, (6,)) for
+    raw gains, each run's terms counted as the objective ``form`` counts
+    them (:func:`saturate` with ``norm``; the default "mean-square": the
+    plain terms)."""
+    return jnp.mean(saturate(objective_run_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits),
+                             norm, form), 0)
 
 
 def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float, run_objective=None, *,
-              faults=None, limits=None, norm=None):
+              faults=None, limits=None, norm=None, form: str = "bounded"):
     """Mean objective over a batch of (trajectory, key) runs for raw gains
     (:class:`~jaxvs.control.RawGains`, or RawPBVSGains with a PBVS sim_config).
     ``run_objective(trace, gains, sim_config) -> scalar``, if given, replaces
-    the weighted default for each run (``weights`` and ``norm`` are then
-    unused). ``faults``: one Faults per run; ``limits``: the
+    the weighted default for each run (``weights``, ``norm`` and ``form``
+    are then unused). ``faults``: one Faults per run; ``limits``: the
     :class:`~jaxvs.control.GainLimits` the raw values map through;
-    ``norm`` (6,): the terms' normalization (None: raw terms)."""
+    ``norm`` (6,): the terms' normalization (None: raw terms); ``form``:
+    "bounded" (each run's terms saturate, :func:`saturate`) or
+    "mean-square" (the plain means)."""
     if run_objective is None:
-        return weighted(objective_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits), weights, norm)
+        return weighted(objective_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits, norm=norm,
+                                        form=form), weights, norm)
     controller = sim.closed_loop.controller_of(sim_config)
     gains = physical(raw, phi, controller, limits)
 
@@ -416,6 +512,10 @@ def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, ph
 def concrete_gains(gains):
     """The same gains (any parameter pytree) with float64 NumPy leaves (exact export)."""
     return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), gains)
+
+
+class TuningWarning(UserWarning):
+    """Tuning ran but did not do what it is for (validation never improved)."""
 
 
 @dataclasses.dataclass
@@ -432,7 +532,9 @@ class TuneResult:
     None without ``normalize``); limits: the :class:`~jaxvs.control.GainLimits`
     the gains were kept in (None for PBVS), command_limits: the robot's and
     camera's :class:`~jaxvs.sim.CommandLimits` they came from (None if
-    ``beta_max`` was given)."""
+    ``beta_max`` was given). improved: whether any validation beat the
+    start's (False: ``gains`` are the starting gains, and ``warnings``
+    says so; a :class:`TuningWarning` was issued)."""
 
     gains: C.Gains
     initial_gains: C.Gains
@@ -444,6 +546,8 @@ class TuneResult:
     limits: object = None
     command_limits: object = None
     problem: object = dataclasses.field(default=None, repr=False)
+    improved: bool = True
+    warnings: tuple = ()
 
 
 def _finite(raw, phi, controller=None, limits=None) -> bool:
@@ -483,6 +587,11 @@ def _checkpoint_identity(config: TuneConfig, template) -> dict:
     tree structure and shapes of the optimizer state."""
     fields = dataclasses.asdict(config)
     fields.pop("devices")
+    if config.objective == "mean-square":
+        fields.pop("objective")  # as checkpoints written before the bounded objective recorded it
+    fields["final_rest"] = config.rest
+    if not config.rest:
+        fields.pop("final_rest")
     if config.camera is not None:  # the camera's parameters, not the file's name (its contents may change)
         fields["camera"] = {k: v for k, v in read_camera_file(config.camera).items() if k in _CAMERA_HASH_KEYS}
     leaves, treedef = jax.tree_util.tree_flatten(template)
@@ -567,7 +676,12 @@ def _load_checkpoint(path, template, identity):
         raise ValueError(f"checkpoint {path} is unreadable ({type(exc).__name__}: {exc}); start afresh without --resume") from None
 
 
-def _mismatch_data(mismatch: Mismatch, n: int, seed: int, duration: float, dtype, robot=None, top_speed=None):
+def _rest_frames(config: "TuneConfig") -> int:
+    """Frames at the end of each run with the target still (``TuneConfig.rest``)."""
+    return int(round(config.rest * PAPER_FRAME_RATE))
+
+
+def _mismatch_data(mismatch: Mismatch, n: int, seed: int, duration: float, dtype, robot=None, top_speed=None, rest_frames=0):
     """(trajectories, keys, one Faults per run) of a run set: random smooth
     trajectories played at the drawn target speeds (:func:`~jaxvs.sim.speed_up`).
     ``top_speed``: the fastest speed factor of any set built alongside (the
@@ -578,7 +692,7 @@ def _mismatch_data(mismatch: Mismatch, n: int, seed: int, duration: float, dtype
     top = max(mismatch.target_speed[1] / PEAK_SPEED, 1.0) if top_speed is None else top_speed
     long_duration = frames_needed(n_steps, top) / PAPER_FRAME_RATE
     trajs, keys = make_dataset(n, seed, long_duration, dtype, robot)
-    return speed_up(trajs, speed, n_steps), keys, faults
+    return come_to_rest(speed_up(trajs, speed, n_steps), rest_frames), keys, faults
 
 
 def make_sets(config: TuneConfig, dtype=np.float32, robot=None) -> dict:
@@ -592,7 +706,7 @@ def make_sets(config: TuneConfig, dtype=np.float32, robot=None) -> dict:
     for name, n, offset, mm in (("train", config.train_runs, 0, config.mismatch), ("val", config.val_runs, 1000, config.mismatch),
                                 ("test", config.test_runs, 2000, NO_MISMATCH),
                                 ("test_mismatch", config.test_runs, 3000, config.test_mismatch)):
-        out[name] = _mismatch_data(mm, n, config.seed + offset, config.duration, dtype, robot, top)
+        out[name] = _mismatch_data(mm, n, config.seed + offset, config.duration, dtype, robot, top, _rest_frames(config))
     return out
 
 
@@ -643,18 +757,32 @@ class TuningProblem:
 
     _DEFAULT = object()
 
-    def terms(self, raw, name: str, limits=_DEFAULT):
-        """Mean terms (6,) of raw gains on run set ``name`` in validation-sized
-        chunks (the validation's compiled program; a mean over runs is the
-        same number). ``limits``: the parametrization (default this problem's)."""
+    def run_terms(self, raw, name: str, limits=_DEFAULT) -> np.ndarray:
+        """Each run's raw terms (n, 6) of raw gains on run set ``name``, in
+        validation-sized chunks (the validation's compiled program).
+        ``limits``: the parametrization (default this problem's)."""
         limits = self.limits if limits is TuningProblem._DEFAULT else limits
         trajs, keys, faults = self.sets[name]
         n, step = int(keys.shape[0]), self.config.val_runs
         chunks = [(i, i + step) for i in range(0, n, step)] if n % step == 0 else [(0, n)]
-        parts = [np.asarray(objective_terms_jit(raw, self.sim_config, take_runs(trajs, slice(a, b)), keys[a:b], self.config.phi,
-                                                faults=take_runs(faults, slice(a, b)), limits=limits), np.float64)
-                 for a, b in chunks]
-        return np.mean(parts, 0)
+        return np.concatenate([np.asarray(objective_run_terms_jit(raw, self.sim_config, take_runs(trajs, slice(a, b)), keys[a:b],
+                                                                  self.config.phi, faults=take_runs(faults, slice(a, b)),
+                                                                  limits=limits), np.float64) for a, b in chunks])
+
+    def terms(self, raw, name: str, limits=_DEFAULT, form: str | None = None) -> np.ndarray:
+        """Mean terms (6,) of raw gains on run set ``name``, each run's terms
+        counted as the objective counts them (:func:`saturate` with this
+        problem's normalization; ``form`` default ``config.objective``)."""
+        return np.mean(self.count(self.run_terms(raw, name, limits), form), 0)
+
+    def count(self, run_terms, form: str | None = None) -> np.ndarray:
+        """Per-run raw terms as the objective ``form`` (default ``config.objective``) counts them."""
+        return np.asarray(saturate(run_terms, self.norm, self.config.objective if form is None else form), np.float64)
+
+    def run_losses(self, raw, name: str) -> np.ndarray:
+        """Each run's objective (n,) of raw gains on run set ``name`` (their
+        mean is :meth:`loss`; what the intervals and paired tests resample)."""
+        return np.asarray(weighted(self.count(self.run_terms(raw, name)), self.config.weights, self.norm), np.float64)
 
     def loss(self, raw, name: str = "val") -> float:
         """The objective of raw gains on run set ``name`` ("val" for validation)."""
@@ -664,16 +792,24 @@ class TuningProblem:
                                        self.run_objective, faults=faults, limits=self.limits))
         return float(weighted(self.terms(raw, name), self.config.weights, self.norm))
 
-    def gains_terms(self, gains, name: str) -> np.ndarray:
-        """The terms (6,) of physical gains (any: Table 1's explicit-law eps
-        may lie outside the limits) on run set ``name``."""
+    def gains_run_terms(self, gains, name: str) -> np.ndarray:
+        """Each run's raw terms (n, 6) of physical gains (any: Table 1's
+        explicit-law eps may lie outside the limits) on run set ``name``."""
         try:
-            return self.terms(self.raw_of(gains), name)
+            return self.run_terms(self.raw_of(gains), name)
         except ValueError:  # outside the limits (GainLimits.to_raw refuses): the plain map
             pass
         raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, self.dtype),
                                      gains.to_raw() if self.controller is None else self.controller.to_raw(gains))
-        return self.terms(raw, name, limits=None)
+        return self.run_terms(raw, name, limits=None)
+
+    def gains_terms(self, gains, name: str) -> np.ndarray:
+        """The mean terms (6,) of physical gains on run set ``name`` (as :meth:`terms` counts them)."""
+        return np.mean(self.count(self.gains_run_terms(gains, name)), 0)
+
+    def gains_run_losses(self, gains, name: str) -> np.ndarray:
+        """Each run's objective (n,) of physical gains on run set ``name``."""
+        return np.asarray(weighted(self.count(self.gains_run_terms(gains, name)), self.config.weights, self.norm), np.float64)
 
     def gains_loss(self, gains, name: str) -> float:
         """:meth:`gains_terms` weighted with this problem's normalization."""
@@ -689,7 +825,7 @@ class TuningProblem:
         (floored at :data:`NORM_FLOOR`; 1 for a term that is 0 there, e.g.
         PBVS's Lyapunov term)."""
         if self.normalized:
-            raw_terms = self.terms(self.raw0(), "train")
+            raw_terms = np.mean(self.run_terms(self.raw0(), "train"), 0)
             norm = np.where(raw_terms > np.asarray(NORM_FLOOR), raw_terms, np.asarray(NORM_FLOOR))
             self.norm = np.where(raw_terms == 0, 1.0, norm)
         return self.norm
@@ -769,14 +905,15 @@ def _train_step_for(config: TuneConfig, optimizer=None, run_objective=None, cont
     dtype = np.float64 if config.float64 else np.float32
     key = (config.law, config.switch, config.controller if controller is None else controller, config.sensing,
            config.float64, config.weights, config.phi, optimizer, run_objective, robot, limits, _fault_capacity(config),
-           config.gradient)
+           config.gradient, config.objective)
     if key not in _TRAIN_STEPS:
         sim_config, w, phi = sim_config_for(config, dtype, controller, robot), config.weights, config.phi
+        form = config.objective
 
         @jax.jit
         def train_step(raw, opt_state, trajs, keys, faults, norm, hyper):
             loss, grads = jax.value_and_grad(objective)(raw, sim_config, trajs, keys, w, phi, run_objective,
-                                                        faults=faults, limits=limits, norm=norm)
+                                                        faults=faults, limits=limits, norm=norm, form=form)
             opt = _optimizer(config, hyper) if optimizer is None else optimizer
             updates, opt_state = opt.update(grads, opt_state, raw)
             return optax.apply_updates(raw, updates), opt_state, loss
@@ -868,8 +1005,9 @@ def _compile_in_background(step: TrainStep, raw, opt_state, batch, norm_like, fl
     return future
 
 
-objective_jit = jax.jit(objective, static_argnames=("weights", "phi", "run_objective", "limits"))
-objective_terms_jit = jax.jit(objective_terms, static_argnames=("phi", "limits"))
+objective_jit = jax.jit(objective, static_argnames=("weights", "phi", "run_objective", "limits", "form"))
+objective_terms_jit = jax.jit(objective_terms, static_argnames=("phi", "limits", "form"))
+objective_run_terms_jit = jax.jit(objective_run_terms, static_argnames=("phi", "limits"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -1018,10 +1156,18 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         if diverged and checkpoint is not None:  # the last finite state, so a resume does not redo the bad step blindly
             _save_checkpoint(checkpoint, identity, done, raw, opt_state, best_raw, best_val, history, bad, True, diverged=True)
         best = concrete_gains(physical(jax.tree_util.tree_map(np.asarray, best_raw), phi, controller, limits))
+        improved, notes = True, []
         if all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(jax.tree_util.tree_leaves(best_raw),
                                                                           jax.tree_util.tree_leaves(problem.raw0()))):
             best = concrete_gains(problem.start)  # no improvement: the start itself, not its float32 round trip
+            improved = False
+            vals = [v for _, v in history["val"][1:]]
+            notes.append(f"validation never improved on the start ({history['val'][0][1]:.3f}; "
+                         + (f"{len(vals)} later validations, best {min(vals):.3f}" if vals else "no later validation")
+                         + "): the result is the starting gains; try fewer steps or a smaller learning_rate, "
+                         "more train_runs, or other weights")
+            warnings.warn(notes[-1], TuningWarning, stacklevel=2)
         normalization = None if problem.norm is None else dict(zip(TERMS, (float(v) for v in problem.norm)))
         return TuneResult(gains=best, initial_gains=initial, history=history, steps_run=done, stopped_early=stopped and not diverged,
                           diverged=diverged, normalization=normalization, limits=limits, command_limits=problem.command_limits,
-                          problem=problem)
+                          problem=problem, improved=improved, warnings=tuple(notes))

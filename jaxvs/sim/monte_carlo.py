@@ -33,11 +33,50 @@ class EvalResult:
     diverged and the target not lost (``MetricsConfig.max_lost_fraction``);
     aggregate: metric -> mean over valid runs (per axis), with ``n_runs``,
     ``n_valid``, ``n_invalid`` (= ``n_diverged``: non-finite or diverged,
-    plus ``n_target_lost``: too few measured frames) and the settled fraction."""
+    plus ``n_target_lost``: too few measured frames) and the settled fraction.
+    metrics_config: the :class:`MetricsConfig` the metrics were computed
+    with (its ``settle_tolerance`` decides :attr:`success`)."""
 
     per_run: dict
     valid: np.ndarray
     aggregate: dict
+    metrics_config: MetricsConfig = MetricsConfig()
+
+    @property
+    def success(self) -> np.ndarray:
+        """(B,) bool: the run is valid and its final error is inside the
+        settle tolerance on every axis (the success rate's runs)."""
+        tol = np.asarray(self.metrics_config.settle_tolerance, float)
+        return np.asarray(self.valid, bool) & np.all(np.asarray(self.per_run["final_error"], float) <= tol, axis=-1)
+
+    @property
+    def success_rate(self) -> float:
+        """The fraction of runs that succeed (:attr:`success`)."""
+        return float(np.mean(self.success))
+
+    def success_interval(self, confidence: float = 0.95):
+        """The success rate with its Wilson interval (:class:`jaxvs.stats.Interval`)."""
+        from ..stats import wilson_interval
+
+        return wilson_interval(int(np.sum(self.success)), int(np.size(self.success)), confidence)
+
+    def summary(self) -> dict:
+        """The held-out table's rows for this result: success_rate and its
+        95 % Wilson interval (``success_interval``: [lo, hi]), runs lost /
+        diverged, RMS error per axis [cm | deg], worst-axis settling time
+        [s] and settled fraction, chattering (sum over axes of TV(u)),
+        Lyapunov violations (mean over axes; None without a surface)."""
+        agg = self.aggregate
+        iv = self.success_interval()
+        lyap = agg.get("lyapunov_violation")
+        settle = agg.get("settling_time")
+        return {"success_rate": iv.value, "success_interval": [iv.lo, iv.hi], "n_runs": agg["n_runs"],
+                "n_target_lost": agg.get("n_target_lost", 0), "n_diverged": agg.get("n_diverged", 0),
+                "rms_error": agg.get("rms_error"),
+                "settling_time_worst": None if settle is None else float(np.max(settle)),
+                "settled_fraction_worst": None if agg.get("settled_fraction") is None else float(min(agg["settled_fraction"])),
+                "chattering": None if agg.get("chattering") is None else float(np.sum(agg["chattering"])),
+                "lyapunov_violation": None if lyap is None else float(np.mean(lyap))}
 
 
 @full_precision
@@ -354,4 +393,5 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
             aggregate[fraction] = finite.mean(0).tolist() if values.size else None
         else:
             aggregate[name] = values.mean(0).tolist() if values.size else None
-    return EvalResult(per_run={k: np.asarray(v) for k, v in per_run.items()}, valid=valid, aggregate=aggregate)
+    return EvalResult(per_run={k: np.asarray(v) for k, v in per_run.items()}, valid=valid, aggregate=aggregate,
+                      metrics_config=metrics_config)
