@@ -1,19 +1,24 @@
-"""Gradient tuner vs random search and CMA-ES at an equal trajectory budget.
+"""Gradient tuner vs CMA-ES at equal wall time, over several seeds.
 
-Each method gets 1440 training trajectories (twice the default ``jaxvs tune``
-run's 60 steps x 12; the gradient tuner runs 120 steps at the default
-learning rate), the same training, validation and
-held-out sets, and keeps its best iterate by validation. Reported: the
-held-out objective of each method's gains, and the number of training
-trajectories and the wall time (compiles included, from the start of each
-method) the gradient tuner needed for its validation objective to reach
-the best validation objective of random search and CMA-ES with their full
-budget, against the wall time each of those took to find its best (the
-gradient tuner validates every 2 steps here, for resolution).
-Also: float32 vs float64 objective gradients at Table 1's gains on the
-default objective (cosine similarity and relative error).
+CMA-ES (``tuning.gradient_free("cma")``, the ``cmaes`` package; population
+12, each candidate on a minibatch of 12 runs) runs 4x its budget of
+training trajectories (default budget 1,440: 10 generations, twice the
+default ``jaxvs tune``'s 60 steps x 12); the wall times at which it had spent
+1x, 2x and 4x the budget are the checkpoints. The gradient tuner then runs (Adam
+on the default schedule over 4x the budget in trajectories, validating every
+2 steps, no early stop) until it has used CMA-ES's 4x wall time or its
+steps. At each checkpoint each method's best-validated gains so far are
+scored on the held-out nominal and mismatch sets of the main job. Every
+method's wall time starts at its call and includes its set-up and compiles
+(``jax.clear_caches()`` before each). Each seed is another ``TuneConfig.seed``:
+other training, validation and held-out runs and noise.
 
-    python -m benchmarks.bench_tuning [--out FILE] [--budget N]
+Reported per checkpoint and method: the held-out objective and success
+rate (mean over seeds, with the seeds' range), and the paired difference
+gradient - CMA-ES on the same held-out runs of every seed pooled (bootstrap
+interval and sign-flip p-value; McNemar on success).
+
+    python -m benchmarks.bench_tuning [--seeds 3] [--budget 1440] [--out FILE]
 """
 
 from __future__ import annotations
@@ -23,92 +28,135 @@ import dataclasses
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-from jax.flatten_util import ravel_pytree
 
-from jaxvs import control as C
-from tuning import TuneConfig, gradient_free, make_problem, objective, tune
-from tuning._tune import take_runs
+from jaxvs import sim
+from jaxvs.stats import PairedComparison
+from tuning import TuneConfig, gradient_free, tune
+from tuning._cli import _as32
+from tuning._tune import sim_config_for
 
 from ._common import RESULTS, machine_info, write_json
 
-
-def _held_out_objective(gains, problem):
-    with jax.enable_x64(problem.config.float64):
-        return problem.gains_loss(gains, "test")
+MULTIPLES = (1, 2, 4)
+SETS = ("test", "test_mismatch")
 
 
-def _gradient_precision(config, runs=8):
-    """Objective gradient at Table 1 in float32 and float64 on the same runs."""
-    grads = {}
-    for x64 in (False, True):
-        with jax.enable_x64(x64):
-            problem = make_problem(dataclasses.replace(config, float64=x64, train_runs=max(runs, config.batch)))
-            trajs, keys, faults = take_runs(problem.sets["train"], slice(0, runs))
-            g = jax.jit(jax.grad(lambda r: objective(r, problem.sim_config, trajs, keys, config.weights, config.phi, faults=faults,
-                                                     limits=problem.limits, norm=problem.norm)))(problem.raw0())
-            grads[x64] = np.asarray(ravel_pytree(g)[0], np.float64)
-    g32, g64 = grads[False], grads[True]
-    return {"runs": runs, "duration_s": config.duration,
-            "cosine_similarity": float(g32 @ g64 / (np.linalg.norm(g32) * np.linalg.norm(g64))),
-            "relative_error": float(np.linalg.norm(g32 - g64) / np.linalg.norm(g64)),
-            "sign_agreement": float(np.mean(np.sign(g32) == np.sign(g64)))}
+class _Recorder:
+    """A tune / gradient_free callback: the best-validated gains so far at
+    each validation, with the wall time since ``t0``; stops the run once
+    ``limit`` seconds have passed."""
+
+    def __init__(self, t0, limit=None):
+        self.t0, self.limit, self.best, self.points = t0, limit, np.inf, []
+
+    def __call__(self, info):
+        now = time.perf_counter() - self.t0
+        if info.val_loss is not None and info.val_loss < self.best:
+            self.best = info.val_loss
+            self.points.append((now, info.step, info.val_loss, info.gains))
+        return self.limit is not None and now >= self.limit
+
+    def best_by(self, seconds, start, start_val):
+        """The best gains validated by ``seconds``: the start unless some
+        iterate validated below its ``start_val``."""
+        found = [g for t, _, v, g in self.points if t <= seconds and v < start_val]
+        return found[-1] if found else start
+
+
+def _held_out(problem, config, gains):
+    """Per held-out set: (per-run objective, per-run success)."""
+    cfg = sim_config_for(config)
+    out = {}
+    for name in SETS:
+        trajs, keys, faults = problem.sets[name]
+        res = sim.evaluate(gains, cfg, trajs, keys, faults=_as32(faults))
+        out[name] = (problem.gains_run_losses(gains, name), res.success)
+    return out
+
+
+def run_seed(seed: int, budget: int) -> dict:
+    base = dataclasses.replace(TuneConfig(), seed=seed)
+    jax.clear_caches()
+    t0 = time.perf_counter()
+    cma_rec = _Recorder(t0)
+    spent = []  # (trajectories, seconds) after each round
+
+    def cma_clock(info):
+        spent.append((info.step * 12 * base.batch, time.perf_counter() - t0))
+
+    cma = gradient_free("cma", base, budget=MULTIPLES[-1] * budget, progress=True, callbacks=[cma_rec, cma_clock])
+    checkpoints = [next(t for n, t in spent if n >= m * budget) if any(n >= m * budget for n, _ in spent) else spent[-1][1]
+                   for m in MULTIPLES]
+    grad_cfg = dataclasses.replace(base, steps=MULTIPLES[-1] * budget // base.batch, validate_every=2, patience=10**6,
+                                   checkpoint_every=10**6)
+    jax.clear_caches()
+    t0 = time.perf_counter()
+    grad_rec = _Recorder(t0, limit=checkpoints[-1])
+    grad = tune(grad_cfg, progress=True, callbacks=[grad_rec])
+    grad_seconds = time.perf_counter() - t0
+    problem = grad.problem
+    out = {"seed": seed, "checkpoint_seconds": checkpoints, "gradient_steps": grad.steps_run, "gradient_seconds": grad_seconds,
+           "cma_rounds": cma.steps_run, "table1": {}, "at": {}}
+    start = grad.initial_gains
+    table1 = _held_out(problem, base, start)
+    out["table1"] = {k: {"objective": float(np.mean(v[0])), "success": float(np.mean(v[1]))} for k, v in table1.items()}
+    runs = {}
+    for m, t in zip(MULTIPLES, checkpoints):
+        row = {}
+        for method, rec, res in (("gradient", grad_rec, grad), ("cma", cma_rec, cma)):
+            g = rec.best_by(t, start, res.history["val"][0][1])
+            h = _held_out(problem, base, g)
+            row[method] = {k: {"objective": float(np.mean(v[0])), "success": float(np.mean(v[1]))} for k, v in h.items()}
+            row[method]["gains"] = g.as_dict()
+            runs[(m, method)] = h
+        out["at"][str(m)] = row
+    return out, runs
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(RESULTS / "tuning.json"))
-    ap.add_argument("--budget", type=int, default=None, help="training trajectories per method (default 1440: 120 steps x 12)")
+    ap.add_argument("--budget", type=int, default=1440, help="CMA-ES's 1x budget in training trajectories (default 1440)")
+    ap.add_argument("--seeds", type=int, default=3, help="seeds per method (default 3)")
     args = ap.parse_args(argv)
+    results, pooled = [], {}
+    for seed in range(args.seeds):
+        r, runs = run_seed(seed, args.budget)
+        results.append(r)
+        for key, h in runs.items():
+            for name, (loss, ok) in h.items():
+                pooled.setdefault((*key, name), []).append((loss, ok))
+    summary = {}
+    print(f"| multiple of CMA-ES's budget | wall time [s] | held-out set | CMA-ES objective | gradient objective | "
+          f"gradient - CMA-ES [95 %] | p | CMA-ES success | gradient success | McNemar p |\n|---|---|---|---|---|---|---|---|---|---|")
+    for m in MULTIPLES:
+        seconds = [r["checkpoint_seconds"][MULTIPLES.index(m)] for r in results]
+        for name in SETS:
+            per = {meth: [r["at"][str(m)][meth][name] for r in results] for meth in ("cma", "gradient")}
+            loss = {meth: np.concatenate([x[0] for x in pooled[(m, meth, name)]]) for meth in ("cma", "gradient")}
+            ok = {meth: np.concatenate([x[1] for x in pooled[(m, meth, name)]]) for meth in ("cma", "gradient")}
+            c = PairedComparison.of(ok["cma"], ok["gradient"], loss["cma"], loss["gradient"])
+            d = c.value_difference
 
-    base = TuneConfig()
-    budget = args.budget or 1440
-    # Same schedule and budget as the default run; validate often, no early stop.
-    grad_cfg = dataclasses.replace(base, steps=budget // base.batch, validate_every=2, patience=10**6,
-                                   checkpoint_every=10**6)
-    out = {"machine": machine_info(), "budget_trajectories": budget, "config": dataclasses.asdict(base), "methods": {}}
-    stamps = {}
-    jax.clear_caches()  # each method compiles its own programs: wall times include every compile
-    t0 = time.perf_counter()
+            def obj(meth):
+                v = [p["objective"] for p in per[meth]]
+                return f"{np.mean(v):.3f} ({min(v):.3f}-{max(v):.3f})"
 
-    def stamp(info):  # wall time (compiles included) at each validation
-        if info.val_loss is not None:
-            stamps[info.step] = time.perf_counter() - t0
+            def succ(meth):
+                v = [p["success"] for p in per[meth]]
+                return f"{np.mean(v):.0%} ({min(v):.0%}-{max(v):.0%})"
 
-    res = tune(grad_cfg, progress=True, callbacks=[stamp])
-    grad_seconds = time.perf_counter() - t0
-    problem = res.problem
-    grad_curve = [(s * base.batch, v) for s, v in res.history["val"]]
-    grad_times = [stamps.get(s, 0.0) for s, _ in res.history["val"]]
-    out["methods"]["gradient"] = {"seconds": grad_seconds, "best_validation": min(v for _, v in grad_curve),
-                                  "held_out_objective": _held_out_objective(res.gains, problem),
-                                  "validation_curve": grad_curve, "validation_seconds": grad_times, "gains": res.gains.as_dict()}
-    for method in ("random", "cma"):
-        jax.clear_caches()
-        t0 = time.perf_counter()
-        r = gradient_free(method, base, budget=budget, progress=True)
-        vals = [v for _, v in r.history["val"]]
-        best_val = min(vals)
-        best_at = r.history["seconds"][int(np.argmin(vals))]
-        reach = next(((n, t) for (n, v), t in zip(grad_curve, grad_times) if v <= best_val), (None, None))
-        out["methods"][method] = {"seconds": time.perf_counter() - t0, "rounds": r.steps_run, "population": 12,
-                                  "best_validation": best_val, "seconds_to_best": best_at,
-                                  "held_out_objective": _held_out_objective(r.gains, problem),
-                                  "validation_curve": r.history["val"], "validation_seconds": r.history["seconds"],
-                                  "gains": r.gains.as_dict(), "gradient_trajectories_to_reach": reach[0],
-                                  "gradient_seconds_to_reach": reach[1],
-                                  "gradient_fraction_of_budget": None if reach[0] is None else reach[0] / budget}
-    out["table1_held_out_objective"] = _held_out_objective(C.paper_gains(base.switch), problem)
-    out["float32_vs_float64_gradient"] = _gradient_precision(base)
-    path = write_json(args.out, out)
-    print(f"Table 1 held-out objective {out['table1_held_out_objective']:.3f}")
-    for name, m in out["methods"].items():
-        extra = "" if name == "gradient" else (f"  (its best after {m['seconds_to_best']:.0f} s); gradient reaches it after "
-                                               f"{m['gradient_trajectories_to_reach']} trajectories, {m['gradient_seconds_to_reach']} s")
-        print(f"{name:>8}: best validation {m['best_validation']:.3f}, held out {m['held_out_objective']:.3f}, "
-              f"{m['seconds']:.0f} s{extra}")
-    print("float32 vs float64 gradient:", out["float32_vs_float64_gradient"])
+            print(f"| {m}x | {np.mean(seconds):.0f} | {'nominal' if name == 'test' else 'mismatch'} | {obj('cma')} | "
+                  f"{obj('gradient')} | {d.value:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}] | {c.value_p:.3g} | {succ('cma')} | "
+                  f"{succ('gradient')} | {c.success_p:.3g} |")
+            summary[f"{m}x {name}"] = {"seconds": seconds, "paired": c.as_dict(), "cma": per["cma"], "gradient": per["gradient"]}
+    t1 = {name: [r["table1"][name] for r in results] for name in SETS}
+    for name in SETS:
+        print(f"Table 1 ({name}): objective {np.mean([x['objective'] for x in t1[name]]):.3f}, "
+              f"success {np.mean([x['success'] for x in t1[name]]):.0%} (mean over seeds)")
+    path = write_json(args.out, {"machine": machine_info(), "budget_trajectories": args.budget, "multiples": list(MULTIPLES),
+                                 "seeds": results, "summary": summary, "config": dataclasses.asdict(TuneConfig())})
     print(f"wrote {path}")
 
 
