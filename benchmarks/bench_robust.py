@@ -7,8 +7,11 @@ drawn per training run. Both are evaluated on the same held-out runs: the
 nominal set (seed + 2000) and the mismatch set (seed + 3000, drawn from
 :data:`~jaxvs.sim.mismatch.TEST_MISMATCH`, wider and shifted). Same seeds,
 budget and objective for both; the table lists success rate (valid and the
-final error inside 0.5 cm / 1.5 deg / 2 deg), RMS position and angle,
-chattering and the Lyapunov-violation fraction.
+final error inside 0.5 cm / 1.5 deg / 2 deg) with its Wilson interval, RMS
+position and angle, chattering, the Lyapunov-violation fraction and the
+objective (the robust run's normalization) with its bootstrap interval;
+then robust-tuned against nominal-tuned paired on the same runs (McNemar's
+exact test on success, a sign-flip test on the per-run objective).
 
     python -m benchmarks.bench_robust [--test-runs 128] [--out FILE]
 """
@@ -25,13 +28,14 @@ import numpy as np
 from jaxvs import control as C
 from jaxvs import sim
 from jaxvs.sim.compare import summarize
+from jaxvs.stats import PairedComparison, bootstrap_interval
 from tuning import NO_MISMATCH, TuneConfig, tune
 from tuning._tune import sim_config_for
 
 from ._common import RESULTS, machine_info, write_json
 
 
-def _summary(gains, config, data):
+def _summary(gains, config, data, problem, set_name):
     trajs, keys, faults = data
     f32 = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32) if np.issubdtype(np.asarray(x).dtype, np.floating)
                                  else np.asarray(x), (trajs, faults))
@@ -39,7 +43,12 @@ def _summary(gains, config, data):
     out = summarize(res)
     lyap = np.asarray(res.per_run["lyapunov_violation"], float)[res.valid]
     out["lyapunov_violation"] = float(np.nanmean(lyap)) if lyap.size else float("nan")
-    return out
+    iv = res.success_interval()
+    out["success_interval"] = [iv.lo, iv.hi]
+    losses = problem.gains_run_losses(gains, set_name)
+    obj = bootstrap_interval(losses)
+    out["objective"], out["objective_interval"] = obj.value, [obj.lo, obj.hi]
+    return out, (res.success, losses)
 
 
 def main(argv=None):
@@ -61,15 +70,32 @@ def main(argv=None):
     assert np.array_equal(np.asarray(sets["test"][0].world_poses), np.asarray(results["nominal-tuned"].problem.sets["test"][0].world_poses))
     gains = {"Table 1": C.paper_gains("sat"), "nominal-tuned": results["nominal-tuned"].gains,
              "robust-tuned": results["robust-tuned"].gains}
+    problem = results["robust-tuned"].problem
+    per_run, out["paired"] = {}, {}
     for set_name in ("test", "test_mismatch"):
-        out["table"][set_name] = {g: _summary(v, robust_cfg, sets[set_name]) for g, v in gains.items()}
-    print("| gains | held-out set | success | RMS position [cm] | RMS angle [deg] | chattering | Lyapunov violations |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+        out["table"][set_name] = {}
+        for g, v in gains.items():
+            out["table"][set_name][g], per_run[(set_name, g)] = _summary(v, robust_cfg, sets[set_name], problem, set_name)
+    print("| gains | held-out set | success [95 %] | RMS position [cm] | RMS angle [deg] | chattering | Lyapunov violations "
+          "| objective [95 %] |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for g in gains:
         for set_name, label in (("test", "nominal"), ("test_mismatch", "mismatch")):
             m = out["table"][set_name][g]
-            print(f"| {g} | {label} | {m['success_rate']:.0%} | {m['rms_position_cm']:.3f} | {m['rms_angle_deg']:.3f} | "
-                  f"{m['chattering']:.2f} | {m['lyapunov_violation']:.3f} |")
+            lo, hi = m["success_interval"]
+            olo, ohi = m["objective_interval"]
+            print(f"| {g} | {label} | {m['success_rate']:.0%} [{lo:.0%}, {hi:.0%}] | {m['rms_position_cm']:.3f} | "
+                  f"{m['rms_angle_deg']:.3f} | {m['chattering']:.2f} | {m['lyapunov_violation']:.3f} | "
+                  f"{m['objective']:.3f} [{olo:.3f}, {ohi:.3f}] |")
+    print("\n| held-out set | success, robust - nominal-tuned | McNemar p | objective, robust - nominal-tuned [95 %] | p |")
+    print("| --- | --- | --- | --- | --- |")
+    for set_name, label in (("test", "nominal"), ("test_mismatch", "mismatch")):
+        (sa, la), (sb, lb) = per_run[(set_name, "nominal-tuned")], per_run[(set_name, "robust-tuned")]
+        c = PairedComparison.of(sa, sb, la, lb)
+        out["paired"][set_name] = c.as_dict()
+        d = c.value_difference
+        print(f"| {label} | {100 * (c.success_b.value - c.success_a.value):+.1f} points ({c.success_only_b} vs "
+              f"{c.success_only_a} runs) | {c.success_p:.3g} | {d.value:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}] | {c.value_p:.3g} |")
     for name in ("nominal-tuned", "robust-tuned"):
         print(name, "beta", np.round(out["gains"][name]["beta"], 3), f"({out['seconds'][name]:.0f} s)")
     path = write_json(args.out, out)
