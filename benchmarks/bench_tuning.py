@@ -33,7 +33,6 @@ import numpy as np
 from jaxvs import sim
 from jaxvs.stats import PairedComparison
 from tuning import TuneConfig, gradient_free, tune
-from tuning._cli import _as32
 from tuning._tune import sim_config_for
 
 from ._common import RESULTS, machine_info, write_json
@@ -70,7 +69,7 @@ def _held_out(problem, config, gains):
     out = {}
     for name in SETS:
         trajs, keys, faults = problem.sets[name]
-        res = sim.evaluate(gains, cfg, trajs, keys, faults=_as32(faults))
+        res = sim.evaluate(gains, cfg, trajs, keys, faults=faults)  # float32 sets (the default config)
         out[name] = (problem.gains_run_losses(gains, name), res.success)
     return out
 

@@ -17,8 +17,7 @@ import time
 from pathlib import Path
 
 from jaxvs import io
-from tuning import TuneConfig
-from tuning._cli import _held_out
+from tuning import TuneConfig, held_out
 from tuning._tune import make_problem
 
 from ._common import RESULTS, machine_info, write_json
@@ -39,7 +38,7 @@ def main(argv=None):
             t = time.perf_counter()
             for name in ("test", "test_mismatch"):
                 for gains in (problem.initial, tuned):
-                    _held_out(gains, config, problem.sets[name])
+                    held_out(gains, config, problem.sets[name])
                     problem.gains_run_losses(gains, name)
             times.append(time.perf_counter() - t)
         rows[n] = {"first_s": times[0], "compiled_s": times[1]}

@@ -22,5 +22,5 @@ from ._tune import (
     OBJECTIVES as OBJECTIVES,
     run_cost_bound as run_cost_bound,
 )
-from ._cli import check_out as check_out, load_tune_config as load_tune_config, run_tune as run_tune
+from ._cli import check_out as check_out, held_out as held_out, load_tune_config as load_tune_config, run_tune as run_tune
 from ._baselines import BASELINE_METHODS as BASELINE_METHODS, gradient_free as gradient_free

@@ -20,7 +20,7 @@ from jaxvs.sim.mismatch import NO_MISMATCH, Mismatch
 
 from ._tune import ObjectiveWeights, TuneConfig, TuningWarning, config_hash, initial_gains, sim_config_for, tune
 
-__all__ = ["load_tune_config", "run_tune", "check_out"]
+__all__ = ["load_tune_config", "run_tune", "check_out", "held_out"]
 
 
 def load_tune_config(path) -> TuneConfig:
@@ -54,10 +54,12 @@ def load_tune_config(path) -> TuneConfig:
         raise ValueError(f"tune config {path}: {exc}") from exc
 
 
-def _held_out(gains, config, data, result: bool = False):
+def held_out(gains, config, data, result: bool = False):
     """Aggregate metrics plus the success rate (valid and the final error
     inside the settle tolerance on every axis) and its Wilson interval of
-    gains on a run set (``result``: also the EvalResult)."""
+    gains on a run set of :func:`~tuning._tune.make_sets` (``data``:
+    trajectories, keys, faults; ``result``: also the EvalResult), as
+    ``jaxvs tune``'s held-out table computes them."""
     trajs, keys, faults = data
     res = sim.evaluate(gains, sim_config_for(config), trajs, keys, faults=_as32(faults))
     out = dict(res.aggregate)
@@ -65,6 +67,8 @@ def _held_out(gains, config, data, result: bool = False):
     out["success_rate"], out["success_interval"] = iv.value, [iv.lo, iv.hi]
     return (out, res) if result else out
 
+
+_held_out = held_out
 
 #: The Exp. I figure's rollout (one jitted function: the warm-up compiles what the figure calls).
 _rollout = jax.jit(sim.rollout)
