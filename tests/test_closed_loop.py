@@ -140,32 +140,35 @@ def _random_batch(n, steps, seed=0):
     return S.random_smooth_batch(jax.random.split(jax.random.key(seed), n), steps)
 
 
-def test_evaluate_256_equals_single_rollouts_and_compiles_once():
+def test_evaluate_batch_equals_single_rollouts_and_compiles_once():
     """In float64 so that "equal" can be tight (measured: 4e-10 apart). This
     test found a real bug: the planar cold start was decided by whether the
-    target points were traced, so jit-argument configs started differently."""
+    target points were traced, so jit-argument configs started differently.
+    (64 runs: each run is its own program lane, so batch size adds nothing
+    but time.)"""
+    n = 64
     with jax.enable_x64(True):
-        trajs = _random_batch(256, 45)
+        trajs = _random_batch(n, 45)
         trajs = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), trajs)
-        keys = jax.random.split(jax.random.key(3), 256)
+        keys = jax.random.split(jax.random.key(3), n)
         g = C.paper_gains("sat")
         cfg = sim.default_sim_config(desired_pose=S.DESIRED_POSE)
         before = sim.monte_carlo.trace_count()
         res = sim.evaluate(g, cfg, trajs, keys)
-        res2 = sim.evaluate(g, cfg, trajs, jax.random.split(jax.random.key(4), 256))
+        res2 = sim.evaluate(g, cfg, trajs, jax.random.split(jax.random.key(4), n))
         assert sim.monte_carlo.trace_count() - before == 1  # one compile for the shape
-        assert res.aggregate["n_valid"] == 256
-        # In chunks of 100 (100 + 100 + 56, the last padded): one more compile,
+        assert res.aggregate["n_valid"] == n
+        # In chunks of 24 (24 + 24 + 16, the last padded): one more compile,
         # for the chunk shape, and the one-call results (float64: batch sizes
         # round differently in float32 and the loop amplifies it, ~0.5 %).
-        chunked = sim.evaluate(g, cfg, trajs, keys, chunk_size=100, progress=True)
+        chunked = sim.evaluate(g, cfg, trajs, keys, chunk_size=24, progress=True)
         assert sim.monte_carlo.trace_count() - before == 2
-        assert chunked.valid.tolist() == res.valid.tolist() and chunked.aggregate["n_runs"] == 256
+        assert chunked.valid.tolist() == res.valid.tolist() and chunked.aggregate["n_runs"] == n
         for name in M.METRIC_NAMES + ("finite", "diverged", "target_lost", "frames_lost"):
             np.testing.assert_allclose(chunked.per_run[name], res.per_run[name], rtol=1e-7, atol=1e-9, err_msg=name)
         assert not np.allclose(res.per_run["rms_error"], res2.per_run["rms_error"])  # other seeds, other noise
         single = jax.jit(lambda t, k: M.run_metrics(sim.rollout(g, cfg, t, k), g, DT, C.PAPER_SURFACE_SCALE))
-        for i in range(0, 256, 17):
+        for i in range(0, n, 9):
             one = single(jax.tree_util.tree_map(lambda x: x[i], trajs), keys[i])
             # evaluate accumulates the metrics in the scan; run_metrics works on
             # the stored trace: the two must agree on every metric.

@@ -448,13 +448,14 @@ def test_a_run_whose_validation_never_improves_warns_and_says_so_in_the_file(tun
     from tuning import TuningWarning
 
     config = TuneConfig(**TINY)
+    ascent = optax.sgd(-0.5)  # one optimizer object: both runs share its compiled step
     with pytest.warns(TuningWarning, match="validation never improved"):
-        res = tune(config, progress=False, optimizer=optax.sgd(-0.5))
+        res = tune(config, progress=False, optimizer=ascent)
     assert not res.improved and len(res.warnings) == 1
     np.testing.assert_array_equal(np.asarray(res.gains.lambda_), np.asarray(res.initial_gains.lambda_))
     vals = [v for _, v in res.history["val"]]
     assert min(vals[1:]) >= vals[0]
-    monkeypatch.setattr(tuning._cli, "tune", functools.partial(tune, optimizer=optax.sgd(-0.5)))
+    monkeypatch.setattr(tuning._cli, "tune", functools.partial(tune, optimizer=ascent))
     summary = run_tune(config, tmp_path / "run", progress=False)
     printed = capsys.readouterr().out
     assert sum(line.startswith("warning: validation never improved") for line in printed.splitlines()) == 1

@@ -317,39 +317,48 @@ def test_one_diverged_run_moves_the_bounded_objective_by_at_most_its_bound():
     """Issue 34: one run replaced by a 30 cm divergence (the target jumps
     30 cm away, out of the camera's view) moves the bounded objective's mean
     over n runs by at most run_cost_bound / n; the mean-square objective moves
-    past that bound (the squared error of tens of centimetres)."""
-    from tuning._tune import make_problem, objective_run_terms_jit, run_cost_bound, saturate, weighted
+    past that bound (the squared error of tens of centimetres). The config
+    and the run-terms program (2-run chunks) are the normalization test's
+    (float64 throughout: the saturation's identities hold to 1e-12)."""
+    from tuning._tune import make_problem, objective_run_terms_jit, run_cost_bound, saturate, take_runs, weighted
 
-    config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=2)
-    problem = make_problem(config, normalize=False)
-    trajs, keys, faults = problem.sets["train"]
-    wp = np.array(trajs.world_poses)
-    wp[0, 5:, 0] += 0.30  # the first run's target jumps 30 cm after frame 5
-    lost = dataclasses.replace(trajs, world_poses=wp)
-    raw = problem.raw0()
-    terms = {name: np.asarray(objective_run_terms_jit(raw, problem.sim_config, t, keys, config.phi, faults=faults,
-                                                      limits=problem.limits), np.float64)
-             for name, t in (("before", trajs), ("after", lost))}
-    assert terms["after"][0, 0] > 1000  # tracking: mean squared error in tolerances (0.5 cm), > 16 cm RMS
-    np.testing.assert_allclose(terms["after"][1:], terms["before"][1:], rtol=1e-6)  # the other runs are untouched
-    norm = terms["before"].mean(0)
-    w, n = config.weights, len(keys)
+    config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=4, validate_every=2,
+                        checkpoint_every=2, learning_rate=0.1, float64=True)
+    with jax.enable_x64(True):
+        problem = make_problem(config, normalize=False)
+        trajs, keys, faults = problem.sets["train"]
+        wp = np.array(trajs.world_poses)
+        wp[0, 5:, 0] += 0.30  # the first run's target jumps 30 cm after frame 5
+        lost = dataclasses.replace(trajs, world_poses=wp)
+        raw = problem.raw0()
 
-    def mean(t, form):
-        return float(np.mean(weighted(saturate(t, norm, form), w, norm)))
+        def run_terms(t):
+            return np.concatenate([np.asarray(objective_run_terms_jit(raw, problem.sim_config, take_runs(t, slice(a, a + 2)),
+                                                                      keys[a:a + 2], config.phi,
+                                                                      faults=take_runs(faults, slice(a, a + 2)),
+                                                                      limits=problem.limits)) for a in (0, 2)])
 
-    bound = run_cost_bound(w, norm)
-    moved = mean(terms["after"], "bounded") - mean(terms["before"], "bounded")
-    print("bounded objective moved by", moved, "bound / n", bound / n)
-    assert 0 < moved <= bound / n
-    plain = mean(terms["after"], "mean-square") - mean(terms["before"], "mean-square")
-    assert plain > bound / n and plain > 3 * moved  # the old objective has no such bound
-    # A run with a non-finite term counts at the caps, never as NaN.
-    bad = terms["before"].copy()
-    bad[0, :] = np.nan
-    counted = np.asarray(saturate(bad, norm))
-    assert np.all(np.isfinite(counted))
-    np.testing.assert_allclose(float(weighted(counted[0], w, norm)), bound, rtol=1e-6)
-    # Ordinary runs (x ~ 1 Table-1 mean) count nearly as they are, and never more.
-    x = np.asarray(saturate(terms["before"], norm)) / norm
-    assert np.all(x <= terms["before"] / norm + 1e-12) and np.all(x[:, :5] >= 0.5 * terms["before"][:, :5] / norm[:5])
+        terms = {"before": run_terms(trajs), "after": run_terms(lost)}
+        assert terms["after"][0, 0] > 1000  # tracking: mean squared error in tolerances (0.5 cm), > 16 cm RMS
+        np.testing.assert_allclose(terms["after"][1:], terms["before"][1:], rtol=1e-12)  # the other runs are untouched
+        norm = terms["before"].mean(0)
+        w, n = config.weights, len(keys)
+
+        def mean(t, form):
+            return float(np.mean(weighted(saturate(t, norm, form), w, norm)))
+
+        bound = run_cost_bound(w, norm)
+        moved = mean(terms["after"], "bounded") - mean(terms["before"], "bounded")
+        print("bounded objective moved by", moved, "bound / n", bound / n)
+        assert 0 < moved <= bound / n
+        plain = mean(terms["after"], "mean-square") - mean(terms["before"], "mean-square")
+        assert plain > bound / n and plain > 3 * moved  # the old objective has no such bound
+        # A run with a non-finite term counts at the caps, never as NaN.
+        bad = terms["before"].copy()
+        bad[0, :] = np.nan
+        counted = np.asarray(saturate(bad, norm))
+        assert np.all(np.isfinite(counted))
+        np.testing.assert_allclose(float(weighted(counted[0], w, norm)), bound, rtol=1e-9)
+        # Ordinary runs (x ~ 1 Table-1 mean) count nearly as they are, and never more.
+        x = np.asarray(saturate(terms["before"], norm)) / norm
+        assert np.all(x <= terms["before"] / norm + 1e-12) and np.all(x[:, :5] >= 0.5 * terms["before"][:, :5] / norm[:5])
