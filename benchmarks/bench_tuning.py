@@ -38,6 +38,8 @@ from tuning._tune import sim_config_for
 from ._common import RESULTS, machine_info, write_json
 
 MULTIPLES = (1, 2, 4)
+#: CMA-ES's population (candidates per generation, each on a minibatch of TuneConfig.batch runs).
+POPULATION = 12
 SETS = ("test", "test_mismatch")
 
 
@@ -82,9 +84,10 @@ def run_seed(seed: int, budget: int) -> dict:
     spent = []  # (trajectories, seconds) after each round
 
     def cma_clock(info):
-        spent.append((info.step * 12 * base.batch, time.perf_counter() - t0))
+        spent.append((info.step * POPULATION * base.batch, time.perf_counter() - t0))
 
-    cma = gradient_free("cma", base, budget=MULTIPLES[-1] * budget, progress=True, callbacks=[cma_rec, cma_clock])
+    cma = gradient_free("cma", base, budget=MULTIPLES[-1] * budget, population=POPULATION, progress=True,
+                        callbacks=[cma_rec, cma_clock])
     checkpoints = [next(t for n, t in spent if n >= m * budget) if any(n >= m * budget for n, _ in spent) else spent[-1][1]
                    for m in MULTIPLES]
     grad_cfg = dataclasses.replace(base, steps=MULTIPLES[-1] * budget // base.batch, validate_every=2, patience=10**6,
@@ -96,7 +99,7 @@ def run_seed(seed: int, budget: int) -> dict:
     grad_seconds = time.perf_counter() - t0
     problem = grad.problem
     out = {"seed": seed, "checkpoint_seconds": checkpoints, "gradient_steps": grad.steps_run, "gradient_seconds": grad_seconds,
-           "cma_rounds": cma.steps_run, "table1": {}, "at": {}}
+           "cma_rounds": cma.steps_run, "population": POPULATION, "table1": {}, "at": {}}
     start = grad.initial_gains
     table1 = _held_out(problem, base, start)
     out["table1"] = {k: {"objective": float(np.mean(v[0])), "success": float(np.mean(v[1]))} for k, v in table1.items()}

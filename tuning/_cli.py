@@ -68,8 +68,6 @@ def held_out(gains, config, data, result: bool = False):
     return (out, res) if result else out
 
 
-_held_out = held_out
-
 #: The Exp. I figure's rollout (one jitted function: the warm-up compiles what the figure calls).
 _rollout = jax.jit(sim.rollout)
 
@@ -85,7 +83,7 @@ def _warm_up(config: TuneConfig):
     gains = initial_gains(config)
     with jax.enable_x64(config.float64):
         faults = config.test_mismatch.sample(jax.random.key(0), config.test_runs, np.float64 if config.float64 else np.float32)[0]
-        _held_out(gains, config, (jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64 if config.float64 else np.float32), trajs),
+        held_out(gains, config, (jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64 if config.float64 else np.float32), trajs),
                                   keys, faults))
     jax.block_until_ready(_rollout(gains, sim_config_for(config), S.exp1(5.0), jax.random.key(config.seed)))
 
@@ -218,7 +216,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
         for which, data in sets.items():
             per_run = {}
             for who, g in (("table1", result.initial_gains), ("tuned", result.gains)):
-                agg, res = _held_out(g, config, data, result=True)
+                agg, res = held_out(g, config, data, result=True)
                 losses = problem.gains_run_losses(g, "test" if which == "nominal" else "test_mismatch")
                 agg["objective"] = float(np.mean(losses))
                 if len(losses) >= 2:  # one run has no spread to resample

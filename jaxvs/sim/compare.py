@@ -9,6 +9,7 @@ error is inside the settle tolerance on every axis.
 
 from __future__ import annotations
 
+import dataclasses
 
 import jax
 import numpy as np
@@ -29,13 +30,12 @@ def summarize(res, metrics_config: MetricsConfig = MetricsConfig()) -> dict:
     """One gains set on one batch: success rate, worst-axis settling time, RMS
     position and angle, chattering, peak |u| (from an EvalResult)."""
     pr, valid = res.per_run, res.valid
-    tol = np.asarray(metrics_config.settle_tolerance)
-    final_ok = np.all(np.asarray(pr["final_error"]) <= tol, axis=-1)
+    success = dataclasses.replace(res, metrics_config=metrics_config).success  # EvalResult's one definition
     settle = np.asarray(pr["settling_time"], float)[valid]
     worst = np.max(settle, axis=-1) if settle.size else np.array([np.nan])
     rms = np.asarray(pr["rms_error"], float)[valid]
     return {
-        "success_rate": float(np.mean(valid & final_ok)),
+        "success_rate": float(np.mean(success)),
         # Mean over runs of the worst axis' settling time (inf if some run never settled).
         "settling_time_worst": float(np.mean(worst)),
         "settled_fraction": float(np.mean(np.isfinite(worst))),
