@@ -19,15 +19,23 @@ import optax
 
 from jaxvs import control as C
 from jaxvs import sim
-from jaxvs._io_util import atomic_savez
 from jaxvs.camera import PAPER_FRAME_RATE
 from jaxvs.io import MAX_GAIN, load_camera, read_camera_file
 from jaxvs.sim import scenarios as S
 from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
 from jaxvs.sim import limits as command_limits_mod
-from jaxvs.sim.metrics import REPORT_SCALE
 from jaxvs.sim.mismatch import (NO_MISMATCH, PEAK_SPEED, REST_RAMP, TEST_MISMATCH, TRAIN_MISMATCH, Mismatch, come_to_rest,
                                 frames_needed, speed_up)
+
+from ._checkpoint import (CAMERA_HASH_KEYS, CHECKPOINT_VERSION, checkpoint_identity, identity_differences,  # noqa: F401
+                          load_checkpoint, save_checkpoint)
+from ._objective import (FAILURE_WINDOW, NORM_FLOOR, OBJECTIVES, RUN_CAP, TERMS, U_REF, ObjectiveWeights,  # noqa: F401
+                         objective, objective_jit, objective_run_terms, objective_run_terms_jit, objective_terms,
+                         objective_terms_jit, physical, run_cost_bound, saturate, weighted)
+
+# The names these had when they lived here (kept importable).
+_CAMERA_HASH_KEYS, _checkpoint_identity, _differences = CAMERA_HASH_KEYS, checkpoint_identity, identity_differences
+_load_checkpoint, _save_checkpoint = load_checkpoint, save_checkpoint
 
 #: Which command limits bound beta (TuneConfig.command_bound).
 COMMAND_BOUNDS = ("robot+camera", "robot", "camera")
@@ -37,39 +45,6 @@ __all__ = ["ObjectiveWeights", "TuneConfig", "objective", "objective_jit", "obje
            "make_problem", "TuningProblem", "gain_limits", "tune", "TuneResult", "TuneStep", "config_hash", "concrete_gains",
            "TERMS", "take_runs", "make_sets", "NO_MISMATCH", "TRAIN_MISMATCH", "TEST_MISMATCH"]
 
-
-@dataclasses.dataclass(frozen=True)
-class ObjectiveWeights:
-    """Weights of the objective terms. :func:`tune` divides each term by its
-    value at the starting (Table-1) gains on the training set
-    (``TuneResult.normalization``, stored in the exported file), so each
-    normalized term is 1 there and a weight says what a change of that term
-    relative to Table 1 is worth; Table 1's own objective on the training set
-    is the sum of the weights.
-
-    tracking: mean squared true error / tolerance^2 (0.5 cm, 1.5 deg A, 2 deg B);
-    settling: the same weighted by t / horizon (a smooth settling-time surrogate);
-    chattering: total variation of u per second; effort: mean u^2;
-    lyapunov: mean positive part of V-dot - bound outside the layer;
-    failure: a smooth failure indicator per run, sigmoid((max over axes of
-    the RMS error of the last 0.5 s in tolerances - 1) / 0.2), whose mean
-    is a differentiable stand-in for 1 - success rate."""
-
-    tracking: float = 1.0
-    settling: float = 0.5
-    chattering: float = 0.5
-    effort: float = 0.1
-    lyapunov: float = 0.1
-    failure: float = 1.0
-
-
-#: The objective's forms (``TuneConfig.objective``).
-OBJECTIVES = ("bounded", "mean-square")
-#: The objective's terms, in the order of :func:`objective_terms`.
-TERMS = ("tracking", "settling", "chattering", "effort", "lyapunov", "failure")
-#: Smallest normalization per term (a term that is ~0 at Table 1, e.g. no
-#: failure on the training set, is then counted in these units).
-NORM_FLOOR = (1e-9, 1e-9, 1e-9, 1e-9, 1e-9, 0.02)
 
 
 #: The target's rest at the end of each run by default (``TuneConfig.final_rest``
@@ -283,7 +258,7 @@ def config_hash(config: TuneConfig) -> str:
     if config.camera is None:
         fields.pop("camera")  # the paper camera: the hash configs had before camera files existed
     else:  # the camera's parameters, not the file's name
-        fields["camera"] = {k: v for k, v in read_camera_file(config.camera).items() if k in _CAMERA_HASH_KEYS}
+        fields["camera"] = {k: v for k, v in read_camera_file(config.camera).items() if k in CAMERA_HASH_KEYS}
     text = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -314,96 +289,6 @@ def make_dataset(n: int, seed: int, duration: float, dtype=np.float32, robot=Non
     return trajs, jax.random.split(k_noise, n)
 
 
-_TOL = np.array([0.5, 0.5, 0.5, 1.5, 2.0])  # cm, deg
-U_REF = 0.23  # [m/s | rad/s]: fixed units of the command terms (unnormalized objective)
-#: Frames at the end of a run whose RMS error decides the failure term (0.5 s).
-FAILURE_WINDOW = 15
-
-
-def _run_terms(trace, gains, dt, scale, has_surface=True):
-    """The six objective terms (:data:`TERMS`) of one run's trace."""
-    e = trace.e_true * jnp.asarray(REPORT_SCALE / _TOL, trace.e_true.dtype)  # in tolerances
-    n = e.shape[0]
-    t = jnp.arange(n, dtype=e.dtype) / n
-    tracking = jnp.mean(jnp.sum(e**2, -1))
-    settling = jnp.mean(t * jnp.sum(e**2, -1))
-    tv = jnp.sum(jnp.abs(jnp.diff(trace.u, axis=0)), 0) / (n * dt)  # per second
-    chattering = jnp.sum(tv) / U_REF
-    effort = jnp.mean(jnp.sum((trace.u / U_REF) ** 2, -1))
-    if not has_surface:
-        lyap = jnp.zeros((), e.dtype)  # no sliding surface, no Lyapunov bound to violate
-    else:
-        bound = C.lyapunov_bound(trace.S, gains.lambda_, gains.beta0, scale)
-        outside = jax.nn.sigmoid((jnp.abs(trace.S) - gains.eps) / (0.1 * gains.eps))
-        lyap = jnp.mean(jnp.sum(outside * jax.nn.relu(trace.V_dot - bound), -1)) / 1e3
-    tail = e[-min(FAILURE_WINDOW, n):]
-    worst = jnp.max(jnp.sqrt(jnp.mean(tail**2, 0) + 1e-12))
-    failure = jax.nn.sigmoid((worst - 1.0) / 0.2)
-    return jnp.stack([tracking, settling, chattering, effort, lyap, failure])
-
-
-#: The bounded objective counts a run's normalized term x (1 at Table 1's
-#: training mean) as x / (1 + x / RUN_CAP): ~x for ordinary runs, never more
-#: than RUN_CAP for a lost or diverged one.
-RUN_CAP = 10.0
-_FAILURE = TERMS.index("failure")
-
-
-def saturate(terms, norm=None, form: str = "bounded"):
-    """Per-run terms (..., 6) in raw units as the objective of ``form``
-    counts them: unchanged for "mean-square"; for "bounded" every term but
-    the failure indicator (already in [0, 1]) becomes ``n * s(t / n)`` with
-    ``s(x) = x / (1 + x / RUN_CAP)`` and ``n`` the normalization (1 without
-    one), and a run with a non-finite term counts at the caps (``n *
-    RUN_CAP``, failure 1). Works on traced and NumPy arrays alike."""
-    if form not in OBJECTIVES:
-        raise ValueError(f"objective form must be one of {OBJECTIVES}, got {form!r}")
-    if form == "mean-square":
-        return terms
-    dtype = jnp.result_type(terms)
-    n = jnp.ones(len(TERMS), dtype) if norm is None else jnp.asarray(norm, dtype)
-    x = terms / n
-    finite = jnp.isfinite(x)
-    safe = jnp.where(finite, x, 0.0)
-    bounded = jnp.where(finite, safe / (1.0 + safe / RUN_CAP), RUN_CAP)
-    failure = jnp.where(finite[..., _FAILURE], safe[..., _FAILURE], 1.0 / n[_FAILURE])
-    return bounded.at[..., _FAILURE].set(failure) * n
-
-
-def run_cost_bound(weights: "ObjectiveWeights", norm=None) -> float:
-    """The most one run can add to the bounded objective's sum over runs
-    (its mean moves by at most this / n when one run is lost or diverges):
-    RUN_CAP times each weight, the failure weight over its normalization."""
-    n = np.ones(len(TERMS)) if norm is None else np.asarray(norm, float)
-    w = np.asarray([getattr(weights, k) for k in TERMS], float)
-    caps = np.full(len(TERMS), RUN_CAP)
-    caps[_FAILURE] = 1.0 / n[_FAILURE]
-    return float(np.sum(w * caps))
-
-
-def weighted(terms, weights: ObjectiveWeights, norm=None):
-    """sum_k w_k terms_k / norm_k (``norm`` None: unnormalized); works on
-    arrays (jit) and NumPy alike."""
-    w = jnp.asarray([getattr(weights, k) for k in TERMS], jnp.result_type(terms))
-    if norm is not None:
-        terms = terms / jnp.asarray(norm, jnp.result_type(terms))
-    return jnp.sum(w * terms, -1)
-
-
-def physical(raw, phi: float, controller=None, limits=None):
-    """Physical gains from raw ones: ``limits.from_raw`` (a
-    :class:`~jaxvs.control.GainLimits`: executable, sampled-data stable),
-    ``controller.from_raw(raw, phi=phi)``, or without either Gains for
-    RawGains, PBVSGains for RawPBVSGains."""
-    if limits is not None:
-        return limits.from_raw(raw, phi)
-    if controller is not None:
-        return controller.from_raw(raw, phi=phi)
-    if isinstance(raw, C.RawPBVSGains):
-        return C.PBVSGains.from_raw(raw)
-    return C.Gains.from_raw(raw, phi=phi)
-
-
 def initial_gains(config: "TuneConfig", controller=None):
     """Where tuning starts: Table 1 (SMC), ViSP's adaptive gain (PBVS), or a
     controller object's ``initial_params()``."""
@@ -414,9 +299,6 @@ def initial_gains(config: "TuneConfig", controller=None):
 
 def _fault_capacity(config: "TuneConfig") -> int:
     return max(config.mismatch.max_latency, config.test_mismatch.max_latency)
-
-
-_CAMERA_HASH_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "dist_coeffs")
 
 
 def sim_config_for(config: "TuneConfig", dtype=np.float32, controller=None, robot=None):
@@ -451,62 +333,6 @@ def gain_limits(config: "TuneConfig", controller=None, robot=None):
                           latency=sim_config.latency, servo_time_constant=sim_config.servo_time_constant)
     limits.check(config.phi, name="beta_max (TuneConfig.beta_max or the robot's and camera's command limits)")
     return limits, cmd
-
-
-def _one_run(sim_config, gains, traj, key, f, fn):
-    """``fn(trace, config)`` of one run with faults ``f`` (None: the config's)."""
-    cfg = sim.closed_loop.with_faults(sim_config, f)
-    return fn(sim.rollout(gains, cfg, traj, key), cfg)
-
-
-def objective_run_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None):
-    """Each run's raw objective terms (B, 6) (:data:`TERMS`, before
-    :func:`saturate`) for raw gains; ``faults`` one
-    :class:`~jaxvs.sim.Faults` per run (model mismatch), ``limits`` the
-    parametrization (:func:`physical`)."""
-    controller = sim.closed_loop.controller_of(sim_config)
-    gains = physical(raw, phi, controller, limits)
-    scale = jnp.asarray(sim_config.smc.surface_scale)
-
-    def one(traj, key, f):
-        return _one_run(sim_config, gains, traj, key, f,
-                        lambda trace, cfg: _run_terms(trace, gains, cfg.dt, scale, controller.has_surface))
-
-    return jax.vmap(one)(trajectories, keys, faults)
-
-
-def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None, norm=None,
-                    form: str = "mean-square"):
-    """The mean over runs of each objective term (:data:`TERMS`, (6,)) for
-    raw gains, each run's terms counted as the objective ``form`` counts
-    them (:func:`saturate` with ``norm``; the default "mean-square": the
-    plain terms)."""
-    return jnp.mean(saturate(objective_run_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits),
-                             norm, form), 0)
-
-
-def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float, run_objective=None, *,
-              faults=None, limits=None, norm=None, form: str = "bounded"):
-    """Mean objective over a batch of (trajectory, key) runs for raw gains
-    (:class:`~jaxvs.control.RawGains`, or RawPBVSGains with a PBVS sim_config).
-    ``run_objective(trace, gains, sim_config) -> scalar``, if given, replaces
-    the weighted default for each run (``weights``, ``norm`` and ``form``
-    are then unused). ``faults``: one Faults per run; ``limits``: the
-    :class:`~jaxvs.control.GainLimits` the raw values map through;
-    ``norm`` (6,): the terms' normalization (None: raw terms); ``form``:
-    "bounded" (each run's terms saturate, :func:`saturate`) or
-    "mean-square" (the plain means)."""
-    if run_objective is None:
-        return weighted(objective_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits, norm=norm,
-                                        form=form), weights, norm)
-    controller = sim.closed_loop.controller_of(sim_config)
-    gains = physical(raw, phi, controller, limits)
-
-    def one(traj, key, f):
-        return _one_run(sim_config, gains, traj, key, f,
-                        lambda trace, cfg: jnp.asarray(run_objective(trace, gains, cfg)).reshape(()))
-
-    return jnp.mean(jax.vmap(one)(trajectories, keys, faults))
 
 
 def concrete_gains(gains):
@@ -576,104 +402,6 @@ def _discrete_margin(raw, phi, limits) -> float:
     if limits is None or limits.dt is None:
         return float("nan")
     return float(np.min(limits.margin(physical(jax.tree_util.tree_map(np.asarray, raw), phi, None, limits))))
-
-
-CHECKPOINT_VERSION = 2
-
-
-def _checkpoint_identity(config: TuneConfig, template) -> dict:
-    """What a checkpoint must match to be resumed: the config (all but
-    ``devices``; a camera file by its contents), the controller, and the
-    tree structure and shapes of the optimizer state."""
-    fields = dataclasses.asdict(config)
-    fields.pop("devices")
-    if config.objective == "mean-square":
-        fields.pop("objective")  # as checkpoints written before the bounded objective recorded it
-    fields["final_rest"] = config.rest
-    if not config.rest:
-        fields.pop("final_rest")
-    if config.camera is not None:  # the camera's parameters, not the file's name (its contents may change)
-        fields["camera"] = {k: v for k, v in read_camera_file(config.camera).items() if k in _CAMERA_HASH_KEYS}
-    leaves, treedef = jax.tree_util.tree_flatten(template)
-    identity = {"config": fields, "controller": config.controller, "treedef": str(treedef),
-                "shapes": [list(np.shape(x)) for x in leaves]}
-    return json.loads(json.dumps(identity))  # tuples as the lists a stored identity reads back as
-
-
-def _save_checkpoint(path, identity, step, raw, opt_state, best_raw, best_val, history, bad, stopped, diverged=False):
-    leaves = jax.tree_util.tree_leaves((raw, opt_state, best_raw))
-    if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves if np.issubdtype(np.asarray(x).dtype, np.floating)):
-        raise ValueError("refusing to checkpoint non-finite raw gains or optimizer state")
-    arrays = {f"leaf{i}": np.asarray(x) for i, x in enumerate(leaves)}
-    arrays.update(version=np.asarray(CHECKPOINT_VERSION), identity=np.asarray(json.dumps(identity, sort_keys=True)),
-                  config_hash=np.asarray(_hash_text(identity["config"])),
-                  step=np.asarray(step), best_val=np.asarray(best_val), bad=np.asarray(bad), stopped=np.asarray(bool(stopped)),
-                  diverged=np.asarray(bool(diverged)),
-                  train_loss=np.asarray(history["train"], float), val_steps=np.asarray([s for s, _ in history["val"]], float),
-                  val_loss=np.asarray([v for _, v in history["val"]], float),
-                  cond_steps=np.asarray([s for s, _ in history.get("condition", [])], float),
-                  cond_margin=np.asarray([v for _, v in history.get("condition", [])], float),
-                  disc_steps=np.asarray([s for s, _ in history.get("discrete", [])], float),
-                  disc_margin=np.asarray([v for _, v in history.get("discrete", [])], float))
-    atomic_savez(path, **arrays)
-
-
-def _hash_text(fields) -> str:
-    return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def _differences(stored: dict, current: dict) -> list:
-    """Human-readable differences between two checkpoint identities."""
-    out = []
-    for key in sorted(set(stored["config"]) | set(current["config"])):
-        a, b = stored["config"].get(key, "<absent>"), current["config"].get(key, "<absent>")
-        if a != b:
-            out.append(f"{key}: checkpoint {a!r}, this run {b!r}")
-    for key in ("controller", "treedef", "shapes"):
-        if stored.get(key) != current.get(key) and not any(d.startswith("controller") for d in out):
-            out.append(f"{key} differs")
-    return out
-
-
-class _Refused(ValueError):
-    """A readable checkpoint that must not be resumed."""
-
-
-def _load_checkpoint(path, template, identity):
-    """(step, raw, opt_state, best_raw, best_val, history, bad, stopped,
-    diverged) from ``path`` (diverged: the run stopped on a non-finite
-    objective; False in checkpoints that predate the field); ValueError naming the file if it is unreadable, of an older
-    format, or written by a run whose config or structure differs."""
-    import zipfile
-
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            files = set(data.files)
-            if "identity" not in files:
-                raise _Refused(f"checkpoint {path} has no config record (written by an older jaxvs or another program); "
-                                 f"start afresh without --resume or use another --out")
-            stored = json.loads(str(data["identity"]))
-            diff = _differences(stored, identity)
-            if diff:
-                raise _Refused(f"checkpoint {path} is from another run; " + "; ".join(diff[:4])
-                                 + ("; ..." if len(diff) > 4 else ""))
-            treedef = jax.tree_util.tree_structure(template)
-            leaves = [jnp.asarray(data[f"leaf{i}"]) for i in range(treedef.num_leaves)]
-            for leaf, ref in zip(leaves, jax.tree_util.tree_leaves(template)):
-                if np.shape(leaf) != np.shape(ref):
-                    raise _Refused(f"checkpoint {path}: a leaf has shape {np.shape(leaf)}, expected {np.shape(ref)}")
-            raw, opt_state, best_raw = jax.tree_util.tree_unflatten(treedef, leaves)
-            history = {"train": data["train_loss"].tolist(),
-                       "val": list(zip(data["val_steps"].astype(int).tolist(), data["val_loss"].tolist())),
-                       "condition": list(zip(data["cond_steps"].astype(int).tolist(), data["cond_margin"].tolist())),
-                       "discrete": (list(zip(data["disc_steps"].astype(int).tolist(), data["disc_margin"].tolist()))
-                                    if "disc_steps" in files else [])}
-            return (int(data["step"]), raw, opt_state, best_raw, float(data["best_val"]), history, int(data["bad"]),
-                    bool(data["stopped"]), bool(data["diverged"]) if "diverged" in files else False)
-    except _Refused:
-        raise
-    except (OSError, KeyError, EOFError, ValueError, zipfile.BadZipFile) as exc:  # truncated, a pickle, a missing array
-        raise ValueError(f"checkpoint {path} is unreadable ({type(exc).__name__}: {exc}); start afresh without --resume") from None
 
 
 def _rest_frames(config: "TuneConfig") -> int:
@@ -1005,9 +733,6 @@ def _compile_in_background(step: TrainStep, raw, opt_state, batch, norm_like, fl
     return future
 
 
-objective_jit = jax.jit(objective, static_argnames=("weights", "phi", "run_objective", "limits", "form"))
-objective_terms_jit = jax.jit(objective_terms, static_argnames=("phi", "limits", "form"))
-objective_run_terms_jit = jax.jit(objective_run_terms, static_argnames=("phi", "limits"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -1077,7 +802,7 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
 
         def val_loss_fn(r):
             return problem.loss(r, "val")
-        identity = _checkpoint_identity(config, (raw, opt_state, raw))
+        identity = checkpoint_identity(config, (raw, opt_state, raw))
         if optimizer is not None or run_objective is not None or controller is not None or robot is not None:  # a resume must use the same hooks
             identity["config"] = dict(identity["config"], optimizer=None if optimizer is None else "custom",
                                       run_objective=_hook_name(run_objective))
@@ -1088,7 +813,7 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         start, stopped, diverged = 0, False, False
         resuming = resume and checkpoint is not None and Path(checkpoint).is_file()
         if resuming:  # refused before any compile if it is another run's
-            start, raw, opt_state, best_raw, best_val, history, bad, stopped, diverged = _load_checkpoint(
+            start, raw, opt_state, best_raw, best_val, history, bad, stopped, diverged = load_checkpoint(
                 checkpoint, (raw, opt_state, raw), identity)  # a diverged run stays diverged on resume
         # The optimizer step compiles in a thread (for a minibatch's shapes,
         # before the run sets exist) while the sets are built and the
@@ -1149,12 +874,12 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
                 if any([cb(info) is True for cb in callbacks]):  # every callback sees the step
                     stopped = True
             if checkpoint is not None and ((step + 1) % config.checkpoint_every == 0 or stopped or step + 1 == config.steps):
-                _save_checkpoint(checkpoint, identity, step + 1, raw, opt_state, best_raw, best_val, history, bad, stopped)
+                save_checkpoint(checkpoint, identity, step + 1, raw, opt_state, best_raw, best_val, history, bad, stopped)
             if stopped:
                 break
         bar.close()
         if diverged and checkpoint is not None:  # the last finite state, so a resume does not redo the bad step blindly
-            _save_checkpoint(checkpoint, identity, done, raw, opt_state, best_raw, best_val, history, bad, True, diverged=True)
+            save_checkpoint(checkpoint, identity, done, raw, opt_state, best_raw, best_val, history, bad, True, diverged=True)
         best = concrete_gains(physical(jax.tree_util.tree_map(np.asarray, best_raw), phi, controller, limits))
         improved, notes = True, []
         if all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(jax.tree_util.tree_leaves(best_raw),

@@ -1,0 +1,199 @@
+"""The tuner's objective: each run's six terms from its trace, their
+normalization, the bounded (saturating) and mean-square forms, and the
+batch objective the optimizer differentiates."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxvs import control as C
+from jaxvs import sim
+from jaxvs.sim.metrics import REPORT_SCALE
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectiveWeights:
+    """Weights of the objective terms. :func:`tune` divides each term by its
+    value at the starting (Table-1) gains on the training set
+    (``TuneResult.normalization``, stored in the exported file), so each
+    normalized term is 1 there and a weight says what a change of that term
+    relative to Table 1 is worth; Table 1's own objective on the training set
+    is the sum of the weights.
+
+    tracking: mean squared true error / tolerance^2 (0.5 cm, 1.5 deg A, 2 deg B);
+    settling: the same weighted by t / horizon (a smooth settling-time surrogate);
+    chattering: total variation of u per second; effort: mean u^2;
+    lyapunov: mean positive part of V-dot - bound outside the layer;
+    failure: a smooth failure indicator per run, sigmoid((max over axes of
+    the RMS error of the last 0.5 s in tolerances - 1) / 0.2), whose mean
+    is a differentiable stand-in for 1 - success rate."""
+
+    tracking: float = 1.0
+    settling: float = 0.5
+    chattering: float = 0.5
+    effort: float = 0.1
+    lyapunov: float = 0.1
+    failure: float = 1.0
+
+
+#: The objective's forms (``TuneConfig.objective``).
+OBJECTIVES = ("bounded", "mean-square")
+#: The objective's terms, in the order of :func:`objective_terms`.
+TERMS = ("tracking", "settling", "chattering", "effort", "lyapunov", "failure")
+#: Smallest normalization per term (a term that is ~0 at Table 1, e.g. no
+#: failure on the training set, is then counted in these units).
+NORM_FLOOR = (1e-9, 1e-9, 1e-9, 1e-9, 1e-9, 0.02)
+
+_TOL = np.array([0.5, 0.5, 0.5, 1.5, 2.0])  # cm, deg
+U_REF = 0.23  # [m/s | rad/s]: fixed units of the command terms (unnormalized objective)
+#: Frames at the end of a run whose RMS error decides the failure term (0.5 s).
+FAILURE_WINDOW = 15
+
+
+def _run_terms(trace, gains, dt, scale, has_surface=True):
+    """The six objective terms (:data:`TERMS`) of one run's trace."""
+    e = trace.e_true * jnp.asarray(REPORT_SCALE / _TOL, trace.e_true.dtype)  # in tolerances
+    n = e.shape[0]
+    t = jnp.arange(n, dtype=e.dtype) / n
+    tracking = jnp.mean(jnp.sum(e**2, -1))
+    settling = jnp.mean(t * jnp.sum(e**2, -1))
+    tv = jnp.sum(jnp.abs(jnp.diff(trace.u, axis=0)), 0) / (n * dt)  # per second
+    chattering = jnp.sum(tv) / U_REF
+    effort = jnp.mean(jnp.sum((trace.u / U_REF) ** 2, -1))
+    if not has_surface:
+        lyap = jnp.zeros((), e.dtype)  # no sliding surface, no Lyapunov bound to violate
+    else:
+        bound = C.lyapunov_bound(trace.S, gains.lambda_, gains.beta0, scale)
+        outside = jax.nn.sigmoid((jnp.abs(trace.S) - gains.eps) / (0.1 * gains.eps))
+        lyap = jnp.mean(jnp.sum(outside * jax.nn.relu(trace.V_dot - bound), -1)) / 1e3
+    tail = e[-min(FAILURE_WINDOW, n):]
+    worst = jnp.max(jnp.sqrt(jnp.mean(tail**2, 0) + 1e-12))
+    failure = jax.nn.sigmoid((worst - 1.0) / 0.2)
+    return jnp.stack([tracking, settling, chattering, effort, lyap, failure])
+
+
+#: The bounded objective counts a run's normalized term x (1 at Table 1's
+#: training mean) as x / (1 + x / RUN_CAP): ~x for ordinary runs, never more
+#: than RUN_CAP for a lost or diverged one.
+RUN_CAP = 10.0
+_FAILURE = TERMS.index("failure")
+
+
+def saturate(terms, norm=None, form: str = "bounded"):
+    """Per-run terms (..., 6) in raw units as the objective of ``form``
+    counts them: unchanged for "mean-square"; for "bounded" every term but
+    the failure indicator (already in [0, 1]) becomes ``n * s(t / n)`` with
+    ``s(x) = x / (1 + x / RUN_CAP)`` and ``n`` the normalization (1 without
+    one), and a run with a non-finite term counts at the caps (``n *
+    RUN_CAP``, failure 1). Works on traced and NumPy arrays alike."""
+    if form not in OBJECTIVES:
+        raise ValueError(f"objective form must be one of {OBJECTIVES}, got {form!r}")
+    if form == "mean-square":
+        return terms
+    dtype = jnp.result_type(terms)
+    n = jnp.ones(len(TERMS), dtype) if norm is None else jnp.asarray(norm, dtype)
+    x = terms / n
+    finite = jnp.isfinite(x)
+    safe = jnp.where(finite, x, 0.0)
+    bounded = jnp.where(finite, safe / (1.0 + safe / RUN_CAP), RUN_CAP)
+    failure = jnp.where(finite[..., _FAILURE], safe[..., _FAILURE], 1.0 / n[_FAILURE])
+    return bounded.at[..., _FAILURE].set(failure) * n
+
+
+def run_cost_bound(weights: "ObjectiveWeights", norm=None) -> float:
+    """The most one run can add to the bounded objective's sum over runs
+    (its mean moves by at most this / n when one run is lost or diverges):
+    RUN_CAP times each weight, the failure weight over its normalization."""
+    n = np.ones(len(TERMS)) if norm is None else np.asarray(norm, float)
+    w = np.asarray([getattr(weights, k) for k in TERMS], float)
+    caps = np.full(len(TERMS), RUN_CAP)
+    caps[_FAILURE] = 1.0 / n[_FAILURE]
+    return float(np.sum(w * caps))
+
+
+def weighted(terms, weights: ObjectiveWeights, norm=None):
+    """sum_k w_k terms_k / norm_k (``norm`` None: unnormalized); works on
+    arrays (jit) and NumPy alike."""
+    w = jnp.asarray([getattr(weights, k) for k in TERMS], jnp.result_type(terms))
+    if norm is not None:
+        terms = terms / jnp.asarray(norm, jnp.result_type(terms))
+    return jnp.sum(w * terms, -1)
+
+
+def physical(raw, phi: float, controller=None, limits=None):
+    """Physical gains from raw ones: ``limits.from_raw`` (a
+    :class:`~jaxvs.control.GainLimits`: executable, sampled-data stable),
+    ``controller.from_raw(raw, phi=phi)``, or without either Gains for
+    RawGains, PBVSGains for RawPBVSGains."""
+    if limits is not None:
+        return limits.from_raw(raw, phi)
+    if controller is not None:
+        return controller.from_raw(raw, phi=phi)
+    if isinstance(raw, C.RawPBVSGains):
+        return C.PBVSGains.from_raw(raw)
+    return C.Gains.from_raw(raw, phi=phi)
+
+
+def _one_run(sim_config, gains, traj, key, f, fn):
+    """``fn(trace, config)`` of one run with faults ``f`` (None: the config's)."""
+    cfg = sim.closed_loop.with_faults(sim_config, f)
+    return fn(sim.rollout(gains, cfg, traj, key), cfg)
+
+
+def objective_run_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None):
+    """Each run's raw objective terms (B, 6) (:data:`TERMS`, before
+    :func:`saturate`) for raw gains; ``faults`` one
+    :class:`~jaxvs.sim.Faults` per run (model mismatch), ``limits`` the
+    parametrization (:func:`physical`)."""
+    controller = sim.closed_loop.controller_of(sim_config)
+    gains = physical(raw, phi, controller, limits)
+    scale = jnp.asarray(sim_config.smc.surface_scale)
+
+    def one(traj, key, f):
+        return _one_run(sim_config, gains, traj, key, f,
+                        lambda trace, cfg: _run_terms(trace, gains, cfg.dt, scale, controller.has_surface))
+
+    return jax.vmap(one)(trajectories, keys, faults)
+
+
+def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None, norm=None,
+                    form: str = "mean-square"):
+    """The mean over runs of each objective term (:data:`TERMS`, (6,)) for
+    raw gains, each run's terms counted as the objective ``form`` counts
+    them (:func:`saturate` with ``norm``; the default "mean-square": the
+    plain terms)."""
+    return jnp.mean(saturate(objective_run_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits),
+                             norm, form), 0)
+
+
+def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float, run_objective=None, *,
+              faults=None, limits=None, norm=None, form: str = "bounded"):
+    """Mean objective over a batch of (trajectory, key) runs for raw gains
+    (:class:`~jaxvs.control.RawGains`, or RawPBVSGains with a PBVS sim_config).
+    ``run_objective(trace, gains, sim_config) -> scalar``, if given, replaces
+    the weighted default for each run (``weights``, ``norm`` and ``form``
+    are then unused). ``faults``: one Faults per run; ``limits``: the
+    :class:`~jaxvs.control.GainLimits` the raw values map through;
+    ``norm`` (6,): the terms' normalization (None: raw terms); ``form``:
+    "bounded" (each run's terms saturate, :func:`saturate`) or
+    "mean-square" (the plain means)."""
+    if run_objective is None:
+        return weighted(objective_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits, norm=norm,
+                                        form=form), weights, norm)
+    controller = sim.closed_loop.controller_of(sim_config)
+    gains = physical(raw, phi, controller, limits)
+
+    def one(traj, key, f):
+        return _one_run(sim_config, gains, traj, key, f,
+                        lambda trace, cfg: jnp.asarray(run_objective(trace, gains, cfg)).reshape(()))
+
+    return jnp.mean(jax.vmap(one)(trajectories, keys, faults))
+
+
+objective_jit = jax.jit(objective, static_argnames=("weights", "phi", "run_objective", "limits", "form"))
+objective_terms_jit = jax.jit(objective_terms, static_argnames=("phi", "limits", "form"))
+objective_run_terms_jit = jax.jit(objective_run_terms, static_argnames=("phi", "limits"))
