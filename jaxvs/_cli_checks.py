@@ -17,10 +17,10 @@ _FOLDER_OUTPUTS = {
     "tune": ("tuned_gains.json", "tune_summary.json", "loss.png", "exp1_before_after.png", "checkpoint.npz"),
     "reproduce": ("tables.json", "report.md", "comparison.png", "exp2_pose.png", "exp2_S_u_Vdot.png",
                   *(f"exp1_{s}_{f}.png" for s in ("sign", "sat") for f in ("S_u_Vdot", "pose"))),
-    "servo": ("commands.csv", "commands.json", "annotated.mp4"),
+    "servo": ("commands.csv", "commands.json", "annotated.mp4", "servo_log.npz"),
 }
 #: Flags that name a file a command reads.
-_INPUT_FLAGS = ("params", "pbvs_params", "camera", "config", "joints", "timestamps")
+_INPUT_FLAGS = ("params", "pbvs_params", "camera", "config", "joints", "timestamps", "model", "log")
 
 
 def outputs_of(args) -> list:

@@ -662,6 +662,13 @@ def _cmd_tune(args) -> int:
         if args.camera:
             _load_camera(args.camera)
             config = dataclasses.replace(config, camera=str(args.camera))
+        if args.model:
+            if not Path(args.model).is_file():
+                raise CLIError(f"--model: no such file {args.model}")
+            try:
+                config = dataclasses.replace(config, model=str(args.model))
+            except ValueError as exc:
+                raise CLIError(f"--model: {exc}") from exc
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
     from tuning import gain_limits
@@ -727,6 +734,7 @@ def _cmd_servo(args) -> int:
     from ._progress import progress_bar
     from .camera import default_target
     from .runtime import STATUSES, Servo
+    from .servo_log import MIN_LOG_FRAMES, LogRecorder
     from .sim.metrics import REPORT_SCALE
     from .vision import VideoWriter, draw_overlay
     from .vision.capture import FrameSource
@@ -759,6 +767,7 @@ def _cmd_servo(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
         points = np.asarray(servo.config.estimator.points_obj)
         rows, records = [], []
+        recorder = LogRecorder(servo.camera, points, servo.robot.name, float(servo.config.dt), source="jaxvs servo")
         fps = source.fps if source.fps > 0 else 1.0 / float(servo.config.dt)
         bar = progress_bar(total=source.n_frames, desc="servo " + ("live" if source.live else "replay"), unit="frame",
                            disable=args.quiet)
@@ -777,6 +786,7 @@ def _cmd_servo(args) -> int:
                     q = q + last_qdot * min(t - last_t, servo.timeout)
                 det = servo.detect(rgb)
                 cmd = servo.update(det, q, t)
+                recorder.add(t, det.pixels, det.visible, q, cmd.joint_velocities, cmd.status)
                 last_t, last_qdot = t, np.asarray(cmd.joint_velocities)
                 records.append(cmd.as_dict())
                 rows.append([cmd.frame, f"{cmd.timestamp:.9g}", cmd.status, cmd.n_visible]
@@ -792,6 +802,8 @@ def _cmd_servo(args) -> int:
         print(f"jaxvs servo: warning: {note}", file=sys.stderr)
     csv = ",".join(_SERVO_COLUMNS) + "\n" + "".join(",".join(str(v) for v in r) + "\n" for r in rows)
     atomic_write_text(out / "commands.csv", csv)
+    if len(recorder) >= MIN_LOG_FRAMES:
+        recorder.log().save(out / "servo_log.npz")
     counts = {s: sum(r["status"] == s for r in records) for s in STATUSES}
     atomic_write_json(out / "commands.json", jsonable({
         "video": args.video, "capture": args.capture, "params": str(args.params), "camera": args.camera, "joints": args.joints,
@@ -803,7 +815,8 @@ def _cmd_servo(args) -> int:
         "commands": records}))
     print(f"{len(records)} frames of {source.name}" + ("" if source.live else f" at {fps:g} fps") + ": "
           + ", ".join(f"{v} {s}" for s, v in counts.items()))
-    print(f"wrote {out}/: commands.csv, commands.json, annotated.mp4")
+    print(f"wrote {out}/: commands.csv, commands.json, annotated.mp4"
+          + (", servo_log.npz (jaxvs identify takes it)" if len(recorder) >= MIN_LOG_FRAMES else ""))
     return 0
 
 
@@ -1004,6 +1017,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tune in float64 (default float32: the same runs, gradients within 1 %% in direction; "
                         "docs/numerics.md)")
     camera_flag(p)
+    p.add_argument("--model", default=None, metavar="FILE",
+                   help="an identified model (jaxvs identify): train and hold out on mismatch centred on it, with widths "
+                        "from its intervals (default: the mismatch ranges above)")
     p.add_argument("--no-discrete-condition", action="store_true",
                    help="do not keep the 30 Hz sampled-data margin (default: kept >= 0.5 for the sat switch)")
     p.add_argument("--no-compile-cache", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
@@ -1052,6 +1068,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/servo", help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_servo, out_kind="folder")
+
+    from . import _cli_identify
+
+    _cli_identify.add_parser(sub)
 
     p = sub.add_parser("calibrate", help="calibrate a camera (intrinsics, lens distortion) from images of a board; "
                                          "writes a camera file for --camera")
@@ -1167,7 +1187,7 @@ def _resolve_defaults(args) -> None:
 
 
 #: Commands that compile the loop (bench is left out: it measures compile time).
-_COMPILING_COMMANDS = ("simulate", "evaluate", "tune", "reproduce")
+_COMPILING_COMMANDS = ("simulate", "evaluate", "tune", "reproduce", "identify")
 
 
 def _compile_setup(args) -> None:

@@ -13,7 +13,8 @@ import jaxvs  # noqa: F401  (MUJOCO_GL before mujoco)
 from jaxvs import camera as cam
 from jaxvs import cli, io
 from jaxvs.control import paper_gains
-from jaxvs.runtime import Servo
+from jaxvs.identify import identify
+from jaxvs.runtime import Servo, ServoLog
 from jaxvs.vision import ArucoTarget, CharucoBoard, Checkerboard, SceneRenderer, parse_board
 from jaxvs.vision.calibrate import calibrate_camera
 from jaxvs.vision.calibration import random_relative_poses
@@ -255,6 +256,16 @@ def test_servo_replay_of_the_rendered_video_gives_the_simulated_commands(rendere
     assert rows[0].startswith("frame,timestamp,status") and len(rows) == 31 and rows[1].split(",")[2] == "tracking"
     video = cv2.VideoCapture(str(out / "annotated.mp4"))
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 30
+    # The servo log it wrote loads, holds what the servo saw and sent, and identification runs on it: the
+    # replayed joints are the simulated runtime arm's, which runs each command at once (no latency, no lag).
+    log = ServoLog.load(out / "servo_log.npz")
+    assert log.n_frames == 30 and log.source == "jaxvs servo" and log.camera["width"] == 320
+    np.testing.assert_allclose(log.joints, trace["q"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(log.commands, qdot, rtol=0, atol=1e-12)
+    model = identify(log)
+    assert model["latency"].identifiable and model["latency"].value == 0
+    # tau < 5 ms: the lag gain 1 - exp(-T / tau) is 1 within 0.1 % (the joints' float32 rounding), the ideal arm
+    assert model["servo_time_constant"].value < 0.005 and 0.05 < model["pixel_sigma"].value < 1.0
     # Bad input: clear errors naming the argument, nothing written.
     bad = tmp_path / "bad"
     (tmp_path / "junk.mkv").write_bytes(b"not a video")

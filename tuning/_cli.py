@@ -244,6 +244,10 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
                "training_mismatch": config.mismatch.as_dict(), "normalization": result.normalization,
                "objective_form": config.objective, "paired": {k: c.as_dict() for k, c in comparisons.items()},
                "validation_improved": result.improved, "warnings": list(result.warnings)}
+    if config.model is not None:  # the cell the gains were tuned for
+        from jaxvs.identify import IdentifiedModel
+
+        metrics["model"] = {"file": str(config.model), **IdentifiedModel.load(config.model).as_dict()}
     gains_path = io.save_gains(out / "tuned_gains.json", result.gains, switch=config.switch, law=config.law,
                                metrics=jsonable(metrics), config_hash=config_hash(config), limits=jsonable(limits_record),
                                normalization=result.normalization,

@@ -115,7 +115,12 @@ class TuneConfig:
     Exp. I's acceptance bounds for a target at rest, is judged at rest; None
     (default): :data:`DEFAULT_FINAL_REST` on runs of at least
     :data:`MIN_RESTING_DURATION` s, none on shorter ones (:attr:`rest`); 0:
-    moving to the end (the runs before the rest existed)."""
+    moving to the end (the runs before the rest existed). ``model``: an
+    identified model's file (``jaxvs identify``,
+    :class:`jaxvs.identify.IdentifiedModel`): the training and held-out
+    mismatch are centred on it, with widths from its intervals
+    (:meth:`~jaxvs.identify.IdentifiedModel.to_mismatch`; what it did not
+    identify keeps ``mismatch``'s / ``test_mismatch``'s range)."""
 
     train_runs: int = 48
     val_runs: int = 16
@@ -151,6 +156,7 @@ class TuneConfig:
     camera: str | None = None
     objective: str = "bounded"
     final_rest: float | None = None
+    model: str | None = None
 
     @property
     def rest(self) -> float:
@@ -227,6 +233,21 @@ class TuneConfig:
                 load_camera(self.camera)
             except (OSError, ValueError) as exc:
                 raise ValueError(f"TuneConfig.camera: {exc}") from exc
+        if self.model is not None:
+            if not isinstance(self.model, str):
+                raise ValueError(f"TuneConfig.model must be None or an identified model file's path, got {self.model!r}")
+            from jaxvs.identify import IdentifiedModel
+
+            try:
+                identified = IdentifiedModel.load(self.model)
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"TuneConfig.model: {exc}") from exc
+            loop = sim.default_sim_config(sensing=self.sensing, arm=self.arm)
+            try:  # idempotent: a mismatch centred on the model stays so under dataclasses.replace
+                object.__setattr__(self, "mismatch", identified.to_mismatch(self.mismatch, loop))
+                object.__setattr__(self, "test_mismatch", identified.to_mismatch(self.test_mismatch, loop))
+            except ValueError as exc:
+                raise ValueError(f"TuneConfig.model: {self.model}: its ranges do not fit a mismatch: {exc}") from exc
         v = self.min_discrete_margin
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or not 0 <= v < 1:
             raise ValueError(f"TuneConfig.min_discrete_margin must be in [0, 1), got {v!r}")
@@ -250,11 +271,21 @@ def config_hash(config: TuneConfig) -> str:
     for name in ("mismatch", "test_mismatch"):  # no servo-lag range: the hash configs had before it existed
         if tuple(fields[name].get("servo_lag", (1.0, 1.0))) == (1.0, 1.0):
             fields[name].pop("servo_lag", None)
+        if not fields[name].get("focal_centre"):  # no centres: the hash configs had before they existed
+            fields[name].pop("focal_centre", None)
+        if not any(fields[name].get("mount_centre", ())):
+            fields[name].pop("mount_centre", None)
     if config.objective == "mean-square":
         fields.pop("objective")  # the objective configs had before the bounded one existed
     fields["final_rest"] = config.rest
     if not config.rest:
         fields.pop("final_rest")  # targets moving to the end: the runs configs had before the rest existed
+    if config.model is None:
+        fields.pop("model")  # the hash configs had before identified models existed
+    else:  # the model's values (the mismatch they centre is hashed too), not the file's name
+        from jaxvs.identify import IdentifiedModel
+
+        fields["model"] = IdentifiedModel.load(config.model).as_dict()["parameters"]
     if config.camera is None:
         fields.pop("camera")  # the paper camera: the hash configs had before camera files existed
     else:  # the camera's parameters, not the file's name

@@ -22,3 +22,5 @@ from .limits import CommandLimits as CommandLimits, command_limits as command_li
 from . import mismatch as mismatch
 from . import actuator as actuator
 from .mismatch import Mismatch as Mismatch, speed_up as speed_up
+from . import record as record
+from .record import record_log as record_log

@@ -63,7 +63,10 @@ class Mismatch:
     excursions, faster); servo_lag: the real arm's servo time constant is
     this factor (in [low, high]) times ``SimConfig.servo_time_constant``
     (:attr:`Faults.servo_lag_scale`; no effect on the ideal arm). Widths
-    must be >= 0."""
+    must be >= 0. focal_centre and mount_centre (x, y, z [m], roll, pitch,
+    yaw [deg]) move the calibration errors' ranges off zero: a cell whose
+    camera was identified (:meth:`jaxvs.identify.IdentifiedModel.to_mismatch`)
+    draws centre + [-w, w]."""
 
     focal_error: float = 0.0
     mount_translation: float = 0.0
@@ -72,6 +75,8 @@ class Mismatch:
     pixel_noise: tuple = (1.0, 1.0)
     target_speed: tuple = (PEAK_SPEED, PEAK_SPEED)
     servo_lag: tuple = (1.0, 1.0)
+    focal_centre: float = 0.0
+    mount_centre: tuple = (0.0,) * 6
 
     def __post_init__(self):
         for name, hi in (("focal_error", 0.5), ("mount_translation", 0.1), ("mount_rotation", 30.0)):
@@ -83,6 +88,17 @@ class Mismatch:
             if v > hi:
                 raise ValueError(f"Mismatch.{name} must be at most {hi}, got {v!r}")
             object.__setattr__(self, name, float(v))
+        c = self.focal_centre
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or abs(c) + self.focal_error > 0.5:
+            raise ValueError(f"Mismatch.focal_centre must be a finite number with |centre| + focal_error <= 0.5, got {c!r}")
+        object.__setattr__(self, "focal_centre", float(c))
+        mc = self.mount_centre
+        if (not isinstance(mc, (tuple, list)) or len(mc) != 6
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in mc)):
+            raise ValueError(f"Mismatch.mount_centre must be 6 finite numbers (x, y, z [m], roll, pitch, yaw [deg]), got {mc!r}")
+        if max(abs(v) for v in mc[:3]) > 0.1 or max(abs(v) for v in mc[3:]) > 30.0:
+            raise ValueError(f"Mismatch.mount_centre must lie within 0.1 m and 30 deg, got {mc!r}")
+        object.__setattr__(self, "mount_centre", tuple(float(v) for v in mc))
         object.__setattr__(self, "latency", _interval("latency", self.latency, 0, 10, integer=True))
         object.__setattr__(self, "pixel_noise", _interval("pixel_noise", self.pixel_noise, 0.0, 100.0))
         object.__setattr__(self, "target_speed", _interval("target_speed", self.target_speed, 0.0, 10.0))
@@ -115,13 +131,24 @@ class Mismatch:
         """One line in words (what ``jaxvs tune`` prints and its help says)."""
         if self.is_none:
             return "no mismatch"
-        lag = "" if tuple(self.servo_lag) == (1.0, 1.0) else f"servo lag x{self.servo_lag[0]:g}-{self.servo_lag[1]:g}, "
-        return (f"focal +-{self.focal_error * 100:g}%, hand-eye +-{self.mount_translation * 1e3:g} mm / "
-                f"+-{self.mount_rotation:g} deg, latency +{self.latency[0]}-{self.latency[1]} frames, {lag}"
-                f"noise x{self.pixel_noise[0]:g}-{self.pixel_noise[1]:g}, target {self.target_speed[0]:g}-{self.target_speed[1]:g} phi")
+        lag = "" if tuple(self.servo_lag) == (1.0, 1.0) else f"servo lag x{self.servo_lag[0]:.3g}-{self.servo_lag[1]:.3g}, "
+        mc = self.mount_centre
+        centre = "" if not (self.focal_centre or any(mc)) else (
+            f"centred on focal {self.focal_centre * 100:+.3g}%, hand-eye ({', '.join(f'{v * 1e3:+.3g}' for v in mc[:3])}) mm / "
+            f"({', '.join(f'{v:+.3g}' for v in mc[3:])}) deg: ")
+        return centre + (f"focal +-{self.focal_error * 100:.3g}%, hand-eye +-{self.mount_translation * 1e3:.3g} mm / "
+                f"+-{self.mount_rotation:.3g} deg, latency +{self.latency[0]}-{self.latency[1]} frames, {lag}"
+                f"noise x{self.pixel_noise[0]:.3g}-{self.pixel_noise[1]:.3g}, target {self.target_speed[0]:.3g}-{self.target_speed[1]:.3g} phi")
 
     def as_dict(self) -> dict:
-        return {f.name: (list(v) if isinstance(v, tuple) else v) for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
+        """The fields as JSON; zero centres are left out (the dicts and hashes
+        mismatches had before the centres existed)."""
+        out = {f.name: (list(v) if isinstance(v, tuple) else v) for f in dataclasses.fields(self) for v in [getattr(self, f.name)]}
+        if not self.focal_centre:
+            out.pop("focal_centre")
+        if not any(self.mount_centre):
+            out.pop("mount_centre")
+        return out
 
     def sample(self, key, n: int, dtype=np.float32):
         """(faults, speed): a :class:`Faults` with one value per run on every
@@ -135,6 +162,10 @@ class Mismatch:
         trans = u(k_t, (n, 3), -self.mount_translation, self.mount_translation) if self.mount_translation else np.zeros((n, 3), dtype)
         w = np.deg2rad(self.mount_rotation)
         rot = u(k_r, (n, 3), -w, w) if w else np.zeros((n, 3), dtype)
+        if self.focal_centre or any(self.mount_centre):  # the identified cell's errors, +- the widths
+            focal = (focal + self.focal_centre).astype(dtype)
+            trans = (trans + np.asarray(self.mount_centre[:3])).astype(dtype)
+            rot = (rot + np.deg2rad(np.asarray(self.mount_centre[3:]))).astype(dtype)
         lo, hi = self.latency
         latency = np.asarray(jax.random.randint(k_l, (n,), lo, hi + 1, jnp.int32), np.int32)  # int32 in every mode: the same draw under x64
         noise = u(k_p, (n,), *self.pixel_noise) if self.pixel_noise[0] != self.pixel_noise[1] else np.full(n, self.pixel_noise[0], dtype)

@@ -39,6 +39,8 @@ __all__ = [
     "random_smooth",
     "random_smooth_batch",
     "circle",
+    "identification",
+    "IDENTIFICATION_TIMING",
     "REACH_MARGIN",
     "hand_tremor",
     "minimum_jerk",
@@ -185,6 +187,29 @@ def exp2(key=None, duration: float = 35.0, frame_rate: float = PAPER_FRAME_RATE,
     if tremor:
         key = jax.random.key(0) if key is None else key
         rel = rel + np.asarray(hand_tremor(key, rel.shape[0], frame_rate), np.float64)
+    return from_relative(rel)
+
+
+#: Start of the first move and the spacing of the moves of :func:`identification` [s].
+IDENTIFICATION_TIMING = (2.0, 3.0)
+
+
+def identification(duration: float = 20.0, frame_rate: float = PAPER_FRAME_RATE, *, tremor: bool = False,
+                   key=None) -> Trajectory:
+    """Exp. II's six moves (:data:`EXP2_MOVES`, each as fast as in Exp. II)
+    from 2 s on, 3 s apart (:data:`IDENTIFICATION_TIMING`): 20 s in which
+    the target rests between moves while the arm follows it, turning about
+    two axes and moving in depth (what :func:`jaxvs.identify.identify` needs
+    to separate the focal, hand-eye and target-pose errors). A target on a
+    stage: no hand tremor unless ``tremor`` (drawn from ``key``)."""
+    n = int(round(duration * frame_rate))
+    t = np.arange(n) / frame_rate
+    rel = np.tile(DESIRED_POSE, (n, 1))
+    start, spacing = IDENTIFICATION_TIMING
+    for k, (axis, _, _, delta) in enumerate(EXP2_MOVES):
+        rel[:, _AXIS_INDEX[axis]] += delta * minimum_jerk(t, start + spacing * k, EXP2_TIMING[k][1])
+    if tremor:
+        rel = rel + np.asarray(hand_tremor(jax.random.key(0) if key is None else key, n, frame_rate), np.float64)
     return from_relative(rel)
 
 
