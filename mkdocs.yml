@@ -12,6 +12,7 @@ nav:
   - Reproducing the paper: reproduction.md
   - The paper's law: paper-law.md
   - Tuning: tuning.md
+  - Identify, then tune: identification.md
   - SMC vs classical PBVS: comparison.md
   - Robustness: robustness.md
   - Image in the loop: image-in-the-loop.md
@@ -23,6 +24,7 @@ nav:
       - Reproduce the paper: notebooks/01_reproduce_paper.ipynb
       - Monte Carlo: notebooks/02_monte_carlo.ipynb
       - Tune the gains: notebooks/03_tune_gains.ipynb
+      - From a servo log to tuned gains: notebooks/04_identify_then_tune.ipynb
   - API reference:
       - jaxvs.sim (the loop, evaluation, metrics): api/sim.md
       - jaxvs.control (SMC, PBVS, controllers): api/control.md
@@ -31,6 +33,7 @@ nav:
       - jaxvs.robot: api/robot.md
       - jaxvs.vision (rendered images, targets, calibration): api/vision.md
       - jaxvs.runtime (the servo runtime): api/runtime.md
+      - jaxvs.identify (servo logs, identification): api/identify.md
       - tuning (jaxvs tune): api/tuning.md
       - files, CLI, compile cache: api/io.md
 plugins:

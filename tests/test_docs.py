@@ -22,7 +22,7 @@ def _build_module():
 
 @pytest.fixture(scope="module")
 def executed(tmp_path_factory):
-    """The three notebooks, executed once (in parallel kernels) for both the image count and the site."""
+    """The four notebooks, executed once (in parallel kernels) for both the image count and the site."""
     return _build_module().execute_notebooks(ROOT / "notebooks", tmp_path_factory.mktemp("notebooks"))
 
 
@@ -32,7 +32,8 @@ _PLOTTING = re.compile(r"\bplt\.|\bImage\(|\.plot\(|\bplots\.plot_")
 def test_every_plotting_cell_of_every_notebook_shows_an_image(executed):
     import nbformat
 
-    assert [p.name for p in executed] == ["01_reproduce_paper.ipynb", "02_monte_carlo.ipynb", "03_tune_gains.ipynb"]
+    assert [p.name for p in executed] == ["01_reproduce_paper.ipynb", "02_monte_carlo.ipynb", "03_tune_gains.ipynb",
+                                          "04_identify_then_tune.ipynb"]
     total = 0
     for path in executed:
         nb = nbformat.read(path, as_version=4)
@@ -43,7 +44,7 @@ def test_every_plotting_cell_of_every_notebook_shows_an_image(executed):
             errors = [o for o in cell.outputs if o.get("output_type") == "error"]
             assert not errors and images, f"{path.name} cell {i} shows no figure:\n{cell.source[:300]}"
             total += len(images)
-    assert total >= 7  # the three notebooks show 7 figures today
+    assert total >= 10  # the four notebooks show 10 figures today
 
 
 def test_getting_started_examples_run(capsys):
