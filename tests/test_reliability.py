@@ -135,15 +135,49 @@ def test_fuzzed_tune_configs_exit_0_or_2_with_one_line(tmp_path_factory, data):
 # ---------------------------------------------------------------- tuning runs
 
 
+def _identified_model(path):
+    """An identified model as jaxvs identify writes it: focal +0.5 %, a
+    1 mm / 0.3 deg hand-eye error, 2 frames of latency in all (one beyond
+    the paper arm's: the queue the default mismatch sizes), a 60 ms servo."""
+    import math
+
+    from jaxvs.identify import IdentifiedModel, Parameter
+
+    def p(v, h):
+        return Parameter(v, v - h, v + h, True)
+
+    rot = math.radians(0.3)
+    params = {"focal_error": p(0.005, 0.002), "mount_x": p(0.001, 3e-4), "mount_y": p(-0.001, 3e-4), "mount_z": p(0.0, 5e-4),
+              "mount_roll": p(rot, 1e-3), "mount_pitch": p(-rot, 1e-3), "mount_yaw": p(0.0, 1e-3), "latency": p(2.0, 0.0),
+              "servo_time_constant": p(0.06, 0.005), "pixel_sigma": p(1.3, 0.05)}
+    return IdentifiedModel(parameters=params, robot="rv2aj_gantry", frames=500, segments=6, residual_rms=1.3).save(path)
+
+
 @pytest.fixture(scope="module")
 def tuned(tmp_path_factory):
-    """One tiny finished tuning run (6 steps), shared by the checkpoint tests
-    and the kill-and-resume test."""
+    """One tiny finished tuning run (6 steps) on an identified model
+    (``--config`` with ``model``), shared by the checkpoint tests and the
+    kill-and-resume test."""
     out = tmp_path_factory.mktemp("tuned") / "run"
     cfg_path = tmp_path_factory.mktemp("cfg") / "cfg.json"
-    cfg_path.write_text(json.dumps(TINY))
+    model = _identified_model(cfg_path.parent / "model.json")
+    cfg_path.write_text(json.dumps({**TINY, "model": str(model)}))
     assert cli.main(["tune", "--config", str(cfg_path), "--out", str(out), "--quiet"]) == 0
     return out, cfg_path
+
+
+def test_the_tuned_file_records_the_model_it_was_tuned_for(tuned):
+    out, cfg = tuned
+    model_path = json.loads(cfg.read_text())["model"]
+    metrics = io.read_gains_file(out / "tuned_gains.json")["metrics"]
+    assert metrics["model"]["file"] == model_path
+    assert metrics["model"]["parameters"]["focal_error"]["value"] == 0.005
+    # Trained and held out on mismatch centred on it, with the intervals' half-widths as widths.
+    for name in ("training_mismatch", "distribution"):
+        mm = metrics[name] if name == "training_mismatch" else metrics["mismatch"][name]
+        assert mm["focal_centre"] == 0.005 and mm["focal_error"] == pytest.approx(0.002)
+        assert mm["latency"] == [1, 1] and mm["servo_lag"] == pytest.approx([1.1, 1.3])
+        assert mm["mount_centre"][:3] == [0.001, -0.001, 0.0] and mm["mount_translation"] == pytest.approx(5e-4)
 
 
 def test_resume_refuses_another_runs_checkpoint(tuned, capsys, tmp_path):
