@@ -22,10 +22,10 @@ def add_parser(sub, out_help: str = "the identified model (JSON)") -> None:
 def run(args) -> int:
     import numpy as np
 
-    from . import io
-    from .cli import CLIError
-    from .identify import IdentificationError, identify
-    from .servo_log import ServoLog
+    from .. import io
+    from .._common import CLIError
+    from ..identify import IdentificationError, identify
+    from ..servo_log import ServoLog
 
     try:
         log = ServoLog.load(args.log)

@@ -1,0 +1,309 @@
+"""The ``jaxvs`` command line: one module per command (``simulate``,
+``evaluate``, ``reproduce``, ``tune``, ``servo``, ``identify``,
+``calibrate``, ``bench``), the shared argument types in ``_common``; the
+parser and ``main`` here."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .._io_util import OutputLock, check_writable_file, check_writable_folder
+from .. import __version__
+from .._cli_checks import check_outputs_not_inputs
+from ._common import (ARM_CHOICES, FORMS, MAX_SEED, SCENARIO_CHOICES, SENSING_CHOICES, SWITCH_CHOICES, CLIError, LawAction, Once, Parser,
+                      bounded_int, duration_arg, exp2_cut_warning, nonnegative_float, positive_float, resolution_arg, runs_arg,
+                      seed_arg)
+from .bench import cmd_bench
+from .calibrate import cmd_calibrate
+from .evaluate import cmd_evaluate
+from .reproduce import cmd_reproduce
+from .servo import cmd_servo
+from .simulate import cmd_simulate
+from .tune import beta_max_arg, cmd_tune
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = Parser(prog="jaxvs", description="Position-based visual servoing with sliding-mode control, in JAX.")
+    parser.add_argument("--version", action="version", version=f"jaxvs {__version__}")
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help="do not use JAX's persistent compilation cache (default: on, in $JAXVS_CACHE_DIR or "
+                             "~/.cache/jaxvs/xla; JAXVS_COMPILE_CACHE=0 also turns it off)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    def sensing_flag(p, default_help="paper"):
+        p.add_argument("--sensing", choices=SENSING_CHOICES, default=None,
+                       help=f"sensing preset: simulated pixel noise and the estimator's assumed noise (default {default_help})")
+        p.add_argument("--arm", choices=ARM_CHOICES, default=None,
+                       help=f"the simulated arm: paper (a 50 ms servo lag, one frame of latency, the stop condition), "
+                            f"ideal (each frame's joint rates at once) or runtime (the stop condition alone: what "
+                            f"jaxvs servo computes, the real arm being the servo) (default {default_help})")
+
+    def law_flags(p, allow_switch=True):
+        p.add_argument("--law", action=LawAction, allow_switch=allow_switch, dest="form", default=None,
+                       metavar="{implicit,explicit,paper}",
+                       help="control-law form, the API's law= (default: the gains file's, else implicit; paper: eq. 17 "
+                            "on the paper's arm, a servo lag, one frame of latency and the stop condition)"
+                            + ("; the old --law sign|sat still sets --switch" if allow_switch else ""))
+        p.add_argument("--form", choices=FORMS, action=Once, default=None, help="old name of --law")
+        p.add_argument("--no-compile-cache", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+
+    def camera_flag(p):
+        p.add_argument("--camera", default=None, metavar="FILE",
+                       help="camera file (jaxvs.camera JSON, from jaxvs calibrate): intrinsics and lens distortion "
+                            "instead of the paper camera")
+
+    def common(p, duration_help, scenario_default="exp1"):
+        p.add_argument("--scenario", choices=SCENARIO_CHOICES, default=None,
+                       help=f"target trajectory (default {scenario_default})")
+        p.set_defaults(scenario_default=scenario_default)
+        law_flags(p)
+        p.add_argument("--switch", choices=SWITCH_CHOICES, action=Once, default=None,
+                       help="Table-1 switching function when no --params (the API's switch=; default sat)")
+        p.add_argument("--params", help="gains file (jaxvs.gains JSON); default Table 1")
+        p.add_argument("--seed", type=seed_arg, default=0, help=f"random seed, 0 to {MAX_SEED} (default 0)")
+        p.add_argument("--duration", type=duration_arg, default=None, help=duration_help)
+        sensing_flag(p)
+
+    p = sub.add_parser("simulate", help="one closed-loop run: trace (.npz), metrics and figures")
+    common(p, "seconds (default: exp1 5, exp2 35, random 10)")
+    p.add_argument("--out", default="runs/simulate", help="output folder")
+    p.add_argument("--render", action="store_true",
+                   help="close the loop on MuJoCo-rendered camera images and OpenCV features instead of the analytic "
+                        "projection (one run, frame by frame); writes a video of the camera view with the features "
+                        "(camera.mp4) and the frames as recorded, lossless (camera_raw.mkv: what jaxvs servo replays)")
+    p.add_argument("--video", default=None, help="video file for --render (.mp4, .mkv / .avi (lossless FFV1), or .gif for short runs: a GIF keeps every frame in memory; default OUT/camera.mp4)")
+    p.add_argument("--resolution", type=resolution_arg, default=None, metavar="WxH",
+                   help="image size, same field of view as the paper lens (default 640x480; 320x240 renders 4x faster)")
+    camera_flag(p)
+    p.add_argument("--target", choices=("discs", "aruco"), default=None,
+                   help="the rendered target for --render: four colour discs (default) or an 8 cm ArUco marker "
+                        "(DICT_4X4_50 id 0, its corners the same model points)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_simulate, out_kind="folder")
+    p = sub.add_parser("evaluate", help="batched Monte Carlo evaluation in one jit call")
+    common(p, "seconds per run (default: exp1 5, exp2 35, random 10)", scenario_default="random")
+    p.add_argument("--runs", type=runs_arg, default=64)
+    p.add_argument("--out", default="metrics.json", help="output JSON")
+    p.add_argument("--compare", action="store_true",
+                   help="compare SMC (Table 1, and --params if given) with PBVS (ViSP-like constant and adaptive gains, "
+                        "and --pbvs-params) on exp1, exp2 and random runs with the same seeds; writes OUT and a figure")
+    p.add_argument("--pbvs-params", help="tuned PBVS gains file for --compare")
+    camera_flag(p)
+    p.add_argument("--faults", nargs="*", default=None, metavar="FAULT",
+                   help="robustness report: Table-1 gains (and --params) under faults at increasing levels "
+                        "(outliers frame_drops occlusion_burst one_marker_hidden latency focal_error mount_error "
+                        "joint_speed fast_target; none or 'all': every one)")
+    p.add_argument("--chunk-size", type=bounded_int(1, 10**6), default=None, metavar="RUNS",
+                   help="runs per compiled call (default: as many as fit in a quarter of the device memory; "
+                        "on CPU at most 4096); a large evaluation prints its plan and a progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_evaluate, out_kind="file")
+    p = sub.add_parser("tune", help="tune per-axis lambda, beta0, eps by gradient and export them")
+    p.add_argument("--config", help="TuneConfig as JSON (its field names); default: the built-in config")
+    p.add_argument("--out", default="runs/tune", help="output folder (tuned_gains.json, loss.png, ...)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz (refused if it is another config's)")
+    p.add_argument("--force", action="store_true", help="overwrite a finished run's gains in OUT (default: refuse)")
+    p.add_argument("--check", action="store_true", help="validate the config and --out, print the config, and stop")
+    p.add_argument("--controller", choices=("smc", "pbvs"), default=None,
+                   help="tune the sliding-mode gains (default) or the classical PBVS gains")
+    from jaxvs.sim.mismatch import REST_RAMP, TRAIN_MISMATCH
+    from tuning._tune import DEFAULT_FINAL_REST, MIN_RESTING_DURATION, OBJECTIVES, RUN_CAP
+
+    p.add_argument("--mismatch", choices=("default", "none"), default=None,
+                   help="train on model mismatch drawn per run (default, jaxvs.sim.mismatch.TRAIN_MISMATCH: "
+                        + TRAIN_MISMATCH.describe().replace("%", "%%") + ") or on the nominal model (none)")
+    p.add_argument("--objective", choices=OBJECTIVES, default=None,
+                   help=f"{OBJECTIVES[0]} (default: each run's terms saturate at {RUN_CAP:g}x Table 1's mean, so a lost or "
+                        f"diverged run adds a bounded cost) or {OBJECTIVES[1]} (the plain means, the earlier objective)")
+    p.add_argument("--final-rest", type=nonnegative_float, default=None, metavar="SECONDS",
+                   help=f"seconds at the end of every run with the target at rest (it stops over {REST_RAMP:g} s first), "
+                        f"so the success band is judged at rest (default {DEFAULT_FINAL_REST:g} on runs of "
+                        f"{MIN_RESTING_DURATION:g} s or more; 0: moving to the end)")
+    p.add_argument("--beta-max", type=beta_max_arg, default=None, metavar="X,Y,Z,A,B",
+                   help="command limits [m/s, rad/s] beta stays under (default: from the robot's joint speeds and the camera)")
+    from jaxvs.sim.closed_loop import ESTIMATOR_GRADIENTS
+
+    p.add_argument("--gradient", choices=ESTIMATOR_GRADIENTS, default=None,
+                   help="derivatives through the estimator: as the identity on the pose (default, 3x cheaper) or exact")
+    p.add_argument("--float64", action="store_true",
+                   help="tune in float64 (default float32: the same runs, gradients within 1 %% in direction; "
+                        "docs/numerics.md)")
+    camera_flag(p)
+    p.add_argument("--model", default=None, metavar="FILE",
+                   help="an identified model (jaxvs identify): train and hold out on mismatch centred on it, with widths "
+                        "from its intervals (default: the mismatch ranges above)")
+    p.add_argument("--no-discrete-condition", action="store_true",
+                   help="do not keep the 30 Hz sampled-data margin (default: kept >= 0.5 for the sat switch)")
+    p.add_argument("--no-compile-cache", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    sensing_flag(p, "the config's, paper")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_tune, out_kind="folder")
+    p = sub.add_parser("reproduce", help="the paper's Exp. I (sign, sat) and Exp. II with Table-1 gains")
+    p.add_argument("--out", default="runs/reproduce", help="output folder")
+    law_flags(p, allow_switch=False)  # both switches are run
+    p.add_argument("--seed", type=seed_arg, default=0, help=f"random seed, 0 to {MAX_SEED} (default 0)")
+    p.add_argument("--params", help="tuned SMC gains file to add to the controller comparison")
+    p.add_argument("--pbvs-params", help="tuned PBVS gains file to add to the controller comparison")
+    p.add_argument("--compare-runs", type=bounded_int(0, 10**5), default=8,
+                   help="runs per scenario in the controller comparison (0: no comparison)")
+    sensing_flag(p)
+    p.set_defaults(func=cmd_reproduce, out_kind="folder")
+    p = sub.add_parser("servo", help="run the servo runtime (jaxvs.runtime.Servo) on a recorded video or a live camera: "
+                                     "per-frame commands (CSV, JSON) and an annotated video; no robot is driven "
+                                     "(a robot program calls Servo.update itself)")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--video", default=None,
+                        help="video file (what the camera recorded; e.g. simulate --render's camera_raw.mkv)")
+    source.add_argument("--capture", default=None, metavar="DEVICE",
+                        help="a live camera: a cv2.VideoCapture device index (0, 1, ...) or a device path; frames are "
+                             "timed by the clock as they arrive")
+    p.add_argument("--params", required=True, help="gains file (jaxvs.gains JSON)")
+    camera_flag(p)
+    p.add_argument("--joints", default=None, metavar="FILE",
+                   help="joint positions per frame: a trace .npz (array q, as jaxvs simulate writes) or a CSV of rows; "
+                        "default: an ideal robot from HOME that runs each frame's joint velocities")
+    p.add_argument("--timestamps", default=None, metavar="FILE",
+                   help="per-frame times [s] of --video: one a line (text / CSV, first column) or an .npz array t; "
+                        "default: frame k at k / fps")
+    p.add_argument("--target", choices=("aruco", "discs"), default="aruco",
+                   help="the target in the video: an 8 cm ArUco marker (DICT_4X4_50 id 0, default) or the colour discs")
+    p.add_argument("--controller", choices=("smc", "pbvs"), default=None, help="refuse a gains file of the other kind")
+    p.add_argument("--allow-unlimited", action="store_true",
+                   help="accept a gains file without command limits (jaxvs tune writes them; default: refuse it)")
+    p.add_argument("--latency", type=nonnegative_float, default=0.0, metavar="SECONDS",
+                   help="the known latency from exposure to the command running, compensated by predicting the "
+                        "estimate to then (default 0; below the command time-out)")
+    p.add_argument("--fps", type=positive_float, default=None,
+                   help="frame rate of --video for the timestamps, or asked of --capture (default: the source's)")
+    p.add_argument("--max-frames", type=bounded_int(1, 10**9), default=None, metavar="N",
+                   help="stop after N frames (a live camera runs until its stream ends or Ctrl-C)")
+    p.add_argument("--out", default="runs/servo", help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_servo, out_kind="folder")
+
+    from . import identify as _identify
+
+    _identify.add_parser(sub)
+
+    p = sub.add_parser("calibrate", help="calibrate a camera (intrinsics, lens distortion) from images of a board; "
+                                         "writes a camera file for --camera")
+    p.add_argument("--images", required=True, help="folder of board images (.png, .jpg, ...), all the same size")
+    p.add_argument("--board", required=True, metavar="SPEC",
+                   help="checkerboard:COLSxROWS:SQUARE_M (inner corners, square side in m) or "
+                        "charuco:COLSxROWS:SQUARE_M:MARKER_M[:DICT_4X4_50] (squares, square and marker sides in m)")
+    p.add_argument("--min-views", type=bounded_int(3, 10**4), default=6, help="fewest images with the board found (default 6)")
+    p.add_argument("--fix-k3", action="store_true", help="hold k3 at 0 (views that do not reach the image corners cannot fit it)")
+    p.add_argument("--fix-tangential", action="store_true", help="hold the tangential terms p1, p2 at 0")
+    p.add_argument("--hand-eye", action="store_true",
+                   help="calibrate the camera's mount on the flange instead (cv2.calibrateHandEye): views of a still "
+                        "board at several robot poses; needs --camera and --joints; writes a jaxvs.mount file")
+    p.add_argument("--camera", default=None, metavar="FILE", help="with --hand-eye: the calibrated camera file")
+    p.add_argument("--joints", default=None, metavar="FILE",
+                   help="with --hand-eye: the robot's joints at each image (CSV rows or a .npz array q, in file-name order)")
+    p.add_argument("--out", default=None, help="output file: the camera file (jaxvs.camera JSON; default camera.json) "
+                                              "or, with --hand-eye, the mount file (default mount.json)")
+    p.set_defaults(func=cmd_calibrate, out_kind="file")
+    p = sub.add_parser("bench", help="throughput of the closed loop, estimator and tuner vs a NumPy + filterpy baseline")
+    p.add_argument("--device", choices=("cpu", "gpu"), default="cpu")
+    p.add_argument("--out", default="bench.json", help="output JSON (a scaling plot is written next to it, .png)")
+    p.add_argument("--batches", type=bounded_int(1, 10**6), nargs="+", default=None,
+                   help="closed-loop batch sizes (default cpu: 1 16 256 1024 4096; gpu: 1 ... 100000)")
+    p.add_argument("--steps", type=bounded_int(2, 10**5), default=None, help="closed-loop steps per run (default cpu 150, gpu 1050)")
+    p.add_argument("--no-baseline", action="store_true", help="skip the NumPy + filterpy baseline")
+    p.add_argument("--no-tuning", action="store_true", help="skip the tuner's steps/s")
+    p.set_defaults(func=cmd_bench, out_kind="file")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "func", None) is None:
+        parser.print_help(sys.stderr)
+        return 2
+    kind = getattr(args, "out_kind", None)
+    try:
+        _resolve_defaults(args)
+        if getattr(args, "out", None) is not None:
+            check_outputs_not_inputs(args)
+    except (CLIError, ValueError) as exc:
+        print(f"jaxvs {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    compiles = args.command in _COMPILING_COMMANDS
+    if compiles:
+        _compile_setup(args)
+    try:
+        if kind == "folder":
+            check_writable_folder(args.out, "--out")
+            with OutputLock(args.out, f"jaxvs {args.command}"):
+                return int(args.func(args))
+        if kind == "file":
+            check_writable_file(args.out, "--out")
+        return int(args.func(args))
+    except (CLIError, ValueError, OSError, OverflowError, RecursionError) as exc:
+        # Bad input, a file that cannot be read or written: one line, exit 2.
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"jaxvs {args.command}: error: {message[:2000]}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"jaxvs {args.command}: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        if compiles:
+            from ..compilation import report_compiles
+
+            report_compiles(False)
+
+
+def _resolve_defaults(args) -> None:
+    """Defaults that depend on other flags, and flags a mode would ignore."""
+    if hasattr(args, "scenario_default"):
+        given = args.scenario is not None
+        if args.command == "evaluate" and (args.compare or args.faults is not None):
+            mode = "--compare (exp1, exp2 and random runs)" if args.compare else "--faults (exp1 runs)"
+            for flag, value in (("--scenario", args.scenario), ("--switch", args.switch)):
+                if value is not None:
+                    raise CLIError(f"{flag} is not used by {mode}; leave it out")
+            if args.compare:
+                exp2_cut_warning(args.duration, " (the --compare scenario)")
+        args.scenario = args.scenario if given else args.scenario_default
+        if args.scenario == "exp2" and not (args.command == "evaluate" and (args.compare or args.faults is not None)):
+            exp2_cut_warning(args.duration, "")
+    if args.command == "reproduce":
+        args.form = args.form or "implicit"
+    if args.command == "calibrate":
+        if args.out is None:
+            args.out = "mount.json" if args.hand_eye else "camera.json"
+        if not args.hand_eye and (args.camera or args.joints):
+            raise CLIError("--camera and --joints are used with --hand-eye; leave them out")
+        if args.hand_eye and (args.fix_k3 or args.fix_tangential):
+            raise CLIError("--fix-k3 / --fix-tangential apply to the camera calibration, not --hand-eye")
+
+
+#: Commands that compile the loop (bench is left out: it measures compile time).
+_COMPILING_COMMANDS = ("simulate", "evaluate", "tune", "reproduce", "identify")
+
+
+def _compile_setup(args) -> None:
+    """The persistent compilation cache (unless --no-compile-cache or
+    JAXVS_COMPILE_CACHE=0) and "compiling ..." lines (unless --quiet)."""
+    from .. import compilation
+
+    if not (args.no_compile_cache or compilation.cache_disabled_by_env()):
+        try:
+            compilation.enable_cache()
+        except ValueError as exc:  # an unwritable cache folder must not stop the run
+            print(f"jaxvs {args.command}: warning: {exc}; running without the compile cache", file=sys.stderr)
+    if not getattr(args, "quiet", False):
+        compilation.report_compiles()
+
+
+# What the single-module cli offered, importable as before.
+from ._common import EXIT_DIVERGED, MAX_DURATION, MAX_RUNS, MIN_DURATION, PAPER_FRAME_RATE, sim_config_of  # noqa: E402
+from .reproduce import PAPER_TABLE2, PAPER_TABLE3  # noqa: E402
+
+_SENSING_CHOICES, _ARM_CHOICES, _sim_config = SENSING_CHOICES, ARM_CHOICES, sim_config_of
+
+__all__ = ["main", "build_parser", "CLIError", "EXIT_DIVERGED", "MAX_SEED", "MAX_RUNS", "MIN_DURATION", "MAX_DURATION",
+           "PAPER_FRAME_RATE", "PAPER_TABLE2", "PAPER_TABLE3"]

@@ -1,0 +1,137 @@
+"""``jaxvs servo``: the servo runtime on a recorded video or a live camera."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from .._io_util import jsonable
+from ._common import CLIError
+from .simulate import render_target
+
+
+def read_joints(path, n_frames: int, n_joints: int):
+    """Joint positions (n_frames, n_joints) from a trace .npz (key q) or a CSV of rows."""
+    import numpy as np
+
+    path = Path(path)
+    if not path.is_file():
+        raise CLIError(f"--joints: no such file {path}")
+    try:
+        if path.suffix.lower() == ".npz":
+            with np.load(path) as data:
+                if "q" not in data:
+                    raise CLIError(f"--joints: {path} has no array 'q' (a jaxvs simulate trace.npz has)")
+                q = np.asarray(data["q"], np.float64)
+        else:
+            q = np.loadtxt(path, delimiter=",", ndmin=2, comments="#")
+    except (OSError, ValueError) as exc:
+        raise CLIError(f"--joints: cannot read {path}: {exc}") from exc
+    if q.ndim != 2 or q.shape[1] != n_joints or q.shape[0] < n_frames or not np.all(np.isfinite(q[:n_frames])):
+        raise CLIError(f"--joints: expected at least {n_frames} rows of {n_joints} finite joint positions, got shape {q.shape}")
+    return q[:n_frames]
+
+
+_SERVO_COLUMNS = (["frame", "timestamp", "status", "n_visible"] + [f"twist_{a}" for a in ("vx", "vy", "vz", "wx", "wy", "wz")]
+                  + [f"qdot_{i}" for i in range(6)] + [f"u_{a}" for a in ("x", "y", "z", "A", "B")]
+                  + [f"pose_{a}" for a in ("X", "Y", "Z", "roll", "pitch", "yaw")] + [f"error_{a}" for a in ("x", "y", "z", "A", "B")])
+
+
+def cmd_servo(args) -> int:
+    import warnings
+
+    import numpy as np
+
+    from .._io_util import atomic_write_json, atomic_write_text
+    from .._progress import progress_bar
+    from ..camera import default_target
+    from ..runtime import STATUSES, Servo
+    from ..servo_log import MIN_LOG_FRAMES, LogRecorder
+    from ..sim.metrics import REPORT_SCALE
+    from ..vision import VideoWriter, draw_overlay
+    from ..vision.capture import FrameSource
+
+    try:
+        source = FrameSource(video=args.video, capture=args.capture, fps=args.fps, timestamps=args.timestamps,
+                             max_frames=args.max_frames)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    with source:
+        frames = iter(source)
+        first = next(frames, None)
+        if first is None:
+            raise CLIError(f"--{'capture' if source.live else 'video'}: {source.name} has no readable frame")
+        target = render_target(args.target)
+        try:
+            servo = Servo(args.params, camera=args.camera, target=np.asarray(default_target()) if target is None else target,
+                          controller=args.controller, allow_unlimited=args.allow_unlimited, latency=args.latency)
+        except ValueError as exc:
+            text = str(exc)
+            flag = "--camera" if text.startswith("camera") else "--latency" if text.startswith("latency") else "--params"
+            raise CLIError(f"{flag}: {text.split(': ', 1)[-1]}") from exc
+        cam = servo.camera
+        if first[0].shape[:2] != (cam.height, cam.width):
+            raise CLIError(f"--camera: the camera is {cam.width}x{cam.height} but the frames are "
+                           f"{first[0].shape[1]}x{first[0].shape[0]}")
+        joints = None if args.joints is None else read_joints(args.joints, max(source.n_frames or 1, 1), servo.robot.n_joints)
+        q = np.asarray(servo.robot.home, np.float64)
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        points = np.asarray(servo.config.estimator.points_obj)
+        rows, records = [], []
+        recorder = LogRecorder(servo.camera, points, servo.robot.name, float(servo.config.dt), source="jaxvs servo")
+        fps = source.fps if source.fps > 0 else 1.0 / float(servo.config.dt)
+        bar = progress_bar(total=source.n_frames, desc="servo " + ("live" if source.live else "replay"), unit="frame",
+                           disable=args.quiet)
+        last_t, last_qdot = None, None
+        with VideoWriter(out / "annotated.mp4", fps, cam.size) as writer, warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RuntimeWarning)
+            for k, (bgr, t) in enumerate(_chain(first, frames)):
+                if bgr.shape[:2] != (cam.height, cam.width):
+                    raise CLIError(f"--video: frame {k} is {bgr.shape[1]}x{bgr.shape[0]}, the camera {cam.width}x{cam.height}")
+                rgb = np.ascontiguousarray(bgr[:, :, ::-1])
+                if joints is not None:
+                    if k >= joints.shape[0]:
+                        raise CLIError(f"--joints: {joints.shape[0]} rows for a video of more frames")
+                    q = joints[k]
+                elif last_t is not None:  # an ideal robot: it ran the last command's joint velocities until now
+                    q = q + last_qdot * min(t - last_t, servo.timeout)
+                det = servo.detect(rgb)
+                cmd = servo.update(det, q, t)
+                recorder.add(t, det.pixels, det.visible, q, cmd.joint_velocities, cmd.status)
+                last_t, last_qdot = t, np.asarray(cmd.joint_velocities)
+                records.append(cmd.as_dict())
+                rows.append([cmd.frame, f"{cmd.timestamp:.9g}", cmd.status, cmd.n_visible]
+                            + [f"{v:.9g}" for v in (*cmd.twist, *cmd.joint_velocities, *cmd.u, *cmd.pose, *cmd.error)])
+                e = np.nan_to_num(cmd.error) * REPORT_SCALE
+                text = (f"t {cmd.timestamp:5.2f} s  {cmd.status}  e x {e[0]:+.1f} y {e[1]:+.1f} z {e[2]:+.1f} cm  "
+                        f"A {e[3]:+.1f} B {e[4]:+.1f} deg")
+                writer.write(draw_overlay(rgb, det, cam, points, np.nan_to_num(cmd.pose, nan=0.0), text=text))
+                bar.update(1)
+        bar.close()
+    notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    for note in notes:
+        print(f"jaxvs servo: warning: {note}", file=sys.stderr)
+    csv = ",".join(_SERVO_COLUMNS) + "\n" + "".join(",".join(str(v) for v in r) + "\n" for r in rows)
+    atomic_write_text(out / "commands.csv", csv)
+    if len(recorder) >= MIN_LOG_FRAMES:
+        recorder.log().save(out / "servo_log.npz")
+    counts = {s: sum(r["status"] == s for r in records) for s in STATUSES}
+    atomic_write_json(out / "commands.json", jsonable({
+        "video": args.video, "capture": args.capture, "params": str(args.params), "camera": args.camera, "joints": args.joints,
+        "timestamps": args.timestamps, "fps": fps, "latency_s": servo.latency,
+        "frames": len(records), "status_counts": counts, "timeout_s": servo.timeout, "warnings": notes,
+        "response": servo.response,
+        "units": {"twist": "camera optical frame: m/s (vx, vy, vz), rad/s (wx, wy, wz)", "joint_velocities": "m/s (gantry), rad/s",
+                  "u": "x, y, z m/s; A, B rad/s", "pose": "target in the camera frame: m, rad", "error": "m, rad"},
+        "commands": records}))
+    print(f"{len(records)} frames of {source.name}" + ("" if source.live else f" at {fps:g} fps") + ": "
+          + ", ".join(f"{v} {s}" for s, v in counts.items()))
+    print(f"wrote {out}/: commands.csv, commands.json, annotated.mp4"
+          + (", servo_log.npz (jaxvs identify takes it)" if len(recorder) >= MIN_LOG_FRAMES else ""))
+    return 0
+
+
+def _chain(first, rest):
+    yield first
+    yield from rest
