@@ -1,0 +1,272 @@
+"""The tuning run's data: run sets, the loop and limits a config implies, and the :class:`TuningProblem`."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxvs import control as C
+from jaxvs import sim
+from jaxvs.camera import PAPER_FRAME_RATE
+from jaxvs.io import load_camera
+from jaxvs.sim import scenarios as S
+from jaxvs.sim.mismatch import NO_MISMATCH, PEAK_SPEED, Mismatch, come_to_rest, frames_needed, speed_up
+
+from ._objective import NORM_FLOOR, objective_jit, objective_run_terms_jit, physical, saturate, weighted
+
+from ._config import TuneConfig, rest_frames
+
+__all__ = ["make_dataset", "initial_gains", "fault_capacity", "sim_config_for", "gain_limits", "concrete_gains", "make_sets",
+           "take_runs", "TuningProblem", "make_problem", "SET_CHUNK"]
+
+
+#: Trajectories per call of the scenario generator: every run set is built
+#: in calls of this size (the last one padded), so one compile serves them all.
+SET_CHUNK = 16
+
+
+def make_dataset(n: int, seed: int, duration: float, dtype=np.float32, robot=None):
+    """n random smooth trajectories and n noise keys from ``seed`` (placed
+    for ``robot``'s camera at its HOME, :func:`jaxvs.sim.scenarios.for_robot`).
+    Built in calls of :data:`SET_CHUNK` trajectories (each trajectory is a
+    function of its own key only)."""
+    k_traj, k_noise = jax.random.split(jax.random.key(seed))
+    steps = int(round(duration * PAPER_FRAME_RATE))
+    keys = jax.random.split(k_traj, n)
+    parts = []
+    for a in range(0, n, SET_CHUNK):
+        idx = np.arange(a, a + SET_CHUNK)
+        real = int(np.sum(idx < n))
+        idx[real:] = 0  # the last call is padded with the first key's trajectory, dropped below
+        parts.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:real], S.random_smooth_batch(keys[idx], steps)))
+    trajs = jax.tree_util.tree_map(lambda *x: np.concatenate(x), *parts)
+    if robot is not None:
+        trajs = S.for_robot(trajs, robot)
+    trajs = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype), trajs)
+    return trajs, jax.random.split(k_noise, n)
+
+
+def initial_gains(config: "TuneConfig", controller=None):
+    """Where tuning starts: Table 1 (SMC), ViSP's adaptive gain (PBVS), or a
+    controller object's ``initial_params()``."""
+    if controller is not None:
+        return controller.initial_params()
+    return C.VISP_ADAPTIVE if config.controller == "pbvs" else C.paper_gains(config.switch)
+
+
+def fault_capacity(config: "TuneConfig") -> int:
+    return max(config.mismatch.max_latency, config.test_mismatch.max_latency)
+
+
+def sim_config_for(config: "TuneConfig", dtype=np.float32, controller=None, robot=None):
+    extra = {} if robot is None else {"robot": robot}
+    if config.camera is not None:
+        extra["camera"] = load_camera(config.camera)
+    return sim.default_sim_config(law=config.law, switch=config.switch,
+                                  controller=config.controller if controller is None else controller,
+                                  sensing=config.sensing, arm=config.arm, desired_pose=S.DESIRED_POSE.astype(dtype),
+                                  max_fault_latency=fault_capacity(config), estimator_gradient=config.gradient, **extra)
+
+
+def gain_limits(config: "TuneConfig", controller=None, robot=None):
+    """(GainLimits, CommandLimits or None) of a config: beta_max from
+    ``config.beta_max`` or the robot's and camera's command limits, the
+    sampled-data cap for the sat switch; (None, None) for PBVS and custom
+    controllers (no switching gain). ValueError naming ``beta_max`` where
+    phi + beta0 cannot fit under it."""
+    if controller is not None or config.controller != "smc":
+        return None, None
+    cmd = None
+    sim_config = sim_config_for(config, robot=robot)
+    if config.beta_max is not None:
+        beta_max = config.beta_max
+    else:
+        cmd = sim.command_limits(sim_config, robot_margin=config.robot_margin, max_image_motion=config.max_image_motion)
+        beta_max = {"robot+camera": cmd.beta_max, "robot": cmd.robot, "camera": cmd.camera}[config.command_bound]
+    dt = 1.0 / PAPER_FRAME_RATE if (config.discrete_condition and config.switch == "sat") else None
+    # The condition allows for the simulated arm's own latency and servo lag
+    # (config.arm: the paper's by default, for every law).
+    limits = C.GainLimits(beta_max=beta_max, dt=dt, law=config.law, min_margin=config.min_discrete_margin,
+                          latency=sim_config.latency, servo_time_constant=sim_config.servo_time_constant)
+    limits.check(config.phi, name="beta_max (TuneConfig.beta_max or the robot's and camera's command limits)")
+    return limits, cmd
+
+
+def concrete_gains(gains):
+    """The same gains (any parameter pytree) with float64 NumPy leaves (exact export)."""
+    return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), gains)
+
+
+def _mismatch_data(mismatch: Mismatch, n: int, seed: int, duration: float, dtype, robot=None, top_speed=None, rest_frames=0):
+    """(trajectories, keys, one Faults per run) of a run set: random smooth
+    trajectories played at the drawn target speeds (:func:`~jaxvs.sim.speed_up`).
+    ``top_speed``: the fastest speed factor of any set built alongside (the
+    source trajectories' length depends on it only, so every set and seed
+    has the same source shapes: one compile of the generator)."""
+    faults, speed = mismatch.sample(jax.random.key(seed + 7919), n, dtype)
+    n_steps = int(round(duration * PAPER_FRAME_RATE))
+    top = max(mismatch.target_speed[1] / PEAK_SPEED, 1.0) if top_speed is None else top_speed
+    long_duration = frames_needed(n_steps, top) / PAPER_FRAME_RATE
+    trajs, keys = make_dataset(n, seed, long_duration, dtype, robot)
+    return come_to_rest(speed_up(trajs, speed, n_steps), rest_frames), keys, faults
+
+
+def make_sets(config: TuneConfig, dtype=np.float32, robot=None) -> dict:
+    """The four run sets of a config, each (trajectories, keys, faults):
+    "train" and "val" (seeds ``seed``, ``seed + 1000``) with the training
+    mismatch drawn per run, "test" (``seed + 2000``) nominal and
+    "test_mismatch" (``seed + 3000``) with ``config.test_mismatch``; all
+    disjoint."""
+    out = {}
+    top = max(config.mismatch.target_speed[1] / PEAK_SPEED, config.test_mismatch.target_speed[1] / PEAK_SPEED, 1.0)
+    for name, n, offset, mm in (("train", config.train_runs, 0, config.mismatch), ("val", config.val_runs, 1000, config.mismatch),
+                                ("test", config.test_runs, 2000, NO_MISMATCH),
+                                ("test_mismatch", config.test_runs, 3000, config.test_mismatch)):
+        out[name] = _mismatch_data(mm, n, config.seed + offset, config.duration, dtype, robot, top, rest_frames(config))
+    return out
+
+
+def take_runs(data, idx):
+    """Runs ``idx`` (indices or a slice) of every leaf of a run set's pytree."""
+    return jax.tree_util.tree_map(lambda x: x[idx], data)
+
+
+@dataclasses.dataclass
+class TuningProblem:
+    """One config's tuning problem, shared by the gradient tuner and the
+    gradient-free baselines: the simulation (``sim_config``), the
+    parametrization (``limits``, ``controller``), the run sets
+    (:func:`make_sets`), the starting gains (``start``: the initial gains
+    brought inside ``limits``) and the terms' normalization (``norm``)."""
+
+    config: TuneConfig
+    dtype: type
+    sim_config: object
+    controller: object
+    limits: object
+    command_limits: object
+    initial: object
+    start: object
+    norm: np.ndarray | None
+    run_objective: object = None
+    robot: object = None
+    _sets: dict | None = None
+
+    @property
+    def sets(self) -> dict:
+        """The run sets (:func:`make_sets`), built on first use (so a
+        checkpoint from another run is refused before anything compiles)."""
+        if self._sets is None:
+            self._sets = make_sets(self.config, self.dtype, self.robot)
+        return self._sets
+
+    def physical(self, raw):
+        return physical(raw, self.config.phi, self.controller, self.limits)
+
+    def to_raw(self, gains):
+        if self.limits is not None:
+            return self.limits.to_raw(gains)
+        return gains.to_raw() if self.controller is None else self.controller.to_raw(gains)
+
+    def raw0(self):
+        return self.raw_of(self.start)
+
+    _DEFAULT = object()
+
+    def run_terms(self, raw, name: str, limits=_DEFAULT) -> np.ndarray:
+        """Each run's raw terms (n, 6) of raw gains on run set ``name``, in
+        validation-sized chunks (the validation's compiled program).
+        ``limits``: the parametrization (default this problem's)."""
+        limits = self.limits if limits is TuningProblem._DEFAULT else limits
+        trajs, keys, faults = self.sets[name]
+        n, step = int(keys.shape[0]), self.config.val_runs
+        chunks = [(i, i + step) for i in range(0, n, step)] if n % step == 0 else [(0, n)]
+        return np.concatenate([np.asarray(objective_run_terms_jit(raw, self.sim_config, take_runs(trajs, slice(a, b)), keys[a:b],
+                                                                  self.config.phi, faults=take_runs(faults, slice(a, b)),
+                                                                  limits=limits), np.float64) for a, b in chunks])
+
+    def terms(self, raw, name: str, limits=_DEFAULT, form: str | None = None) -> np.ndarray:
+        """Mean terms (6,) of raw gains on run set ``name``, each run's terms
+        counted as the objective counts them (:func:`saturate` with this
+        problem's normalization; ``form`` default ``config.objective``)."""
+        return np.mean(self.count(self.run_terms(raw, name, limits), form), 0)
+
+    def count(self, run_terms, form: str | None = None) -> np.ndarray:
+        """Per-run raw terms as the objective ``form`` (default ``config.objective``) counts them."""
+        return np.asarray(saturate(run_terms, self.norm, self.config.objective if form is None else form), np.float64)
+
+    def run_losses(self, raw, name: str) -> np.ndarray:
+        """Each run's objective (n,) of raw gains on run set ``name`` (their
+        mean is :meth:`loss`; what the intervals and paired tests resample)."""
+        return np.asarray(weighted(self.count(self.run_terms(raw, name)), self.config.weights, self.norm), np.float64)
+
+    def loss(self, raw, name: str = "val") -> float:
+        """The objective of raw gains on run set ``name`` ("val" for validation)."""
+        if self.run_objective is not None:
+            trajs, keys, faults = self.sets[name]
+            return float(objective_jit(raw, self.sim_config, trajs, keys, self.config.weights, self.config.phi,
+                                       self.run_objective, faults=faults, limits=self.limits))
+        return float(weighted(self.terms(raw, name), self.config.weights, self.norm))
+
+    def gains_run_terms(self, gains, name: str) -> np.ndarray:
+        """Each run's raw terms (n, 6) of physical gains (any: Table 1's
+        explicit-law eps may lie outside the limits) on run set ``name``."""
+        try:
+            return self.run_terms(self.raw_of(gains), name)
+        except ValueError:  # outside the limits (GainLimits.to_raw refuses): the plain map
+            pass
+        raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, self.dtype),
+                                     gains.to_raw() if self.controller is None else self.controller.to_raw(gains))
+        return self.run_terms(raw, name, limits=None)
+
+    def gains_terms(self, gains, name: str) -> np.ndarray:
+        """The mean terms (6,) of physical gains on run set ``name`` (as :meth:`terms` counts them)."""
+        return np.mean(self.count(self.gains_run_terms(gains, name)), 0)
+
+    def gains_run_losses(self, gains, name: str) -> np.ndarray:
+        """Each run's objective (n,) of physical gains on run set ``name``."""
+        return np.asarray(weighted(self.count(self.gains_run_terms(gains, name)), self.config.weights, self.norm), np.float64)
+
+    def gains_loss(self, gains, name: str) -> float:
+        """:meth:`gains_terms` weighted with this problem's normalization."""
+        return float(weighted(self.gains_terms(gains, name), self.config.weights, self.norm))
+
+    @property
+    def normalized(self) -> bool:
+        """Whether the objective divides its terms by their starting values."""
+        return self.config.normalize and self.run_objective is None
+
+    def normalize(self):
+        """Compute ``norm``: each term at the start on the training set
+        (floored at :data:`NORM_FLOOR`; 1 for a term that is 0 there, e.g.
+        PBVS's Lyapunov term)."""
+        if self.normalized:
+            raw_terms = np.mean(self.run_terms(self.raw0(), "train"), 0)
+            norm = np.where(raw_terms > np.asarray(NORM_FLOOR), raw_terms, np.asarray(NORM_FLOOR))
+            self.norm = np.where(raw_terms == 0, 1.0, norm)
+        return self.norm
+
+    def raw_of(self, gains):
+        return jax.tree_util.tree_map(lambda x: jnp.asarray(x, self.dtype), self.to_raw(gains))
+
+
+def make_problem(config: TuneConfig, initial=None, *, controller=None, robot=None, run_objective=None,
+                 normalize: bool = True) -> TuningProblem:
+    """The :class:`TuningProblem` of a config (call inside
+    ``jax.enable_x64(config.float64)``): run sets, limits, start and the
+    normalization (one forward pass of the start on the training set;
+    ``normalize=False`` leaves it to :meth:`TuningProblem.normalize`)."""
+    dtype = np.float64 if config.float64 else np.float32
+    sim_config = sim_config_for(config, dtype, controller, robot)
+    limits, cmd = gain_limits(config, controller, robot)
+    initial = initial_gains(config, controller) if initial is None else initial
+    start = initial if limits is None else limits.project(initial)
+    problem = TuningProblem(config=config, dtype=dtype, sim_config=sim_config, controller=controller, limits=limits,
+                            command_limits=cmd, initial=initial, start=start, norm=None, run_objective=run_objective,
+                            robot=robot)
+    if normalize:
+        problem.normalize()
+    return problem
