@@ -80,14 +80,11 @@ import numpy as np
 from . import camera as camera_mod
 from ._validate import check_finite, check_positive, check_shape
 from .estimation import gate as gate_mod
-from .servo_log import LogRecorder, ServoLog
+from .servo_log import STATUSES, LogRecorder, ServoLog
 from .vision.loop import compiled_frame_step
 
 __all__ = ["Servo", "Command", "STATUSES", "DEFAULT_TIMEOUT_FRAMES", "ServoLog", "LogRecorder"]
 
-#: The statuses of a :class:`Command` ("rejected": the frame gate refused
-#: the frame, or the command was not finite; ``Command.reason`` says which).
-STATUSES = ("tracking", "target lost", "stopped", "rejected")
 #: Default command time-out: three nominal frame periods (0.1 s at 30 fps).
 DEFAULT_TIMEOUT_FRAMES = 3
 #: Feature pixels are clipped to +-this [px] before the float32 step.

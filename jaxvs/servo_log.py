@@ -25,13 +25,16 @@ import numpy as np
 
 from ._io_util import atomic_savez
 
-__all__ = ["ServoLog", "LogRecorder", "LOG_SCHEMA", "LOG_SCHEMA_VERSION", "LOG_COLUMNS", "MIN_LOG_FRAMES"]
+__all__ = ["ServoLog", "LogRecorder", "STATUSES", "LOG_SCHEMA", "LOG_SCHEMA_VERSION", "LOG_COLUMNS", "MIN_LOG_FRAMES"]
 
 LOG_SCHEMA = "jaxvs.servo_log"
 LOG_SCHEMA_VERSION = 1
 #: The per-frame arrays of a log file, with their units.
 LOG_COLUMNS = {"t": "s", "pixels": "px", "visible": "bool", "joints": "m (gantry), rad", "commands": "m/s (gantry), rad/s",
                "status": "text"}
+#: The statuses of a :class:`Command` ("rejected": the frame gate refused
+#: the frame, or the command was not finite; ``Command.reason`` says which).
+STATUSES = ("tracking", "target lost", "stopped", "rejected")
 #: The fewest frames a log may hold (a second at 30 fps: identification needs more, and says so).
 MIN_LOG_FRAMES = 2
 _MAX_HEADER = 2**20
@@ -49,7 +52,7 @@ class ServoLog:
     markers (NaN where not seen); visible (N, n) bool; joints (N, J) [m, rad]
     read from the robot at the frame; commands (N, J) [m/s, rad/s] the joint
     velocities sent after the frame (zero while stopped); status (N,) the
-    runtime's status per frame (:data:`jaxvs.runtime.STATUSES`). camera: the
+    runtime's status per frame (:data:`STATUSES`). camera: the
     model camera's file fields (:func:`jaxvs.io.save_camera`'s keys
     width, height, fx, fy, cx, cy, dist_coeffs); points_obj (n, 3) [m] the
     target's markers in its own frame; robot: the robot's name; dt [s] the

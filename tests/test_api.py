@@ -7,10 +7,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _private_imports(path: Path) -> list[str]:
+def _private_imports(path: Path, source: str | None = None) -> list[str]:
     """``from X import _name`` where ``_name`` is not a private module, and
-    ``module._name`` attribute reads on an imported module."""
-    tree = ast.parse(path.read_text(), filename=str(path))
+    ``module._name`` attribute reads on an imported module (``source``: the
+    text of a module at ``path`` that need not exist)."""
+    tree = ast.parse(path.read_text() if source is None else source, filename=str(path))
     imported_modules = set()
     found = []
     for node in ast.walk(tree):
@@ -46,13 +47,10 @@ def test_no_module_imports_another_modules_private_names():
     assert len(files) > 40
     found = [hit for f in files for hit in _private_imports(f)]
     assert found == [], "\n".join(found)
-    # The check sees a private import when there is one.
+    # The check sees a private import when there is one (a module checked as if it were in jaxvs/sim; nothing is written).
     probe = ROOT / "jaxvs" / "sim" / "_probe_private_import.py"
-    try:
-        probe.write_text("from .closed_loop import _observe\nfrom . import closed_loop as cl\nx = cl._kinematics\n")
-        assert len(_private_imports(probe)) == 2
-    finally:
-        probe.unlink()
+    assert len(_private_imports(probe, "from .closed_loop import _observe\nfrom . import closed_loop as cl\nx = cl._kinematics\n")) == 2
+    assert _private_imports(probe, "from .. import _pytree\nfrom .closed_loop import rollout\n") == []
 
 
 def test_moved_names_keep_their_old_import_paths():
@@ -73,3 +71,91 @@ def test_moved_names_keep_their_old_import_paths():
     from jaxvs import camera, cli
 
     assert cli.PAPER_FRAME_RATE == camera.PAPER_FRAME_RATE and sim.default_sim_config().dt == 1.0 / camera.PAPER_FRAME_RATE
+
+
+def _import_graph(sources: dict) -> dict:
+    """module -> the package modules it imports, anywhere in its text (a
+    function's deferred import included), from {module name: (path, source)}."""
+    graph = {}
+    for name, (path, text) in sources.items():
+        package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+        edges = set()
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.ImportFrom):
+                parts = package.split(".")
+                base = (".".join(parts[:len(parts) - (node.level - 1)] + ([node.module] if node.module else []))
+                        if node.level else node.module)
+                for a in node.names:
+                    edges.add(f"{base}.{a.name}" if f"{base}.{a.name}" in sources else base)
+            elif isinstance(node, ast.Import):
+                edges.update(a.name for a in node.names)
+        graph[name] = {e for e in edges if e in sources and e != name}
+    return graph
+
+
+def _cycles(graph: dict) -> list:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index, low, stack, on, found, counter = {}, {}, [], set(), [], [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return found
+
+
+def _package_sources() -> dict:
+    out = {}
+    for d in ("jaxvs", "tuning"):
+        for p in sorted((ROOT / d).rglob("*.py")):
+            name = ".".join(p.relative_to(ROOT).with_suffix("").parts)
+            out[name[: -len(".__init__")] if name.endswith(".__init__") else name] = (p, p.read_text())
+    return out
+
+
+def test_the_package_has_no_import_cycles():
+    sources = _package_sources()
+    assert len(sources) > 60
+    assert _cycles(_import_graph(sources)) == []
+    # The check finds a cycle through a deferred import.
+    probe = {**sources, "jaxvs.sim.scenarios": (sources["jaxvs.sim.scenarios"][0],
+                                                sources["jaxvs.sim.scenarios"][1] + "\ndef f():\n    from .closed_loop import rollout\n")}
+    assert any("jaxvs.sim.scenarios" in c for c in _cycles(_import_graph(probe)))
+
+
+def test_importing_jaxvs_sim_loads_no_plotting():
+    import subprocess
+    import sys
+
+    code = ("import sys, jaxvs.sim, jaxvs.sim.compare, jaxvs.sim.robustness; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib' or m in ('jaxvs.reports', 'jaxvs.plots')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    assert out.strip() == "[]", out
+    # The report functions moved to jaxvs.reports stay importable from their old modules.
+    from jaxvs import reports
+    from jaxvs.sim import compare, robustness
+
+    assert compare.format_comparison is reports.format_comparison and robustness.plot_robustness is reports.plot_robustness
+    with __import__("pytest").raises(AttributeError):
+        compare.no_such_name

@@ -11,6 +11,7 @@ from ._common import CLIError, gains_of, load_camera_flag, load_typed, sim_confi
 
 def cmd_compare(args) -> int:
     from .._io_util import atomic_write_json
+    from .. import reports
     from ..sim import compare as K
 
     smc = load_typed(args.params, "--params", "Gains") if args.params else None
@@ -23,14 +24,15 @@ def cmd_compare(args) -> int:
     out = Path(args.out)
     atomic_write_json(out, jsonable({"runs": args.runs, "seed": args.seed, "controllers": list(controllers),
                                      "gains_files": {"smc": args.params, "pbvs": args.pbvs_params}, "comparison": result}))
-    fig = K.plot_comparison(result, out.with_suffix(".png"))
-    print(K.format_comparison(result))
+    fig = reports.plot_comparison(result, out.with_suffix(".png"))
+    print(reports.format_comparison(result))
     print(f"wrote {out} and {fig}")
     return 0
 
 
 def cmd_faults(args) -> int:
     from .._io_util import atomic_write_json
+    from .. import reports
     from ..sim import robustness as R
 
     faults = None if args.faults in ([], ["all"]) else args.faults
@@ -44,8 +46,8 @@ def cmd_faults(args) -> int:
     report = R.robustness_report(gains, cfg, runs=args.runs, duration=args.duration or 5.0, seed=args.seed, faults=faults)
     out = Path(args.out)
     atomic_write_json(out, jsonable({"runs": args.runs, "seed": args.seed, "gains": list(gains), "report": report}))
-    fig = R.plot_robustness(report, out.with_suffix(".png"))
-    print(R.format_robustness(report))
+    fig = reports.plot_robustness(report, out.with_suffix(".png"))
+    print(reports.format_robustness(report))
     print(f"wrote {out} and {fig}")
     return 0
 

@@ -137,6 +137,7 @@ def cmd_reproduce(args) -> int:
         "",
     ]
     # Controllers compared on the same seeds (SMC vs classical PBVS).
+    from .. import reports
     from ..sim import compare as K
 
     if args.compare_runs == 0:
@@ -151,7 +152,7 @@ def cmd_reproduce(args) -> int:
                                        K.default_scenarios(n, args.seed, exp2_runs=max(1, min(n, 4))))
     tables["comparison"] = comparison
     atomic_write_json(out / "tables.json", jsonable(tables))
-    K.plot_comparison(comparison, out / "comparison.png")
+    reports.plot_comparison(comparison, out / "comparison.png")
     report += ["## SMC vs classical PBVS (same scenarios, same seeds)", "",
                "| scenario | controller | success | settling, worst axis [s] | RMS position [cm] | RMS angle [deg] | chattering, sum TV(u) | peak abs(u) |",
                "|---|---|---|---|---|---|---|---|"]

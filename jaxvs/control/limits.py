@@ -28,13 +28,12 @@ explicit-law eps, say) just inside first.
 from __future__ import annotations
 
 import dataclasses
-import functools
-import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .lyapunov import discrete_margin, discrete_rho_max
 from .smc import AXES, BETA0_MIN, N_AXES, PAPER_SURFACE_SCALE, Gains, RawGains, softplus_inverse
 
 __all__ = ["GainLimits", "discrete_rho_max", "DISCRETE_LAWS"]
@@ -45,43 +44,6 @@ DISCRETE_LAWS = ("implicit", "explicit", "explicit-relative", "law2", "paper")
 #: How far inside the set the bounded maps stay (relative), so that a
 #: round trip and float32 rounding never land on a bound.
 _INSIDE = 1e-6
-
-
-def discrete_rho_max(latency: int = 0, servo: float = 0.0) -> float:
-    """Largest per-sample loop gain rho for which the sampled loop converges
-    with ``d = latency`` frames of delay and a joint servo of time constant
-    ``servo`` frames (tau / T; 0: none).
-
-    Without a servo the loop is e_{k+1} = e_k - rho e_{k-d}, and the bound
-    is 2 sin(pi / (2 (2d + 1))) (Jury's test on z^{d+1} - z^d + rho; 2
-    without delay, 1 with one frame, 0.618 with two). With a servo the
-    arm's rate follows the delayed command through v_k = a v_{k-1} + (1 - a)
-    u_{k-d}, a = exp(-1 / servo) (:func:`jaxvs.sim.actuator.servo_step`),
-    and e_{k+1} = e_k - T v_k: the characteristic polynomial
-    (z - 1)(z - a) z^d + (1 - a) rho z, whose roots leave the unit circle
-    at the rho found here by bisection."""
-    if isinstance(latency, bool) or not isinstance(latency, int) or latency < 0:
-        raise ValueError(f"latency must be an integer number of frames >= 0, got {latency!r}")
-    if isinstance(servo, bool) or not np.isfinite(servo) or servo < 0:
-        raise ValueError(f"servo must be a time constant in frames >= 0, got {servo!r}")
-    if servo == 0:
-        return 2.0 * math.sin(math.pi / (2 * (2 * latency + 1)))
-    return _rho_max_servo(latency, math.exp(-1.0 / servo))
-
-
-def _stable(rho: float, latency: int, a: float) -> bool:
-    p = np.polymul(np.polymul([1.0, -1.0], [1.0, -a]), np.eye(1, latency + 1).ravel())  # (z - 1)(z - a) z^d
-    p[-2] += (1.0 - a) * rho  # + (1 - a) rho z
-    return bool(np.max(np.abs(np.roots(p))) < 1.0)
-
-
-@functools.lru_cache(maxsize=64)  # GainLimits asks on every rho_allowed / lambda_max / eps floor
-def _rho_max_servo(latency: int, a: float) -> float:
-    lo, hi = 0.0, 4.0 / (1.0 - a) + 4.0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if _stable(mid, latency, a) else (lo, mid)
-    return lo
 
 
 def _axes_tuple(name, value, positive=True):
@@ -208,8 +170,6 @@ class GainLimits:
 
     def margin(self, gains: Gains):
         """The sampled-data margin of ``gains`` (5,) with this set's dt, law and latency."""
-        from .lyapunov import discrete_margin
-
         if self.dt is None:
             return np.full(N_AXES, np.nan)
         return np.asarray(discrete_margin(gains, self.dt, self.law, np.asarray(self.surface_scale), latency=self.latency,

@@ -36,13 +36,17 @@ sign law ends in.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .smc import PAPER_SURFACE_SCALE, Gains
 
 __all__ = [
+    "discrete_rho_max",
     "lyapunov",
     "lyapunov_dot",
     "lyapunov_dot_fd",
@@ -155,13 +159,11 @@ def discrete_margin(gains: Gains, dt: float, law: str = "implicit", scale=PAPER_
     ``monotone`` rho_max = 1, no sign alternation), < 0 where it ends in a
     period-2 cycle of amplitude beta. ``latency`` d frames between the
     measurement and the command's execution: rho_max = 2 sin(pi / (2 (2d + 1)))
-    (:func:`jaxvs.control.limits.discrete_rho_max`; 1 for one frame, 0.618
+    (:func:`discrete_rho_max`; 1 for one frame, 0.618
     for two), where the delayed loop e_{k+1} = e_k - rho e_{k-d} starts to
     oscillate without bound. ``servo_time_constant`` [s]: the joint servo's
-    first-order lag (:func:`jaxvs.control.limits.discrete_rho_max` with
+    first-order lag (:func:`discrete_rho_max` with
     tau / dt frames; 0: the ideal arm)."""
-    from .limits import discrete_rho_max
-
     if monotone and (latency or servo_time_constant):
         raise ValueError("discrete_margin: monotone applies without latency and servo lag only")
     rho_max = 1.0 if monotone else discrete_rho_max(latency, float(servo_time_constant) / float(dt))
@@ -172,3 +174,40 @@ def discrete_chatter_band(gains: Gains, dt: float):
     """Half-width of the band the sign law's error ends in at period ``dt``:
     T beta / 2 per axis [m | rad]."""
     return 0.5 * dt * gains.beta
+
+
+def discrete_rho_max(latency: int = 0, servo: float = 0.0) -> float:
+    """Largest per-sample loop gain rho for which the sampled loop converges
+    with ``d = latency`` frames of delay and a joint servo of time constant
+    ``servo`` frames (tau / T; 0: none).
+
+    Without a servo the loop is e_{k+1} = e_k - rho e_{k-d}, and the bound
+    is 2 sin(pi / (2 (2d + 1))) (Jury's test on z^{d+1} - z^d + rho; 2
+    without delay, 1 with one frame, 0.618 with two). With a servo the
+    arm's rate follows the delayed command through v_k = a v_{k-1} + (1 - a)
+    u_{k-d}, a = exp(-1 / servo) (:func:`jaxvs.sim.actuator.servo_step`),
+    and e_{k+1} = e_k - T v_k: the characteristic polynomial
+    (z - 1)(z - a) z^d + (1 - a) rho z, whose roots leave the unit circle
+    at the rho found here by bisection."""
+    if isinstance(latency, bool) or not isinstance(latency, int) or latency < 0:
+        raise ValueError(f"latency must be an integer number of frames >= 0, got {latency!r}")
+    if isinstance(servo, bool) or not np.isfinite(servo) or servo < 0:
+        raise ValueError(f"servo must be a time constant in frames >= 0, got {servo!r}")
+    if servo == 0:
+        return 2.0 * math.sin(math.pi / (2 * (2 * latency + 1)))
+    return _rho_max_servo(latency, math.exp(-1.0 / servo))
+
+
+def _stable(rho: float, latency: int, a: float) -> bool:
+    p = np.polymul(np.polymul([1.0, -1.0], [1.0, -a]), np.eye(1, latency + 1).ravel())  # (z - 1)(z - a) z^d
+    p[-2] += (1.0 - a) * rho  # + (1 - a) rho z
+    return bool(np.max(np.abs(np.roots(p))) < 1.0)
+
+
+@functools.lru_cache(maxsize=64)  # GainLimits asks on every rho_allowed / lambda_max / eps floor
+def _rho_max_servo(latency: int, a: float) -> float:
+    lo, hi = 0.0, 4.0 / (1.0 - a) + 4.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _stable(mid, latency, a) else (lo, mid)
+    return lo

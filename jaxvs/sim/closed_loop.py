@@ -37,36 +37,13 @@ from ..robot.mjx import make_forward_kinematics
 from . import actuator, sensor
 from .config import (ARMS, CONTROLLERS, DEFAULT_ARM, DEFAULT_SENSING, ESTIMATOR_GRADIENTS, IDEAL_ARM, MAX_LATENCY, PAPER_ARM, RUNTIME_ARM, SENSING, STOP_AFTER_LOST,
                      Sensing, SimConfig, command, controller_of, default_sim_config)
+from .posture import camera_twist, error_from_pose, relative_pose
 from .records import Commanded, Estimated, Sensed, SimState, StepRecord, Trace
 from .scenarios import Trajectory
 from .sensor import Faults
 from .._precision import as_default_float, full_precision
 
 __all__ = ["Faults", "with_faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "sense", "estimate", "control", "actuate", "Sensed", "Estimated", "Commanded", "StepRecord", "init", "step_from_pixels", "init_from_pixels", "lead_estimate", "trace_from_records", "error_from_pose", "camera_twist", "relative_pose", "default_sim_config", "command", "controller_of", "CONTROLLERS", "STOP_AFTER_LOST", "PAPER_ARM", "IDEAL_ARM", "RUNTIME_ARM", "ARMS", "DEFAULT_ARM", "MAX_LATENCY", "ESTIMATOR_GRADIENTS"]
-
-
-def error_from_pose(pose, desired_pose):
-    """The paper's 5 task errors (5,): position minus desired [m], then A, B of
-    R_desired^T R [rad]."""
-    pose = jnp.asarray(pose)
-    desired_pose = jnp.asarray(desired_pose, pose.dtype)
-    R = geometry.euler_to_matrix(pose[3], pose[4], pose[5])
-    R_d = geometry.euler_to_matrix(desired_pose[3], desired_pose[4], desired_pose[5])
-    return jnp.concatenate([pose[:3] - desired_pose[:3], geometry.orientation_error(R, R_d)])
-
-
-def relative_pose(T_wc, world_pose):
-    """The target's pose (6,) in the camera frame for the camera pose T_wc (4, 4) and the target's world pose (6,)."""
-    T_wt = geometry.pose_to_transform(world_pose)
-    return geometry.transform_to_pose(geometry.invert(T_wc) @ T_wt)
-
-
-def camera_twist(u, p_hat):
-    """Camera twist (6,) [nu, omega] in the camera frame for the command u (5,)
-    on (x, y, z, A, B) with the target at p_hat (3,) [m] (step 5 of the loop)."""
-    omega = jnp.stack([jnp.zeros_like(u[0]), -u[4], -u[3]])
-    nu = -u[:3] - jnp.cross(omega, p_hat)
-    return jnp.concatenate([nu, omega])
 
 
 def _pose_rate_from_twist(pose_hat, twist):

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 from .._precision import as_default_float, full_precision
 from ..estimation import gate
 from ..robot import ik_step
-from ..servo_log import ServoLog
+from ..servo_log import STATUSES, ServoLog
 from . import closed_loop as cl
 from .config import SimConfig
 from .scenarios import Trajectory
@@ -62,8 +62,6 @@ def record_log(params, config: SimConfig, trajectory: Trajectory, key, faults: F
     later, before its servo lag) and the runtime's status. ``faults`` holds
     one run's values (scalars). Timestamps are
     ``k * config.dt``; the camera, markers and robot are the model's."""
-    from ..runtime import STATUSES
-
     config = cl.with_faults(config, faults)
     if faults is not None and int(np.max(np.asarray(faults.latency))) > config.max_fault_latency:
         raise ValueError(f"faults.latency ({faults.latency}) exceeds config.max_fault_latency ({config.max_fault_latency}): "

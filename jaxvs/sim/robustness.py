@@ -22,7 +22,6 @@ from .closed_loop import Faults, SimConfig
 from .compare import summarize
 from .metrics import MetricsConfig
 from .monte_carlo import evaluate
-from ..reports import format_robustness, plot_robustness  # moved to jaxvs.reports; kept importable here
 
 __all__ = ["FAULT_LEVELS", "robustness_report", "format_robustness", "plot_robustness"]
 
@@ -94,3 +93,16 @@ def robustness_report(gains: dict, base_config: SimConfig, *, runs: int = 16, du
             name: _summary(evaluate(g, cfg, trajectories(speed), keys, metrics_config=metrics_config), metrics_config)
             for name, g in gains.items()}
     return out
+
+
+_MOVED_TO_REPORTS = ('format_robustness', 'plot_robustness')
+
+
+def __getattr__(name):
+    """The report functions moved to :mod:`jaxvs.reports` stay importable
+    here, loaded on first use (so that importing :mod:`jaxvs.sim` loads no plotting)."""
+    if name in _MOVED_TO_REPORTS:
+        from .. import reports
+
+        return getattr(reports, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

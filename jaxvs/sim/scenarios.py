@@ -21,6 +21,7 @@ from ..camera import PAPER_FRAME_RATE
 from .._validate import check_choice, check_finite, check_int, check_positive, check_shape
 from ..robot import forward_kinematics
 from ..robot.description import RV2AJ, Robot
+from .posture import DESIRED_POSE
 
 #: Least joint margin [rad] random_smooth keeps by default (10 deg;
 #: :data:`jaxvs.sim.workspace.REACH_MARGIN`, which is this value).
@@ -53,8 +54,6 @@ __all__ = [
 
 #: The paper's Exp. I start: X 9 cm, Y 6.5 cm, Z 28 cm, A -25 deg, B 0 (Table 2).
 EXP1_INITIAL = np.array([0.09, 0.065, 0.28, np.deg2rad(-25.0), 0.0, 0.0])
-#: The desired relative pose: 18 cm straight ahead, aligned (Table 2's discussion).
-DESIRED_POSE = np.array([0.0, 0.0, 0.18, 0.0, 0.0, 0.0])
 
 
 @jax.tree_util.register_dataclass
@@ -308,7 +307,7 @@ _REACH_CHUNK = 256
 
 @jax.jit
 def _margin_chunk(poses):
-    from .workspace import joint_margin  # here: workspace imports this module
+    from .posture import joint_margin
 
     margin, residual = joint_margin(poses)
     return margin, jnp.max(jnp.abs(residual), axis=-1)

@@ -26,12 +26,11 @@ import numpy as np
 
 from .. import camera as camera_mod
 from .. import geometry
-from ..robot import IKConfig, ik_step
+from ..robot import IKConfig
 from ..robot.description import RV2AJ, Robot
-from ..robot.kinematics import TASK_ROWS, forward_kinematics
-from .closed_loop import camera_twist, error_from_pose, relative_pose
+from .posture import DESIRED_POSE, joint_margin, solve
 from . import scenarios as scenarios_mod
-from .scenarios import DESIRED_POSE, Trajectory
+from .scenarios import Trajectory
 
 __all__ = ["MIN_DEPTH", "IMAGE_MARGIN", "REACH_TOLERANCE", "REACH_MARGIN", "check_desired_pose", "reach", "check_reachable",
            "joint_margin"]
@@ -55,9 +54,6 @@ REACH_MARGIN = scenarios_mod.REACH_MARGIN
 #: Frames of a batch the reach check solves (the first frames and the
 #: extremes of each world coordinate over the batch): one compile.
 _REACH_FRAMES = 16
-_REACH_ITERS = 120
-_REACH_DT = 0.1  # [s] per IK iteration
-_REACH_GAIN = 5.0  # [1/s]: half the error per iteration
 
 
 def check_desired_pose(desired_pose, camera, points_obj, *, name: str = "desired_pose") -> None:
@@ -82,52 +78,9 @@ def check_desired_pose(desired_pose, camera, points_obj, *, name: str = "desired
                          f"image less a {IMAGE_MARGIN:.0%} margin: the camera could not see the target there")
 
 
-def _solve(world_pose, desired_pose, ik: IKConfig, robot: Robot = RV2AJ):
-    """Residual error (5,) after driving the IK from HOME towards the camera
-    pose that sees ``world_pose`` at ``desired_pose``."""
-    return _posture(world_pose, desired_pose, ik, robot)[1]
-
-
-def _posture(world_pose, desired_pose, ik: IKConfig, robot: Robot = RV2AJ):
-    """(q (6,), residual error (5,)) where the IK, driven from HOME towards
-    the camera pose that sees ``world_pose`` at ``desired_pose``, stops."""
-    dtype = world_pose.dtype
-
-    def error(q):
-        rel = relative_pose(forward_kinematics(q, robot), world_pose)
-        return rel, error_from_pose(rel, desired_pose)
-
-    def body(_, q):
-        rel, e = error(q)
-        twist = camera_twist(-_REACH_GAIN * e, rel[:3])  # the loop's sign: e-dot = u
-        return ik_step(q, twist[jnp.array(TASK_ROWS)], _REACH_DT, ik, robot=robot)[0]
-
-    q = jax.lax.fori_loop(0, _REACH_ITERS, body, jnp.asarray(np.asarray(robot.home), dtype))
-    return q, error(q)[1]
-
-
-def joint_margin(relative_poses, desired_pose=DESIRED_POSE, *, robot: Robot = RV2AJ, ik: IKConfig = IKConfig()):
-    """For targets at ``relative_poses`` (..., 6) [m, rad] in the frame of
-    the camera at HOME: (margin (...,) [rad], residual (..., 5)). The loop's
-    IK (:func:`jaxvs.robot.ik_step`, with its null space and limits) drives
-    the camera from HOME to see each target at ``desired_pose``; margin is
-    the least distance of an arm joint (the carriage excluded) to its limits
-    where it stops, residual the task error left (non-zero: out of reach).
-    Traceable (jit, vmap); a kinematic bound, the closed loop's path between
-    poses may come closer."""
-    rel = jnp.asarray(relative_poses)
-    dtype = jnp.result_type(rel, float)
-    T_wc = forward_kinematics(jnp.asarray(np.asarray(robot.home), dtype), robot)
-    world = geometry.transform_to_pose(T_wc @ geometry.pose_to_transform(rel.reshape(-1, 6).astype(dtype)))
-    q, residual = jax.vmap(lambda wp: _posture(wp, jnp.asarray(desired_pose, dtype), ik, robot))(world)
-    lo, hi = jnp.asarray(np.asarray(robot.lower), dtype), jnp.asarray(np.asarray(robot.upper), dtype)
-    margin = jnp.min(jnp.minimum(q - lo, hi - q)[:, 1:], axis=1)
-    return margin.reshape(rel.shape[:-1]), residual.reshape(rel.shape[:-1] + (5,))
-
-
 @functools.partial(jax.jit, static_argnames="robot")
 def _solve_batch(world_poses, desired_pose, robot: Robot = RV2AJ):
-    return jax.vmap(lambda wp: _solve(wp, desired_pose, IKConfig(), robot))(world_poses)
+    return jax.vmap(lambda wp: solve(wp, desired_pose, IKConfig(), robot))(world_poses)
 
 
 def _frames(world_poses: np.ndarray) -> np.ndarray:
