@@ -28,7 +28,7 @@ import numpy as np
 
 from jaxvs.sim import closed_loop
 from tuning import TuneConfig
-from tuning._tune import make_problem, objective, take_runs
+from tuning import make_problem, objective, take_runs
 
 from ._common import RESULTS, best_of, machine_info, write_json
 

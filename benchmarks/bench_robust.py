@@ -30,7 +30,7 @@ from jaxvs import sim
 from jaxvs.sim.compare import summarize
 from jaxvs.stats import PairedComparison, bootstrap_interval
 from tuning import NO_MISMATCH, TuneConfig, tune
-from tuning._tune import sim_config_for
+from tuning import sim_config_for
 
 from ._common import RESULTS, machine_info, write_json
 

@@ -33,7 +33,7 @@ import numpy as np
 from jaxvs import sim
 from jaxvs.stats import PairedComparison
 from tuning import TuneConfig, gradient_free, tune
-from tuning._tune import sim_config_for
+from tuning import sim_config_for
 
 from ._common import RESULTS, machine_info, write_json
 

@@ -21,7 +21,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from tuning import TuneConfig, make_problem, objective
-from tuning._tune import take_runs
+from tuning import take_runs
 
 from ._common import RESULTS, machine_info, write_json
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from jaxvs import io
 from tuning import TuneConfig, held_out
-from tuning._tune import make_problem
+from tuning import make_problem
 
 from ._common import RESULTS, machine_info, write_json
 

@@ -159,3 +159,13 @@ def test_importing_jaxvs_sim_loads_no_plotting():
     assert compare.format_comparison is reports.format_comparison and robustness.plot_robustness is reports.plot_robustness
     with __import__("pytest").raises(AttributeError):
         compare.no_such_name
+
+
+def test_nothing_outside_tuning_imports_its_private_modules():
+    found = []
+    for d in ("jaxvs", "benchmarks", "notebooks"):
+        for p in sorted((ROOT / d).rglob("*.py")) + sorted((ROOT / d).rglob("*.ipynb")):
+            for i, line in enumerate(p.read_text().splitlines(), 1):
+                if "tuning._" in line and ("import" in line or "tuning._" in line.split("#")[0]):
+                    found.append(f"{p.relative_to(ROOT)}:{i}: {line.strip()[:100]}")
+    assert found == [], "\n".join(found)

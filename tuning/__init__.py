@@ -21,6 +21,15 @@ from ._tune import (
     TuningWarning as TuningWarning,
     OBJECTIVES as OBJECTIVES,
     run_cost_bound as run_cost_bound,
+    make_train_step as make_train_step,
+    take_runs as take_runs,
+    make_sets as make_sets,
+    sim_config_for as sim_config_for,
+    initial_gains as initial_gains,
+    saturate as saturate,
+    RUN_CAP as RUN_CAP,
+    DEFAULT_FINAL_REST as DEFAULT_FINAL_REST,
+    MIN_RESTING_DURATION as MIN_RESTING_DURATION,
 )
 from ._cli import check_out as check_out, held_out as held_out, load_tune_config as load_tune_config, run_tune as run_tune
 from ._baselines import BASELINE_METHODS as BASELINE_METHODS, gradient_free as gradient_free

@@ -121,7 +121,7 @@ def bench_tuning(device, steps: int = 5) -> dict:
     objective's forward pass alone: ``gradient_cost_ratio`` is what a
     trajectory-step costs with its gradient, in forward trajectory-steps."""
     from tuning import TuneConfig
-    from tuning._tune import make_problem, make_train_step, objective_jit, take_runs
+    from tuning import make_problem, make_train_step, objective_jit, take_runs
 
     config = TuneConfig()
     horizon = int(round(config.duration * PAPER_FRAME_RATE))

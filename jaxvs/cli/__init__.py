@@ -108,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=("smc", "pbvs"), default=None,
                    help="tune the sliding-mode gains (default) or the classical PBVS gains")
     from jaxvs.sim.mismatch import REST_RAMP, TRAIN_MISMATCH
-    from tuning._tune import DEFAULT_FINAL_REST, MIN_RESTING_DURATION, OBJECTIVES, RUN_CAP
+    from tuning import DEFAULT_FINAL_REST, MIN_RESTING_DURATION, OBJECTIVES, RUN_CAP
 
     p.add_argument("--mismatch", choices=("default", "none"), default=None,
                    help="train on model mismatch drawn per run (default, jaxvs.sim.mismatch.TRAIN_MISMATCH: "
