@@ -35,6 +35,14 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 # on an unknown flag) and inherited by the workers, kernels and CLI
 # subprocesses. JAXVS_TEST_XLA_DEFAULTS=1 keeps XLA's defaults.
 _LEGACY_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+# And LLVM's backend at optimization level 0 for the session: the same
+# programs compile in about half the time (the 8-run closed loop of 2 s:
+# 9.4 -> 4.3 s of compile, 2 cores) and run about 2x slower (0.06 -> 0.13 s),
+# which the suite's small runs do not feel; results round differently in
+# the last bits (2e-6 relative on that run's summed errors), as with the
+# emitters. Probed and inherited the same way; JAXVS_TEST_XLA_DEFAULTS=1
+# keeps XLA's defaults for both.
+_FAST_COMPILE = "--xla_backend_optimization_level=0"
 
 
 def _probe_xla_flag(flag):
@@ -51,8 +59,9 @@ def _probe_xla_flag(flag):
 
 if os.environ.get("JAXVS_TEST_XLA_DEFAULTS") != "1" and "JAXVS_TEST_XLA_PROBED" not in os.environ:
     os.environ["JAXVS_TEST_XLA_PROBED"] = "1"  # the xdist workers inherit the result
-    if _LEGACY_EMITTERS.split("=")[0] not in os.environ.get("XLA_FLAGS", "") and _probe_xla_flag(_LEGACY_EMITTERS):
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_LEGACY_EMITTERS}".strip()
+    for _flag in (_LEGACY_EMITTERS, _FAST_COMPILE):
+        if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", "") and _probe_xla_flag(_flag):
+            os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 
 import hypothesis
 import pytest
@@ -67,13 +76,14 @@ def pytest_pyfunc_call(pyfuncitem):
     """A test marked ``both_emitters`` checks a property that must not depend
     on how XLA's CPU code rounds: besides running here, it runs in a pytest
     subprocess with the other emitters (XLA's defaults under the session's
-    legacy emitters, and the legacy ones under XLA's defaults)."""
+    legacy emitters, and the legacy ones under XLA's defaults; the other
+    run compiles at XLA's default optimization level)."""
     if pyfuncitem.get_closest_marker("both_emitters") is None or os.environ.get("JAXVS_TEST_OTHER_EMITTERS") == "1":
         return None
     import subprocess
     import sys
 
-    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if f != _LEGACY_EMITTERS]
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if f not in (_LEGACY_EMITTERS, _FAST_COMPILE)]
     if not _legacy_emitters_on():
         if not _probe_xla_flag(_LEGACY_EMITTERS):
             return None  # an XLA without the legacy emitters: there is only one
