@@ -23,7 +23,7 @@ def run(args) -> int:
     import numpy as np
 
     from .. import io
-    from .._common import CLIError
+    from ._common import CLIError
     from ..identify import IdentificationError, identify
     from ..servo_log import ServoLog
 
