@@ -287,6 +287,26 @@ def _camera_fail(path, message):
     raise ValueError(f"invalid camera file {path}: {message}")
 
 
+def camera_fields(camera) -> dict:
+    """A camera's intrinsics, size and distortion as a camera file holds them
+    (width, height, fx, fy, cx, cy [px], dist_coeffs (5,): zeros for a pinhole camera)."""
+    dist = np.zeros(5) if camera.dist_coeffs is None else np.asarray(camera.dist_coeffs, np.float64)
+    return {"width": int(camera.width), "height": int(camera.height),
+            **{k: float(np.asarray(getattr(camera, k))) for k in ("fx", "fy", "cx", "cy")},
+            "dist_coeffs": [float(v) for v in dist]}
+
+
+def camera_from_fields(data: dict):
+    """The :class:`jaxvs.camera.Camera` of :func:`camera_fields`' dict (all-zero
+    distortion coefficients: the pinhole camera, ``dist_coeffs=None``)."""
+    from .camera import Camera
+
+    d = data.get("dist_coeffs")
+    dist = None if d is None or not np.any(np.asarray(d, float)) else np.asarray(d, np.float64)
+    return Camera(fx=float(data["fx"]), fy=float(data["fy"]), cx=float(data["cx"]), cy=float(data["cy"]),
+                  width=int(data["width"]), height=int(data["height"]), dist_coeffs=dist)
+
+
 def save_camera(path, camera, *, calibration: dict | None = None, notes: str | None = None) -> Path:
     """Write a camera file (schema ``jaxvs.camera`` version 1, atomic):
     intrinsics [px], size [px], OpenCV distortion (k1, k2, p1, p2, k3; zeros
@@ -297,13 +317,8 @@ def save_camera(path, camera, *, calibration: dict | None = None, notes: str | N
     "dist_coeffs": [5], "pixel_convention": "...", "calibration": {...}, "notes": "..."}``"""
     from ._io_util import jsonable
 
-    dist = np.zeros(5) if camera.dist_coeffs is None else np.asarray(camera.dist_coeffs, np.float64)
-    payload = {
-        "schema": CAMERA_SCHEMA, "schema_version": CAMERA_SCHEMA_VERSION, "jaxvs_version": __version__,
-        "width": int(camera.width), "height": int(camera.height),
-        **{k: float(np.asarray(getattr(camera, k))) for k in ("fx", "fy", "cx", "cy")},
-        "dist_coeffs": [float(v) for v in dist], "pixel_convention": PIXEL_CONVENTION,
-    }
+    payload = {"schema": CAMERA_SCHEMA, "schema_version": CAMERA_SCHEMA_VERSION, "jaxvs_version": __version__,
+               **camera_fields(camera), "pixel_convention": PIXEL_CONVENTION}
     if calibration is not None:
         payload["calibration"] = jsonable(calibration)
     if notes is not None:
@@ -360,12 +375,7 @@ def load_camera(path):
     """A :class:`jaxvs.camera.Camera` from a camera file (:func:`save_camera`).
     All-zero distortion coefficients load as the pinhole camera
     (``dist_coeffs=None``: the same program and numbers as the built-in cameras)."""
-    from .camera import Camera
-
-    data = read_camera_file(path)
-    dist = None if not any(data["dist_coeffs"]) else np.asarray(data["dist_coeffs"], np.float64)
-    return Camera(fx=float(data["fx"]), fy=float(data["fy"]), cx=float(data["cx"]), cy=float(data["cy"]),
-                  width=int(data["width"]), height=int(data["height"]), dist_coeffs=dist)
+    return camera_from_fields(read_camera_file(path))
 
 
 # -- camera mount files (jaxvs calibrate --hand-eye) ------------------------

@@ -127,21 +127,16 @@ class ServoLog:
     # -- the model camera ---------------------------------------------------
     def model_camera(self):
         """The :class:`jaxvs.camera.Camera` the log's pixels are in."""
-        from .camera import Camera
+        from .io import camera_from_fields
 
-        d = self.camera.get("dist_coeffs")
-        dist = None if d is None or not np.any(np.asarray(d, float)) else np.asarray(d, np.float64)
-        return Camera(fx=float(self.camera["fx"]), fy=float(self.camera["fy"]), cx=float(self.camera["cx"]),
-                      cy=float(self.camera["cy"]), width=int(self.camera["width"]), height=int(self.camera["height"]),
-                      dist_coeffs=dist)
+        return camera_from_fields(self.camera)
 
     @staticmethod
     def camera_fields(camera) -> dict:
-        """A camera's fields as a log stores them."""
-        dist = np.zeros(5) if camera.dist_coeffs is None else np.asarray(camera.dist_coeffs, np.float64)
-        return {"width": int(camera.width), "height": int(camera.height),
-                **{k: float(np.asarray(getattr(camera, k))) for k in ("fx", "fy", "cx", "cy")},
-                "dist_coeffs": [float(v) for v in dist]}
+        """A camera's fields as a log stores them (:func:`jaxvs.io.camera_fields`)."""
+        from .io import camera_fields
+
+        return camera_fields(camera)
 
     # -- files ----------------------------------------------------------------
     def save(self, path) -> Path:

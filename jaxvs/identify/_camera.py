@@ -59,15 +59,18 @@ def nominal_poses(log, camera, robot):
                   [0.0, 0.0, 1.0]])  # OpenCV's index coordinates: jaxvs' continuous pixels - 0.5
     dist = np.zeros(5) if camera.dist_coeffs is None else np.asarray(camera.dist_coeffs, np.float64)
     T_wc = np.asarray(jax.vmap(lambda q: forward_kinematics(q, robot))(jnp.asarray(log.joints, jnp.float32)), np.float64)
-    full = log.visible.all(1)
     world = np.full((log.n_frames, 6), np.nan)
-    for k in np.flatnonzero(full):
+    frames, T_wt = [], []
+    for k in np.flatnonzero(log.visible.all(1)):
         ok, rvec, tvec = cv2.solvePnP(log.points_obj, log.pixels[k], K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
         if not ok or tvec[2, 0] <= 0:
             continue
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
-        world[k] = np.asarray(geometry.transform_to_pose(jnp.asarray(T_wc[k] @ T)), np.float64)
+        frames.append(k)
+        T_wt.append(T_wc[k] @ T)
+    if frames:  # one batched conversion, not an op per frame
+        world[frames] = np.asarray(jax.vmap(geometry.transform_to_pose)(jnp.asarray(np.stack(T_wt))), np.float64)
     return world, T_wc
 
 

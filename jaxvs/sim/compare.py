@@ -19,6 +19,7 @@ from .closed_loop import SimConfig
 from .metrics import MetricsConfig
 from .monte_carlo import evaluate
 from .scenarios import Trajectory
+from .._lazy import moved_names
 
 __all__ = ["compare_controllers", "format_comparison", "plot_comparison", "summarize", "COMPARISON_COLUMNS"]
 
@@ -115,14 +116,6 @@ def default_scenarios(runs: int = 16, seed: int = 0, *, exp1_duration: float = 5
 __all__ += ["default_controllers", "default_scenarios"]
 
 
-_MOVED_TO_REPORTS = ('format_comparison', 'plot_comparison')
-
-
-def __getattr__(name):
-    """The report functions moved to :mod:`jaxvs.reports` stay importable
-    here, loaded on first use (so that importing :mod:`jaxvs.sim` loads no plotting)."""
-    if name in _MOVED_TO_REPORTS:
-        from .. import reports
-
-        return getattr(reports, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# The report functions moved to jaxvs.reports stay importable here, loaded on
+# first use (so that importing jaxvs.sim loads no plotting).
+__getattr__ = moved_names(__name__, "jaxvs.reports", ('format_comparison', 'plot_comparison'))

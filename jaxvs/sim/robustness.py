@@ -22,6 +22,7 @@ from .closed_loop import Faults, SimConfig
 from .compare import summarize
 from .metrics import MetricsConfig
 from .monte_carlo import evaluate
+from .._lazy import moved_names
 
 __all__ = ["FAULT_LEVELS", "robustness_report", "format_robustness", "plot_robustness"]
 
@@ -95,14 +96,6 @@ def robustness_report(gains: dict, base_config: SimConfig, *, runs: int = 16, du
     return out
 
 
-_MOVED_TO_REPORTS = ('format_robustness', 'plot_robustness')
-
-
-def __getattr__(name):
-    """The report functions moved to :mod:`jaxvs.reports` stay importable
-    here, loaded on first use (so that importing :mod:`jaxvs.sim` loads no plotting)."""
-    if name in _MOVED_TO_REPORTS:
-        from .. import reports
-
-        return getattr(reports, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# The report functions moved to jaxvs.reports stay importable here, loaded on
+# first use (so that importing jaxvs.sim loads no plotting).
+__getattr__ = moved_names(__name__, "jaxvs.reports", ('format_robustness', 'plot_robustness'))
