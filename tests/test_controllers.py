@@ -45,6 +45,45 @@ class PDFeedforward:
 
     def from_raw(self, raw, *, phi):
         return jax.tree_util.tree_map(jax.nn.softplus, raw)
+
+
+# ---- a second user's law, with its own sliding surface -----------------------
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LayerParams:
+    k: jax.Array  # (5,) surface slope [1/s]
+    eta: jax.Array  # (5,) reaching speed [m/s | rad/s]
+    width: jax.Array  # (5,) boundary layer [m/s | rad/s]
+
+
+@dataclasses.dataclass(frozen=True)
+class BoundaryLayerSMC:
+    """S = e_dot + k e in SI units (no surface scale); u = -v_t - k e - eta sat(S / width)."""
+
+    name = "boundary-layer-smc"
+
+    def command(self, params, e, target_velocity, *, relative_velocity, target_acceleration):
+        S = self.surface(params, e, relative_velocity)
+        u = -target_velocity - params.k * e - params.eta * jnp.clip(S / params.width, -1.0, 1.0)
+        return C.ControlOutput(u=u, S=S, limited=jnp.zeros(5, bool))
+
+    def surface(self, params, e, e_dot):
+        return e_dot + params.k * e
+
+    def boundary_layer(self, params):
+        return params.width
+
+    def lyapunov_bound(self, params, S):
+        return -0.5 * params.eta * jnp.abs(S)
+
+    def initial_params(self):
+        return LayerParams(k=jnp.full(5, 1.5), eta=jnp.full(5, 0.05), width=jnp.full(5, 0.01))
+
+    def to_raw(self, params):
+        return jax.tree_util.tree_map(C.softplus_inverse, params)
+
+    def from_raw(self, raw, *, phi):
+        return jax.tree_util.tree_map(jax.nn.softplus, raw)
 # -----------------------------------------------------------------------------
 
 
@@ -110,3 +149,62 @@ def test_objects_that_are_not_controllers_are_refused():
     with pytest.raises(ValueError, match="controller must implement"):
         tune(TuneConfig(train_runs=2, batch=2, steps=1), controller=NoLaw(), progress=False)
     assert isinstance(C.SMC(), C.Controller) and isinstance(PDFeedforward(), C.Controller)
+
+    @dataclasses.dataclass(frozen=True)
+    class SurfaceOnly(PDFeedforward):
+        name = "surface-only"
+        has_surface = True
+
+        def surface(self, params, e, e_dot):
+            return e_dot + e
+
+    with pytest.raises(ValueError, match="defines surface.. but not boundary_layer, lyapunov_bound"):
+        sim.default_sim_config(controller=SurfaceOnly())
+
+
+def test_a_users_sliding_surface_drives_the_trace_metrics_summaries_and_tuning():
+    """The surface, layer and V-dot bound a user's law defines are what the
+    trace records and what reaching_time, lyapunov_violation, the evaluation's
+    summaries and the tuner's Lyapunov term use (recomputed here in NumPy from
+    the trace, with the user's definitions)."""
+    from tuning import objective_run_terms
+
+    law = BoundaryLayerSMC()
+    assert C.controller_has_surface(law) and not C.controller_has_surface(PDFeedforward())
+    cfg = sim.default_sim_config(controller=law)
+    params = law.initial_params()
+    trajs = S.random_smooth_batch(jax.random.split(jax.random.key(1), 4), 30)
+    keys = jax.random.split(jax.random.key(2), 4)
+    traces = jax.jit(jax.vmap(sim.rollout, in_axes=(None, None, 0, 0)))(params, cfg, trajs, keys)
+    k, eta, width = (np.asarray(v) for v in (params.k, params.eta, params.width))
+    res = sim.evaluate(params, cfg, trajs, keys)
+    for i in range(4):
+        tr = jax.tree_util.tree_map(lambda x: np.asarray(x[i], float), traces)
+        # The trace's surface is the user's, not the paper's c (e_dot + lambda e).
+        np.testing.assert_allclose(tr.S, tr.S_control, atol=1e-6)
+        e_dot = np.vstack([np.zeros((1, 5)), np.diff(tr.e_true, axis=0) / cfg.dt])
+        np.testing.assert_allclose(tr.S_true, e_dot + k * tr.e_true, rtol=1e-4, atol=1e-5)
+        # reaching: the first frame inside the user's layer; violation: outside it, V-dot above the user's bound.
+        inside = np.abs(tr.S) <= width
+        first = np.where(inside.any(0), inside.argmax(0) * cfg.dt, np.inf)
+        np.testing.assert_allclose(res.per_run["reaching_time"][i], first, rtol=1e-6)
+        V = 0.5 * tr.S**2
+        V_dot = np.gradient(V, cfg.dt, axis=0)
+        outside = np.abs(tr.S) >= width
+        violated = outside & (V_dot > -0.5 * eta * np.abs(tr.S))
+        fraction = np.where(outside.sum(0) > 0, violated.sum(0) / np.maximum(outside.sum(0), 1), 0.0)
+        np.testing.assert_allclose(res.per_run["lyapunov_violation"][i], fraction, atol=1e-6)
+    assert res.aggregate["reaching_time"] is not None and res.aggregate["lyapunov_violation"] is not None
+    assert 0.0 < float(np.max(res.per_run["lyapunov_violation"])) <= 1.0
+    summary = K.summarize(res)
+    assert summary["n_runs"] == 4 and summary["rms_position_cm"] == pytest.approx(
+        float(np.mean(np.linalg.norm(res.per_run["rms_error"][:, :3], axis=-1))))
+    # The tuner's Lyapunov term: the user's layer and bound on the same traces.
+    raw = law.to_raw(params)
+    terms = np.asarray(objective_run_terms(raw, cfg, trajs, keys, 0.2))
+    for i in range(4):
+        tr = jax.tree_util.tree_map(lambda x: np.asarray(x[i], float), traces)
+        soft_outside = 1.0 / (1.0 + np.exp(-(np.abs(tr.S) - width) / (0.1 * width)))
+        lyap = np.mean(np.sum(soft_outside * np.maximum(np.asarray(tr.V_dot) + 0.5 * eta * np.abs(tr.S), 0.0), -1)) / 1e3
+        assert terms[i, 4] == pytest.approx(lyap, rel=1e-3, abs=1e-9)
+    assert np.all(terms[:, 4] > 0)

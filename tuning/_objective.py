@@ -17,7 +17,7 @@ from jaxvs.sim.metrics import REPORT_SCALE
 
 @dataclasses.dataclass(frozen=True)
 class ObjectiveWeights:
-    """Weights of the objective terms. :func:`tune` divides each term by its
+    """Weights of the objective terms. [`tune`][tuning.tune] divides each term by its
     value at the starting (Table-1) gains on the training set
     (``TuneResult.normalization``, stored in the exported file), so each
     normalized term is 1 there and a weight says what a change of that term
@@ -42,33 +42,41 @@ class ObjectiveWeights:
 
 #: The objective's forms (``TuneConfig.objective``).
 OBJECTIVES = ("bounded", "mean-square")
-#: The objective's terms, in the order of :func:`objective_terms`.
+#: The objective's terms, in the order of `objective_terms`.
 TERMS = ("tracking", "settling", "chattering", "effort", "lyapunov", "failure")
 #: Smallest normalization per term (a term that is ~0 at Table 1, e.g. no
 #: failure on the training set, is then counted in these units).
 NORM_FLOOR = (1e-9, 1e-9, 1e-9, 1e-9, 1e-9, 0.02)
 
-_TOL = np.array([0.5, 0.5, 0.5, 1.5, 2.0])  # cm, deg
+#: The tolerances the error terms are counted in [cm | deg]: the metrics' settling band.
+_TOL = np.asarray(sim.MetricsConfig().settle_tolerance, float)
 U_REF = 0.23  # [m/s | rad/s]: fixed units of the command terms (unnormalized objective)
-#: Frames at the end of a run whose RMS error decides the failure term (0.5 s).
-FAILURE_WINDOW = 15
+#: Frames at the end of a run (at 30 fps) whose RMS error decides the
+#: failure term: the metrics' final window (0.5 s).
+FAILURE_WINDOW = int(round(sim.MetricsConfig().final_window * 30))
 
 
-def _run_terms(trace, gains, dt, scale, has_surface=True):
-    """The six objective terms (:data:`TERMS`) of one run's trace."""
+def _run_terms(trace, gains, dt, scale=None, has_surface=True, *, controller=None):
+    """The six objective terms (`TERMS`) of one run's trace.
+    ``controller``: the run's law (its boundary layer and V-dot bound give
+    the Lyapunov term; none for a law without a surface); None: the paper's
+    SMC at surface ``scale`` when ``has_surface``."""
     e = trace.e_true * jnp.asarray(REPORT_SCALE / _TOL, trace.e_true.dtype)  # in tolerances
     n = e.shape[0]
     t = jnp.arange(n, dtype=e.dtype) / n
     tracking = jnp.mean(jnp.sum(e**2, -1))
     settling = jnp.mean(t * jnp.sum(e**2, -1))
-    tv = jnp.sum(jnp.abs(jnp.diff(trace.u, axis=0)), 0) / (n * dt)  # per second
+    tv = C.total_variation(trace.u, axis=0) / (n * dt)  # per second
     chattering = jnp.sum(tv) / U_REF
     effort = jnp.mean(jnp.sum((trace.u / U_REF) ** 2, -1))
-    if not has_surface:
+    if controller is None:
+        controller = C.SMC(C.SMCConfig(surface_scale=tuple(np.asarray(scale, float)))) if has_surface else C.PBVS()
+    if not C.controller_has_surface(controller):
         lyap = jnp.zeros((), e.dtype)  # no sliding surface, no Lyapunov bound to violate
     else:
-        bound = C.lyapunov_bound(trace.S, gains.lambda_, gains.beta0, scale)
-        outside = jax.nn.sigmoid((jnp.abs(trace.S) - gains.eps) / (0.1 * gains.eps))
+        bound = C.controller_lyapunov_bound(controller, gains, trace.S)
+        layer = C.controller_boundary_layer(controller, gains)
+        outside = jax.nn.sigmoid((jnp.abs(trace.S) - layer) / (0.1 * layer))
         lyap = jnp.mean(jnp.sum(outside * jax.nn.relu(trace.V_dot - bound), -1)) / 1e3
     tail = e[-min(FAILURE_WINDOW, n):]
     worst = jnp.max(jnp.sqrt(jnp.mean(tail**2, 0) + 1e-12))
@@ -126,7 +134,7 @@ def weighted(terms, weights: ObjectiveWeights, norm=None):
 
 def physical(raw, phi: float, controller=None, limits=None):
     """Physical gains from raw ones: ``limits.from_raw`` (a
-    :class:`~jaxvs.control.GainLimits`: executable, sampled-data stable),
+    [`GainLimits`][jaxvs.control.limits.GainLimits]: executable, sampled-data stable),
     ``controller.from_raw(raw, phi=phi)``, or without either Gains for
     RawGains, PBVSGains for RawPBVSGains."""
     if limits is not None:
@@ -145,26 +153,25 @@ def _one_run(sim_config, gains, traj, key, f, fn):
 
 
 def objective_run_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None):
-    """Each run's raw objective terms (B, 6) (:data:`TERMS`, before
-    :func:`saturate`) for raw gains; ``faults`` one
-    :class:`~jaxvs.sim.Faults` per run (model mismatch), ``limits`` the
-    parametrization (:func:`physical`)."""
+    """Each run's raw objective terms (B, 6) (`TERMS`, before
+    [`saturate`][tuning.saturate]) for raw gains; ``faults`` one
+    [`Faults`][jaxvs.sim.sensor.Faults] per run (model mismatch), ``limits`` the
+    parametrization (`physical`)."""
     controller = sim.closed_loop.controller_of(sim_config)
     gains = physical(raw, phi, controller, limits)
-    scale = jnp.asarray(sim_config.smc.surface_scale)
 
     def one(traj, key, f):
         return _one_run(sim_config, gains, traj, key, f,
-                        lambda trace, cfg: _run_terms(trace, gains, cfg.dt, scale, controller.has_surface))
+                        lambda trace, cfg: _run_terms(trace, gains, cfg.dt, controller=controller))
 
     return jax.vmap(one)(trajectories, keys, faults)
 
 
 def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None, norm=None,
                     form: str = "mean-square"):
-    """The mean over runs of each objective term (:data:`TERMS`, (6,)) for
+    """The mean over runs of each objective term (`TERMS`, (6,)) for
     raw gains, each run's terms counted as the objective ``form`` counts
-    them (:func:`saturate` with ``norm``; the default "mean-square": the
+    them ([`saturate`][tuning.saturate] with ``norm``; the default "mean-square": the
     plain terms)."""
     return jnp.mean(saturate(objective_run_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits),
                              norm, form), 0)
@@ -173,13 +180,13 @@ def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=N
 def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float, run_objective=None, *,
               faults=None, limits=None, norm=None, form: str = "bounded"):
     """Mean objective over a batch of (trajectory, key) runs for raw gains
-    (:class:`~jaxvs.control.RawGains`, or RawPBVSGains with a PBVS sim_config).
+    ([`RawGains`][jaxvs.control.smc.RawGains], or RawPBVSGains with a PBVS sim_config).
     ``run_objective(trace, gains, sim_config) -> scalar``, if given, replaces
     the weighted default for each run (``weights``, ``norm`` and ``form``
     are then unused). ``faults``: one Faults per run; ``limits``: the
-    :class:`~jaxvs.control.GainLimits` the raw values map through;
+    [`GainLimits`][jaxvs.control.limits.GainLimits] the raw values map through;
     ``norm`` (6,): the terms' normalization (None: raw terms); ``form``:
-    "bounded" (each run's terms saturate, :func:`saturate`) or
+    "bounded" (each run's terms saturate, [`saturate`][tuning.saturate]) or
     "mean-square" (the plain means)."""
     if run_objective is None:
         return weighted(objective_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits, norm=norm,

@@ -65,5 +65,10 @@ from .protocol import (
     SMC as SMC,
     Controller as Controller,
     ControlOutput as ControlOutput,
+    builtin_controller as builtin_controller,
     check_controller as check_controller,
+    controller_boundary_layer as controller_boundary_layer,
+    controller_has_surface as controller_has_surface,
+    controller_lyapunov_bound as controller_lyapunov_bound,
+    controller_surface as controller_surface,
 )

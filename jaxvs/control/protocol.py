@@ -4,11 +4,10 @@ A controller is a hashable object (a frozen dataclass: it is static under
 ``jit``) with
 
 * ``name`` (str): how files and reports call it;
-* ``has_surface`` (bool): whether it switches on the paper's sliding surface
-  (then its parameters carry ``lambda_``, ``beta0`` and ``eps`` and the
-  reaching and Lyapunov metrics apply; else they are NaN);
+* ``has_surface`` (bool): whether it switches on a sliding surface (then
+  the reaching and Lyapunov metrics apply; else they are NaN);
 * ``command(params, e, target_velocity, *, relative_velocity, target_acceleration)``
-  -> :class:`ControlOutput`: the command u (5,) [m/s | rad/s] on (x, y, z, A,
+  -> [`ControlOutput`][jaxvs.control.smc.SMCOutput]: the command u (5,) [m/s | rad/s] on (x, y, z, A,
   B) for the estimated error e (5,) [m | rad], the estimated target motion
   (5,), last frame's estimate of e-dot (5,) and of e-ddot (5,);
 * ``initial_params()``: a parameter pytree to start from (and to tune from);
@@ -17,7 +16,29 @@ A controller is a hashable object (a frozen dataclass: it is static under
   values (``phi`` is the target-motion bound the tuner was given; laws
   without one ignore it).
 
-:class:`SMC` and :class:`PBVS` are the built-in ones. ``SimConfig(controller=...)``
+A law with a sliding surface also defines
+
+* ``surface(params, e, e_dot)`` -> (5,): its surface S of the error e and
+  its rate e_dot (both (5,), [m | rad] and per second), recorded in the
+  trace (``Trace.S`` of the estimate, ``Trace.S_true`` of the truth), and
+  whose Lyapunov function V = S^2 / 2 the metrics and the objective check;
+* ``boundary_layer(params)`` -> (5,): the width of the layer |S| < width
+  that counts as reached (``reaching_time``) and inside which V need not
+  decrease;
+* ``lyapunov_bound(params, S)`` -> (5,): the decrease V-dot <= bound the law
+  guarantees outside the layer (``lyapunov_violation`` counts the samples
+  above it; the tuner's Lyapunov term penalizes them).
+
+A law without a surface returns None from ``surface`` (or leaves it out);
+its trace then holds the per-axis signal c (e_dot + e) with the paper's
+scale c, and its reaching and Lyapunov metrics are NaN. A user's controller
+gets the same metrics and tuning as the built-ins through these methods
+([`controller_surface`][jaxvs.control.protocol.controller_surface], [`controller_boundary_layer`][jaxvs.control.protocol.controller_boundary_layer],
+[`controller_lyapunov_bound`][jaxvs.control.protocol.controller_lyapunov_bound] read them). A controller written before
+``surface`` existed, with ``has_surface = True``, gets the paper's surface on
+its params' ``lambda_``, ``beta0`` and ``eps``, as it did then.
+
+[`SMC`][jaxvs.control.protocol.SMC] and [`PBVS`][jaxvs.control.protocol.PBVS] are the built-in ones. ``SimConfig(controller=...)``
 takes one of them, a user's own object, or the old names ``"smc"`` /
 ``"pbvs"`` (which mean the built-ins with ``SimConfig.smc`` / ``.pbvs``).
 """
@@ -27,10 +48,14 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Protocol, runtime_checkable
 
-from .pbvs import VISP_ADAPTIVE, PBVSConfig, PBVSGains, pbvs_command
-from .smc import Gains, SMCConfig, SMCOutput, paper_gains, smc_command
+import jax.numpy as jnp
 
-__all__ = ["Controller", "ControlOutput", "SMC", "PBVS", "check_controller", "BUILTIN_CONTROLLERS"]
+from .lyapunov import lyapunov_bound as _paper_bound
+from .pbvs import VISP_ADAPTIVE, PBVSConfig, PBVSGains, pbvs_command
+from .smc import PAPER_SURFACE_SCALE, Gains, SMCConfig, SMCOutput, paper_gains, sliding_surface, smc_command
+
+__all__ = ["Controller", "ControlOutput", "SMC", "PBVS", "check_controller", "BUILTIN_CONTROLLERS", "controller_surface",
+           "controller_boundary_layer", "controller_lyapunov_bound", "controller_has_surface", "builtin_controller"]
 
 #: What a controller's ``command`` returns: u (5,) the command; S (5,) the
 #: surface it switched on (or any per-axis signal for laws without one);
@@ -59,7 +84,7 @@ class Controller(Protocol):
 def check_controller(controller, name: str = "controller"):
     """``controller`` if it implements the protocol, else ValueError naming ``name`` and what is missing."""
     missing = [m for m in _METHODS if not callable(getattr(controller, m, None))]
-    missing += [a for a in ("name", "has_surface") if not hasattr(controller, a)]
+    missing += [a for a in ("name",) if not hasattr(controller, a)]
     if missing:
         raise ValueError(f"{name} must implement the jaxvs controller protocol (jaxvs.control.Controller); "
                          f"{type(controller).__name__} lacks {', '.join(missing)}")
@@ -69,7 +94,51 @@ def check_controller(controller, name: str = "controller"):
         hash(controller)
     except TypeError:
         raise ValueError(f"{name} must be hashable (a frozen dataclass): it is static under jit") from None
+    if callable(getattr(controller, "surface", None)) and getattr(controller, "has_surface", True):
+        lacking = [m for m in ("boundary_layer", "lyapunov_bound") if not callable(getattr(controller, m, None))]
+        if lacking:
+            raise ValueError(f"{name} ({type(controller).__name__}) defines surface() but not {', '.join(lacking)}: "
+                             "a law with a sliding surface says where its layer starts and what decrease it guarantees")
     return controller
+
+
+def _defines_surface(controller) -> bool:
+    return callable(getattr(controller, "surface", None))
+
+
+def controller_has_surface(controller) -> bool:
+    """Whether ``controller`` switches on a sliding surface: its
+    ``has_surface``, else whether it defines ``surface``."""
+    return bool(getattr(controller, "has_surface", _defines_surface(controller)))
+
+
+def controller_surface(controller, params, e, e_dot):
+    """``controller.surface(params, e, e_dot)`` (5,), or None for a law
+    without a surface (and the paper's surface on ``params.lambda_`` for a
+    controller with ``has_surface = True`` that predates ``surface``)."""
+    if not controller_has_surface(controller):
+        return None
+    if _defines_surface(controller):
+        return controller.surface(params, e, e_dot)
+    return sliding_surface(e, e_dot, params.lambda_, PAPER_SURFACE_SCALE)
+
+
+def controller_boundary_layer(controller, params):
+    """The width (5,) of the controller's boundary layer (|S| below it counts
+    as reached), or None for a law without a surface."""
+    if not controller_has_surface(controller):
+        return None
+    return controller.boundary_layer(params) if _defines_surface(controller) else params.eps
+
+
+def controller_lyapunov_bound(controller, params, S):
+    """The V-dot bound (5,) the controller guarantees outside its layer at
+    surface S, or None for a law without a surface."""
+    if not controller_has_surface(controller):
+        return None
+    if _defines_surface(controller):
+        return controller.lyapunov_bound(params, S)
+    return _paper_bound(S, params.lambda_, params.beta0, PAPER_SURFACE_SCALE)
 
 
 def _check_params(controller, params, expected):
@@ -79,8 +148,8 @@ def _check_params(controller, params, expected):
 
 @dataclasses.dataclass(frozen=True)
 class SMC:
-    """The paper's sliding-mode law (:func:`~jaxvs.control.smc_command`) with
-    :class:`~jaxvs.control.SMCConfig` settings; params :class:`~jaxvs.control.Gains`."""
+    """The paper's sliding-mode law ([`smc_command`][jaxvs.control.smc.smc_command]) with
+    [`SMCConfig`][jaxvs.control.smc.SMCConfig] settings; params [`Gains`][jaxvs.control.smc.Gains]."""
 
     config: SMCConfig = SMCConfig()
     name = "smc"
@@ -94,6 +163,18 @@ class SMC:
     def initial_params(self) -> Gains:
         return paper_gains(self.config.switch if self.config.switch in ("sign", "sat") else "sat")
 
+    def surface(self, params: Gains, e, e_dot):
+        """S = c (e_dot + lambda_ e) (eq. 7) with this law's surface scale c."""
+        return sliding_surface(e, e_dot, params.lambda_, jnp.asarray(self.config.surface_scale, jnp.result_type(e)))
+
+    def boundary_layer(self, params: Gains):
+        """eps (the sat law's layer; the reaching metric's band for every switch)."""
+        return params.eps
+
+    def lyapunov_bound(self, params: Gains, S):
+        """-c lambda_ beta0 |S| (eq. 15)."""
+        return _paper_bound(S, params.lambda_, params.beta0, jnp.asarray(self.config.surface_scale, jnp.result_type(S)))
+
     def to_raw(self, params: Gains):
         return params.to_raw()
 
@@ -104,7 +185,7 @@ class SMC:
 @dataclasses.dataclass(frozen=True)
 class PBVS:
     """Classical PBVS, ViSP's ``vpServo`` law with a constant or adaptive gain
-    (:func:`~jaxvs.control.pbvs_command`); params :class:`~jaxvs.control.PBVSGains`."""
+    ([`pbvs_command`][jaxvs.control.pbvs.pbvs_command]); params [`PBVSGains`][jaxvs.control.pbvs.PBVSGains]."""
 
     config: PBVSConfig = PBVSConfig()
     name = "pbvs"
@@ -118,6 +199,10 @@ class PBVS:
     def initial_params(self) -> PBVSGains:
         return VISP_ADAPTIVE
 
+    def surface(self, params, e, e_dot):
+        """None: PBVS has no sliding surface."""
+        return None
+
     def to_raw(self, params: PBVSGains):
         return params.to_raw()
 
@@ -125,5 +210,17 @@ class PBVS:
         return PBVSGains.from_raw(raw)
 
 
-#: The names ``SimConfig.controller`` and ``TuneConfig.controller`` accept.
+#: The names ``SimConfig.controller`` and ``TuneConfig.controller`` accept
+#: (the one registry: ``jaxvs.sim.config.CONTROLLERS`` is this tuple).
 BUILTIN_CONTROLLERS = ("smc", "pbvs")
+
+
+def builtin_controller(name: str, smc: SMCConfig = SMCConfig(), pbvs: PBVSConfig = PBVSConfig()) -> Controller:
+    """The built-in controller called ``name`` (`BUILTIN_CONTROLLERS`)
+    with these settings; ValueError naming the choices for another name."""
+    if name == "smc":
+        return SMC(smc)
+    if name == "pbvs":
+        return PBVS(pbvs)
+    raise ValueError(f"unknown controller {name!r}; choose one of {BUILTIN_CONTROLLERS} or pass a "
+                     f"controller object (jaxvs.control.Controller)")

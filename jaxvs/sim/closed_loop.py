@@ -12,10 +12,10 @@ Per frame (T = 1/30 s):
 5. camera twist: nu = -u_xyz - omega x p_hat (the camera turns about the
    target, so rotating does not drag x), omega_z = -u_A, omega_y = -u_B;
 6. robot: one resolved-rate IK step; the arm follows it at once (the ideal
-   arm, the default) or through its servo (:mod:`jaxvs.sim.actuator`).
+   arm, the default) or through its servo ([`jaxvs.sim.actuator`][jaxvs.sim.actuator]).
 
-The settings are in :mod:`jaxvs.sim.config`, the state and records in
-:mod:`jaxvs.sim.records`; this module re-exports both.
+The settings are in [`jaxvs.sim.config`][jaxvs.sim.config], the state and records in
+[`jaxvs.sim.records`][jaxvs.sim.records]; this module re-exports both.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import numpy as np
 
 from .. import geometry
 from .._validate import check_shape
-from ..control import Gains, lyapunov, lyapunov_dot_fd, sliding_surface
+from ..control import PAPER_SURFACE_SCALE, Gains, controller_surface, lyapunov, lyapunov_dot_fd, sliding_surface
 from ..estimation import cascade
 from ..estimation.gate import NON_FINITE_COMMAND
 from ..robot import camera_jacobian, ik_step
@@ -58,7 +58,7 @@ def _pose_rate_from_twist(pose_hat, twist):
 
 
 def _observe(config: SimConfig, rel_pose, key, drop: bool = True, k=0):
-    """The simulated camera (:func:`jaxvs.sim.sensor.observe`) with this config's sensor settings."""
+    """The simulated camera ([`jaxvs.sim.sensor.observe`][jaxvs.sim.sensor.observe]) with this config's sensor settings."""
     return sensor.observe(config.estimator.camera, config.estimator.points_obj, config.faults, config.pixel_sigma,
                           config.frame_drop_prob, rel_pose, key, drop=drop, k=k)
 
@@ -66,7 +66,7 @@ def _observe(config: SimConfig, rel_pose, key, drop: bool = True, k=0):
 def with_faults(config: SimConfig, faults: Faults | None) -> SimConfig:
     """``config`` with its ``faults`` replaced (None: unchanged). Works on
     traced values (inside jit / vmap: a batch of fault levels is a vmap of
-    this over a stacked :class:`Faults`)."""
+    this over a stacked [`Faults`][jaxvs.sim.sensor.Faults])."""
     if faults is None:
         return config
     if not isinstance(faults, Faults):
@@ -93,7 +93,7 @@ def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
 def init_from_pixels(config: SimConfig, q, pixels, visible, key) -> SimState:
     """The loop's state at joints q (6,) with the estimator cold-started on
     the first frame's measured ``pixels`` (n, 2) [px], ``visible`` (n,); ``key``
-    seeds the later frames. (:func:`init` draws the frame from the model
+    seeds the later frames. ([`init`][jaxvs.sim.closed_loop.init] draws the frame from the model
     camera; ``jaxvs.vision`` passes the features of a rendered image.)"""
     q = jnp.asarray(q)
     dtype = q.dtype
@@ -116,7 +116,7 @@ def _kinematics(config: SimConfig, q):
 def sense(config: SimConfig, state: SimState, world_pose) -> Sensed:
     """Steps 1-2 of the frame: the true relative pose from the robot's joints
     (forward kinematics, once) and the target's ``world_pose`` (6,), then the
-    simulated camera (:mod:`jaxvs.sim.sensor`: noise, faults, drops)."""
+    simulated camera ([`jaxvs.sim.sensor`][jaxvs.sim.sensor]: noise, faults, drops)."""
     key, k_obs = jax.random.split(state.key)
     T_wc, J_cam = _kinematics(config, state.q)
     rel = relative_pose(T_wc, world_pose)
@@ -191,7 +191,6 @@ def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimate
     """Steps 5-6: the camera twist of the command, one resolved-rate IK step
     (the robot holds still while stopped), the motion the robot really made
     (told to the KF next frame); then the frame's record. Returns (state, record)."""
-    dtype = state.q.dtype
     est, J_cam, blind = estimated.output, sensed.camera_jacobian, commanded.stopped
     twist = camera_twist(commanded.u, est.pose[:3])
     q_ideal, qdot_cmd, ik_info = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik, camera_jac=J_cam,
@@ -215,13 +214,13 @@ def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimate
     pose_rate = _pose_rate_from_twist(est.pose, J_cam @ qdot)
     rel = sensed.true_relative
     e_true = error_from_pose(rel, config.desired_pose)
-    # The paper's surface S = c (e_dot + lambda e): estimated, from the KF's
-    # relative velocity, and true, from the true error's rate over the last frame.
-    c = jnp.asarray(config.smc.surface_scale, dtype)
-    lam = jnp.asarray(params.lambda_, dtype) if controller_of(config).has_surface else jnp.ones(5, dtype)
-    S_paper = sliding_surface(commanded.e_est, commanded.relative_velocity, lam, c)
+    # The controller's surface (the paper's S = c (e_dot + lambda e) for SMC):
+    # estimated, from the KF's relative velocity, and true, from the true
+    # error's rate over the last frame.
     e_prev = e_true if state.e_true_prev is None else state.e_true_prev  # a SimState built without it
-    S_true = sliding_surface(e_true, jnp.where(state.k > 0, (e_true - e_prev) / config.dt, 0.0), lam, c)
+    e_dot_true = jnp.where(state.k > 0, (e_true - e_prev) / config.dt, 0.0)
+    S_paper = _surface(params, config, commanded.e_est, commanded.relative_velocity)
+    S_true = _surface(params, config, e_true, e_dot_true)
     record = StepRecord(
         true_relative=rel,
         est_pose=est.pose,
@@ -249,9 +248,19 @@ def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimate
     return new_state, record
 
 
+def _surface(params, config: SimConfig, e, e_dot):
+    """The controller's sliding surface (5,) of (e, e_dot); for a law without
+    one, the per-axis signal c (e_dot + e) at the paper's scale c."""
+    dtype = jnp.result_type(e)
+    S = controller_surface(controller_of(config), params, e, e_dot)
+    if S is None:
+        return sliding_surface(e, e_dot, jnp.ones(5, dtype), jnp.asarray(PAPER_SURFACE_SCALE, dtype))
+    return jnp.asarray(S, dtype)
+
+
 def _servo(config: SimConfig, state: SimState, qdot_command):
     """(q_next, qdot): the arm one frame later, its joint rates following the
-    command through the servo model (:func:`jaxvs.sim.actuator.servo_step`;
+    command through the servo model ([`jaxvs.sim.actuator.servo_step`][jaxvs.sim.actuator.servo_step];
     the real lag is ``servo_time_constant * faults.servo_lag_scale``),
     never past a position limit."""
     robot, dt = config.robot, config.dt
@@ -268,8 +277,19 @@ def _servo(config: SimConfig, state: SimState, qdot_command):
 
 @full_precision
 def step(params, config: SimConfig, state: SimState, world_pose):
-    """One frame of the loop: sense, estimate, control, actuate. Returns
-    (state, :class:`StepRecord`)."""
+    """One frame of the loop: sense, estimate, control, actuate.
+
+    Args:
+        params: the controller's parameters (as for [`rollout`][jaxvs.sim.closed_loop.rollout]).
+        config: the loop's [`SimConfig`][jaxvs.sim.config.SimConfig].
+        state: the loop's [`SimState`][jaxvs.sim.records.SimState] before the frame
+            ([`init`][jaxvs.sim.closed_loop.init] for the first).
+        world_pose: the target's world pose (6,) [m, rad] at this frame.
+
+    Returns:
+        ``(state, record)``: the state after the frame and its
+            [`StepRecord`][jaxvs.sim.records.StepRecord].
+    """
     sensed = sense(config, state, world_pose)
     estimated = estimate(config, state, sensed)
     commanded = control(params, config, state, estimated)
@@ -303,7 +323,7 @@ def step_from_pixels(params, config: SimConfig, state: SimState, world_pose, pix
     [s], ``lead_motion`` (6,): the command latency to compensate and the
     relative-pose change of the commands in flight meanwhile (data; None:
     none): the law acts on the estimate predicted to when its command will
-    run (:func:`lead_estimate`); the record's ``est_pose`` stays the frame's.
+    run ([`lead_estimate`][jaxvs.sim.closed_loop.lead_estimate]); the record's ``est_pose`` stays the frame's.
     Returns (state, record)."""
     T_wc, J_cam = _kinematics(config, state.q)
     sensed = Sensed(pixels=pixels, visible=visible, true_relative=relative_pose(T_wc, world_pose), camera_jacobian=J_cam,
@@ -316,10 +336,29 @@ def step_from_pixels(params, config: SimConfig, state: SimState, world_pose, pix
 
 @full_precision
 def rollout(params: Gains, config: SimConfig, trajectory: Trajectory, key) -> Trace:
-    """Run the loop over the whole trajectory (one ``lax.scan``); pure in
-    (params, config, trajectory, key). Batch with ``jax.vmap``. Float inputs
-    are cast to the default dtype: float32, or float64 under
-    ``jax_enable_x64`` (then the whole loop runs in float64)."""
+    """Run the loop over the whole trajectory (one ``lax.scan``).
+
+    Pure in its arguments: batch it with ``jax.vmap``, differentiate it with
+    ``jax.grad``. Float inputs are cast to the default dtype: float32, or
+    float64 under ``jax_enable_x64`` (then the whole loop runs in float64).
+
+    Args:
+        params: the controller's parameters ([`Gains`][jaxvs.control.smc.Gains]
+            for SMC, [`PBVSGains`][jaxvs.control.pbvs.PBVSGains] for PBVS, a
+            user's pytree for a user's controller).
+        config: the loop's settings ([`SimConfig`][jaxvs.sim.config.SimConfig],
+            e.g. from [`default_sim_config`][jaxvs.sim.config.default_sim_config]).
+        trajectory: the target's world poses (N, 6) [m, rad], N >= 2
+            ([`jaxvs.sim.scenarios`][jaxvs.sim.scenarios]).
+        key: a PRNG key: the pixel noise and dropped frames of this run.
+
+    Returns:
+        The run's [`Trace`][jaxvs.sim.records.Trace]: every frame's true and
+            estimated pose, errors, surface, command and joints (leading axis N).
+
+    Raises:
+        ValueError: ``trajectory.world_poses`` is not (N, 6) with N >= 2.
+    """
     check_shape("trajectory.world_poses", trajectory.world_poses, (None, 6))
     if np.shape(trajectory.world_poses)[0] < 2:
         raise ValueError("trajectory.world_poses must hold at least one frame, and 2 for the trace's Lyapunov rate "
@@ -331,6 +370,6 @@ def rollout(params: Gains, config: SimConfig, trajectory: Trajectory, key) -> Tr
 
 
 def trace_from_records(config: SimConfig, records) -> Trace:
-    """A :class:`Trace` from stacked per-step records (a :class:`StepRecord` or
+    """A [`Trace`][jaxvs.sim.records.Trace] from stacked per-step records (a [`StepRecord`][jaxvs.sim.records.StepRecord] or
     dict, leading axis N): adds V, V-dot."""
     return Trace(V=lyapunov(records["S"]), V_dot=lyapunov_dot_fd(records["S"], config.dt), **dict(records))

@@ -1,5 +1,5 @@
-"""The closed loop's settings: :class:`SimConfig`, the sensing presets and
-:func:`default_sim_config` (the paper's camera, target and estimator; with
+"""The closed loop's settings: [`SimConfig`][jaxvs.sim.config.SimConfig], the sensing presets and
+[`default_sim_config`][jaxvs.sim.config.default_sim_config] (the paper's camera, target and estimator; with
 ``law="paper"`` the paper's arm)."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import numpy as np
 from .. import camera as camera_mod
 from .._pytree import pytree_dataclass
 from .._validate import check_choice, check_positive, check_shape, is_concrete
-from ..control import PBVS, SMC, Controller, PBVSConfig, SMCConfig, check_controller
+from ..control import BUILTIN_CONTROLLERS, Controller, PBVSConfig, SMCConfig, builtin_controller, check_controller
 from ..estimation import EstimatorConfig, default_estimator_config
 from ..robot import IKConfig
 from ..robot.description import RV2AJ, Robot
@@ -24,7 +24,8 @@ __all__ = ["SimConfig", "Sensing", "SENSING", "DEFAULT_SENSING", "PAPER_ARM", "I
            "controller_of", "CONTROLLERS", "MAX_LATENCY", "ESTIMATOR_GRADIENTS", "STOP_AFTER_LOST"]
 
 
-CONTROLLERS = ("smc", "pbvs")
+#: The built-in controllers' names (one registry: `jaxvs.control.BUILTIN_CONTROLLERS`).
+CONTROLLERS = BUILTIN_CONTROLLERS
 MAX_LATENCY = 10  # frames
 #: How derivatives pass the estimator (SimConfig.estimator_gradient).
 ESTIMATOR_GRADIENTS = ("exact", "straight-through")
@@ -35,16 +36,14 @@ STOP_AFTER_LOST = 3
 
 def controller_of(config: "SimConfig") -> Controller:
     """The loop's controller object: ``config.controller`` itself, or for the
-    names ``"smc"`` / ``"pbvs"`` the built-in :class:`~jaxvs.control.SMC`
-    (with ``config.smc``) / :class:`~jaxvs.control.PBVS` (``config.pbvs``)."""
+    names ``"smc"`` / ``"pbvs"`` the built-in [`SMC`][jaxvs.control.protocol.SMC]
+    (with ``config.smc``) / [`PBVS`][jaxvs.control.protocol.PBVS] (``config.pbvs``)."""
     c = config.controller
-    if isinstance(c, str):
-        return SMC(config.smc) if c == "smc" else PBVS(config.pbvs)
-    return c
+    return builtin_controller(c, config.smc, config.pbvs) if isinstance(c, str) else c
 
 
 def command(params, config: "SimConfig", e, v_target, *, relative_velocity=None, target_acceleration=None):
-    """The configured controller's command (a :class:`~jaxvs.control.ControlOutput`)."""
+    """The configured controller's command (a [`ControlOutput`][jaxvs.control.smc.SMCOutput])."""
     return controller_of(config).command(params, e, v_target, relative_velocity=relative_velocity,
                                          target_acceleration=target_acceleration)
 
@@ -55,22 +54,22 @@ class SimConfig:
     """Fixed settings of the loop. Data fields: estimator (camera, target,
     filter noise), desired_pose (6,) (the target in the camera frame the servo
     drives to: in front of the camera and inside its image, see
-    :func:`jaxvs.sim.workspace.check_desired_pose`), pixel_sigma [px] (the simulated camera's
+    [`jaxvs.sim.workspace.check_desired_pose`][jaxvs.sim.workspace.check_desired_pose]), pixel_sigma [px] (the simulated camera's
     noise), frame_drop_prob. Static: controller ("smc" or "pbvs", the
     built-in laws with the ``smc`` / ``pbvs`` settings, or any object that
-    implements :class:`jaxvs.control.Controller`), smc, ik, latency (0 to MAX_LATENCY
+    implements [`jaxvs.control.Controller`][jaxvs.control.protocol.Controller]), smc, ik, latency (0 to MAX_LATENCY
     frames between a command and its execution),
     fk_backend ("dh" | "mjx"), stop_after_lost (the safe stop: the controller
     commands zero while the estimator has had no measurement for more than
-    this many consecutive frames, default :data:`STOP_AFTER_LOST`, and
+    this many consecutive frames, default `STOP_AFTER_LOST`, and
     before the target was ever measured; it resumes on the next measured frame),
-    robot (a :class:`jaxvs.robot.Robot`, default the RV-2AJ + gantry; place
-    a scenario for another one with :func:`jaxvs.sim.scenarios.for_robot`),
+    robot (a [`jaxvs.robot.Robot`][jaxvs.robot.description.Robot], default the RV-2AJ + gantry; place
+    a scenario for another one with [`jaxvs.sim.scenarios.for_robot`][jaxvs.sim.scenarios.for_robot]),
     max_fault_latency (the largest ``faults.latency`` the command queue
     holds; 0: none, the queue of ``latency`` alone), estimator_gradient
     ("exact" or "straight-through": how derivatives pass the estimator,
-    :func:`estimate`; the values are the same). The arm and the stop
-    condition (:mod:`jaxvs.sim.actuator`): servo_time_constant [s] (each
+    [`estimate`][jaxvs.sim.closed_loop.estimate]; the values are the same). The arm and the stop
+    condition ([`jaxvs.sim.actuator`][jaxvs.sim.actuator]): servo_time_constant [s] (each
     joint's rate follows the IK's command through this first-order lag;
     0, the default: at once, the ideal integrator), acceleration_time [s]
     (a joint reaches its speed limit from rest in this time at the most;
@@ -80,7 +79,7 @@ class SimConfig:
     ``stop_filter`` [s] the filter's time constant; None, the default: no
     stop condition). ``default_sim_config(law="paper")`` turns all three
     on with the RV-2AJ's values and one frame of latency
-    (:mod:`jaxvs.sim.actuator`)."""
+    ([`jaxvs.sim.actuator`][jaxvs.sim.actuator])."""
 
     estimator: EstimatorConfig
     desired_pose: jax.Array = dataclasses.field(default_factory=lambda: DESIRED_POSE.astype(np.float32))
@@ -109,9 +108,7 @@ class SimConfig:
         if isinstance(self.stop_after_lost, bool) or not isinstance(self.stop_after_lost, int) or self.stop_after_lost < 0:
             raise ValueError(f"stop_after_lost must be an integer number of frames >= 0, got {self.stop_after_lost!r}")
         if isinstance(self.controller, str):
-            if self.controller not in CONTROLLERS:
-                raise ValueError(f"unknown controller {self.controller!r}; choose one of {CONTROLLERS} or pass a "
-                                 f"controller object (jaxvs.control.Controller)")
+            builtin_controller(self.controller)  # ValueError for an unknown name
         else:
             check_controller(self.controller)
         if is_concrete(self.desired_pose):
@@ -180,14 +177,14 @@ SENSING = {
 }
 #: The paper's arm, the one default_sim_config builds for every law
 #: (SimConfig fields; the reasoning behind each value is in
-#: :mod:`jaxvs.sim.actuator`): a 50 ms joint servo lag, 0.2 s to full
+#: `jaxvs.sim.actuator`): a 50 ms joint servo lag, 0.2 s to full
 #: speed, one frame of command latency and the stop condition.
 PAPER_ARM = dict(servo_time_constant=actuator.SERVO_TIME_CONSTANT, acceleration_time=actuator.ACCELERATION_TIME,
                  latency=actuator.DEFAULT_LATENCY, stop_band=actuator.STOP_BAND)
 #: An ideal arm: each frame's joint rates exactly, at once, and no stop
 #: condition (SimConfig's own field defaults; the arm of jaxvs before 0.9).
 IDEAL_ARM = dict(servo_time_constant=0.0, acceleration_time=0.0, latency=0, stop_band=None)
-#: The loop :class:`jaxvs.runtime.Servo` computes: the stop condition, and
+#: The loop `jaxvs.runtime.Servo` computes: the stop condition, and
 #: no simulated servo or latency (on a cell the real arm supplies both).
 #: Simulate with it to replay a run through the runtime command for command.
 RUNTIME_ARM = dict(servo_time_constant=0.0, acceleration_time=0.0, latency=0, stop_band=actuator.STOP_BAND)
@@ -201,17 +198,33 @@ DEFAULT_SENSING = "paper"
 
 def default_sim_config(law: str = "implicit", switch: str = "sat", *, sensing: str = DEFAULT_SENSING,
                        camera=None, arm: str = DEFAULT_ARM, **kwargs) -> SimConfig:
-    """Paper camera (or ``camera``), 8 cm target, default estimator, the
-    given SMC law / switch and sensing preset (:data:`SENSING`: ``"paper"``,
-    the default, or ``"ideal"``), other SimConfig fields as keywords (e.g.
-    ``controller="pbvs"``; an explicit ``pixel_sigma`` or ``estimator``
-    overrides the preset's: an estimator passed in keeps its own assumed
-    pixel noise). ``arm`` (:data:`ARMS`): ``"paper"``, the default for every
-    law, a servo lag, one frame of latency and the stop condition
-    (:data:`PAPER_ARM`); ``"ideal"`` the perfect integrator (:data:`IDEAL_ARM`);
-    ``"runtime"`` the stop condition alone, the loop the servo runtime
-    computes on a real arm (:data:`RUNTIME_ARM`).
-    The arm's fields passed as keywords win over the preset's."""
+    """The paper's loop: its camera (or ``camera``), 8 cm target, estimator, SMC law and arm.
+
+    Args:
+        law: the SMC law (``jaxvs.control.LAWS``: "implicit", the default,
+            "explicit", "explicit-relative", "law2", "paper").
+        switch: the switching function ("sat", "sign", "tanh", "rational").
+        sensing: the sensing preset (``SENSING``): "paper", the default
+            (Table 2's level, 1.3 px), or "ideal" (0.12 px).
+        camera: a [`Camera`][jaxvs.camera.Camera] (default the paper's).
+        arm: the arm preset (``ARMS``): "paper", the default for every law
+            (a servo lag, one frame of latency and the stop condition,
+            ``PAPER_ARM``); "ideal" the perfect integrator (``IDEAL_ARM``);
+            "runtime" the stop condition alone, the loop the servo runtime
+            computes on a real arm (``RUNTIME_ARM``).
+        **kwargs: other [`SimConfig`][jaxvs.sim.config.SimConfig] fields (e.g.
+            ``controller="pbvs"``). An explicit ``pixel_sigma`` or
+            ``estimator`` overrides the preset's (an estimator passed in
+            keeps its own assumed pixel noise); the arm's fields passed
+            here win over the preset's.
+
+    Returns:
+        The [`SimConfig`][jaxvs.sim.config.SimConfig].
+
+    Raises:
+        ValueError: an unknown law, switch, sensing or arm preset (naming it
+            and the choices), or an invalid field.
+    """
     if not isinstance(sensing, str) or sensing not in SENSING:
         raise ValueError(f"unknown sensing preset {sensing!r}; choose one of {tuple(SENSING)}")
     preset = SENSING[sensing]

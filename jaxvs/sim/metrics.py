@@ -1,4 +1,4 @@
-"""Per-run metrics of a closed-loop :class:`~jaxvs.sim.closed_loop.Trace` (jit/vmap-safe).
+"""Per-run metrics of a closed-loop [`Trace`][jaxvs.sim.records.Trace] (jit/vmap-safe).
 
 Errors are reported in the paper's units: cm on x, y, z and degrees on A, B.
 """
@@ -11,14 +11,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..control import PBVSGains, lyapunov_bound
+from ..control import (PAPER_SURFACE_SCALE, PBVS, SMC, PBVSGains, SMCConfig, controller_boundary_layer,
+                       controller_has_surface, controller_lyapunov_bound)
 from ..robot.description import RV2AJ, Robot
 
 __all__ = ["MetricsConfig", "run_metrics", "metrics_init", "metrics_update", "metrics_finalize", "has_surface",
            "REPORT_SCALE", "METRIC_NAMES"]
 
-#: SI -> report units per axis: cm on x, y, z; degrees on A, B.
-REPORT_SCALE = np.array([100.0, 100.0, 100.0, 180.0 / np.pi, 180.0 / np.pi])
+#: SI -> report units per axis: cm on x, y, z; degrees on A, B (the same
+#: reading as the paper's surface scale, `jaxvs.control.PAPER_SURFACE_SCALE`).
+REPORT_SCALE = np.array(PAPER_SURFACE_SCALE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,10 +60,25 @@ METRIC_NAMES = (
 )
 
 
-def has_surface(params) -> bool:
-    """Whether a controller's parameters define a sliding surface (SMC: eps,
-    lambda_, beta0); PBVS has none, so its reaching and Lyapunov metrics are NaN."""
+def has_surface(params, controller=None) -> bool:
+    """Whether the run's controller switches on a sliding surface (its
+    reaching and Lyapunov metrics are defined; else NaN). With ``controller``
+    it is the controller's answer ([`jaxvs.control.controller_has_surface`][jaxvs.control.protocol.controller_has_surface]);
+    without one, whether ``params`` are SMC gains (the call of old)."""
+    if controller is not None:
+        return controller_has_surface(controller)
     return not isinstance(params, PBVSGains) and all(hasattr(params, n) for n in ("eps", "lambda_", "beta0"))
+
+
+def _controller(params, controller, surface_scale):
+    """The run's controller: ``controller``, or for the old calls with
+    ``surface_scale`` alone the built-in law the params belong to."""
+    if controller is not None:
+        return controller
+    if not has_surface(params):
+        return PBVS()
+    scale = PAPER_SURFACE_SCALE if surface_scale is None else tuple(np.asarray(surface_scale, float).reshape(-1))
+    return SMC(SMCConfig(surface_scale=scale))
 
 
 def _held(record):
@@ -87,41 +104,45 @@ def metrics_init(n_steps: int, dtype=jnp.float32) -> dict:
                 diverged=jnp.bool_(False))
 
 
-def _lyapunov_sample(params, S, V_dot, c, sliding):
-    """(outside the layer, violating eq. 15) per axis for one sample."""
+def _lyapunov_sample(controller, params, S, V_dot, sliding):
+    """(outside the layer, violating the controller's V-dot bound) per axis for one sample."""
     if not sliding:
         return jnp.zeros(5, jnp.int32), jnp.zeros(5, jnp.int32)
-    outside = jnp.abs(S) >= params.eps
-    violated = outside & (V_dot > lyapunov_bound(S, params.lambda_, params.beta0, c))
+    outside = jnp.abs(S) >= controller_boundary_layer(controller, params)
+    violated = outside & (V_dot > controller_lyapunov_bound(controller, params, S))
     return outside.astype(jnp.int32), violated.astype(jnp.int32)
 
 
-def metrics_update(acc: dict, record, params, *, n_steps: int, dt: float, surface_scale,
-                   config: MetricsConfig = MetricsConfig(), robot: Robot = RV2AJ) -> dict:
+def metrics_update(acc: dict, record, params, *, n_steps: int, dt: float, surface_scale=None,
+                   config: MetricsConfig = MetricsConfig(), robot: Robot = RV2AJ, controller=None) -> dict:
     """The accumulator after one more frame. ``record``: a mapping with the
     frame's e_true (5,), S (5,), u (5,), measured (bool) and q (joints), as the
-    loop's step returns it or a :class:`Trace` row holds it."""
+    loop's step returns it or a `Trace` row holds it. ``controller``:
+    the run's law, whose boundary layer and V-dot bound the reaching and
+    Lyapunov metrics use (None: the built-in law of ``params``, SMC at
+    ``surface_scale``)."""
     e_true, S, u, q = (jnp.asarray(record[n]) for n in ("e_true", "S", "u", "q"))
     held = _held(record)
     dtype = acc["sq"].dtype
     scale = jnp.asarray(REPORT_SCALE, dtype)
     tol = jnp.asarray(config.settle_tolerance, dtype)
-    c = jnp.asarray(surface_scale, dtype)
+    controller = _controller(params, controller, surface_scale)
     lo, hi = jnp.asarray(np.asarray(robot.lower), dtype), jnp.asarray(np.asarray(robot.upper), dtype)
-    sliding = has_surface(params)
+    sliding = has_surface(params, controller)
     n, k = n_steps, acc["k"]
     err = jnp.abs(e_true) * scale
     V, V1, V2 = 0.5 * S**2, 0.5 * acc["S1"] ** 2, 0.5 * acc["S2"] ** 2
     # V-dot of the previous sample (k - 1): one-sided at 0, central after (jnp.gradient's rule).
     vdot_prev = jnp.where(k == 1, (V - V1) / dt, (V - V2) / (2 * dt))
-    o, v = _lyapunov_sample(params, acc["S1"], vdot_prev, c, sliding)
+    o, v = _lyapunov_sample(controller, params, acc["S1"], vdot_prev, sliding)
     check = k >= 1
     return dict(
         k=k + 1,
         sq=acc["sq"] + err**2,
         final=acc["final"] + jnp.where(k >= n - _window(dt, config), err, 0.0),
         last_out=jnp.where(err > tol, k, acc["last_out"]),
-        reach=jnp.where((jnp.abs(S) <= params.eps) & (acc["reach"] == n), k, acc["reach"]) if sliding else acc["reach"],
+        reach=(jnp.where((jnp.abs(S) <= controller_boundary_layer(controller, params)) & (acc["reach"] == n), k, acc["reach"])
+               if sliding else acc["reach"]),
         tv=acc["tv"] + jnp.where(check, jnp.abs(u - acc["u1"]), 0.0),
         u1=u,
         peak=jnp.maximum(acc["peak"], jnp.abs(u)),
@@ -137,15 +158,15 @@ def metrics_update(acc: dict, record, params, *, n_steps: int, dt: float, surfac
     )
 
 
-def metrics_finalize(acc: dict, params, *, n_steps: int, dt: float, surface_scale,
-                     config: MetricsConfig = MetricsConfig(), robot: Robot = RV2AJ) -> dict:
-    """The per-run metrics (see :func:`run_metrics`) from the accumulator after the last frame."""
+def metrics_finalize(acc: dict, params, *, n_steps: int, dt: float, surface_scale=None,
+                     config: MetricsConfig = MetricsConfig(), robot: Robot = RV2AJ, controller=None) -> dict:
+    """The per-run metrics (see [`run_metrics`][jaxvs.sim.metrics.run_metrics]) from the accumulator after the last frame."""
     n = n_steps
     dtype = acc["sq"].dtype
-    sliding = has_surface(params)
-    c = jnp.asarray(surface_scale, dtype)
+    controller = _controller(params, controller, surface_scale)
+    sliding = has_surface(params, controller)
     # The last sample's V-dot is one-sided.
-    o, v = _lyapunov_sample(params, acc["S1"], (0.5 * acc["S1"] ** 2 - 0.5 * acc["S2"] ** 2) / dt, c, sliding)
+    o, v = _lyapunov_sample(controller, params, acc["S1"], (0.5 * acc["S1"] ** 2 - 0.5 * acc["S2"] ** 2) / dt, sliding)
     n_out, n_viol = acc["n_out"] + o, acc["n_viol"] + v
     settle_idx = acc["last_out"] + 1
     nan5 = jnp.full(5, jnp.nan, dtype)
@@ -166,28 +187,50 @@ def metrics_finalize(acc: dict, params, *, n_steps: int, dt: float, surface_scal
     )
 
 
-def run_metrics(trace, gains, dt: float, surface_scale, config: MetricsConfig = MetricsConfig(), *,
-                robot: Robot = RV2AJ) -> dict:
-    """A dict of per-run metrics (each (5,) per axis unless noted) of a stored
-    :class:`~jaxvs.sim.closed_loop.Trace`: the accumulator
-    (:func:`metrics_init`, :func:`metrics_update`, :func:`metrics_finalize`)
-    run over its frames, the same definition the streaming evaluation
-    (:func:`jaxvs.sim.monte_carlo.rollout_metrics`) updates inside the loop.
+def run_metrics(trace, gains, dt: float, surface_scale=None, config: MetricsConfig = MetricsConfig(), *,
+                robot: Robot = RV2AJ, controller=None) -> dict:
+    """The per-run metrics of a stored [`Trace`][jaxvs.sim.records.Trace].
 
-    settling_time [s] (inf if never settled), rms_error and final_error
-    [cm | deg], reaching_time [s] of |S| <= eps (inf if never), chattering
-    (total variation of u [m/s | rad/s]), lyapunov_violation (fraction of
-    samples outside the layer violating eq. 15, with the central-difference
-    V-dot of S), peak_velocity |u| max, frames_lost (scalar),
-    joint_limit_margin (scalar, min distance of any joint to a limit
-    [m | rad]), held_fraction (the fraction of frames the stop condition
-    held the axis, ``SimConfig.stop_band``), finite / diverged / target_lost (scalar bools; target_lost:
-    frames_lost > max_lost_fraction of the run; the limits are ``robot``'s).
-    For PBVS gains (no sliding surface) reaching_time and lyapunov_violation are NaN."""
+    The accumulator ([`metrics_init`][jaxvs.sim.metrics.metrics_init],
+    [`metrics_update`][jaxvs.sim.metrics.metrics_update],
+    [`metrics_finalize`][jaxvs.sim.metrics.metrics_finalize]) run over its
+    frames: the same definition the streaming evaluation
+    ([`rollout_metrics`][jaxvs.sim.monte_carlo.rollout_metrics]) updates inside the loop.
+
+    Args:
+        trace: one run's trace (N >= 2 frames).
+        gains: the controller's parameters the run used.
+        dt: the frame period [s].
+        surface_scale: the SMC surface scale c, for calls without
+            ``controller`` (default the paper's).
+        config: the metric settings ([`MetricsConfig`][jaxvs.sim.metrics.MetricsConfig]).
+        robot: the robot whose joint limits the margin is measured to.
+        controller: the run's law, whose boundary layer and V-dot bound the
+            reaching and Lyapunov metrics use ([`jaxvs.control.protocol`][jaxvs.control.protocol]);
+            None: the built-in law of ``gains`` (SMC at ``surface_scale``, or PBVS).
+
+    Returns:
+        A dict, each (5,) per axis unless noted: settling_time [s] (inf if
+            never settled); rms_error and final_error [cm | deg];
+            reaching_time [s] of |S| <= the boundary layer, eps for SMC (inf if
+            never); chattering (total variation of u [m/s | rad/s]);
+            lyapunov_violation (fraction of samples outside the layer above
+            the law's V-dot bound, eq. 15 for SMC, with the central-difference
+            V-dot of S); peak_velocity (max |u|); frames_lost (scalar);
+            joint_limit_margin (scalar: the least distance of any joint to a
+            limit [m | rad]); held_fraction (the fraction of frames the stop
+            condition held the axis, ``SimConfig.stop_band``); finite /
+            diverged / target_lost (scalar bools; target_lost: frames_lost >
+            max_lost_fraction of the run). For a law without a sliding
+            surface reaching_time and lyapunov_violation are NaN.
+
+    Raises:
+        ValueError: a trace of fewer than 2 frames.
+    """
     n = int(np.shape(trace.e_true)[0])
     if n < 2:
         raise ValueError(f"trace must hold at least 2 frames for the metrics, got {n}")
-    kw = dict(n_steps=n, dt=dt, surface_scale=surface_scale, config=config, robot=robot)
+    kw = dict(n_steps=n, dt=dt, config=config, robot=robot, controller=_controller(gains, controller, surface_scale))
     records = {name: getattr(trace, name) for name in ("e_true", "S", "u", "measured", "q")}
     if getattr(trace, "held", None) is not None:
         records["held"] = trace.held

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control import Gains, PBVSGains
-from .closed_loop import Faults, SimConfig, init, rollout, step, with_faults
+from .closed_loop import Faults, SimConfig, controller_of, init, rollout, step, with_faults
 from .metrics import METRIC_NAMES, MetricsConfig, metrics_finalize, metrics_init, metrics_update, run_metrics
 from .scenarios import Trajectory
 from .workspace import check_reachable
@@ -34,8 +34,8 @@ class EvalResult:
     aggregate: metric -> mean over valid runs (per axis), with ``n_runs``,
     ``n_valid``, ``n_invalid`` (= ``n_diverged``: non-finite or diverged,
     plus ``n_target_lost``: too few measured frames) and the settled fraction.
-    metrics_config: the :class:`MetricsConfig` the metrics were computed
-    with (its ``settle_tolerance`` decides :attr:`success`)."""
+    metrics_config: the [`MetricsConfig`][jaxvs.sim.metrics.MetricsConfig] the metrics were computed
+    with (its ``settle_tolerance`` decides [`success`][jaxvs.sim.monte_carlo.EvalResult.success])."""
 
     per_run: dict
     valid: np.ndarray
@@ -51,11 +51,11 @@ class EvalResult:
 
     @property
     def success_rate(self) -> float:
-        """The fraction of runs that succeed (:attr:`success`)."""
+        """The fraction of runs that succeed ([`success`][jaxvs.sim.monte_carlo.EvalResult.success])."""
         return float(np.mean(self.success))
 
     def success_interval(self, confidence: float = 0.95):
-        """The success rate with its Wilson interval (:class:`jaxvs.stats.Interval`)."""
+        """The success rate with its Wilson interval ([`jaxvs.stats.Interval`][jaxvs.stats.Interval])."""
         from ..stats import wilson_interval
 
         return wilson_interval(int(np.sum(self.success)), int(np.size(self.success)), confidence)
@@ -85,8 +85,8 @@ def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Tr
     """``run_metrics(rollout(...))`` without storing the trace.
 
     The metrics are accumulated in the scan's carry (the accumulator of
-    :mod:`jaxvs.sim.metrics`: :func:`~jaxvs.sim.metrics.metrics_update` per
-    frame, the one definition :func:`~jaxvs.sim.metrics.run_metrics` also
+    [`jaxvs.sim.metrics`][jaxvs.sim.metrics]: [`metrics_update`][jaxvs.sim.metrics.metrics_update] per
+    frame, the one definition [`run_metrics`][jaxvs.sim.metrics.run_metrics] also
     runs over a stored trace), so memory per run is O(1) in the horizon
     instead of ~80 floats per step; this is what makes 10^5 x 10^3-step
     batches fit on one GPU."""
@@ -95,7 +95,7 @@ def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Tr
         raise ValueError(f"trajectory must have at least 2 steps for the metrics, got {n}")
     params, config, trajectory = as_default_float((params, config, trajectory))
     state = init(config, trajectory, key)
-    kw = dict(n_steps=n, dt=config.dt, surface_scale=config.smc.surface_scale, config=metrics_config, robot=config.robot)
+    kw = dict(n_steps=n, dt=config.dt, config=metrics_config, robot=config.robot, controller=controller_of(config))
 
     def body(carry, world_pose):
         st, acc = carry
@@ -117,7 +117,7 @@ def _evaluate_chunk(params, config, trajectories, keys, metrics_config, streamin
         if streaming:
             return rollout_metrics(p, config, traj, key, metrics_config)
         trace = rollout(p, config, traj, key)
-        return run_metrics(trace, p, config.dt, config.smc.surface_scale, metrics_config, robot=config.robot)
+        return run_metrics(trace, p, config.dt, config=metrics_config, robot=config.robot, controller=controller_of(config))
 
     shared = jnp.ndim(trajectories.world_poses) == 2  # one trajectory, many seeds
     return jax.vmap(one, in_axes=(0 if params_batched else None, None if shared else 0, 0, 0))(params, trajectories, keys, faults)
@@ -128,7 +128,7 @@ _batched_jit = jax.jit(_evaluate_chunk, static_argnames=("metrics_config", "stre
 
 def lower_evaluate(params, config: SimConfig, trajectories: Trajectory, keys, *,
                    metrics_config: MetricsConfig = MetricsConfig(), streaming: bool = True, params_batched: bool = False):
-    """The program :func:`evaluate` runs on one chunk, lowered for these
+    """The program [`evaluate`][jaxvs.sim.monte_carlo.evaluate] runs on one chunk, lowered for these
     arguments' shapes (a ``jax.stages.Lowered``: ``.compile()`` it, then call
     it with ``(params, config, trajectories, keys)``; its ``cost_analysis`` and
     ``memory_analysis`` are XLA's). For benchmarks and profiling."""
@@ -211,11 +211,11 @@ def run_memory_bytes(n_steps: int, streaming: bool = True) -> int:
 
 def chunk_runs(n_runs: int, n_steps: int, *, streaming: bool = True, devices=None, chunk_size: int | None = None,
                memory_fraction: float = 0.25) -> int:
-    """Runs per compiled call of :func:`evaluate`: ``chunk_size`` if given,
+    """Runs per compiled call of [`evaluate`][jaxvs.sim.monte_carlo.evaluate]: ``chunk_size`` if given,
     else as many as fit in ``memory_fraction`` of the smallest device's
     memory (``memory_stats()["bytes_limit"]`` on a GPU; the host's physical
     memory on CPU, where chunks are also capped at 4096 runs) by
-    :func:`run_memory_bytes`; a multiple of the device count, at most the
+    [`run_memory_bytes`][jaxvs.sim.monte_carlo.run_memory_bytes]; a multiple of the device count, at most the
     batch (rounded up to that multiple)."""
     devices = list(jax.devices()[:1] if devices is None else devices)
     n_dev = len(devices)
@@ -284,44 +284,60 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
              params_batched: bool | None = None, faults: Faults | None = None) -> EvalResult:
     """Roll out every (trajectory, key) pair in one jit-compiled, vmapped call.
 
-    trajectories: a batched :class:`Trajectory` (world_poses (B, N, 6)), or
-    one unbatched trajectory (N, 6) run once per key (seeds only, no copy of
-    the trajectory per run); keys (B,) PRNG keys (one noise seed per run;
-    repeat trajectories to cross them with several seeds). Runs with non-finite values or an error above the
-    divergence threshold are flagged in ``valid`` and left out of the
-    aggregate (they cannot affect other runs: nothing is shared across the
-    batch). Compiles once per (batch, horizon) shape. ``streaming`` (default)
-    accumulates the metrics inside the scan (:func:`rollout_metrics`);
-    ``False`` stores each run's trace and computes :func:`run_metrics` on it
-    (the reference; memory grows with the horizon). ``devices`` (an int, a
-    device list or a :func:`batch_mesh`) shards the batch over several
-    devices with ``NamedSharding`` (XLA's SPMD partitioner runs each shard
-    where it lives; nothing is shared across runs, so results equal the
-    one-device run); a batch that does not divide evenly is padded with
-    copies of the last run, which are dropped from the result.
-    ``check_reach`` (default) first checks that the robot can bring the
-    target of each run's first frame to ``config.desired_pose``
-    (:func:`jaxvs.sim.workspace.check_reachable` on the starts; ValueError
-    naming ``trajectories`` otherwise; call ``check_reachable`` on the whole
-    trajectory for the frames that bound it).
+    Nothing is shared across the batch: a run with non-finite values, an
+    error above the divergence threshold or too few measured frames is
+    flagged in ``valid`` and left out of the aggregate, and cannot affect
+    another run. Compiles once per (batch, horizon) shape. Large batches run
+    in chunks of equal shape (one compile; the last chunk padded); the
+    results equal one call's (tested).
 
-    Large batches run in chunks of equal shape (one compile; the last chunk
-    padded): ``chunk_size`` runs per call, or by default as many as fit in a
-    quarter of the device memory (:func:`chunk_runs`; on CPU at most 4096).
-    The results equal one call's (tested). ``progress`` prints the chunk
-    plan and its memory estimate, then a progress bar with the time left.
+    Args:
+        params: one parameter set for every run, or a batch of them (every
+            leaf with a leading axis B, e.g. ``Gains`` with (B, 5) leaves
+            stacked by ``jax.tree_util.tree_map(lambda *x: jnp.stack(x), *gains_list)``):
+            run b then uses ``params[b]``.
+        config: the loop's [`SimConfig`][jaxvs.sim.config.SimConfig].
+        trajectories: a batched [`Trajectory`][jaxvs.sim.scenarios.Trajectory]
+            (world_poses (B, N, 6)), or one unbatched trajectory (N, 6) run
+            once per key (seeds only, no copy of the trajectory per run).
+        keys: (B,) PRNG keys, one noise seed per run (repeat trajectories to
+            cross them with several seeds).
+        metrics_config: the metric settings ([`MetricsConfig`][jaxvs.sim.metrics.MetricsConfig]).
+        streaming: accumulate the metrics inside the scan (default,
+            [`rollout_metrics`][jaxvs.sim.monte_carlo.rollout_metrics]: memory
+            O(1) in the horizon); ``False`` stores each run's trace and computes
+            [`run_metrics`][jaxvs.sim.metrics.run_metrics] on it (the reference).
+        devices: an int, a device list or a [`batch_mesh`][jaxvs.sim.monte_carlo.batch_mesh]:
+            shard the batch over several devices with ``NamedSharding``
+            (results equal the one-device run; a batch that does not divide
+            evenly is padded with copies of the last run, dropped from the result).
+        check_reach: first check that the robot can bring the target of each
+            run's first frame to ``config.desired_pose``
+            ([`check_reachable`][jaxvs.sim.workspace.check_reachable] on the
+            starts; call it on the whole trajectory for the frames that bound it).
+        chunk_size: runs per call; by default as many as fit in a quarter of
+            the device memory ([`chunk_runs`][jaxvs.sim.monte_carlo.chunk_runs];
+            on CPU at most 4096).
+        progress: print the chunk plan and its memory estimate, then a
+            progress bar with the time left.
+        params_batched: whether ``params`` is a batch; by default a ``Gains`` /
+            ``PBVSGains`` with 2-D leaves is.
+        faults: one [`Faults`][jaxvs.sim.sensor.Faults] per run (every leaf
+            with a leading axis B, e.g. from
+            [`Mismatch.sample`][jaxvs.sim.mismatch.Mismatch.sample]): run b uses
+            ``faults[b]`` in place of ``config.faults`` (model mismatch drawn
+            per run); its latencies must fit ``config.max_fault_latency``.
 
-    ``params`` is one parameter set for every run, or a batch of them (every
-    leaf with a leading axis B, e.g. ``Gains`` with (B, 5) leaves stacked by
-    ``jax.tree_util.tree_map(lambda *x: jnp.stack(x), *gains_list)``): run b
-    then uses ``params[b]`` (with trajectory b or the shared one, and key b).
-    ``params_batched`` says which; by default a ``Gains`` / ``PBVSGains``
-    with 2-D leaves is a batch.
+    Returns:
+        An [`EvalResult`][jaxvs.sim.monte_carlo.EvalResult]: ``per_run``
+            metrics (B, ...), ``valid`` (B,) and the ``aggregate`` over the
+            valid runs.
 
-    ``faults``: one :class:`~jaxvs.sim.Faults` per run (every leaf with a
-    leading axis B, e.g. from :meth:`jaxvs.sim.Mismatch.sample`): run b
-    uses ``faults[b]`` in place of ``config.faults`` (model mismatch drawn
-    per run); its latencies must fit ``config.max_fault_latency``."""
+    Raises:
+        ValueError: a trajectory or key batch of the wrong shape, no runs, a
+            start the robot cannot reach (naming ``trajectories``), or
+            faults that do not match the batch.
+    """
     wp = np.shape(trajectories.world_poses)
     if len(wp) not in (2, 3) or wp[-1] != 6:
         raise ValueError(f"trajectories.world_poses must have shape (B, N, 6) or (N, 6) (one trajectory for every key), got {wp}")
