@@ -9,16 +9,22 @@ theme:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Guides:
+      - The estimator: estimator.md
+      - Controllers and the protocol: controllers.md
+      - Robots and the arm model: robots.md
+      - Tuning: tuning.md
+      - Faults and model mismatch: faults.md
+      - Image in the loop: image-in-the-loop.md
+      - On a real camera: real-camera.md
+      - Identify, then tune: identification.md
+      - Numerics: numerics.md
   - Reproducing the paper: reproduction.md
   - The paper's law: paper-law.md
-  - Tuning: tuning.md
-  - Identify, then tune: identification.md
   - SMC vs classical PBVS: comparison.md
   - Robustness: robustness.md
-  - Image in the loop: image-in-the-loop.md
   - Benchmarks: benchmarks.md
   - Reliability: reliability.md
-  - Numerics: numerics.md
   - Testing: testing.md
   - Notebooks:
       - Reproduce the paper: notebooks/01_reproduce_paper.ipynb
@@ -43,7 +49,12 @@ plugins:
         python:
           paths: [.]
           options:
-            docstring_style: null
+            docstring_style: google
+            docstring_section_style: table
+            docstring_options:
+              warn_missing_types: false
+            merge_init_into_class: true
+            show_signature_annotations: false
             show_source: false
             show_root_heading: true
             members_order: source
@@ -58,7 +69,10 @@ markdown_extensions:
   - pymdownx.superfences
   - toc:
       permalink: true
+hooks:
+  - docs/hooks.py
 exclude_docs: |
   build.py
+  hooks.py
 not_in_nav: |
   images/*

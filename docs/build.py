@@ -1,24 +1,30 @@
-"""Build the docs site: execute the notebooks, then ``mkdocs build --strict``.
+"""Build the docs site with the notebooks executed: ``mkdocs build --strict``
+on executed copies of ``notebooks/``.
 
+    mkdocs build --strict                       # the plain build: notebooks without outputs
     python docs/build.py --out site            # executed notebooks, API reference, getting started
     python docs/build.py --out site --no-execute
 
-The docs folder is copied to a temporary folder first, so the executed
-notebooks never land in the source tree. ``tests/test_docs.py`` runs the
-same functions (a broken docstring, page or notebook fails the suite).
+The notebooks are executed into a temporary folder (the outputs never land
+in the source tree) and handed to the build through ``docs/hooks.py``'s
+``JAXVS_DOCS_NOTEBOOKS``. ``tests/test_docs.py`` runs the same functions and
+the plain ``mkdocs build --strict`` (a broken docstring, page or notebook
+fails the suite).
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import os
-import shutil
 import sys
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The hook's variable (docs/hooks.py): the folder of notebooks to render.
+NOTEBOOKS_ENV = "JAXVS_DOCS_NOTEBOOKS"
 
 
 def execute_notebook(src: Path, dst: Path, timeout: int = 900) -> Path:
@@ -47,23 +53,30 @@ def execute_notebooks(src_dir: Path = ROOT / "notebooks", dst_dir: Path | None =
 
 def build(out: Path, *, notebooks: list[Path] | None = None, execute: bool = True) -> Path:
     """The site in ``out`` (strict: any warning is an error). ``notebooks``:
-    already executed notebooks to use; else they are executed (or, with
-    ``execute=False``, rendered without outputs)."""
+    already executed notebooks to use (all in one folder called
+    ``notebooks``); else they are executed (or, with ``execute=False``,
+    rendered without outputs)."""
     from mkdocs.commands.build import build as mkdocs_build
     from mkdocs.config import load_config
 
     out = Path(out).resolve()
     with tempfile.TemporaryDirectory(prefix="jaxvs-docs-") as tmp:
-        docs = Path(tmp) / "docs"
-        shutil.copytree(ROOT / "docs", docs)
-        if notebooks is None:
-            notebooks = execute_notebooks(dst_dir=docs / "notebooks") if execute else sorted((ROOT / "notebooks").glob("*.ipynb"))
-        (docs / "notebooks").mkdir(exist_ok=True)
-        for nb in notebooks:
-            if Path(nb).resolve() != (docs / "notebooks" / Path(nb).name).resolve():
-                shutil.copy(nb, docs / "notebooks" / Path(nb).name)
-        config = load_config(config_file=str(ROOT / "mkdocs.yml"), docs_dir=str(docs), site_dir=str(out), strict=True)
-        mkdocs_build(config)
+        if notebooks is None and execute:
+            notebooks = execute_notebooks(dst_dir=Path(tmp) / "notebooks")
+        folder = None if notebooks is None else {Path(nb).resolve().parent for nb in notebooks}
+        if folder is not None and len(folder) != 1:
+            raise ValueError(f"notebooks must lie in one folder, got {sorted(map(str, folder))}")
+        previous = os.environ.get(NOTEBOOKS_ENV)
+        if folder is not None:
+            os.environ[NOTEBOOKS_ENV] = str(folder.pop())
+        try:
+            config = load_config(config_file=str(ROOT / "mkdocs.yml"), site_dir=str(out), strict=True)
+            mkdocs_build(config)
+        finally:
+            if previous is None:
+                os.environ.pop(NOTEBOOKS_ENV, None)
+            else:
+                os.environ[NOTEBOOKS_ENV] = previous
     return out
 
 
@@ -72,6 +85,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="site", help="output folder (default site/)")
     parser.add_argument("--no-execute", action="store_true", help="render the notebooks without running them")
     args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")  # mkdocs' warnings (strict: errors)
     print(f"wrote {build(Path(args.out), execute=not args.no_execute)}")
     return 0
 

@@ -10,12 +10,12 @@ from pathlib import Path
 
 #: Every temp file jaxvs writes is named ``.NAME<random>.tmp`` or
 #: ``.NAME<random>.tmp.EXT`` (a video keeps its extension: the encoder picks
-#: its container by it): :func:`remove_stale_temp_files` removes both.
+#: its container by it): `remove_stale_temp_files` removes both.
 TEMP_PATTERNS = (".*.tmp", ".*.tmp.*")
 
 
 def temp_file_beside(path, suffix: str = "") -> str:
-    """A new, empty temp file next to ``path`` (its name in :data:`TEMP_PATTERNS`),
+    """A new, empty temp file next to ``path`` (its name in `TEMP_PATTERNS`),
     with the mode of a finished output (0666 less the umask); returns its path."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.stem, suffix=".tmp" + suffix)
@@ -116,9 +116,9 @@ def read_json(path, what: str):
     """Parse the JSON file ``path`` with caps; every problem is a ValueError
     starting with ``what`` and the path (FileNotFoundError if missing).
 
-    Refused: more than :data:`MAX_JSON_BYTES`, nesting deeper than
-    :data:`MAX_JSON_DEPTH`, an integer of more than :data:`MAX_INT_DIGITS`
-    digits, a number of magnitude above :data:`MAX_JSON_NUMBER` (or NaN /
+    Refused: more than `MAX_JSON_BYTES`, nesting deeper than
+    `MAX_JSON_DEPTH`, an integer of more than `MAX_INT_DIGITS`
+    digits, a number of magnitude above `MAX_JSON_NUMBER` (or NaN /
     Infinity), bytes that are not UTF-8, an object with a key twice (JSON
     keeps the last silently: which one a writer meant is unknown)."""
     import math
@@ -222,7 +222,7 @@ def _pid_alive(pid: int) -> bool:
 
 def remove_stale_temp_files(folder) -> list:
     """Delete the temp files an interrupted write left in ``folder`` (the
-    names of :data:`TEMP_PATTERNS`: :func:`atomic_write_bytes`, videos); call
+    names of `TEMP_PATTERNS`: `atomic_write_bytes`, videos); call
     it under the folder's lock. Returns the removed paths."""
     removed = []
     for p in sorted({p for pattern in TEMP_PATTERNS for p in Path(folder).glob(pattern)}):
@@ -269,7 +269,7 @@ class OutputLock:
     the owner's pid): a second run on the same folder is refused with a
     ValueError naming the running process; a lock left by a process that no
     longer exists (killed) is taken over, by one process only (the check
-    and the take-over run under :class:`_Guard`). Entering also removes
+    and the take-over run under `_Guard`). Entering also removes
     stale temp files of killed writes. Use as a context manager."""
 
     def __init__(self, folder, what: str = "jaxvs"):

@@ -12,7 +12,7 @@ lifts each pivot below ``floor`` to the floor and decouples that direction
 floating point gets a tiny diagonal lift instead of NaN.
 
 Scale: the default floor of column j is relative to A's own diagonal entry
-A_jj (:func:`pivot_floor`), not to a mean over the diagonal. The
+A_jj (`pivot_floor`), not to a mean over the diagonal. The
 filters' covariances mix units (m^2, rad^2, (m/s^2)^2: diagonals 1e-8 to
 1e2 apart), and a floor taken from the mean would lift every pivot of the
 small-unit states. A per-column relative floor is what a factorization of
@@ -70,7 +70,7 @@ RELATIVE_PIVOT_FLOOR = {"float64": 1e-12, "float32": 1e-7}
 
 
 def pivot_floor(A):
-    """Default pivot floors (n,): :data:`RELATIVE_PIVOT_FLOOR` of the format
+    """Default pivot floors (n,): `RELATIVE_PIVOT_FLOOR` of the format
     times |A_jj| for each column j, and > 0 (scale-aware: each state's floor is
     in its own units)."""
     rel = RELATIVE_PIVOT_FLOOR["float64" if A.dtype == jnp.float64 else "float32"]
@@ -81,7 +81,7 @@ def cholesky(A, floor=None):
     """Lower L with L L^T = A for symmetric A (n, n); pivots below floor lifted.
 
     ``floor``: a scalar or per-column (n,) pivot floor in A's units (default
-    :func:`pivot_floor`, relative to each diagonal entry)."""
+    `pivot_floor`, relative to each diagonal entry)."""
     A = jnp.asarray(A)
     if floor is None:
         floor = pivot_floor(A)
@@ -90,7 +90,7 @@ def cholesky(A, floor=None):
 
 
 def _cholesky_looped(A, floor):
-    """:func:`cholesky` as a loop over the columns (the CPU form)."""
+    """`cholesky` as a loop over the columns (the CPU form)."""
     n = A.shape[-1]
     idx = jnp.arange(n)
 
@@ -110,7 +110,7 @@ def _cholesky_looped(A, floor):
 
 
 def _cholesky_unrolled(A, floor):
-    """:func:`cholesky` unrolled: column j is A[:, j] minus the sum over k < j
+    """`cholesky` unrolled: column j is A[:, j] minus the sum over k < j
     of L[:, k] L[j, k], each a static slice (the GPU form)."""
     n = A.shape[-1]
     idx = jnp.arange(n)

@@ -30,7 +30,7 @@ MATMUL_PRECISION = None if _env == "default" else _env
 
 
 def full_precision(fn):
-    """Trace ``fn`` with :data:`MATMUL_PRECISION` matrix products."""
+    """Trace ``fn`` with `MATMUL_PRECISION` matrix products."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -48,7 +48,7 @@ def default_float():
 
 
 def as_default_float(tree):
-    """``tree`` with every floating-point array leaf cast to :func:`default_float`.
+    """``tree`` with every floating-point array leaf cast to `default_float`.
 
     The loop's carry takes its dtype from the inputs; under ``jax_enable_x64``
     a float32 trajectory next to float64 constants (NumPy defaults, the

@@ -4,7 +4,7 @@
 ``__init__`` on every unflatten (``tree_map``, ``vmap``, ``grad``'s
 cotangents, jit outputs), so checks in ``__post_init__`` fired on zeros,
 stacked batches and tracers, and synced the host on every jit output.
-:func:`pytree_dataclass` registers the same fields (``metadata=dict(static=True)``
+`pytree_dataclass` registers the same fields (``metadata=dict(static=True)``
 marks the static ones) with an unflatten that sets the fields without calling
 ``__init__``: like Equinox's ``__check_init__``, a container's checks run on
 construction by user code (the boundary where values enter) and tree

@@ -67,7 +67,7 @@ TASK_AXES = ("x", "y", "z", "A", "B")
 
 
 def per_axis(name: str, value):
-    """``value`` as per-axis values (..., 5) over :data:`TASK_AXES`: a scalar
+    """``value`` as per-axis values (..., 5) over `TASK_AXES`: a scalar
     is broadcast; concrete inputs become float64 NumPy (exported values stay
     exact: Table 1's 0.13 stays 0.13), traced inputs stay JAX arrays.
     ValueError naming ``name`` for any other shape."""

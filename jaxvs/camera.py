@@ -82,7 +82,7 @@ DEFAULT_PIXEL_SIGMA = 0.12
 DEFAULT_ASSUMED_PIXEL_SIGMA = 0.5
 #: Points with depth z <= z_min [m] are behind (or too close to) the camera.
 DEFAULT_Z_MIN = 0.01
-#: Side of the default square marker target [m] (see :func:`default_target`).
+#: Side of the default square marker target [m] (see `default_target`).
 DEFAULT_TARGET_SIDE = 0.08
 
 
@@ -185,7 +185,7 @@ def distort_normalized(dist_coeffs, xy):
 
 
 def undistort_normalized(dist_coeffs, xy_distorted, *, iterations: int = 20):
-    """The inverse of :func:`distort_normalized` by fixed-point iteration
+    """The inverse of [`distort_normalized`][jaxvs.camera.distort_normalized] by fixed-point iteration
     (OpenCV's ``undistortPoints`` scheme; ``iterations`` of it, 20 by default,
     converge to float precision for the distortion of ordinary lenses)."""
     xy_d = jnp.asarray(xy_distorted)
@@ -207,7 +207,7 @@ def undistort_normalized(dist_coeffs, xy_distorted, *, iterations: int = 20):
 
 def undistort_pixels(camera: Camera, pixels):
     """Measured pixels (..., 2) -> the pixels the same rays have in the
-    camera without distortion (:meth:`Camera.pinhole`); the identity for a
+    camera without distortion ([`Camera.pinhole`][jaxvs.camera.Camera.pinhole]); the identity for a
     pinhole camera."""
     pixels = jnp.asarray(pixels)
     if camera.dist_coeffs is None:
@@ -223,7 +223,7 @@ def project_points(camera: Camera, points_cam, *, z_min: float = DEFAULT_Z_MIN):
     Points with z <= z_min are marked invisible and projected at depth z_min
     (finite values, finite gradients); points outside [0, width) x [0, height)
     are marked invisible. A camera with ``dist_coeffs`` distorts the
-    normalized coordinates first (OpenCV's model, :func:`distort_normalized`).
+    normalized coordinates first (OpenCV's model, [`distort_normalized`][jaxvs.camera.distort_normalized]).
     """
     points_cam = jnp.asarray(points_cam)
     z = points_cam[..., 2]
@@ -239,11 +239,22 @@ def project_points(camera: Camera, points_cam, *, z_min: float = DEFAULT_Z_MIN):
 
 
 def project(camera: Camera, pose6, points_obj, *, z_min: float = DEFAULT_Z_MIN):
-    """Pixels of the object points seen from the camera (eq. 1-3).
+    """Pixels of the object points seen from the camera (eq. 1-3). Batch with ``jax.vmap``.
 
-    pose6: (6,) object pose in the camera frame: X, Y, Z [m], roll, pitch,
-    yaw [rad]; points_obj: (n, 3) [m] in the object frame.
-    Returns (pixels (n, 2) [px], visible (n,) bool). Batch with ``jax.vmap``.
+    Args:
+        camera: the pinhole (and lens) model, a [`Camera`][jaxvs.camera.Camera].
+        pose6: the object's pose (6,) in the camera frame: X, Y, Z [m],
+            roll, pitch, yaw [rad] (roll about z, pitch about y, yaw about x:
+            [`jaxvs.geometry`][jaxvs.geometry]).
+        points_obj: the points (n, 3) [m] in the object frame.
+        z_min: the least depth [m] a visible point has.
+
+    Returns:
+        ``(pixels, visible)``: pixels (n, 2) [px] and visible (n,) bool
+            (in front of the camera and inside the image).
+
+    Raises:
+        ValueError: a shape other than (6,) / (n, 3), or a non-finite value.
 
     >>> import numpy as np
     >>> cam = paper_camera()  # fx = fy = -375 px, principal point (320, 240)
@@ -285,7 +296,7 @@ def circle_target(n: int, radius: float = DEFAULT_TARGET_SIDE / 2.0):
 
 
 def default_target():
-    """The default target: a square of 4 markers with side :data:`DEFAULT_TARGET_SIDE`.
+    """The default target: a square of 4 markers with side `DEFAULT_TARGET_SIDE`.
 
     8 cm rather than the 4 cm of a first guess: with the paper lens
     (|f/P| = 375 px) and 0.5 px pixel noise (the default before it was
@@ -314,8 +325,8 @@ def plausibility_problem(camera: Camera) -> str | None:
     """What makes ``camera`` implausible for a real sensor, or None.
 
     Checked: finite intrinsics; the field of view 2 atan(size / 2|f|) on each
-    axis inside :data:`FIELD_OF_VIEW_RANGE_DEG`; |fx / fy| at most
-    :data:`MAX_PIXEL_ASPECT`; the principal point inside the image; and a
+    axis inside `FIELD_OF_VIEW_RANGE_DEG`; |fx / fy| at most
+    `MAX_PIXEL_ASPECT`; the principal point inside the image; and a
     lens distortion that maps the image into itself: the image border's
     points undistort (OpenCV's iterative ``undistortPoints``) to directions that
     distort back onto them within half a pixel, and the radial map
@@ -374,7 +385,7 @@ def plausibility_problem(camera: Camera) -> str | None:
 
 
 def check_plausible(camera: Camera, name: str = "camera") -> Camera:
-    """``camera`` if :func:`plausibility_problem` finds nothing, else a ValueError naming ``name``."""
+    """``camera`` if [`plausibility_problem`][jaxvs.camera.plausibility_problem] finds nothing, else a ValueError naming ``name``."""
     problem = plausibility_problem(camera)
     if problem:
         raise ValueError(f"{name}: implausible camera: {problem}")

@@ -4,13 +4,13 @@ A new batch or horizon shape compiles the closed loop once (5-60 s on a
 laptop CPU, more for the tuner's float64 gradient); every later call with that
 shape reuses it. Two helpers make that visible and cheap across processes:
 
-* :func:`enable_cache` points JAX's persistent compilation cache at a folder
-  (default :func:`default_cache_dir`), so a program compiled by one run is read
+* [`enable_cache`][jaxvs.compilation.enable_cache] points JAX's persistent compilation cache at a folder
+  (default [`default_cache_dir`][jaxvs.compilation.default_cache_dir]), so a program compiled by one run is read
   back by the next (a repeat of ``jaxvs evaluate`` or ``jaxvs tune`` skips most
   of its compile time). The CLI does this unless ``--no-compile-cache`` or
   ``JAXVS_COMPILE_CACHE=0``; API users call it once before their first jit,
   or set JAX's own ``JAX_COMPILATION_CACHE_DIR``.
-* :func:`report_compiles` prints ``compiling <function> ...`` when a compile
+* [`report_compiles`][jaxvs.compilation.report_compiles] prints ``compiling <function> ...`` when a compile
   has taken longer than ``after_s`` and ``compiled <function> in 12.3 s``
   (or ``loaded ... from the cache``) when it ends, from JAX's public
   ``jax.monitoring`` compile events. The CLI turns it on (``--quiet`` off).
@@ -51,7 +51,7 @@ def cache_disabled_by_env() -> bool:
 def enable_cache(path: str | os.PathLike | None = None, *, min_compile_time_s: float = 1.0) -> Path:
     """Turn on JAX's persistent compilation cache in ``path`` (made if
     missing; default: a folder JAX already uses via ``JAX_COMPILATION_CACHE_DIR``
-    or ``jax_compilation_cache_dir``, else :func:`default_cache_dir`). Programs
+    or ``jax_compilation_cache_dir``, else [`default_cache_dir`][jaxvs.compilation.default_cache_dir]). Programs
     that compile in at least ``min_compile_time_s`` are written. Returns the
     folder. Call before the first compile of the process."""
     import jax

@@ -6,6 +6,12 @@ eq. 1 and 3: ``R[0, 0] = cos(roll) cos(pitch)``). In the camera frame the
 optical axis is z, so ``roll`` is the paper's A (about z) and ``pitch`` its B
 (about y); rotation about x (``yaw``) is not a task axis of the 5-DOF robot.
 
+!!! warning "roll is about z"
+    The names are the paper's: ``roll`` turns about z and ``yaw`` about x.
+    SciPy (``Rotation.from_euler("ZYX", [roll, pitch, yaw])`` gives the same
+    matrix), jaxlie and ROS call the rotation about x "roll". Convert by the
+    axes, not by the names.
+
 Every function is pure JAX and safe under ``jit``, ``vmap`` and ``grad``:
 square roots, ``arctan2`` and ``x / |x|`` use the "double where" so gradients
 stay finite at identity and at the gimbal lock.
@@ -36,7 +42,7 @@ __all__ = [
     "GIMBAL_TOL",
 ]
 
-#: |cos(pitch)| below which :func:`matrix_to_euler` treats R as gimbal-locked.
+#: |cos(pitch)| below which `matrix_to_euler` treats R as gimbal-locked.
 GIMBAL_TOL = 1e-6
 
 
@@ -92,13 +98,13 @@ def euler_to_matrix(roll, pitch, yaw):
 
 
 def matrix_to_euler(R):
-    """Inverse of :func:`euler_to_matrix`: (..., 3, 3) -> (roll, pitch, yaw) [rad].
+    """Inverse of [`euler_to_matrix`][jaxvs.geometry.euler_to_matrix]: (..., 3, 3) -> (roll, pitch, yaw) [rad].
 
     Branch: pitch in [-pi/2, pi/2] (cos(pitch) >= 0), roll and yaw in
     (-pi, pi]. Pitch is computed as ``atan2(-R20, hypot(R00, R10))``, which is
     well conditioned near +-pi/2, unlike ``asin``.
 
-    Gimbal lock (|cos(pitch)| < :data:`GIMBAL_TOL`): only roll - yaw (pitch =
+    Gimbal lock (|cos(pitch)| < `GIMBAL_TOL`): only roll - yaw (pitch =
     +pi/2) or roll + yaw (pitch = -pi/2) is defined; we return yaw = 0 and put
     the whole rotation about z into roll, ``roll = atan2(-R01, R11)``, which is
     exact for either sign of pitch.

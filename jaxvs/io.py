@@ -1,6 +1,6 @@
 """Gains files: versioned JSON a robot program reads (physical values only);
-camera files (intrinsics and lens distortion, :func:`save_camera` /
-:func:`load_camera`, written by ``jaxvs calibrate``).
+camera files (intrinsics and lens distortion, [`save_camera`][jaxvs.io.save_camera] /
+[`load_camera`][jaxvs.io.load_camera], written by ``jaxvs calibrate``).
 
 Schema ``jaxvs.gains`` version 1::
 
@@ -67,11 +67,29 @@ def save_gains(path, gains: Gains, *, switch: str = "sat", law: str = "implicit"
                surface_scale=PAPER_SURFACE_SCALE, metrics: dict | None = None,
                config_hash: str | None = None, notes: str | None = None, limits: dict | None = None,
                normalization: dict | None = None) -> Path:
-    """Write ``gains`` (physical values; Gains or PBVSGains) to ``path``
-    atomically; returns the path. switch, law and surface_scale apply to SMC
-    gains only. ``limits``: the command limits the gains were tuned inside
-    (``{"beta_max": [5], "source": ..., "discrete": ...}``); refused if beta
-    exceeds them. ``normalization``: the objective terms' Table-1 values."""
+    """Write ``gains`` to a gains file, atomically (a robot program reads it).
+
+    Args:
+        path: the file to write (JSON).
+        gains: one gains set with (5,) leaves, physical values:
+            [`Gains`][jaxvs.control.smc.Gains] or [`PBVSGains`][jaxvs.control.pbvs.PBVSGains].
+        switch: the SMC switch (SMC gains only).
+        law: the SMC law (SMC gains only).
+        surface_scale: the surface scale c eps is in (SMC gains only).
+        metrics: what the gains scored (stored as given).
+        config_hash: the tuning config's hash.
+        notes: free text.
+        limits: the command limits the gains were tuned inside
+            (``{"beta_max": [5], "source": ..., "discrete": ...}``).
+        normalization: the objective terms' Table-1 values.
+
+    Returns:
+        The path written.
+
+    Raises:
+        ValueError: not one gains set, a non-finite or implausible gain, or
+            beta above ``limits``.
+    """
     if isinstance(gains, PBVSGains):
         payload = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "jaxvs_version": __version__,
                    "controller": "pbvs", "axes": list(AXES),
@@ -249,11 +267,24 @@ def _check_pbvs(path, data):
 
 
 def load_gains(path) -> Gains | PBVSGains:
-    """The gains stored in a gains file (exact values): :class:`~jaxvs.control.Gains`,
-    or :class:`~jaxvs.control.PBVSGains` for a PBVS file. The boundary
-    layer eps is converted from the file's ``surface_scale`` to the paper's
-    (:data:`~jaxvs.control.PAPER_SURFACE_SCALE`, the scale the loop uses):
-    eps_paper = eps_file * c_paper / c_file."""
+    """The gains stored in a gains file (exact values).
+
+    The boundary layer eps is converted from the file's ``surface_scale`` to
+    the paper's (``PAPER_SURFACE_SCALE``, the built-in loop's):
+    eps_paper = eps_file * c_paper / c_file.
+
+    Args:
+        path: a file written by [`save_gains`][jaxvs.io.save_gains] (or ``jaxvs tune``).
+
+    Returns:
+        [`Gains`][jaxvs.control.smc.Gains], or [`PBVSGains`][jaxvs.control.pbvs.PBVSGains]
+            for a PBVS file.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ValueError: not a gains file, another schema version, or an
+            implausible value (the message names the file and the field).
+    """
     data = read_gains_file(path)
     g = data["gains"]
     if data.get("controller", "smc") == "pbvs":
@@ -297,7 +328,7 @@ def camera_fields(camera) -> dict:
 
 
 def camera_from_fields(data: dict):
-    """The :class:`jaxvs.camera.Camera` of :func:`camera_fields`' dict (all-zero
+    """The [`jaxvs.camera.Camera`][jaxvs.camera.Camera] of [`camera_fields`][jaxvs.io.camera_fields]' dict (all-zero
     distortion coefficients: the pinhole camera, ``dist_coeffs=None``)."""
     from .camera import Camera
 
@@ -328,7 +359,7 @@ def save_camera(path, camera, *, calibration: dict | None = None, notes: str | N
 
 def read_camera_file(path) -> dict:
     """Parse and validate a camera file; returns the JSON dict. A camera
-    that no real sensor has (:func:`jaxvs.camera.plausibility_problem`: a
+    that no real sensor has ([`jaxvs.camera.plausibility_problem`][jaxvs.camera.plausibility_problem]: a
     field of view outside 10-170 deg, a focal length in metres, a principal
     point off the image, a distortion that folds the image) is refused."""
     path = Path(path)
@@ -372,7 +403,7 @@ def read_camera_file(path) -> dict:
 
 
 def load_camera(path):
-    """A :class:`jaxvs.camera.Camera` from a camera file (:func:`save_camera`).
+    """A [`jaxvs.camera.Camera`][jaxvs.camera.Camera] from a camera file ([`save_camera`][jaxvs.io.save_camera]).
     All-zero distortion coefficients load as the pinhole camera
     (``dist_coeffs=None``: the same program and numbers as the built-in cameras)."""
     return camera_from_fields(read_camera_file(path))

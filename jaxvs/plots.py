@@ -1,7 +1,7 @@
 """Paper-style figures of a closed-loop trace, written to files.
 
 The figures are ``matplotlib.figure.Figure`` objects made without pyplot
-(:func:`jaxvs._io_util.new_figure`): importing or calling this module never
+(`jaxvs._io_util.new_figure`): importing or calling this module never
 changes the matplotlib backend, so a notebook's own ``plt.show()`` keeps
 working next to it."""
 

@@ -1,7 +1,7 @@
 """Reports of the comparisons: plain-text tables and figures.
 
-The simulation lives in :mod:`jaxvs.sim.compare` and
-:mod:`jaxvs.sim.robustness`; these functions only format and plot their
+The simulation lives in [`jaxvs.sim.compare`][jaxvs.sim.compare] and
+[`jaxvs.sim.robustness`][jaxvs.sim.robustness]; these functions only format and plot their
 results (dicts of summaries), so a results file can be re-plotted without
 running anything.
 """
@@ -52,7 +52,7 @@ def plot_comparison(result: dict, path):
 
 
 def format_robustness(report: dict) -> str:
-    """The robustness report (:func:`jaxvs.sim.robustness.robustness_report`) as a plain-text table."""
+    """The robustness report ([`jaxvs.sim.robustness.robustness_report`][jaxvs.sim.robustness.robustness_report]) as a plain-text table."""
     names = list(next(iter(next(iter(report.values())).values())))
     head = f"{'fault':<18}{'level':<14}" + "".join(f"{n[:22]:>24}" for n in names)
     lines = ["success rate | RMS position [cm] | Lyapunov-violation fraction, per gains set", head]

@@ -7,7 +7,7 @@ a robot program calls once per camera frame.
 ...     cmd = servo.update(frame, robot.joint_positions(), t)
 ...     robot.send_joint_velocities(cmd.joint_velocities, until=cmd.valid_until)
 
-What :meth:`Servo.update` guarantees:
+What [`Servo.update`][jaxvs.runtime.Servo.update] guarantees:
 
 * Units and frames. ``twist`` is the commanded camera velocity (6,) in the
   camera's optical frame: [vx, vy, vz] m/s, [wx, wy, wz] rad/s.
@@ -22,9 +22,9 @@ What :meth:`Servo.update` guarantees:
   stop). A frame that comes more than ``timeout`` seconds after the
   previous one (the robot has stopped on the last command's time-out)
   restarts the estimator: that frame's command is zero, ``status``
-  "stopped". :meth:`stop` does the same on demand.
+  "stopped". [`stop`][jaxvs.runtime.Servo.stop] does the same on demand.
 * Time-out. Every command holds until ``valid_until`` = its timestamp +
-  ``timeout``; :meth:`command_at` returns it before then and a zero
+  ``timeout``; [`command_at`][jaxvs.runtime.Servo.command_at] returns it before then and a zero
   "stopped" command after. A robot program must not run a command past it.
 * Irregular frames. The Kalman filter predicts over the measured interval
   between timestamps (not the nominal 1/30 s); timestamps must be finite
@@ -35,13 +35,13 @@ What :meth:`Servo.update` guarantees:
   told the motion of the command that really ran over the last interval
   (the one sent d frames before), and the law acts on the estimate
   predicted to when its command will run
-  (:func:`jaxvs.sim.closed_loop.lead_estimate`: the target's estimated
+  ([`jaxvs.sim.closed_loop.lead_estimate`][jaxvs.sim.closed_loop.lead_estimate]: the target's estimated
   motion over the latency plus the in-flight commands' motion); ``error``
   is that predicted error, ``pose`` the frame's estimate. It must be
   shorter than ``timeout``.
 * Replay check. When the image does not follow the commands (a recording
   played open loop, a camera that is not on the robot), a warning says so,
-  once. :attr:`Servo.response` is the slope of the measured frame-to-frame
+  once. `Servo.response` is the slope of the measured frame-to-frame
   change of the estimated position on the change the running commands
   cause, fitted with an intercept over the last ``RESPONSE_WINDOW_S`` (the
   intercept takes a target moving at a steady speed, so a well-tracked
@@ -51,7 +51,7 @@ What :meth:`Servo.update` guarantees:
   its image); it is fitted only once the commands have varied enough to
   tell (``RESPONSE_MIN_VARIATION``), and warned about below ``RESPONSE_WARN``.
 * The frame gate. Features or a pose the target cannot produce
-  (:mod:`jaxvs.estimation.gate`: markers outside the image, coincident,
+  ([`jaxvs.estimation.gate`][jaxvs.estimation.gate]: markers outside the image, coincident,
   collinear, swapped or mirrored markers, a pose behind the camera, a
   reprojection residual far above the pixel noise, a jump no target makes
   in one frame) give a zero command with ``status`` "rejected" and the
@@ -61,7 +61,7 @@ What :meth:`Servo.update` guarantees:
 * Trusted inputs. A gains file must carry the command limits it was tuned
   inside (``limits``; ``allow_unlimited=True`` overrides) and, when they
   name a robot, be this servo's robot's; gains must be finite; the camera
-  must be a plausible one (:func:`jaxvs.camera.plausibility_problem`).
+  must be a plausible one ([`jaxvs.camera.plausibility_problem`][jaxvs.camera.plausibility_problem]).
 
 The frame step is the simulator's own (``jaxvs.sim.closed_loop``: the
 cascade with the measured interval, the controller, the safe stop, the
@@ -179,22 +179,33 @@ def _load_params(params, controller, allow_unlimited: bool = False):
 class Servo:
     """The tuned loop for a robot program (see the module docstring).
 
-    params: :class:`jaxvs.control.Gains` / ``PBVSGains`` or a gains file's
-    path (its law and switch are used); camera: a :class:`jaxvs.Camera` or
-    a camera file's path (default the paper camera); target: a
-    :class:`jaxvs.vision.ArucoTarget` (default: DICT_4X4_50 id 0, 8 cm) or
-    an (n, 3) array of colour-disc marker points; robot: a
-    :class:`jaxvs.robot.Robot` (default the RV-2AJ on its gantry).
-    config: a :class:`jaxvs.sim.SimConfig` to take the estimator, the
-    desired pose, the IK and the stop rule from (default
-    ``default_sim_config`` for this law, camera, target and robot);
-    timeout [s]: the command time-out (default three nominal frame
-    periods); controller: "smc" or "pbvs" to insist on (a gains file of
-    the other kind is refused); pixel_sigma [px]: the feature noise the
-    estimator assumes (default 0.5 px: the rendered discs' and ArUco
-    corners' measured errors are 0.11 and ~0.3 px, see README);
-    allow_unlimited: accept a gains file without command limits; latency
-    [s]: the known command latency to compensate (default 0)."""
+    Args:
+        params: [`jaxvs.control.Gains`][jaxvs.control.smc.Gains] / ``PBVSGains``
+            or a gains file's path (its law and switch are used).
+        camera: a [`jaxvs.Camera`][jaxvs.camera.Camera] or a camera file's
+            path (default the paper camera).
+        target: a [`jaxvs.vision.ArucoTarget`][jaxvs.vision.targets.ArucoTarget]
+            (default: DICT_4X4_50 id 0, 8 cm) or an (n, 3) array of
+            colour-disc marker points [m].
+        robot: a [`jaxvs.robot.Robot`][jaxvs.robot.description.Robot]
+            (default the RV-2AJ on its gantry).
+        config: a [`jaxvs.sim.SimConfig`][jaxvs.sim.config.SimConfig] to take
+            the estimator, the desired pose, the IK and the stop rule from
+            (default ``default_sim_config`` for this law, camera, target and robot).
+        timeout: the command time-out [s] (default three nominal frame periods).
+        controller: "smc" or "pbvs" to insist on (a gains file of the other
+            kind is refused).
+        pixel_sigma: the feature noise [px] the estimator assumes (default
+            0.5 px: the rendered discs' and ArUco corners' measured errors
+            are 0.11 and ~0.3 px).
+        allow_unlimited: accept a gains file without command limits.
+        latency: the known command latency [s] to compensate (default 0).
+
+    Raises:
+        ValueError: an implausible camera or gains file, a gains file
+            without command limits (unless ``allow_unlimited``), or a
+            negative setting (the message names the argument).
+    """
 
     def __init__(self, params, camera=None, target=None, robot=None, *, config=None, timeout: float | None = None,
                  controller: str | None = None, pixel_sigma: float = camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA,
@@ -286,7 +297,7 @@ class Servo:
 
     # -- inputs -----------------------------------------------------------
     def detect(self, frame):
-        """The target's :class:`jaxvs.vision.Detection` in an RGB (H, W, 3)
+        """The target's [`jaxvs.vision.Detection`][jaxvs.vision.features.Detection] in an RGB (H, W, 3)
         (or, for ArUco, gray (H, W)) uint8 frame of the camera's size."""
         from .vision.features import detect_markers
 
@@ -331,13 +342,26 @@ class Servo:
 
     # -- the frame --------------------------------------------------------
     def update(self, frame_or_features, joint_positions, timestamp) -> Command:
-        """One camera frame -> the :class:`Command` to run until its ``valid_until``.
+        """One camera frame -> the [`Command`][jaxvs.runtime.Command] to run until its ``valid_until``.
 
-        frame_or_features: an RGB (H, W, 3) or gray (H, W) uint8 image of the
-        camera's size, a :class:`jaxvs.vision.Detection`, (pixels (n, 2),
-        visible (n,)) or (n, 2) pixels with NaN where not seen [the jaxvs
-        camera's pixels]; joint_positions (6,) [m, rad] measured when the
-        frame was taken; timestamp [s] of the frame (increasing)."""
+        Args:
+            frame_or_features: an RGB (H, W, 3) or gray (H, W) uint8 image of
+                the camera's size, a [`jaxvs.vision.Detection`][jaxvs.vision.features.Detection],
+                (pixels (n, 2), visible (n,)) or (n, 2) pixels with NaN where
+                not seen [the jaxvs camera's pixels].
+            joint_positions: the joints (6,) [m, rad] measured when the frame was taken.
+            timestamp: the frame's time [s] (increasing).
+
+        Returns:
+            The [`Command`][jaxvs.runtime.Command]: joint velocities and the
+                status (a stop, with the reason, whenever the frame cannot be
+                trusted: nothing found, a feature that cannot come from the
+                target, a non-finite value).
+
+        Raises:
+            ValueError: a timestamp that does not increase, or joints of the
+                wrong shape or not finite.
+        """
         import jax
         import jax.numpy as jnp
 

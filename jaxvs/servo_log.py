@@ -1,12 +1,12 @@
 """The servo log: per frame, what the camera saw, what the robot read back
 and what was sent to it.
 
-A :class:`ServoLog` is the data identification needs (:mod:`jaxvs.identify`):
+A [`ServoLog`][jaxvs.servo_log.ServoLog] is the data identification needs ([`jaxvs.identify`][jaxvs.identify]):
 the frame timestamps [s], the detected marker pixels [px, the jaxvs camera's
 pixels] and their visibility, the joint positions read from the robot when
 the frame was taken [m, rad] and the joint-velocity command sent after it
 [m/s, rad/s]. ``jaxvs servo`` writes one (``servo_log.npz``) and
-:func:`jaxvs.sim.record_log` logs a simulated run into the same fields, units
+[`jaxvs.sim.record_log`][jaxvs.sim.record.record_log] logs a simulated run into the same fields, units
 and file. The file is a NumPy ``.npz`` (no pickles) with a JSON header
 (``schema`` ``jaxvs.servo_log``, ``schema_version``, the model camera, the
 target's marker points, the robot's name, the nominal frame period),
@@ -32,7 +32,7 @@ LOG_SCHEMA_VERSION = 1
 #: The per-frame arrays of a log file, with their units.
 LOG_COLUMNS = {"t": "s", "pixels": "px", "visible": "bool", "joints": "m (gantry), rad", "commands": "m/s (gantry), rad/s",
                "status": "text"}
-#: The statuses of a :class:`Command` ("rejected": the frame gate refused
+#: The statuses of a `Command` ("rejected": the frame gate refused
 #: the frame, or the command was not finite; ``Command.reason`` says which).
 STATUSES = ("tracking", "target lost", "stopped", "rejected")
 #: The fewest frames a log may hold (a second at 30 fps: identification needs more, and says so).
@@ -52,8 +52,8 @@ class ServoLog:
     markers (NaN where not seen); visible (N, n) bool; joints (N, J) [m, rad]
     read from the robot at the frame; commands (N, J) [m/s, rad/s] the joint
     velocities sent after the frame (zero while stopped); status (N,) the
-    runtime's status per frame (:data:`STATUSES`). camera: the
-    model camera's file fields (:func:`jaxvs.io.save_camera`'s keys
+    runtime's status per frame (`STATUSES`). camera: the
+    model camera's file fields ([`jaxvs.io.save_camera`][jaxvs.io.save_camera]'s keys
     width, height, fx, fy, cx, cy, dist_coeffs); points_obj (n, 3) [m] the
     target's markers in its own frame; robot: the robot's name; dt [s] the
     nominal frame period; source: who wrote it."""
@@ -126,14 +126,14 @@ class ServoLog:
 
     # -- the model camera ---------------------------------------------------
     def model_camera(self):
-        """The :class:`jaxvs.camera.Camera` the log's pixels are in."""
+        """The [`jaxvs.camera.Camera`][jaxvs.camera.Camera] the log's pixels are in."""
         from .io import camera_from_fields
 
         return camera_from_fields(self.camera)
 
     @staticmethod
     def camera_fields(camera) -> dict:
-        """A camera's fields as a log stores them (:func:`jaxvs.io.camera_fields`)."""
+        """A camera's fields as a log stores them ([`jaxvs.io.camera_fields`][jaxvs.io.camera_fields])."""
         from .io import camera_fields
 
         return camera_fields(camera)
@@ -190,8 +190,8 @@ class ServoLog:
 
 
 class LogRecorder:
-    """Collects a :class:`ServoLog` frame by frame (what ``jaxvs servo`` does
-    around :meth:`jaxvs.runtime.Servo.update`)."""
+    """Collects a [`ServoLog`][jaxvs.servo_log.ServoLog] frame by frame (what ``jaxvs servo`` does
+    around [`jaxvs.runtime.Servo.update`][jaxvs.runtime.Servo.update])."""
 
     def __init__(self, camera, points_obj, robot: str, dt: float, source: str = ""):
         self._fixed = dict(camera=ServoLog.camera_fields(camera), points_obj=np.asarray(points_obj, np.float64),

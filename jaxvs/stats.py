@@ -1,17 +1,17 @@
 """Confidence intervals and paired tests for comparing gain sets on runs.
 
-A success rate on n runs is a binomial proportion: :func:`wilson_interval`
+A success rate on n runs is a binomial proportion: [`wilson_interval`][jaxvs.stats.wilson_interval]
 (Wilson's score interval, which keeps its coverage near 0 % and 100 % where
 the normal approximation does not). A mean of per-run values (an objective,
-an RMS) gets a percentile bootstrap interval (:func:`bootstrap_interval`).
+an RMS) gets a percentile bootstrap interval ([`bootstrap_interval`][jaxvs.stats.bootstrap_interval]).
 
 Two gain sets evaluated on the *same* runs (the same trajectories and noise
 seeds) are compared paired, run by run, which removes the run-to-run
-spread both share: :func:`mcnemar` for success (an exact binomial test on
-the runs where exactly one of the two succeeds) and :func:`paired_bootstrap`
+spread both share: [`mcnemar`][jaxvs.stats.mcnemar] for success (an exact binomial test on
+the runs where exactly one of the two succeeds) and [`paired_bootstrap`][jaxvs.stats.paired_bootstrap]
 for a per-run value (the interval of the mean difference, and a two-sided
-p-value from random sign flips of the differences). :func:`compare_paired`
-does both for two :class:`~jaxvs.sim.EvalResult`-like records.
+p-value from random sign flips of the differences). `compare_paired`
+does both for two [`EvalResult`][jaxvs.sim.monte_carlo.EvalResult]-like records.
 
 Everything here is NumPy on host arrays; ``tests/test_stats.py`` checks it
 against scipy.stats.

@@ -23,7 +23,7 @@ def _build_module():
 @pytest.fixture(scope="module")
 def executed(tmp_path_factory):
     """The four notebooks, executed once (in parallel kernels) for both the image count and the site."""
-    return _build_module().execute_notebooks(ROOT / "notebooks", tmp_path_factory.mktemp("notebooks"))
+    return _build_module().execute_notebooks(ROOT / "notebooks", tmp_path_factory.mktemp("executed") / "notebooks")
 
 
 _PLOTTING = re.compile(r"\bplt\.|\bImage\(|\.plot\(|\bplots\.plot_")
@@ -74,11 +74,27 @@ def test_docstring_examples_run():
 
 
 def test_site_builds_strict_with_api_reference_and_notebooks(executed, tmp_path):
-    site = _build_module().build(tmp_path / "site", notebooks=executed)
+    """The plain ``mkdocs build --strict`` (what a user runs after ``pip
+    install -e '.[docs]'``), here on the executed notebooks (docs/hooks.py)."""
+    import os
+    import subprocess
+    import sys
+
+    site = tmp_path / "site"
+    env = dict(os.environ, JAXVS_DOCS_NOTEBOOKS=str(executed[0].parent), NO_MKDOCS_2_WARNING="1")
+    run = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
     api = (site / "api" / "sim" / "index.html").read_text()
     for name in ("jaxvs.sim.closed_loop.rollout", "jaxvs.sim.monte_carlo.evaluate", "jaxvs.sim.metrics.metrics_update"):
         assert f'id="{name}"' in api, name
     assert 'id="jaxvs.control.protocol.Controller"' in (site / "api" / "control" / "index.html").read_text()
+    # Google-style sections and resolved cross-references, no raw Sphinx roles.
+    assert "Returns:" in api and "Raises:" in api and 'href="#jaxvs.sim.config.SimConfig"' in api
+    for page in sorted((site / "api").rglob("index.html")):
+        raw = re.findall(r":(?:func|class|data|mod|meth|attr|obj|exc):(?:<code>|`)", page.read_text())
+        assert not raw, f"{page.parent.name}: raw roles {raw[:3]}"
+    assert 'id="tuning.tune"' in (site / "api" / "tuning" / "index.html").read_text()
     for nb in ("01_reproduce_paper", "02_monte_carlo", "03_tune_gains"):
         page = (site / "notebooks" / nb / "index.html").read_text()
         assert "data:image/png;base64" in page, nb  # the executed figures, embedded

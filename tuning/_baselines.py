@@ -1,8 +1,8 @@
 """Gradient-free baselines for the tuner: random search and CMA-ES.
 
 Both search the same raw parametrization as the gradient tuner (the
-config's :class:`~jaxvs.control.GainLimits`), on the same run sets,
-mismatch and normalized objective (:func:`~tuning._tune.make_problem`),
+config's [`GainLimits`][jaxvs.control.limits.GainLimits]), on the same run sets,
+mismatch and normalized objective (`make_problem`),
 so every candidate satisfies phi + beta0 <= beta <= beta_max and the 30 Hz
 condition, and both are charged in
 the same currency: simulated training trajectories. A round draws one
@@ -72,7 +72,7 @@ def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int
     (training trajectories used, validation objective) pairs and
     ``"seconds"`` (wall time since the start at each of them, compiles included), and
     ``steps_run`` counts rounds. Each of ``callbacks`` is called with a
-    :class:`~tuning.TuneStep` after every round (its ``gains``: the round's
+    [`TuneStep`][tuning.TuneStep] after every round (its ``gains``: the round's
     pick, the CMA-ES mean or the best random candidate; its ``val_loss``:
     their validation objective); one that returns True ends the search.
     """

@@ -57,7 +57,7 @@ def load_tune_config(path) -> TuneConfig:
 def held_out(gains, config, data, result: bool = False):
     """Aggregate metrics plus the success rate (valid and the final error
     inside the settle tolerance on every axis) and its Wilson interval of
-    gains on a run set of :func:`~tuning._tune.make_sets` (``data``:
+    gains on a run set of `make_sets` (``data``:
     trajectories, keys, faults; ``result``: also the EvalResult), as
     ``jaxvs tune``'s held-out table computes them."""
     trajs, keys, faults = data
@@ -89,7 +89,7 @@ def _warm_up(config: TuneConfig):
 
 
 def _warm_up_after_first_step(config: TuneConfig):
-    """A tune() callback that starts :func:`_warm_up` in a thread after the first step."""
+    """A tune() callback that starts `_warm_up` in a thread after the first step."""
     import threading
 
     started = []
@@ -161,7 +161,7 @@ def _paired_lines(label: str, comparisons: dict) -> list:
 
 
 def check_out(out, *, resume: bool = False, force: bool = False) -> str:
-    """What :func:`run_tune` will do with folder ``out`` (one line, for
+    """What [`run_tune`][tuning.run_tune] will do with folder ``out`` (one line, for
     ``jaxvs tune --check``), or ValueError saying why it would refuse it: a
     finished run's gains without ``resume`` or ``force``, an unfinished run's
     checkpoint without either, a folder that cannot be written."""

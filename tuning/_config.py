@@ -1,4 +1,4 @@
-"""The tuning run's configuration (:class:`TuneConfig`) and its hash."""
+"""The tuning run's configuration ([`TuneConfig`][tuning.TuneConfig]) and its hash."""
 
 from __future__ import annotations
 
@@ -59,16 +59,16 @@ class TuneConfig:
     ``controller="pbvs"`` tunes the classical PBVS gains (lambda_0,
     lambda_inf, lambda_slope from ViSP's adaptive defaults) with the same
     objective (no Lyapunov term: PBVS has no sliding surface) and budget.
-    ``sensing``: the sensing preset trained on (:data:`jaxvs.sim.SENSING`); ``arm``: the
-    simulated arm (:data:`jaxvs.sim.ARMS`; the paper's by default, whatever the law).
+    ``sensing``: the sensing preset trained on (`jaxvs.sim.SENSING`); ``arm``: the
+    simulated arm (`jaxvs.sim.ARMS`; the paper's by default, whatever the law).
     ``devices``: shard each minibatch over that many local devices (the
     gradient's mean is all-reduced by XLA); None: the default device.
     ``float64``: run the loop and its gradient in float64 (default float32:
     the same runs, the simulator draws its noise in float32 in both, and the
     gradients agree in direction to a cosine of >= 0.99; docs/numerics.md).
 
-    Robust tuning: ``mismatch`` (a :class:`jaxvs.sim.Mismatch`; default
-    :data:`~jaxvs.sim.mismatch.TRAIN_MISMATCH`, whose ranges
+    Robust tuning: ``mismatch`` (a [`jaxvs.sim.Mismatch`][jaxvs.sim.mismatch.Mismatch]; default
+    `TRAIN_MISMATCH`, whose ranges
     ``TRAIN_MISMATCH.describe()`` gives in words)
     is drawn once per training and validation run; ``NO_MISMATCH`` tunes on
     the nominal model. ``test_mismatch`` is the held-out mismatch set's
@@ -76,36 +76,36 @@ class TuneConfig:
 
     Executable gains: every iterate keeps phi + beta0 <= beta <= beta_max;
     ``beta_max`` (5 numbers, m/s and rad/s) or, if None, the command limits
-    of the robot and camera (:func:`jaxvs.sim.command_limits` with
+    of the robot and camera ([`jaxvs.sim.command_limits`][jaxvs.sim.limits.command_limits] with
     ``robot_margin`` and ``max_image_motion`` [px per frame];
     ``command_bound`` "robot+camera", "robot" or "camera" picks which). With
     ``discrete_condition`` (sat switch) the sampled-data margin at 30 Hz
-    stays >= ``min_discrete_margin`` (:class:`jaxvs.control.GainLimits`).
+    stays >= ``min_discrete_margin`` ([`jaxvs.control.GainLimits`][jaxvs.control.limits.GainLimits]).
     ``normalize``: divide each objective term by its Table-1 value on the
-    training set (:class:`ObjectiveWeights`). ``gradient``: how the
+    training set ([`ObjectiveWeights`][tuning.ObjectiveWeights]). ``gradient``: how the
     optimizer's derivatives pass the estimator (``SimConfig.estimator_gradient``):
     "straight-through" (default: the estimate's derivative is the true
     pose's, so the backward pass skips the UKO and KF; a surrogate gradient,
     1.6x a forward pass instead of 4.9x) or "exact"; objective values are
     the same either way. ``camera``: a camera file (``jaxvs calibrate``,
-    :func:`jaxvs.io.load_camera`) the loop's camera and estimator use
+    [`jaxvs.io.load_camera`][jaxvs.io.load_camera]) the loop's camera and estimator use
     instead of the paper camera (None). ``objective``: "bounded" (default:
-    each run's normalized terms saturate at :data:`RUN_CAP` times Table 1's
-    mean, so a lost or diverged run adds at most :func:`run_cost_bound` / n
-    to the mean; :func:`saturate`) or "mean-square" (the plain means of the
+    each run's normalized terms saturate at `RUN_CAP` times Table 1's
+    mean, so a lost or diverged run adds at most [`run_cost_bound`][tuning.run_cost_bound] / n
+    to the mean; [`saturate`][tuning.saturate]) or "mean-square" (the plain means of the
     terms, the objective before the bounded one: one 30 cm divergence
     outweighs every other run). ``final_rest``: seconds at the end of every
     run (training, validation and held-out) with the target at rest
-    (:func:`jaxvs.sim.mismatch.come_to_rest`: it slows to a stop over
-    :data:`~jaxvs.sim.mismatch.REST_RAMP` s first), so that the success band,
+    ([`jaxvs.sim.mismatch.come_to_rest`][jaxvs.sim.mismatch.come_to_rest]: it slows to a stop over
+    `REST_RAMP` s first), so that the success band,
     Exp. I's acceptance bounds for a target at rest, is judged at rest; None
-    (default): :data:`DEFAULT_FINAL_REST` on runs of at least
-    :data:`MIN_RESTING_DURATION` s, none on shorter ones (:attr:`rest`); 0:
+    (default): `DEFAULT_FINAL_REST` on runs of at least
+    `MIN_RESTING_DURATION` s, none on shorter ones ([`rest`][tuning.TuneConfig.rest]); 0:
     moving to the end (the runs before the rest existed). ``model``: an
     identified model's file (``jaxvs identify``,
-    :class:`jaxvs.identify.IdentifiedModel`): the training and held-out
+    [`jaxvs.identify.IdentifiedModel`][jaxvs.identify.model.IdentifiedModel]): the training and held-out
     mismatch are centred on it, with widths from its intervals
-    (:meth:`~jaxvs.identify.IdentifiedModel.to_mismatch`; what it did not
+    ([`to_mismatch`][jaxvs.identify.model.IdentifiedModel.to_mismatch]; what it did not
     identify keeps ``mismatch``'s / ``test_mismatch``'s range)."""
 
     train_runs: int = 48
@@ -147,8 +147,8 @@ class TuneConfig:
     @property
     def rest(self) -> float:
         """Seconds at the end of each run with the target at rest: ``final_rest``,
-        or with None :data:`DEFAULT_FINAL_REST` on runs of at least
-        :data:`MIN_RESTING_DURATION` s and none on shorter ones."""
+        or with None `DEFAULT_FINAL_REST` on runs of at least
+        `MIN_RESTING_DURATION` s and none on shorter ones."""
         if self.final_rest is not None:
             return float(self.final_rest)
         return DEFAULT_FINAL_REST if self.duration >= MIN_RESTING_DURATION else 0.0

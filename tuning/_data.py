@@ -1,4 +1,4 @@
-"""The tuning run's data: run sets, the loop and limits a config implies, and the :class:`TuningProblem`."""
+"""The tuning run's data: run sets, the loop and limits a config implies, and the [`TuningProblem`][tuning.TuningProblem]."""
 
 from __future__ import annotations
 
@@ -30,8 +30,8 @@ SET_CHUNK = 16
 
 def make_dataset(n: int, seed: int, duration: float, dtype=np.float32, robot=None):
     """n random smooth trajectories and n noise keys from ``seed`` (placed
-    for ``robot``'s camera at its HOME, :func:`jaxvs.sim.scenarios.for_robot`).
-    Built in calls of :data:`SET_CHUNK` trajectories (each trajectory is a
+    for ``robot``'s camera at its HOME, [`jaxvs.sim.scenarios.for_robot`][jaxvs.sim.scenarios.for_robot]).
+    Built in calls of `SET_CHUNK` trajectories (each trajectory is a
     function of its own key only)."""
     k_traj, k_noise = jax.random.split(jax.random.key(seed))
     steps = int(round(duration * PAPER_FRAME_RATE))
@@ -102,7 +102,7 @@ def concrete_gains(gains):
 
 def _mismatch_data(mismatch: Mismatch, n: int, seed: int, duration: float, dtype, robot=None, top_speed=None, rest_frames=0):
     """(trajectories, keys, one Faults per run) of a run set: random smooth
-    trajectories played at the drawn target speeds (:func:`~jaxvs.sim.speed_up`).
+    trajectories played at the drawn target speeds ([`speed_up`][jaxvs.sim.mismatch.speed_up]).
     ``top_speed``: the fastest speed factor of any set built alongside (the
     source trajectories' length depends on it only, so every set and seed
     has the same source shapes: one compile of the generator)."""
@@ -139,7 +139,7 @@ class TuningProblem:
     """One config's tuning problem, shared by the gradient tuner and the
     gradient-free baselines: the simulation (``sim_config``), the
     parametrization (``limits``, ``controller``), the run sets
-    (:func:`make_sets`), the starting gains (``start``: the initial gains
+    ([`make_sets`][tuning.make_sets]), the starting gains (``start``: the initial gains
     brought inside ``limits``) and the terms' normalization (``norm``)."""
 
     config: TuneConfig
@@ -157,7 +157,7 @@ class TuningProblem:
 
     @property
     def sets(self) -> dict:
-        """The run sets (:func:`make_sets`), built on first use (so a
+        """The run sets ([`make_sets`][tuning.make_sets]), built on first use (so a
         checkpoint from another run is refused before anything compiles)."""
         if self._sets is None:
             self._sets = make_sets(self.config, self.dtype, self.robot)
@@ -190,7 +190,7 @@ class TuningProblem:
 
     def terms(self, raw, name: str, limits=_DEFAULT, form: str | None = None) -> np.ndarray:
         """Mean terms (6,) of raw gains on run set ``name``, each run's terms
-        counted as the objective counts them (:func:`saturate` with this
+        counted as the objective counts them ([`saturate`][tuning.saturate] with this
         problem's normalization; ``form`` default ``config.objective``)."""
         return np.mean(self.count(self.run_terms(raw, name, limits), form), 0)
 
@@ -200,7 +200,7 @@ class TuningProblem:
 
     def run_losses(self, raw, name: str) -> np.ndarray:
         """Each run's objective (n,) of raw gains on run set ``name`` (their
-        mean is :meth:`loss`; what the intervals and paired tests resample)."""
+        mean is [`loss`][tuning.TuningProblem.loss]; what the intervals and paired tests resample)."""
         return np.asarray(weighted(self.count(self.run_terms(raw, name)), self.config.weights, self.norm), np.float64)
 
     def loss(self, raw, name: str = "val") -> float:
@@ -223,7 +223,7 @@ class TuningProblem:
         return self.run_terms(raw, name, limits=None)
 
     def gains_terms(self, gains, name: str) -> np.ndarray:
-        """The mean terms (6,) of physical gains on run set ``name`` (as :meth:`terms` counts them)."""
+        """The mean terms (6,) of physical gains on run set ``name`` (as [`terms`][tuning.TuningProblem.terms] counts them)."""
         return np.mean(self.count(self.gains_run_terms(gains, name)), 0)
 
     def gains_run_losses(self, gains, name: str) -> np.ndarray:
@@ -231,7 +231,7 @@ class TuningProblem:
         return np.asarray(weighted(self.count(self.gains_run_terms(gains, name)), self.config.weights, self.norm), np.float64)
 
     def gains_loss(self, gains, name: str) -> float:
-        """:meth:`gains_terms` weighted with this problem's normalization."""
+        """[`gains_terms`][tuning.TuningProblem.gains_terms] weighted with this problem's normalization."""
         return float(weighted(self.gains_terms(gains, name), self.config.weights, self.norm))
 
     @property
@@ -241,7 +241,7 @@ class TuningProblem:
 
     def normalize(self):
         """Compute ``norm``: each term at the start on the training set
-        (floored at :data:`NORM_FLOOR`; 1 for a term that is 0 there, e.g.
+        (floored at `NORM_FLOOR`; 1 for a term that is 0 there, e.g.
         PBVS's Lyapunov term)."""
         if self.normalized:
             raw_terms = np.mean(self.run_terms(self.raw0(), "train"), 0)
@@ -255,10 +255,10 @@ class TuningProblem:
 
 def make_problem(config: TuneConfig, initial=None, *, controller=None, robot=None, run_objective=None,
                  normalize: bool = True) -> TuningProblem:
-    """The :class:`TuningProblem` of a config (call inside
+    """The [`TuningProblem`][tuning.TuningProblem] of a config (call inside
     ``jax.enable_x64(config.float64)``): run sets, limits, start and the
     normalization (one forward pass of the start on the training set;
-    ``normalize=False`` leaves it to :meth:`TuningProblem.normalize`)."""
+    ``normalize=False`` leaves it to [`TuningProblem.normalize`][tuning.TuningProblem.normalize])."""
     dtype = np.float64 if config.float64 else np.float32
     sim_config = sim_config_for(config, dtype, controller, robot)
     limits, cmd = gain_limits(config, controller, robot)

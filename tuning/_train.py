@@ -31,7 +31,7 @@ def make_train_step(config: TuneConfig, initial: C.Gains | None = None, *, optim
     like ``trajs`` when ``trajs`` is ``train`` or a subset taken with
     ``train_step.subset``). ``optimizer`` (an ``optax.GradientTransformation``)
     replaces the config's Adam; ``run_objective`` the weighted objective
-    (see :func:`tune`). Call inside ``jax.enable_x64(config.float64)``."""
+    (see [`tune`][tuning.tune]). Call inside ``jax.enable_x64(config.float64)``."""
     if problem is None:
         problem = make_problem(config, initial, controller=controller, robot=robot, run_objective=run_objective)
     train, train_keys, faults = problem.sets["train"]
@@ -46,7 +46,7 @@ def optimizer_for(config: TuneConfig, hyper=None):
     """Adam on a cosine-decayed learning rate (to 0.1 of ``learning_rate`` at
     ``steps``; optax's ``cosine_decay_schedule``, written out so that the
     rate, the step count and ``clip_norm`` can be traced values: ``hyper``,
-    from :func:`hyper_of`) after clipping the gradient's global norm."""
+    from `hyper_of`) after clipping the gradient's global norm."""
     lr, clip, steps = hyper_of(config) if hyper is None else hyper
 
     def schedule(count):
@@ -138,7 +138,7 @@ class CompiledStep(TrainStep):
 
 def minibatch_like(config: TuneConfig, dtype):
     """A training minibatch's (trajectories, keys, faults) with the shapes
-    and dtypes of the real ones (:func:`make_sets`), zeros for values: what
+    and dtypes of the real ones ([`make_sets`][tuning.make_sets]), zeros for values: what
     the optimizer step's program is compiled for before the sets are built."""
     n_steps, b = int(round(config.duration * PAPER_FRAME_RATE)), config.batch
     trajs = S.Trajectory(world_poses=np.zeros((b, n_steps, 6), dtype), initial_relative=np.zeros((b, 6), dtype))
@@ -151,7 +151,7 @@ _COMPILED: dict = {}
 
 def compile_in_background(step: TrainStep, raw, opt_state, batch, norm_like, float64: bool):
     """A future of ``step``'s program compiled for one minibatch's shapes (in a
-    thread; from :data:`_COMPILED` when these shapes compiled before)."""
+    thread; from `_COMPILED` when these shapes compiled before)."""
     from concurrent.futures import Future, ThreadPoolExecutor
 
     trajs, keys, faults = batch

@@ -1,6 +1,6 @@
 """Gradient tuning of per-axis (lambda, beta0, eps) through the batched closed loop.
 
-The optimizer sees only :class:`jaxvs.control.RawGains` (softplus), so every
+The optimizer sees only [`jaxvs.control.RawGains`][jaxvs.control.smc.RawGains] (softplus), so every
 iterate satisfies beta = phi + beta0 + margin >= phi + beta0; phi is fixed.
 """
 
@@ -55,12 +55,12 @@ class TuneResult:
     non-finite: the run stopped there, that step was discarded, and gains
     are the best validated before it). normalization: each term's value at
     the starting gains on the training set (what the objective divides by;
-    None without ``normalize``); limits: the :class:`~jaxvs.control.GainLimits`
+    None without ``normalize``); limits: the [`GainLimits`][jaxvs.control.limits.GainLimits]
     the gains were kept in (None for PBVS), command_limits: the robot's and
-    camera's :class:`~jaxvs.sim.CommandLimits` they came from (None if
+    camera's [`CommandLimits`][jaxvs.sim.limits.CommandLimits] they came from (None if
     ``beta_max`` was given). improved: whether any validation beat the
     start's (False: ``gains`` are the starting gains, and ``warnings``
-    says so; a :class:`TuningWarning` was issued)."""
+    says so; a [`TuningWarning`][tuning.TuningWarning] was issued)."""
 
     gains: C.Gains
     initial_gains: C.Gains
@@ -106,7 +106,7 @@ def _discrete_margin(raw, phi, limits) -> float:
 
 @dataclasses.dataclass(frozen=True)
 class TuneStep:
-    """What a :func:`tune` callback sees after each optimizer step: step (1,
+    """What a [`tune`][tuning.tune] callback sees after each optimizer step: step (1,
     2, ...), loss (the training minibatch's objective before the step),
     val_loss (the validation objective after it, on validation steps; else
     None), best_val, gains (the physical gains after the step, NumPy) and
@@ -141,20 +141,42 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
          callbacks=(), controller=None, robot=None) -> TuneResult:
     """Run the gradient tuner; returns the best gains by validation objective.
 
-    The tuner as a library: ``optimizer``, any ``optax.GradientTransformation``
-    (default: the config's Adam with global-norm clipping and a cosine
-    schedule), updates the raw parameters; ``run_objective(trace, gains,
-    sim_config) -> scalar`` replaces the weighted objective of one run (the
-    batch mean is minimized, on training and validation runs; it must be
-    differentiable in the gains and hashable, e.g. a module-level function);
-    each of ``callbacks`` is called with a :class:`TuneStep` after every step
-    (logging, plotting, early stop: a callback that returns True ends the
-    run, as patience does); ``controller``, an object implementing
-    :class:`jaxvs.control.Controller`, replaces ``config.controller`` (the
-    tuner moves its ``to_raw`` parameters and starts from ``initial`` or its
-    ``initial_params()``); ``robot`` (a :class:`jaxvs.robot.Robot`) tunes
-    the loop of another robot (its trajectories placed for its camera at
-    HOME). ``TuneConfig`` keeps working as before."""
+    Args:
+        config: the run's [`TuneConfig`][tuning.TuneConfig] (data sets,
+            objective, optimizer settings, gain limits, mismatch).
+        checkpoint: a file to save the optimizer state to as the run goes
+            (atomically), so that a killed run can resume.
+        resume: continue from ``checkpoint`` (refused if it was written by
+            another config).
+        progress: show a progress bar with the objective and the time left.
+        initial: the gains to start from (default Table 1, or the
+            controller's ``initial_params()``).
+        optimizer: any ``optax.GradientTransformation`` updating the raw
+            parameters (default: the config's Adam with global-norm
+            clipping and a cosine schedule).
+        run_objective: ``run_objective(trace, gains, sim_config) -> scalar``
+            replaces the weighted objective of one run (the batch mean is
+            minimized, on training and validation runs; it must be
+            differentiable in the gains and hashable, e.g. a module-level function).
+        callbacks: each is called with a [`TuneStep`][tuning.TuneStep] after
+            every step (logging, plotting, early stop: a callback that
+            returns True ends the run, as patience does).
+        controller: an object implementing
+            [`jaxvs.control.Controller`][jaxvs.control.protocol.Controller];
+            replaces ``config.controller`` (the tuner moves its ``to_raw``
+            parameters).
+        robot: a [`jaxvs.robot.Robot`][jaxvs.robot.description.Robot]: tune
+            the loop of another robot (its trajectories placed for its
+            camera at HOME).
+
+    Returns:
+        A [`TuneResult`][tuning.TuneResult]: the best gains, the history, the
+            held-out evaluation and the normalization.
+
+    Raises:
+        ValueError: a controller that does not implement the protocol, a
+            hook that is not callable, or a checkpoint of another config.
+    """
     from jaxvs._progress import progress_bar as tqdm
 
     callbacks = _check_hooks(optimizer, run_objective, callbacks)

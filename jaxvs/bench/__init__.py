@@ -2,7 +2,7 @@
 each next to the NumPy + filterpy baseline measured in the same run.
 
 Closed loop: trajectory-steps per second of the batched Monte Carlo call
-(:func:`jaxvs.sim.evaluate`'s streaming path: metrics accumulated in the scan,
+([`jaxvs.sim.evaluate`][jaxvs.sim.monte_carlo.evaluate]'s streaming path: metrics accumulated in the scan,
 no stored traces) on Exp. II, one trajectory run with a different noise seed
 per batch member, float32, default estimator (3 UKO iterations), over batch
 sizes; compile time is measured apart (``lower().compile()``) and the

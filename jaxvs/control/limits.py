@@ -1,27 +1,27 @@
 """Gains the robot can execute and the sampled loop keeps stable, by construction.
 
-:class:`GainLimits` is a parametrization of :class:`~jaxvs.control.Gains`
+[`GainLimits`][jaxvs.control.limits.GainLimits] is a parametrization of [`Gains`][jaxvs.control.smc.Gains]
 for optimizers: any real raw values map to gains with
 
 * ``phi + beta0 <= beta <= beta_max`` per axis (the continuous Lyapunov
   condition of eq. 13-15 and the command limit: ``|u| <= beta`` for law 1,
   so the command never asks for more than the robot and the camera can
-  follow; ``beta_max`` comes from :func:`jaxvs.sim.command_limits`), and
-* with ``dt`` set, the sampled-data condition of :mod:`.lyapunov` with at
+  follow; ``beta_max`` comes from [`jaxvs.sim.command_limits`][jaxvs.sim.limits.command_limits]), and
+* with ``dt`` set, the sampled-data condition of `.lyapunov` with at
   least ``min_margin``: ``discrete_margin(gains, dt, law, latency=latency)
   >= min_margin`` on every axis. For the implicit sat law the in-layer
   gain is below lambda_, so lambda_ is capped at ``rho_allowed / dt``; for
   the explicit sat law eps is kept above ``dt beta c lambda_ / rho_allowed``;
   for law 2 lambda_ is capped. The sign switch has no linear region (its
-  error ends in a band ``dt beta / 2``, :func:`discrete_chatter_band`), so
+  error ends in a band ``dt beta / 2``, [`discrete_chatter_band`][jaxvs.control.lyapunov.discrete_chatter_band]), so
   no discrete cap applies (``dt=None``).
 
-The raw values are :class:`~jaxvs.control.RawGains` (the same pytree as
-:meth:`Gains.to_raw`, other maps): ``beta0 = beta0_min + (beta_max - phi
+The raw values are [`RawGains`][jaxvs.control.smc.RawGains] (the same pytree as
+[`Gains.to_raw`][jaxvs.control.smc.Gains.to_raw], other maps): ``beta0 = beta0_min + (beta_max - phi
 - beta0_min) sigmoid(r_beta0)``, ``lambda_ = lambda_max sigmoid(r_lambda)``
 where capped (else softplus), ``eps = eps_min(beta, lambda_) +
-softplus(r_eps)``. :meth:`GainLimits.to_raw` inverts it for gains inside
-the set; :meth:`GainLimits.project` brings gains from outside (Table 1's
+softplus(r_eps)``. [`GainLimits.to_raw`][jaxvs.control.limits.GainLimits.to_raw] inverts it for gains inside
+the set; [`GainLimits.project`][jaxvs.control.limits.GainLimits.project] brings gains from outside (Table 1's
 explicit-law eps, say) just inside first.
 """
 
@@ -60,7 +60,7 @@ class GainLimits:
 
     beta_max (5,) [m/s | rad/s]: the largest switching gain (command
     magnitude) per axis; dt [s] (None: no sampled-data cap), law (the SMC
-    law, :data:`DISCRETE_LAWS`), latency [frames] (the delay the discrete
+    law, `DISCRETE_LAWS`), latency [frames] (the delay the discrete
     condition allows for), min_margin in [0, 1): the least
     ``discrete_margin`` kept (0.5: rho <= rho_max / 2, e.g. monotone
     in-layer convergence without delay); surface_scale c; beta0_min;
@@ -177,7 +177,7 @@ class GainLimits:
 
     def to_raw(self, gains: Gains) -> RawGains:
         """The raw values that map to ``gains`` (inside the set; ValueError
-        naming the bound otherwise: :meth:`project` first)."""
+        naming the bound otherwise: [`project`][jaxvs.control.limits.GainLimits.project] first)."""
         g = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), gains)
         if np.any(g.margin > 1e-12):
             raise ValueError("GainLimits.to_raw: gains with margin > 0 are outside the parametrization (beta = phi + beta0); "

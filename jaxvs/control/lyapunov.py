@@ -27,9 +27,9 @@ and Kaynak 1987; Milosavljevic 1985). Per law:
   discrete reaching condition |S_{k+1}| < |S_k| holds only outside it);
 * law 2 and PBVS (u = -lambda e): g_c = lambda.
 
-:func:`discrete_loop_gain` gives rho per axis, :func:`discrete_margin`
+[`discrete_loop_gain`][jaxvs.control.lyapunov.discrete_loop_gain] gives rho per axis, [`discrete_margin`][jaxvs.control.lyapunov.discrete_margin]
 the margin 1 - rho / rho_max (> 0: the sampled loop converges; rho_max = 2,
-or 1 with ``monotone=True``), :func:`discrete_chatter_band` the band the
+or 1 with ``monotone=True``), [`discrete_chatter_band`][jaxvs.control.lyapunov.discrete_chatter_band] the band the
 sign law ends in.
 """
 
@@ -159,10 +159,10 @@ def discrete_margin(gains: Gains, dt: float, law: str = "implicit", scale=PAPER_
     ``monotone`` rho_max = 1, no sign alternation), < 0 where it ends in a
     period-2 cycle of amplitude beta. ``latency`` d frames between the
     measurement and the command's execution: rho_max = 2 sin(pi / (2 (2d + 1)))
-    (:func:`discrete_rho_max`; 1 for one frame, 0.618
+    ([`discrete_rho_max`][jaxvs.control.lyapunov.discrete_rho_max]; 1 for one frame, 0.618
     for two), where the delayed loop e_{k+1} = e_k - rho e_{k-d} starts to
     oscillate without bound. ``servo_time_constant`` [s]: the joint servo's
-    first-order lag (:func:`discrete_rho_max` with
+    first-order lag ([`discrete_rho_max`][jaxvs.control.lyapunov.discrete_rho_max] with
     tau / dt frames; 0: the ideal arm)."""
     if monotone and (latency or servo_time_constant):
         raise ValueError("discrete_margin: monotone applies without latency and servo lag only")
@@ -185,7 +185,7 @@ def discrete_rho_max(latency: int = 0, servo: float = 0.0) -> float:
     is 2 sin(pi / (2 (2d + 1))) (Jury's test on z^{d+1} - z^d + rho; 2
     without delay, 1 with one frame, 0.618 with two). With a servo the
     arm's rate follows the delayed command through v_k = a v_{k-1} + (1 - a)
-    u_{k-d}, a = exp(-1 / servo) (:func:`jaxvs.sim.actuator.servo_step`),
+    u_{k-d}, a = exp(-1 / servo) ([`jaxvs.sim.actuator.servo_step`][jaxvs.sim.actuator.servo_step]),
     and e_{k+1} = e_k - T v_k: the characteristic polynomial
     (z - 1)(z - a) z^d + (1 - a) rho z, whose roots leave the unit circle
     at the rho found here by bisection."""

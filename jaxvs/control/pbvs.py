@@ -13,7 +13,7 @@ law is ``u = -lambda(x) e`` with x the infinity norm of e, as in ViSP's
 a constant gain is lambda_0 = lambda_inf). The Machine Vision Toolbox's PBVS
 class is the constant-gain case. Optional: feedforward of the estimated target
 motion (``u = -lambda e - v_t``, not in ViSP's default task) and per-axis
-velocity limits. Same call shape as :func:`jaxvs.control.smc_command`.
+velocity limits. Same call shape as [`jaxvs.control.smc_command`][jaxvs.control.smc.smc_command].
 """
 
 from __future__ import annotations

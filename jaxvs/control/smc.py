@@ -70,7 +70,7 @@ class RawGains:
 
     Physical values: ``lambda_ = softplus(lambda_)``, ``beta0 = beta0_min +
     softplus(beta0)``, ``eps = softplus(eps)``; phi and margin are fixed and
-    live in :class:`Gains` only.
+    live in [`Gains`][jaxvs.control.smc.Gains] only.
     """
 
     lambda_: jax.Array
@@ -429,12 +429,23 @@ def smc_command(
     relative_velocity=None,
     target_acceleration=None,
 ) -> SMCOutput:
-    """One control step on the 5 axes.
+    """One control step on the 5 axes (x, y, z, A, B).
 
-    e (5,): pose error [m | rad]; target_velocity (5,): the estimated target
-    motion v_t_hat in the error coordinates (e_dot = u + v_t); for
-    "explicit-relative", relative_velocity (5,) is last frame's estimate of
-    e_dot; for "law2", target_acceleration (5,) is the estimated e_ddot.
+    Args:
+        gains: the law's [`Gains`][jaxvs.control.smc.Gains] (lambda_, beta0, eps, phi).
+        config: the law, switch, surface scale and velocity limit
+            ([`SMCConfig`][jaxvs.control.smc.SMCConfig]).
+        e: the pose error (5,) [m | rad].
+        target_velocity: the estimated target motion v_t_hat (5,) in the
+            error coordinates (e_dot = u + v_t).
+        relative_velocity: last frame's estimate of e_dot (5,); used by
+            ``"explicit-relative"``.
+        target_acceleration: the estimated e_ddot (5,); used by ``"law2"``.
+
+    Returns:
+        An [`SMCOutput`][jaxvs.control.smc.SMCOutput]: the command u (5,)
+            [m/s | rad/s], the surface S it switched on (5,) and where a
+            limit changed the command (5,) bool.
     """
     c = jnp.asarray(config.surface_scale)
     e = jnp.asarray(e)

@@ -10,7 +10,7 @@ otherwise the KF would count its own prediction twice.
 
 Frames with fewer than ``min_features`` visible markers skip the
 measurement (the KF only predicts) and are flagged in the estimate, and so
-do frames the frame gate refuses (:mod:`jaxvs.estimation.gate`: features or
+do frames the frame gate refuses ([`jaxvs.estimation.gate`][jaxvs.estimation.gate]: features or
 a pose the target cannot produce); ``Estimate.rejected`` says why.
 """
 
@@ -82,7 +82,7 @@ class EstimatorConfig:
     blob, a reflection); the min_features markers closest to the prediction
     are always kept (a large real motion is not thrown away), and nothing is
     gated in the frame after a loss. None: no gating.
-    frame_gate: the frame gate's thresholds (:class:`~jaxvs.estimation.gate.FrameGate`;
+    frame_gate: the frame gate's thresholds ([`FrameGate`][jaxvs.estimation.gate.FrameGate];
     ``FrameGate(enabled=False)`` turns it off): a frame with features or a
     UKO pose the target cannot produce is not measured.
     """
@@ -166,7 +166,7 @@ class Estimate:
     and uko_cov (6, 6): the frame's UKO measurement; measured: whether the
     KF used it; n_visible: visible markers; uko_iterations; rejected
     (int32): why the frame was not measured, an index into
-    :data:`jaxvs.estimation.gate.REASONS` (0: it was)."""
+    `jaxvs.estimation.gate.REASONS` (0: it was)."""
 
     pose: jax.Array
     velocity: jax.Array
@@ -210,7 +210,7 @@ def gate_features(config, pixels, visible, pred_mean, pred_cov):
 
 
 def _uko(config, pixels, visible, prior_pose, iters, tol, dtype, prior_cov=None):
-    """The pose UKO (6 states, :func:`~jaxvs.estimation.uko.uko_iterate_pose`),
+    """The pose UKO (6 states, [`uko_iterate_pose`][jaxvs.estimation.uko.uko_iterate_pose]),
     started at its prior mean: the cascade's priors never correlate pose and
     velocity, so the 12-state form's velocity block would come back
     unchanged. Returns (pose, cov (6, 6), iterations)."""
@@ -227,7 +227,7 @@ def _uko(config, pixels, visible, prior_pose, iters, tol, dtype, prior_cov=None)
 @full_precision
 def init(config: EstimatorConfig, first_pixels, visible=None, init_pose=None) -> EstimatorState:
     """Cold start from the first frame: UKO (``init_iters`` iterations) from
-    :func:`~jaxvs.estimation.uko.initial_guess` (or ``init_pose`` (6,)), then
+    [`initial_guess`][jaxvs.estimation.uko.initial_guess] (or ``init_pose`` (6,)), then
     the KF at that pose with zero velocity and acceleration."""
     vis = _visible(config, first_pixels, visible)
     dtype = jnp.result_type(jnp.asarray(first_pixels), float)
@@ -268,7 +268,7 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     command applied since the last frame), UKO on ``pixels`` (n, 2) with
     ``visible`` (n,), KF update. ``dt`` [s]: the time since the last frame
     (default ``config.dt``; data, for the runtime's measured frame intervals).
-    Returns (state, :class:`Estimate`)."""
+    Returns (state, [`Estimate`][jaxvs.estimation.cascade.Estimate])."""
     vis = _visible(config, pixels, visible)
     dtype = state.kf.mean.dtype
     dt = config.dt if dt is None else jnp.asarray(dt, dtype)

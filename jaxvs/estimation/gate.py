@@ -1,15 +1,15 @@
 """The frame gate: features and poses the target cannot produce never reach the filter.
 
 One check for every frame, the same in the simulated loop and in the servo
-runtime (:func:`jaxvs.estimation.cascade.step` calls it). A frame it refuses
+runtime ([`jaxvs.estimation.cascade.step`][jaxvs.estimation.cascade.step] calls it). A frame it refuses
 counts as lost: the Kalman filter only predicts, the safe stop takes over
 after ``SimConfig.stop_after_lost`` frames, and the runtime commands zero at
-once, with the reason (:data:`REASONS`).
+once, with the reason (`REASONS`).
 
 Before the UKO: a marker outside the image (by more than ``image_margin``
 of its size) cannot have been detected there, so the frame is refused (a
 marker that is not finite is one not seen). Then the visible markers,
-together (:func:`feature_code`): every triangle of three
+together ([`feature_code`][jaxvs.estimation.gate.feature_code]): every triangle of three
 of them must have an area of at least ``min_triangle_area`` px² and a shape
 (area over its longest side squared) of at least ``min_foreshortening``
 times the target's own (coincident or collinear features: a view within
@@ -17,7 +17,7 @@ about 87° of edge-on is refused), and, for a planar target, its orientation
 in the image must be the one the target's layout gives (markers swapped or
 seen mirrored).
 
-After the UKO (:func:`pose_code`): every marker must lie at least
+After the UKO ([`pose_code`][jaxvs.estimation.gate.pose_code]): every marker must lie at least
 ``min_depth`` in front of the camera (a pose behind the camera), the
 reprojection residual's RMS must stay below ``max_residual_sigmas`` times the
 assumed pixel noise (and ``min_residual_px``), which a layout other than the
@@ -81,7 +81,7 @@ _ALL_TRIANGLES_UP_TO = 8
 
 
 def reason(code) -> str:
-    """The text of a gate code (:data:`REASONS`)."""
+    """The text of a gate code (`REASONS`)."""
     return REASONS[int(code)]
 
 

@@ -5,7 +5,7 @@ State (18,): ``[pose (6), velocity (6), acceleration (6)]`` with pose
 interleaved, ``[X, dX, ddX, Y, dY, ddY, ...]``, with 3x3 blocks
 ``[[1, T, T^2/2], [0, 1, T], [0, 0, 1]]`` and C (6 x 18) with c_ij = 1 for
 j = 3i - 2 (1-based; the printed "4i - 3" is a typo: it would pick states
-1, 5, 9, ..., not the 6 positions). :func:`paper_observation_matrix` builds
+1, 5, 9, ..., not the 6 positions). [`paper_observation_matrix`][jaxvs.estimation.kf.paper_observation_matrix] builds
 that C; ours is the same matrix with the states permuted (``PAPER_ORDER``).
 """
 

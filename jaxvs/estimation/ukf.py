@@ -73,7 +73,7 @@ def symmetrize(P):
 def safe_cholesky(P, floor=None):
     """Lower Cholesky factor of sym(P) that never returns NaN.
 
-    A modified Cholesky in plain jnp ops (see :mod:`._linalg`): each pivot is
+    A modified Cholesky in plain jnp ops (see `._linalg`): each pivot is
     clamped to ``floor`` (default 1e-12 / 1e-7 of the mean diagonal in
     float64 / float32), so a covariance that lost positive definiteness in
     floating point gets a tiny diagonal lift instead of NaN."""
@@ -86,7 +86,7 @@ def sigma_points(mean, cov, params: UKFParams = UKFParams()):
 
 
 def sigma_points_from_factor(mean, L, params: UKFParams = UKFParams()):
-    """:func:`sigma_points` from a lower Cholesky factor L (n, n) of the
+    """[`sigma_points`][jaxvs.estimation.ukf.sigma_points] from a lower Cholesky factor L (n, n) of the
     covariance (for a caller that needs L again: one factorization)."""
     mean = jnp.asarray(mean)
     n = mean.shape[-1]
@@ -113,7 +113,7 @@ def predict(mean, cov, fx, Q, params: UKFParams = UKFParams()):
 
     fx maps one state (n,) to the next state (n,); it is vmapped over the
     sigma points. ``sigmas_f`` are the propagated points (filterpy's
-    ``sigmas_f``), which :func:`update` may reuse."""
+    ``sigmas_f``), which [`update`][jaxvs.estimation.ukf.update] may reuse."""
     n = jnp.shape(mean)[-1]
     sigmas = sigma_points(mean, cov, params)
     sigmas_f = jax.vmap(fx)(sigmas)

@@ -148,7 +148,7 @@ def _iteration(h, z, mask, R, prior_mean, prior_cov, params, spread):
     float32 solved it to ~1e-3 rad, and the iterate wandered by that much
     from one iteration to the next instead of converging. J is the 6 x 6
     posterior information (condition 34 once its units are scaled out; the
-    Cholesky floor is per state, :func:`jaxvs._linalg.pivot_floor`, which is
+    Cholesky floor is per state, `jaxvs._linalg.pivot_floor`, which is
     that scaling). benchmarks/numerics.py measures both."""
     n = prior_mean.shape[-1]
     wm, wc, gamma = sigma_weights(n, params)
@@ -214,7 +214,7 @@ def uko_iterate(
     Returns (mean (12,), cov (12, 12), iterations).
 
     With a prior that does not correlate pose and velocity (every prior the
-    cascade builds) use :func:`uko_iterate_pose`: the same estimate on 13
+    cascade builds) use [`uko_iterate_pose`][jaxvs.estimation.uko.uko_iterate_pose]: the same estimate on 13
     sigma points instead of 25.
     """
     return _iterate(camera, points_obj, pixels, prior_mean, prior_cov, 12, params, visible=visible,
@@ -240,7 +240,7 @@ def uko_iterate_pose(
     """The UKO on the 6 pose states: prior_mean (6,), prior_cov (6, 6),
     ``init`` (6,); returns (pose (6,), cov (6, 6), iterations).
 
-    Equal to :func:`uko_iterate` on the 12-state prior [pose, velocity] with
+    Equal to [`uko_iterate`][jaxvs.estimation.uko.uko_iterate] on the 12-state prior [pose, velocity] with
     a velocity block uncorrelated to the pose (``params`` are the 12-state
     form's). Within a frame the measurement does not see the velocity: its
     12 sigma points (x_i +- gamma columns of the velocity factor) project to
@@ -317,7 +317,7 @@ def _fronto_parallel_guess(camera, points_obj, pixels, w):
 
 def _homography_guess(camera, points_obj, pixels, w):
     """Planar (z = 0) target: DLT homography (h33 = 1, Hartley-normalized,
-    solved by Householder QR, :func:`jaxvs._linalg.lstsq`) decomposed as
+    solved by Householder QR, `jaxvs._linalg.lstsq`) decomposed as
     H ~ [r1 r2 t], Gram-Schmidt on R. (Normal equations A^T A would square
     the DLT's condition number, which float32 cannot afford.)"""
     xn = (pixels[:, 0] - camera.cx) / camera.fx
@@ -398,9 +398,9 @@ def uko_estimate(
 ) -> UKOResult:
     """Pose of the target from one frame: the UKO with a broad prior at init_pose.
 
-    camera: :class:`~jaxvs.camera.Camera`; points_obj (n, 3) [m]; pixels (n, 2)
+    camera: [`Camera`][jaxvs.camera.Camera]; points_obj (n, 3) [m]; pixels (n, 2)
     [px]; init_pose (6,) the prior mean and first iterate (default
-    :func:`initial_guess`, a cold start); visible (n,) bool. ``tol=None``:
+    [`initial_guess`][jaxvs.estimation.uko.initial_guess], a cold start); visible (n,) bool. ``tol=None``:
     exactly ``max_iters`` iterations, differentiable end to end.
     """
     check_shape("points_obj", points_obj, (None, 3))

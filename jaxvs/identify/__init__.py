@@ -5,19 +5,19 @@
 >>> print(model.table())                                          # doctest: +SKIP
 >>> faults = model.to_faults()   # the same cell in the simulator  # doctest: +SKIP
 
-:func:`identify` fits, from a :class:`jaxvs.servo_log.ServoLog`:
+[`identify`][jaxvs.identify.identify] fits, from a [`jaxvs.servo_log.ServoLog`][jaxvs.servo_log.ServoLog]:
 
 * the focal error and the hand-eye error ``mount_error`` (6,), from the
   measured joints and pixels through the project's projection, with the
   target's pose at rest estimated jointly (each stretch between its moves
-  gets its own; :mod:`jaxvs.identify._camera`);
+  gets its own; `jaxvs.identify._camera`);
 * the command latency [frames] and the servo's time constant [s], from the
-  commands sent against the joints read (:mod:`jaxvs.identify._servo`);
+  commands sent against the joints read (`jaxvs.identify._servo`);
 * the pixel noise sigma [px], from the camera fit's residuals.
 
 Each value has a 95 % interval (Laplace's for the camera, from the
 Gauss-Newton Hessian; least squares' for the lag; chi-square's for sigma).
-A parameter whose interval is wider than :data:`IDENTIFIABLE_HALF_WIDTH`
+A parameter whose interval is wider than `IDENTIFIABLE_HALF_WIDTH`
 (the log does not excite it: the camera never turned, the commands never
 varied) is reported as not identifiable, with the reason, and its value is
 left out; a log that identifies nothing but the noise is an error.
@@ -76,17 +76,29 @@ def _excitation(T_wc, seg):
 
 
 def identify(log: ServoLog, *, robot=None, camera=None, target=None, acceleration_time: float | None = None) -> IdentifiedModel:
-    """Identify the camera and arm a :class:`ServoLog` was recorded with.
+    """Identify the camera and arm a [`ServoLog`][jaxvs.servo_log.ServoLog] was recorded with.
 
-    robot: the :class:`jaxvs.robot.Robot` (default the built-in of the log's
-    robot name); camera: the model :class:`jaxvs.Camera` the pixels are in
-    (default the log's); target: the target's world pose (6,) [m, rad] when
-    it is known and at rest for the whole log (default: unknown, estimated
-    per stretch at rest); acceleration_time [s]: the arm's (default
-    :data:`jaxvs.sim.actuator.ACCELERATION_TIME`), only to leave out frames
-    it may have cut. Raises :class:`IdentificationError` for a log that
-    cannot identify anything (too few frames, the target never seen whole,
-    no motion)."""
+    Args:
+        log: the servo log (``ServoLog.load(path)``).
+        robot: the [`jaxvs.robot.Robot`][jaxvs.robot.description.Robot]
+            (default the built-in of the log's robot name).
+        camera: the model [`jaxvs.Camera`][jaxvs.camera.Camera] the pixels
+            are in (default the log's).
+        target: the target's world pose (6,) [m, rad] when it is known and at
+            rest for the whole log (default: unknown, estimated per stretch at rest).
+        acceleration_time: the arm's [s] (default
+            ``jaxvs.sim.actuator.ACCELERATION_TIME``), only to leave out
+            frames it may have cut.
+
+    Returns:
+        An [`IdentifiedModel`][jaxvs.identify.model.IdentifiedModel]: each
+            parameter's value and 95 % interval, or why the log does not
+            identify it.
+
+    Raises:
+        IdentificationError: a log that cannot identify anything (too few
+            frames, the target never seen whole or at rest, no motion).
+    """
     from ..sim.actuator import ACCELERATION_TIME
 
     if not isinstance(log, ServoLog):

@@ -2,14 +2,14 @@
 from the measured joints and pixels, the target's pose at rest jointly.
 
 Model: the real camera sits at ``mount_error`` (x, y, z, roll, pitch, yaw)
-in the modelled camera frame (:attr:`jaxvs.sim.Faults.mount_error`), its
+in the modelled camera frame (`jaxvs.sim.Faults.mount_error`), its
 focal lengths are (1 + focal_error) times the model's
-(:func:`jaxvs.sim.sensor.true_camera`); the model camera's pose follows
+([`jaxvs.sim.sensor.true_camera`][jaxvs.sim.sensor.true_camera]); the model camera's pose follows
 from the joints (forward kinematics). A log's target may move: it is taken
 at rest between moves (frames where its pose in the world, seen through the
-nominal model, changes faster than :data:`MOVE_SPEED` / :data:`MOVE_RATE`
-are left out, with :data:`MOVE_MARGIN` frames either side), and each
-stretch at rest of at least :data:`MIN_SEGMENT` frames gets its own world
+nominal model, changes faster than `MOVE_SPEED` / `MOVE_RATE`
+are left out, with `MOVE_MARGIN` frames either side), and each
+stretch at rest of at least `MIN_SEGMENT` frames gets its own world
 pose. The fit is least squares on the pixels by L-BFGS (optax), in scaled
 units (%, mm, deg); the intervals are Laplace's, from the Gauss-Newton
 Hessian at the optimum with the residuals' variance.
@@ -44,7 +44,7 @@ _FILTER, _SPAN = 9, 6
 _SCALE_F = 0.01
 _SCALE_T = 1e-3
 _SCALE_R = np.deg2rad(1.0)
-#: L-BFGS iterations, then Gauss-Newton steps at most (:func:`fit`).
+#: L-BFGS iterations, then Gauss-Newton steps at most (`fit`).
 ITERATIONS = 100
 POLISH_STEPS = 5
 

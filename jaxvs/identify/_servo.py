@@ -1,12 +1,12 @@
 """The arm part of identification: the command latency [frames] and the
 servo's time constant [s], from the commands sent against the joints read.
 
-Model (:func:`jaxvs.sim.actuator.servo_step`): the joint rate w_k = (q_{k+1}
+Model ([`jaxvs.sim.actuator.servo_step`][jaxvs.sim.actuator.servo_step]): the joint rate w_k = (q_{k+1}
 - q_k) / T follows the command sent d frames earlier through a first-order
 lag, ``w_k = w_{k-1} + a (c_{k-d} - w_{k-1})`` with ``a = 1 - exp(-T/tau)``.
 For each latency d the gain a is the linear least-squares fit over the
 joints (each joint's rates in units of its speed limit), with its standard
-error (at least :data:`MODEL_TOLERANCE`); d is the one with the smallest residual. Frames where the arm's
+error (at least `MODEL_TOLERANCE`); d is the one with the smallest residual. Frames where the arm's
 acceleration or speed limit may have cut the motion (a change or a rate
 within 10 % of the limit) are left out: the lag alone does not describe them.
 """

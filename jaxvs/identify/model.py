@@ -1,4 +1,4 @@
-"""What identification found: :class:`IdentifiedModel`, its file and the
+"""What identification found: [`IdentifiedModel`][jaxvs.identify.model.IdentifiedModel], its file and the
 simulator's faults and training mismatch it stands for."""
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ MOUNT = ("mount_x", "mount_y", "mount_z", "mount_roll", "mount_pitch", "mount_ya
 
 @dataclasses.dataclass(frozen=True)
 class Parameter:
-    """One identified value [SI units, :data:`PARAMETERS`] with its 95 %
+    """One identified value [SI units, `PARAMETERS`] with its 95 %
     interval (low, high); ``identifiable`` False when the log does not
     excite it (then ``value`` is None and ``reason`` says why)."""
 
@@ -61,11 +61,11 @@ def _number_or_none(where, v):
 
 @dataclasses.dataclass(frozen=True)
 class IdentifiedModel:
-    """The camera and arm a servo log was recorded with (:func:`jaxvs.identify.identify`).
+    """The camera and arm a servo log was recorded with ([`jaxvs.identify.identify`][jaxvs.identify.identify]).
 
-    parameters: name -> :class:`Parameter` for each of :data:`PARAMETERS`
+    parameters: name -> [`Parameter`][jaxvs.identify.model.Parameter] for each of `PARAMETERS`
     (focal_error: real fx, fy = (1 + it) x the model's; mount_*: the real
-    camera's pose in the modelled camera frame, :attr:`jaxvs.sim.Faults.mount_error`;
+    camera's pose in the modelled camera frame, `jaxvs.sim.Faults.mount_error`;
     latency: frames from a command sent to its running on the arm (all of
     it: the simulated arm's own ``SimConfig.latency`` is part of it);
     servo_time_constant: the arm's first-order lag; pixel_sigma: the pixel
@@ -111,8 +111,8 @@ class IdentifiedModel:
 
     # -- to the simulator -----------------------------------------------------
     def to_faults(self, config=None):
-        """The :class:`jaxvs.sim.Faults` of this model on ``config``'s loop
-        (default :func:`jaxvs.sim.default_sim_config`): the focal and hand-eye
+        """The [`jaxvs.sim.Faults`][jaxvs.sim.sensor.Faults] of this model on ``config``'s loop
+        (default [`jaxvs.sim.default_sim_config`][jaxvs.sim.config.default_sim_config]): the focal and hand-eye
         errors, the latency beyond ``config.latency``, the servo lag relative
         to ``config.servo_time_constant`` and the pixel noise relative to
         ``config.pixel_sigma``; what is not identifiable stays nominal."""
@@ -128,11 +128,11 @@ class IdentifiedModel:
                       pixel_noise_scale=np.float32(min(sigma / float(config.pixel_sigma), 100.0)))
 
     def to_mismatch(self, base=None, config=None):
-        """A :class:`jaxvs.sim.Mismatch` centred on this model, with widths
+        """A [`jaxvs.sim.Mismatch`][jaxvs.sim.mismatch.Mismatch] centred on this model, with widths
         from its intervals (the half-width of each 95 % interval; each hand-eye
         coordinate's width is the largest of the three); what is not
         identifiable keeps ``base``'s range (default the training mismatch,
-        :data:`jaxvs.sim.mismatch.TRAIN_MISMATCH`), and so does the target speed."""
+        `jaxvs.sim.mismatch.TRAIN_MISMATCH`), and so does the target speed."""
         from ..sim import default_sim_config
         from ..sim.mismatch import TRAIN_MISMATCH
 
@@ -209,7 +209,7 @@ class IdentifiedModel:
 
     @classmethod
     def load(cls, path) -> "IdentifiedModel":
-        """Read and validate a model file (:meth:`save`)."""
+        """Read and validate a model file (`save`)."""
         return cls.from_dict(read_json(path, "model file"), where=f"model file {path}")
 
     # -- the table --------------------------------------------------------------

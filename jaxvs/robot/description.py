@@ -1,22 +1,22 @@
 """Robots as data: a kinematic description the loop builds FK, the camera
 Jacobian and the IK step from.
 
-A :class:`Robot` is a chain of 6 joints from the world to the camera: each
+A [`Robot`][jaxvs.robot.description.Robot] is a chain of 6 joints from the world to the camera: each
 joint is ``"prismatic"`` (a translation along ``axis``, given in the frame
 before the joint) or ``"revolute"`` with standard DH parameters (Craig's
 distal form, ``T_i = Rz(q_i + theta_offset) Tz(d) Tx(a) Rx(alpha)``), then
 the fixed flange -> camera transform (OpenCV camera axes: +z optical axis).
 With the joint limits, speed limits, HOME, the IK's joint weights and the
 joint that rolls the camera about its optical axis (pulled back to HOME by
-the IK's alignment term), that is everything :mod:`jaxvs.robot.kinematics`
+the IK's alignment term), that is everything [`jaxvs.robot.kinematics`][jaxvs.robot.kinematics]
 and the loop need. A Robot is hashable (tuples only): it is a static field
-of :class:`jaxvs.sim.SimConfig`.
+of [`jaxvs.sim.SimConfig`][jaxvs.sim.config.SimConfig].
 
-:data:`RV2AJ` is the paper's robot (5-DOF arm on a gantry);
-:data:`UR5E` a 6-DOF arm from Universal Robots' published DH parameters.
+`RV2AJ` is the paper's robot (5-DOF arm on a gantry);
+`UR5E` a 6-DOF arm from Universal Robots' published DH parameters.
 ``mjcf`` names an MJCF file of the same chain with the camera site
 ``camera_site`` (``SimConfig(fk_backend="mjx")`` evaluates FK through MJX
-there); :func:`write_mjcf` writes one for any DH robot.
+there); [`write_mjcf`][jaxvs.robot.mjcf.write_mjcf] writes one for any DH robot.
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ class Robot:
     Checked on construction: 6 joints everywhere, lower < upper, HOME within
     the limits, positive speeds, a rigid flange transform.
 
-    origins (from an MJCF, :meth:`from_mjcf`): per joint the fixed
+    origins (from an MJCF, [`from_mjcf`][jaxvs.robot.description.Robot.from_mjcf]): per joint the fixed
     transform from the previous joint's frame to this joint's, then the
     joint moves about / along its ``axis`` (URDF's form; ``dh`` is then
     unused)."""
@@ -223,7 +223,7 @@ def _rv2aj() -> Robot:
                  ik_weights=(0.1, 1.0, 1.0, 1.0, 1.0, 1.0), roll_joint=5, mjcf=str(ASSETS / "rv2aj_gantry.xml"))
 
 
-#: The paper's robot: the RV-2AJ on its gantry (:mod:`jaxvs.robot.rv2aj`).
+#: The paper's robot: the RV-2AJ on its gantry (`jaxvs.robot.rv2aj`).
 RV2AJ = _rv2aj()
 
 # Universal Robots UR5e, standard DH ("DH parameters for calculations of

@@ -8,7 +8,7 @@ joints and 5 task axes one degree of redundancy remains (waist J1 against
 wrist roll J5, the carriage and the pitch joints holding the camera still);
 the IK spends it on keeping ``w_x`` at zero and the wrist roll at home, so
 that no task command excites the uncontrolled rotation (see
-:class:`IKConfig`).
+[`IKConfig`][jaxvs.robot.kinematics.IKConfig]).
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ def link_frames(q, robot: Robot = RV2AJ):
 
     For the RV-2AJ frame 0 is the robot base (on the gantry carriage),
     frame i (1..5) the DH frame after joint i, frame 6 the camera (optical
-    axis +z); for another :class:`~jaxvs.robot.description.Robot` likewise
+    axis +z); for another [`Robot`][jaxvs.robot.description.Robot] likewise
     joint by joint."""
     q = jnp.asarray(q)
     dtype = jnp.result_type(q, float)
@@ -125,7 +125,7 @@ def camera_pose(q, robot: Robot = RV2AJ):
 
 def geometric_jacobian(q, frames=None, robot: Robot = RV2AJ):
     """J (6, 6) with [v; w] = J q_dot: camera-origin velocity and angular
-    velocity, both in world coordinates. ``frames``: :func:`link_frames` (q)
+    velocity, both in world coordinates. ``frames``: [`link_frames`][jaxvs.robot.kinematics.link_frames] (q)
     if the caller has them already."""
     F = link_frames(q, robot) if frames is None else frames
     p_cam = F[-1, :3, 3]
@@ -153,7 +153,7 @@ def geometric_jacobian(q, frames=None, robot: Robot = RV2AJ):
 def camera_jacobian(q, frames=None, robot: Robot = RV2AJ):
     """J_cam (6, 6) with [nu; omega] = J_cam q_dot in the camera frame:
     rows v_x, v_y, v_z, w_x, w_y, w_z [m/s, rad/s]. ``frames``:
-    :func:`link_frames` (q) if the caller has them already (the loop
+    [`link_frames`][jaxvs.robot.kinematics.link_frames] (q) if the caller has them already (the loop
     evaluates the chain once per frame)."""
     F = link_frames(q, robot) if frames is None else frames
     R = F[-1, :3, :3]
@@ -241,12 +241,12 @@ def ik_step(q, twist, dt: float, config: IKConfig = IKConfig(), *, camera_jac=No
     """One resolved-rate step: joint rates for a camera-frame task twist (5,).
 
     q_dot = J^T (J J^T + lambda^2 I)^-1 twist + (I - J# J) y, with the
-    null-space part y chosen as in :class:`IKConfig` (w_x = 0, wrist roll
+    null-space part y chosen as in [`IKConfig`][jaxvs.robot.kinematics.IKConfig] (w_x = 0, wrist roll
     aligned, joints away from their limits), then uniformly scaled so no
     joint exceeds its speed limit, then each joint's step clamped so it
-    never leaves its position limits. ``camera_jac``: :func:`camera_jacobian`
+    never leaves its position limits. ``camera_jac``: [`camera_jacobian`][jaxvs.robot.kinematics.camera_jacobian]
     (q) if the caller has it already.
-    Returns (q_next (6,), q_dot (6,), :class:`IKInfo`)."""
+    Returns (q_next (6,), q_dot (6,), [`IKInfo`][jaxvs.robot.kinematics.IKInfo])."""
     q = jnp.asarray(q)
     dtype = jnp.result_type(q, float)
     twist = jnp.asarray(twist, dtype)

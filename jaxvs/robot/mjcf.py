@@ -8,8 +8,8 @@ The camera is a site ``camera_optical`` (OpenCV axes: +z optical axis, y
 down) and a MuJoCo camera ``eye`` (which looks along its -z with y up, i.e.
 the same frame turned 180 deg about x), at the paper camera's vertical field
 of view. The target is a mocap body with the markers as sites and, for
-rendering, as discs of :data:`MARKER_DISC_RADIUS` on a dark plate, each disc
-its own saturated colour (:data:`MARKER_COLORS`, in marker order) so an
+rendering, as discs of `MARKER_DISC_RADIUS` on a dark plate, each disc
+its own saturated colour (`MARKER_COLORS`, in marker order) so an
 image identifies every marker without tracking (``jaxvs.vision``).
 """
 
@@ -104,7 +104,7 @@ def build_mjcf(target_points=None, camera=None, *, texture=None) -> str:
 
     ``texture``: None (coloured marker discs at ``target_points``) or the half
     size (hx, hy) [m] of a printed target: a quad in the marker plane z = 0
-    textured with the image asset :data:`TEXTURE_ASSET` (its right and down
+    textured with the image asset `TEXTURE_ASSET` (its right and down
     the target's +x and +y), and no discs (an ArUco marker, a calibration board)."""
     pts = np.asarray(camera_mod.default_target() if target_points is None else target_points, dtype=float)
     max_points = len(MARKER_COLORS) if texture is None else 10_000
@@ -210,9 +210,9 @@ def write_asset(path: Path = ASSET) -> Path:
 
 
 def chain_mjcf(robot) -> str:
-    """An MJCF of ``robot``'s (a :class:`jaxvs.robot.Robot`) kinematic chain:
+    """An MJCF of ``robot``'s (a [`jaxvs.robot.Robot`][jaxvs.robot.description.Robot]) kinematic chain:
     bodies, joints with the limits, the camera site ``robot.camera_site`` and
-    a "home" keyframe, equal to its DH chain. As in :func:`build_mjcf`, each
+    a "home" keyframe, equal to its DH chain. As in [`build_mjcf`][jaxvs.robot.mjcf.build_mjcf], each
     revolute body's frame is the previous joint's fixed part then
     Rz(theta_offset), with a hinge about its local z; a prismatic joint is a
     slide along its axis."""
@@ -243,7 +243,7 @@ def chain_mjcf(robot) -> str:
 
 
 def write_mjcf(robot, path=None) -> Path:
-    """Write :func:`chain_mjcf` (robot) atomically to ``path`` (default ``robot.mjcf``)."""
+    """Write [`chain_mjcf`][jaxvs.robot.mjcf.chain_mjcf] (robot) atomically to ``path`` (default ``robot.mjcf``)."""
     from .._io_util import atomic_write_text
 
     return atomic_write_text(Path(path if path is not None else robot.mjcf), chain_mjcf(robot))

@@ -2,7 +2,7 @@
 
 ``make_forward_kinematics("mjx")`` returns a pure, vmappable ``q -> T_world_camera``
 computed by ``mjx.kinematics`` on ``assets/rv2aj_gantry.xml``; ``"dh"``
-returns the DH chain of :mod:`.kinematics`. The two agree to float precision
+returns the DH chain of `.kinematics`. The two agree to float precision
 (tests compare both with MuJoCo's C engine), so the closed loop can switch.
 """
 

@@ -10,7 +10,7 @@
   speed limit. tau = 0 and acceleration_time = 0 give the ideal integrator.
 * **Command latency.** ``SimConfig.latency`` frames pass between the
   frame a command is computed from and the frame it runs in (a FIFO in
-  :func:`jaxvs.sim.closed_loop.control`).
+  [`jaxvs.sim.closed_loop.control`][jaxvs.sim.closed_loop.control]).
 * **Stop condition.** The paper: "By assuming stop condition in our
   algorithm, we prevent the small movement of robot because of the
   measurement noise around the desired pose." Per task axis, a hold with

@@ -1,6 +1,6 @@
 """Controllers compared on the same scenarios and the same noise seeds.
 
-Every controller runs through :func:`jaxvs.sim.evaluate` on identical
+Every controller runs through [`jaxvs.sim.evaluate`][jaxvs.sim.monte_carlo.evaluate] on identical
 (trajectory, key) batches, so differences come from the controller alone.
 A run succeeds when it is valid (finite, not diverged, the target
 measured in at least half the frames) and its final true
@@ -79,8 +79,8 @@ def default_controllers(smc_tuned=None, pbvs_tuned=None, law: str = "implicit", 
                         arm: str | None = None) -> dict:
     """Table-1 SMC, ViSP-like PBVS (constant 0.5, adaptive 4/0.4/30), and the
     tuned gains if given, each with its SimConfig (``sensing`` preset,
-    default :data:`~jaxvs.sim.DEFAULT_SENSING`; ``arm``, default
-    :data:`~jaxvs.sim.DEFAULT_ARM`, the same for every controller)."""
+    default `DEFAULT_SENSING`; ``arm``, default
+    `DEFAULT_ARM`, the same for every controller)."""
     from ..control import VISP_ADAPTIVE, VISP_CONSTANT, paper_gains
     from .closed_loop import DEFAULT_ARM, DEFAULT_SENSING, default_sim_config
 

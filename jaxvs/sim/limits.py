@@ -3,12 +3,12 @@
 A gain set whose switching gain beta exceeds what the robot can execute is
 met on paper only: the IK scales the command down (uniformly, so the axes
 lose their decoupling) and the Lyapunov condition beta >= phi + beta0 says
-nothing about what the robot does. :func:`command_limits` gives per-axis
+nothing about what the robot does. [`command_limits`][jaxvs.sim.limits.command_limits] gives per-axis
 command limits (m/s on x, y, z; rad/s on A, B) at the working pose, the
 smaller of
 
 * **the robot's reach**: the loop's own resolved-rate IK
-  (:func:`jaxvs.robot.ik_step`, null space and joint speed limits included)
+  ([`jaxvs.robot.ik_step`][jaxvs.robot.kinematics.ik_step], null space and joint speed limits included)
   at ``q`` (default HOME) on a command along one axis alone; the speed at
   which the first joint reaches its speed limit, times ``robot_margin``
   (0.8 by default: a fifth kept for the other axes' commands, the null-space
@@ -116,7 +116,7 @@ def command_limits(config=None, *, robot=None, q=None, camera=None, points_obj=N
                    frame_rate: float = PAPER_FRAME_RATE, ik: IKConfig | None = None) -> CommandLimits:
     """Per-axis command limits of a loop (module docstring).
 
-    ``config`` (a :class:`jaxvs.sim.SimConfig`; default
+    ``config`` (a [`jaxvs.sim.SimConfig`][jaxvs.sim.config.SimConfig]; default
     ``default_sim_config()``) supplies the robot, the IK settings, the
     model camera, the markers and the desired pose; each can be given
     instead. ``q`` the working pose (default the robot's HOME);

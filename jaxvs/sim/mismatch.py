@@ -1,12 +1,12 @@
 """Model mismatch drawn per run: what the tuner trains on and is tested against.
 
-A :class:`Mismatch` is a distribution over how the real system differs from
+A [`Mismatch`][jaxvs.sim.mismatch.Mismatch] is a distribution over how the real system differs from
 the model the estimator and controller use: calibration (focal length,
 hand-eye pose), the command path's latency, the pixel noise, and how fast the
-target moves. :meth:`Mismatch.sample` draws one :class:`~jaxvs.sim.Faults`
-per run (a batch for :func:`jaxvs.sim.evaluate`'s ``faults=`` and the
+target moves. [`Mismatch.sample`][jaxvs.sim.mismatch.Mismatch.sample] draws one [`Faults`][jaxvs.sim.sensor.Faults]
+per run (a batch for [`jaxvs.sim.evaluate`][jaxvs.sim.monte_carlo.evaluate]'s ``faults=`` and the
 tuner's objective) and a target-speed factor per run
-(:func:`speed_up`). Every draw is uniform on the given range; the
+([`speed_up`][jaxvs.sim.mismatch.speed_up]). Every draw is uniform on the given range; the
 ranges are widths around zero for the calibration errors (each hand-eye
 coordinate independently) and [low, high] intervals for the rest.
 """
@@ -58,14 +58,14 @@ class Mismatch:
     [low, high]; pixel_noise: the real pixel noise is this factor (in [low,
     high]) times the sensing preset's (the estimator keeps its R);
     target_speed: the target's peak speed as a fraction of phi, in [low,
-    high] (the trajectories' own is :data:`PEAK_SPEED` = 0.8; they are
-    played speed / 0.8 times faster, :func:`speed_up`: the same paths and
+    high] (the trajectories' own is `PEAK_SPEED` = 0.8; they are
+    played speed / 0.8 times faster, [`speed_up`][jaxvs.sim.mismatch.speed_up]: the same paths and
     excursions, faster); servo_lag: the real arm's servo time constant is
     this factor (in [low, high]) times ``SimConfig.servo_time_constant``
-    (:attr:`Faults.servo_lag_scale`; no effect on the ideal arm). Widths
+    (`Faults.servo_lag_scale`; no effect on the ideal arm). Widths
     must be >= 0. focal_centre and mount_centre (x, y, z [m], roll, pitch,
     yaw [deg]) move the calibration errors' ranges off zero: a cell whose
-    camera was identified (:meth:`jaxvs.identify.IdentifiedModel.to_mismatch`)
+    camera was identified ([`jaxvs.identify.IdentifiedModel.to_mismatch`][jaxvs.identify.model.IdentifiedModel.to_mismatch])
     draws centre + [-w, w]."""
 
     focal_error: float = 0.0
@@ -151,9 +151,9 @@ class Mismatch:
         return out
 
     def sample(self, key, n: int, dtype=np.float32):
-        """(faults, speed): a :class:`Faults` with one value per run on every
+        """(faults, speed): a [`Faults`][jaxvs.sim.sensor.Faults] with one value per run on every
         field (leading axis n) and the per-run target-speed factor (n,)
-        relative to the trajectories' own (:func:`speed_up`)."""
+        relative to the trajectories' own ([`speed_up`][jaxvs.sim.mismatch.speed_up])."""
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ValueError(f"n must be a positive number of runs, got {n!r}")
         k_f, k_t, k_r, k_l, k_p, k_s = jax.random.split(key, 6)
@@ -204,7 +204,7 @@ def speed_up(trajectories: Trajectory, speed, n_steps: int) -> Trajectory:
     times faster (frame k is the source at time k * speed, linearly
     interpolated): its velocities scale by the factor, its path and
     excursions do not. The source needs at least ``(n_steps - 1) * max(speed)
-    + 1`` frames (:func:`frames_needed`)."""
+    + 1`` frames ([`frames_needed`][jaxvs.sim.mismatch.frames_needed])."""
     wp = np.asarray(trajectories.world_poses)
     speed = np.asarray(speed, np.float64)
     if wp.ndim != 3 or speed.shape != wp.shape[:1]:
@@ -232,7 +232,7 @@ def _play(wp, t):
     return out.astype(dtype)
 
 
-#: How long the target takes to come to rest in :func:`come_to_rest` [s].
+#: How long the target takes to come to rest in `come_to_rest` [s].
 REST_RAMP = 0.5
 
 
@@ -240,7 +240,7 @@ def come_to_rest(trajectories: Trajectory, rest_frames: int, ramp_frames: int | 
     """Each trajectory (B, N, 6) slowed smoothly to a stop and held still for
     its last ``rest_frames`` frames: a time warp whose rate falls from 1 to 0
     as a half cosine over the ``ramp_frames`` before the rest (default
-    :data:`REST_RAMP` at the paper's 30 fps), so the path up to the stop is the
+    `REST_RAMP` at the paper's 30 fps), so the path up to the stop is the
     trajectory's own and the velocity stays continuous. 0 frames: unchanged."""
     wp = np.asarray(trajectories.world_poses)
     if wp.ndim != 3:
@@ -263,5 +263,5 @@ def come_to_rest(trajectories: Trajectory, rest_frames: int, ramp_frames: int | 
 
 
 def frames_needed(n_steps: int, speed: float) -> int:
-    """Source frames :func:`speed_up` needs for ``n_steps`` frames at ``speed``."""
+    """Source frames [`speed_up`][jaxvs.sim.mismatch.speed_up] needs for ``n_steps`` frames at ``speed``."""
     return int(np.ceil((n_steps - 1) * max(float(speed), 1.0))) + 2

@@ -1,12 +1,12 @@
 """The camera's task geometry and where the loop's IK takes the arm.
 
-The paper's task errors of a pose (:func:`error_from_pose`), the target's
-pose in a camera frame (:func:`relative_pose`), the camera twist a command
-makes (:func:`camera_twist`), and the posture the loop's IK drives the arm
-to from HOME to see a target at the desired pose (:func:`posture`,
-:func:`joint_margin`). The closed loop (:mod:`jaxvs.sim.closed_loop`), the
-reach checks (:mod:`jaxvs.sim.workspace`) and the scenarios' reach scaling
-(:mod:`jaxvs.sim.scenarios`) build on it; it builds on none of them.
+The paper's task errors of a pose ([`error_from_pose`][jaxvs.sim.closed_loop.error_from_pose]), the target's
+pose in a camera frame ([`relative_pose`][jaxvs.sim.closed_loop.relative_pose]), the camera twist a command
+makes ([`camera_twist`][jaxvs.sim.closed_loop.camera_twist]), and the posture the loop's IK drives the arm
+to from HOME to see a target at the desired pose (`posture`,
+[`joint_margin`][jaxvs.sim.workspace.joint_margin]). The closed loop ([`jaxvs.sim.closed_loop`][jaxvs.sim.closed_loop]), the
+reach checks ([`jaxvs.sim.workspace`][jaxvs.sim.workspace]) and the scenarios' reach scaling
+([`jaxvs.sim.scenarios`][jaxvs.sim.scenarios]) build on it; it builds on none of them.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ __all__ = ["DESIRED_POSE", "error_from_pose", "relative_pose", "camera_twist", "
 
 #: The desired relative pose: 18 cm straight ahead, aligned (Table 2's discussion).
 DESIRED_POSE = np.array([0.0, 0.0, 0.18, 0.0, 0.0, 0.0])
-#: The IK drive of :func:`posture`: iterations, seconds per iteration, gain [1/s] (half the error per iteration).
+#: The IK drive of `posture`: iterations, seconds per iteration, gain [1/s] (half the error per iteration).
 REACH_ITERS = 120
 REACH_DT = 0.1
 REACH_GAIN = 5.0
@@ -82,7 +82,7 @@ def posture(world_pose, desired_pose, ik: IKConfig, robot: Robot = RV2AJ):
 def joint_margin(relative_poses, desired_pose=DESIRED_POSE, *, robot: Robot = RV2AJ, ik: IKConfig = IKConfig()):
     """For targets at ``relative_poses`` (..., 6) [m, rad] in the frame of
     the camera at HOME: (margin (...,) [rad], residual (..., 5)). The loop's
-    IK (:func:`jaxvs.robot.ik_step`, with its null space and limits) drives
+    IK ([`jaxvs.robot.ik_step`][jaxvs.robot.kinematics.ik_step], with its null space and limits) drives
     the camera from HOME to see each target at ``desired_pose``; margin is
     the least distance of an arm joint (the carriage excluded) to its limits
     where it stops, residual the task error left (non-zero: out of reach).

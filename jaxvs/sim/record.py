@@ -1,4 +1,4 @@
-"""A simulated run logged as the servo runtime logs a real one (:class:`jaxvs.servo_log.ServoLog`)."""
+"""A simulated run logged as the servo runtime logs a real one ([`jaxvs.servo_log.ServoLog`][jaxvs.servo_log.ServoLog])."""
 
 from __future__ import annotations
 
@@ -55,7 +55,7 @@ _record_jit = jax.jit(_record)
 
 def record_log(params, config: SimConfig, trajectory: Trajectory, key, faults: Faults | None = None) -> ServoLog:
     """One simulated run (``params``, ``config`` with ``faults``, the target
-    on ``trajectory``, noise from ``key``) as a :class:`ServoLog`: per frame
+    on ``trajectory``, noise from ``key``) as a [`ServoLog`][jaxvs.servo_log.ServoLog]: per frame
     the pixels the (real, faulty) camera saw, the joints at the frame, the
     joint velocities sent after it (the IK of the law's command at that
     frame, as the arm ran it ``config.latency + faults.latency`` frames

@@ -1,7 +1,7 @@
-"""The closed loop's state and records: :class:`SimState` (what a frame
-carries to the next), the per-frame parts (:class:`Sensed`,
-:class:`Estimated`, :class:`Commanded`), one frame's :class:`StepRecord`
-and the stacked :class:`Trace`."""
+"""The closed loop's state and records: [`SimState`][jaxvs.sim.records.SimState] (what a frame
+carries to the next), the per-frame parts ([`Sensed`][jaxvs.sim.records.Sensed],
+[`Estimated`][jaxvs.sim.records.Estimated], [`Commanded`][jaxvs.sim.records.Commanded]), one frame's [`StepRecord`][jaxvs.sim.records.StepRecord]
+and the stacked [`Trace`][jaxvs.sim.records.Trace]."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ class SimState:
     caused (told to the KF); key; k the frame index; e_true_prev (5,) last
     frame's true error (for the true surface; 0 before the first frame);
     joint_velocity (6,) the rates the joints move at (the servo's state);
-    stop: the stop condition's state (:class:`jaxvs.sim.actuator.StopState`).
+    stop: the stop condition's state ([`jaxvs.sim.actuator.StopState`][jaxvs.sim.actuator.StopState]).
     The last three default to None (a state built without them: zero rates,
     no axis holding)."""
 
@@ -59,7 +59,7 @@ class Trace:
     (bool) the safe stop held the command at zero this frame
     (``SimConfig.stop_after_lost``); rejected (int32) why the frame was not
     measured or its command not run, an index into
-    :data:`jaxvs.estimation.gate.REASONS` (0: accepted; the frame gate's
+    `jaxvs.estimation.gate.REASONS` (0: accepted; the frame gate's
     refusals, or a non-finite command, which is zeroed); held (5,) bool: the
     stop condition held the axis (``SimConfig.stop_band``); qdot_command
     (6,) the joint rates the IK commanded (``qdot`` is what the arm made,
@@ -90,7 +90,7 @@ class Trace:
 @pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Sensed:
-    """What the camera gave this frame (:func:`sense`): pixels (n, 2) [px] and
+    """What the camera gave this frame ([`sense`][jaxvs.sim.closed_loop.sense]): pixels (n, 2) [px] and
     visible (n,) bool of the markers; true_relative (6,) the target's true pose
     in the (modelled) camera frame; camera_jacobian (6, 6) at the current
     joints; key: the PRNG key the next frame starts from."""
@@ -105,7 +105,7 @@ class Sensed:
 @pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Estimated:
-    """The estimator after this frame (:func:`estimate`): state (the cascade's
+    """The estimator after this frame ([`estimate`][jaxvs.sim.closed_loop.estimate]): state (the cascade's
     new state) and output (pose, velocity, acceleration, measured)."""
 
     state: cascade.EstimatorState
@@ -115,7 +115,7 @@ class Estimated:
 @pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class Commanded:
-    """The controller's decision this frame (:func:`control`): e_est (5,) the
+    """The controller's decision this frame ([`control`][jaxvs.sim.closed_loop.control]): e_est (5,) the
     estimated error; v_target (5,) the target motion; relative_velocity (5,)
     the KF's e-dot; law (the law's SMCOutput: command, surface, limited);
     stopped (bool: the safe stop); u (5,) the command executed now (after
@@ -139,7 +139,7 @@ class Commanded:
 @pytree_dataclass
 @dataclasses.dataclass(frozen=True)
 class StepRecord:
-    """One frame's record: the fields of :class:`Trace` but V and V_dot
+    """One frame's record: the fields of [`Trace`][jaxvs.sim.records.Trace] but V and V_dot
     (stacked over the frames by ``lax.scan``). Read as ``record.u`` or, as
     the dict ``step`` used to return, ``record["u"]`` (``keys()``,
     ``dict(record)`` too)."""

@@ -1,7 +1,7 @@
 """Robustness report: faults and model mismatch at increasing levels.
 
 Every (fault, level) runs the same random smooth trajectories and noise
-seeds through :func:`jaxvs.sim.evaluate`; only the fault changes. A run
+seeds through [`jaxvs.sim.evaluate`][jaxvs.sim.monte_carlo.evaluate]; only the fault changes. A run
 succeeds when it is valid (finite, not diverged, the target measured
 in at least half the frames) and its final true error is
 inside the settle tolerance on every axis. The "fast_target" fault moves the

@@ -1,6 +1,6 @@
 """Target trajectories: the paper's experiments and keyed random generators.
 
-A :class:`Trajectory` is the target's world pose per frame, ``world_poses``
+A [`Trajectory`][jaxvs.sim.scenarios.Trajectory] is the target's world pose per frame, ``world_poses``
 (N, 6) [m, rad], plus the relative pose (target in the camera frame) at the
 start, ``initial_relative`` (6,), from which the world poses were built with
 the robot at its home configuration.
@@ -24,7 +24,7 @@ from ..robot.description import RV2AJ, Robot
 from .posture import DESIRED_POSE
 
 #: Least joint margin [rad] random_smooth keeps by default (10 deg;
-#: :data:`jaxvs.sim.workspace.REACH_MARGIN`, which is this value).
+#: `jaxvs.sim.workspace.REACH_MARGIN`, which is this value).
 REACH_MARGIN = float(np.deg2rad(10.0))
 
 __all__ = [
@@ -115,7 +115,7 @@ def static(relative_pose, n_steps: int) -> Trajectory:
 def exp1(duration: float = 5.0, frame_rate: float = PAPER_FRAME_RATE) -> Trajectory:
     """The paper's Exp. I (visual regulation): a static target starting at
     X 9 cm, Y 6.5 cm, Z 28 cm, A -25 deg, B 0; the loop must bring it to
-    :data:`DESIRED_POSE`."""
+    `DESIRED_POSE`."""
     check_positive("duration", duration)
     return static(EXP1_INITIAL, int(round(duration * frame_rate)))
 
@@ -166,7 +166,7 @@ def exp2_schedule(frame_rate: float = PAPER_FRAME_RATE, duration: float = 35.0) 
     """The target's relative pose (N, 6) for Exp. II without tremor.
 
     Starting at the desired pose, each Table-3 move is a minimum-jerk motion
-    of the target, timed by :data:`EXP2_TIMING`: x, y, z over 0.12 s from
+    of the target, timed by `EXP2_TIMING`: x, y, z over 0.12 s from
     their start; A +16.89 deg at 19 s and -27.75 deg at 21.5 s, B +22 deg at
     25 s, each over 0.3 s. The paper's "time of tracking" is when the robot
     had caught up. (Before the fidelity rework the moves took 1.5-2.5 s and
@@ -189,16 +189,16 @@ def exp2(key=None, duration: float = 35.0, frame_rate: float = PAPER_FRAME_RATE,
     return from_relative(rel)
 
 
-#: Start of the first move and the spacing of the moves of :func:`identification` [s].
+#: Start of the first move and the spacing of the moves of `identification` [s].
 IDENTIFICATION_TIMING = (2.0, 3.0)
 
 
 def identification(duration: float = 20.0, frame_rate: float = PAPER_FRAME_RATE, *, tremor: bool = False,
                    key=None) -> Trajectory:
-    """Exp. II's six moves (:data:`EXP2_MOVES`, each as fast as in Exp. II)
-    from 2 s on, 3 s apart (:data:`IDENTIFICATION_TIMING`): 20 s in which
+    """Exp. II's six moves (`EXP2_MOVES`, each as fast as in Exp. II)
+    from 2 s on, 3 s apart (`IDENTIFICATION_TIMING`): 20 s in which
     the target rests between moves while the arm follows it, turning about
-    two axes and moving in depth (what :func:`jaxvs.identify.identify` needs
+    two axes and moving in depth (what [`jaxvs.identify.identify`][jaxvs.identify.identify] needs
     to separate the focal, hand-eye and target-pose errors). A target on a
     stage: no hand tremor unless ``tremor`` (drawn from ``key``)."""
     n = int(round(duration * frame_rate))
@@ -247,15 +247,15 @@ def random_smooth(key, n_steps: int, *, frame_rate: float = PAPER_FRAME_RATE, ph
     so the target never outruns the Lyapunov bound. Optional hand tremor.
 
     Reachable with a margin: the start and every waypoint are solved by
-    the loop's IK from HOME (:func:`jaxvs.sim.workspace.joint_margin`, the
+    the loop's IK from HOME ([`jaxvs.sim.workspace.joint_margin`][jaxvs.sim.workspace.joint_margin], the
     RV-2AJ); unless each leaves every arm joint ``reach_margin`` [rad]
-    (default :data:`REACH_MARGIN`, 10 deg) from its limits with no task
+    (default `REACH_MARGIN`, 10 deg) from its limits with no task
     error left, the whole motion (start offset and waypoints) is scaled
     towards the desired pose by the largest of 0.8, 0.6, 0.4, 0.2 that
     does, else 0 (the target rests at the desired pose). Scaling keeps the
     path's shape and lowers its speeds. ``reach_margin=None``: no check
     (the box as drawn).
-    For many trajectories use :func:`random_smooth_batch` (the same
+    For many trajectories use [`random_smooth_batch`][jaxvs.sim.scenarios.random_smooth_batch] (the same
     trajectories, built in one call)."""
     keys = jnp.asarray(key)[None]
     batch = random_smooth_batch(keys, n_steps, frame_rate=frame_rate, phi=phi, segment=segment,
@@ -267,7 +267,7 @@ def random_smooth(key, n_steps: int, *, frame_rate: float = PAPER_FRAME_RATE, ph
 def random_smooth_batch(keys, n_steps: int, *, frame_rate: float = PAPER_FRAME_RATE, phi: float = 0.1, segment: float = 2.0,
                         initial_offset=(0.06, 0.05, 0.06, 0.35, 0.2, 0.05), excursion=(0.04, 0.04, 0.04, 0.25, 0.2, 0.0),
                         tremor: bool = True, reach_margin: float | None = REACH_MARGIN) -> Trajectory:
-    """B :func:`random_smooth` trajectories, one per key of ``keys`` (B,)
+    """B [`random_smooth`][jaxvs.sim.scenarios.random_smooth] trajectories, one per key of ``keys`` (B,)
     (``jax.random.split(key, B)``), in jitted calls: no Python loop over
     the batch (the motions of 1e5 trajectories of 300 frames in seconds,
     against 25 ms per trajectory built one by one; the reach check solves
@@ -314,7 +314,7 @@ def _margin_chunk(poses):
 
 
 def _reach_scale(waypoints: np.ndarray, reach_margin: float) -> np.ndarray:
-    """Per trajectory (B,), the largest of :data:`_REACH_SCALES` whose
+    """Per trajectory (B,), the largest of `_REACH_SCALES` whose
     scaled start and waypoints ``waypoints`` (B, K, 6, about the desired
     pose) all keep ``reach_margin`` with no task error left, else 0. Only
     the trajectories a larger scale fails are solved again."""
@@ -391,6 +391,6 @@ SCENARIOS = {"exp1": exp1, "exp2": exp2, "circle": circle}
 
 
 def make(name: str, **kwargs) -> Trajectory:
-    """A named scenario (see :data:`SCENARIOS`)."""
+    """A named scenario (see `SCENARIOS`)."""
     check_choice("scenario", name, tuple(SCENARIOS))
     return SCENARIOS[name](**kwargs)

@@ -1,9 +1,9 @@
 """The simulated camera: markers projected through the real (faulty) camera,
 pixel noise, outliers, occlusions and dropped frames.
 
-The estimator and controller use the model camera; :class:`Faults` say how
+The estimator and controller use the model camera; [`Faults`][jaxvs.sim.sensor.Faults] say how
 the real one differs from it (calibration and hand-eye errors) and what
-goes wrong in detection. :func:`observe` is step 2 of the loop.
+goes wrong in detection. [`observe`][jaxvs.sim.sensor.observe] is step 2 of the loop.
 """
 
 from __future__ import annotations

@@ -1,17 +1,17 @@
 """Where the loop can go: a desired pose the camera can see, targets the robot can reach.
 
-Both are checked where values enter (``SimConfig``; :func:`jaxvs.sim.evaluate`
+Both are checked where values enter (``SimConfig``; [`jaxvs.sim.evaluate`][jaxvs.sim.monte_carlo.evaluate]
 on each run's start), so a goal the servo could never meet is an error naming the
 argument, not a run that silently fails.
 
-* :func:`check_desired_pose`: at ``desired_pose`` every marker lies at least
-  :data:`MIN_DEPTH` in front of the camera and projects inside the image
-  with :data:`IMAGE_MARGIN` of its size to spare (the servo converges to
+* [`check_desired_pose`][jaxvs.sim.workspace.check_desired_pose]: at ``desired_pose`` every marker lies at least
+  `MIN_DEPTH` in front of the camera and projects inside the image
+  with `IMAGE_MARGIN` of its size to spare (the servo converges to
   that view, so a goal outside the image ends with the target lost).
-* :func:`reach` / :func:`check_reachable`: for target world poses, whether
+* [`reach`][jaxvs.sim.workspace.reach] / [`check_reachable`][jaxvs.sim.workspace.check_reachable]: for target world poses, whether
   joints within their limits put the camera where it sees the target at
   ``desired_pose`` on the five controlled axes. It runs the loop's own
-  resolved-rate IK (:func:`jaxvs.robot.ik_step`, joint and speed limits
+  resolved-rate IK ([`jaxvs.robot.ik_step`][jaxvs.robot.kinematics.ik_step], joint and speed limits
   included) on the true error from HOME until it stops moving, so "reachable"
   means "the loop's robot gets there", not a looser analytic bound.
 """
@@ -48,8 +48,8 @@ IMAGE_MARGIN = 0.05
 #: into reach with a joint margin (scenarios.random_smooth_batch's reach_margin).
 REACH_TOLERANCE = (0.10, 0.10, 0.10, np.deg2rad(20.0), np.deg2rad(20.0))
 #: Least distance [rad] of every arm joint to its limits that the random
-#: scenarios keep at their start and waypoints (:func:`joint_margin`;
-#: :func:`jaxvs.sim.scenarios.random_smooth_batch`'s ``reach_margin``).
+#: scenarios keep at their start and waypoints (`joint_margin`;
+#: `jaxvs.sim.scenarios.random_smooth_batch`'s ``reach_margin``).
 REACH_MARGIN = scenarios_mod.REACH_MARGIN
 #: Frames of a batch the reach check solves (the first frames and the
 #: extremes of each world coordinate over the batch): one compile.
@@ -59,8 +59,8 @@ _REACH_FRAMES = 16
 def check_desired_pose(desired_pose, camera, points_obj, *, name: str = "desired_pose") -> None:
     """Raise ValueError (naming ``name``) unless, with the target at
     ``desired_pose`` (6,) [m, rad] in the camera frame, every marker of
-    ``points_obj`` (n, 3) is at least :data:`MIN_DEPTH` in front of
-    ``camera`` and inside its image with :data:`IMAGE_MARGIN` to spare."""
+    ``points_obj`` (n, 3) is at least `MIN_DEPTH` in front of
+    ``camera`` and inside its image with `IMAGE_MARGIN` to spare."""
     pose = np.asarray(desired_pose, dtype=float)
     if pose.shape != (6,) or not np.all(np.isfinite(pose)):
         raise ValueError(f"{name} must be 6 finite numbers [x, y, z (m), roll, pitch, yaw (rad)], got {desired_pose!r}")
@@ -108,7 +108,7 @@ def _frames(world_poses: np.ndarray) -> np.ndarray:
 def reach(trajectory: Trajectory, desired_pose=DESIRED_POSE, *, robot: Robot = RV2AJ):
     """For the frames of ``trajectory`` (batched or not) that bound it (its
     first frames and the extremes of each world coordinate over the batch,
-    :data:`_REACH_FRAMES` in all; non-finite frames are skipped), the residual task error (k, 5) [m, rad]
+    `_REACH_FRAMES` in all; non-finite frames are skipped), the residual task error (k, 5) [m, rad]
     the loop's IK is left with when it drives the camera from HOME to see
     the target at ``desired_pose``. Returns (frame indices into the
     flattened (B * N) frames, residuals). One compile for any batch."""
@@ -125,7 +125,7 @@ def reach(trajectory: Trajectory, desired_pose=DESIRED_POSE, *, robot: Robot = R
 def check_reachable(trajectory: Trajectory, desired_pose=DESIRED_POSE, *, name: str = "trajectory",
                     robot: Robot = RV2AJ) -> None:
     """Raise ValueError naming ``name`` when ``robot`` cannot bring the
-    target of some frame of ``trajectory`` to ``desired_pose`` (see :func:`reach`)."""
+    target of some frame of ``trajectory`` to ``desired_pose`` (see [`reach`][jaxvs.sim.workspace.reach])."""
     idx, residual = reach(trajectory, desired_pose, robot=robot)
     bad = np.any(np.abs(residual) > np.asarray(REACH_TOLERANCE), axis=1)
     if np.any(bad):

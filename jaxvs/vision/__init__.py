@@ -1,6 +1,6 @@
 """The image in the loop: MuJoCo offscreen rendering of the camera view and
 OpenCV marker extraction (not batched, not differentiable; the analytic
-projection in :mod:`jaxvs.camera` is the fast model of it)."""
+projection in [`jaxvs.camera`][jaxvs.camera] is the fast model of it)."""
 
 from .render import (
     DEFAULT_BLUR as DEFAULT_BLUR,

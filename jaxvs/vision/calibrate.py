@@ -2,7 +2,7 @@
 through OpenCV (``cv2.findChessboardCorners`` + ``cornerSubPix`` or
 ``cv2.aruco.CharucoDetector``, then ``cv2.calibrateCamera``).
 
-The result is a :class:`jaxvs.camera.Camera` in jaxvs' conventions: pixels
+The result is a [`jaxvs.camera.Camera`][jaxvs.camera.Camera] in jaxvs' conventions: pixels
 are continuous (OpenCV's principal point + 0.5), the focal lengths are
 OpenCV's (positive: the recorded, upright image), the distortion is
 OpenCV's five coefficients (k1, k2, p1, p2, k3). ``jaxvs calibrate`` writes
@@ -58,7 +58,7 @@ STD_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
 @dataclasses.dataclass(frozen=True)
 class Calibration:
-    """camera: the calibrated :class:`jaxvs.camera.Camera`; rms_px: OpenCV's
+    """camera: the calibrated [`jaxvs.camera.Camera`][jaxvs.camera.Camera]; rms_px: OpenCV's
     RMS reprojection error [px]; per_view_rms_px; views (names of the images
     used) and rejected (those where the board was not found, or whose fit was an
     outlier); board (its spec)."""
@@ -149,11 +149,11 @@ def read_images(folder) -> list[tuple[str, np.ndarray]]:
 def calibrate_camera(images, board, *, min_views: int = MIN_VIEWS, names=None, fix_k3: bool = False,
                      fix_tangential: bool = False, check: bool = True) -> Calibration:
     """Calibrate from ``images`` (a sequence of (H, W) or (H, W, 3) uint8
-    arrays, all the same size) of ``board`` (:class:`Checkerboard` or
-    :class:`CharucoBoard`). Raises ValueError when the images differ in size,
+    arrays, all the same size) of ``board`` ([`Checkerboard`][jaxvs.vision.targets.Checkerboard] or
+    [`CharucoBoard`][jaxvs.vision.targets.CharucoBoard]). Raises ValueError when the images differ in size,
     the board is found in fewer than ``min_views`` of them or, with
     ``check``, when the views cannot determine the camera
-    (:meth:`Calibration.problem`: standard deviations above the module's
+    ([`Calibration.problem`][jaxvs.vision.calibrate.Calibration.problem]: standard deviations above the module's
     bounds, parallel views, an implausible result). ``fix_k3``,
     ``fix_tangential``: hold k3, or p1 and p2, at zero (OpenCV's
     ``CALIB_FIX_K3``, ``CALIB_ZERO_TANGENT_DIST``)."""

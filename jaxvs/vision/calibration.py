@@ -1,9 +1,9 @@
 """Pixel-noise calibration: how far the features extracted from rendered
 images fall from the analytic projection, over many poses.
 
-:func:`measure_pixel_error` renders the target at random relative poses in the
+[`measure_pixel_error`][jaxvs.vision.calibration.measure_pixel_error] renders the target at random relative poses in the
 camera's working range, extracts the markers and compares them with
-:func:`jaxvs.camera.project` -- the error distribution, its bias and its
+[`jaxvs.camera.project`][jaxvs.camera.project] -- the error distribution, its bias and its
 dependence on distance are what the analytic model's Gaussian pixel noise
 (``jaxvs.camera.DEFAULT_PIXEL_SIGMA``) stands for. ``python -m
 benchmarks.pixel_noise`` writes the JSON and the figure the README shows.
@@ -52,7 +52,7 @@ def random_relative_poses(camera, points_obj, n: int, *, seed: int = 0, z_range=
 def measure_pixel_error(camera=None, points_obj=None, *, n_poses: int = 200, seed: int = 0, renderer=None, target=None,
                         **pose_kwargs):
     """Render + extract at ``n_poses`` random poses; compare with the analytic projection.
-    ``target``: a printed target (:class:`jaxvs.vision.ArucoTarget`) instead of
+    ``target``: a printed target ([`jaxvs.vision.ArucoTarget`][jaxvs.vision.targets.ArucoTarget]) instead of
     the colour discs at ``points_obj``; its own detector extracts the points.
 
     Returns a dict of arrays: poses (P, 6); error (P, n, 2) [px] = extracted -

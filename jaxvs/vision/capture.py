@@ -50,7 +50,7 @@ class FrameSource:
     """BGR frames with their times [s]: ``for bgr, t in source``.
 
     video: a video file (times k / fps, from ``fps`` or the file's own rate,
-    or ``timestamps``: per-frame times, :func:`read_timestamps`); capture: a
+    or ``timestamps``: per-frame times, [`read_timestamps`][jaxvs.vision.capture.read_timestamps]); capture: a
     live device (an index, as ``cv2.VideoCapture(0)``, or a device path or
     stream address; times from ``time.monotonic`` when each frame arrives,
     ``fps`` the rate asked of the device). ``max_frames``: stop after so

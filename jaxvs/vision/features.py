@@ -8,7 +8,7 @@ the per-pixel score ``min(on) - max(off)`` is the disc's coverage of the pixel
 times 255 where the disc blends with the dark plate (anti-aliasing, blur)
 and ~0 for grey, white or other-coloured pixels. A marker is:
 
-* found: one connected blob of score > :data:`DEFAULT_THRESHOLD` with at least
+* found: one connected blob of score > `DEFAULT_THRESHOLD` with at least
   ``min_area`` pixels, not touching the image border; its centroid is the
   score-weighted mean over the blob's neighbourhood (sub-pixel);
 * missing (``visible`` False, pixel NaN): no such blob, a blob cut by the image
@@ -74,7 +74,7 @@ def detect_markers(image, n_markers: int, camera, *, threshold: float = DEFAULT_
 
     image: (H, W, 3) uint8 RGB (the renderer's upright image, H x W = the
     camera's size); camera: the jaxvs camera the pixels are reported in.
-    Returns a :class:`Detection` (sub-pixel centroids, visible mask)."""
+    Returns a [`Detection`][jaxvs.vision.features.Detection] (sub-pixel centroids, visible mask)."""
     import cv2
 
     image = np.asarray(image)

@@ -86,8 +86,8 @@ def _flange_poses(joint_positions, robot):
 def calibrate_hand_eye(images, board, camera, joint_positions, *, robot=None, names=None, method: str = "park",
                        min_views: int = MIN_HAND_EYE_VIEWS) -> HandEye:
     """The camera mount from ``images`` of a still ``board`` (a
-    :class:`~jaxvs.vision.Checkerboard` or :class:`~jaxvs.vision.CharucoBoard`)
-    seen by ``camera`` (calibrated: a :class:`jaxvs.camera.Camera`) with the
+    [`Checkerboard`][jaxvs.vision.targets.Checkerboard] or [`CharucoBoard`][jaxvs.vision.targets.CharucoBoard])
+    seen by ``camera`` (calibrated: a [`jaxvs.camera.Camera`][jaxvs.camera.Camera]) with the
     robot at ``joint_positions`` (one row (n_joints,) [m, rad] per image) of
     ``robot`` (default the RV-2AJ on its gantry). ``method``: one of
     tsai, park (default), horaud, andreff, daniilidis. ValueError when the

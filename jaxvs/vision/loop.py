@@ -29,7 +29,7 @@ __all__ = ["RenderedRun", "rollout_rendered", "VideoWriter", "draw_overlay", "oc
 
 @dataclasses.dataclass(frozen=True)
 class RenderedRun:
-    """trace: the :class:`jaxvs.sim.Trace` (same fields as the analytic loop);
+    """trace: the [`jaxvs.sim.Trace`][jaxvs.sim.records.Trace] (same fields as the analytic loop);
     detected_pixels (N, n, 2) [px] (NaN where not detected), detected_visible
     (N, n), ambiguous (N, n): the features the estimator was given."""
 
@@ -71,16 +71,16 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
                      target=None) -> RenderedRun:
     """Run the loop on rendered images over the whole trajectory.
 
-    params: the controller's gains (as :func:`jaxvs.sim.rollout`); config: a
+    params: the controller's gains (as [`jaxvs.sim.rollout`][jaxvs.sim.closed_loop.rollout]); config: a
     SimConfig whose estimator camera and markers the images are rendered at
     (``pixel_sigma`` is not used: the noise is in the image; occlusion faults
     hide discs); trajectory: one target trajectory (N, 6); key: seeds the loop.
-    renderer: a :class:`SceneRenderer` for ``config``'s camera (default: a new
+    renderer: a [`SceneRenderer`][jaxvs.vision.render.SceneRenderer] for ``config``'s camera (default: a new
     one for the config's camera and markers, its image noise seeded from
     ``key``, closed at the end); on_frame(k, image, detection, record): called
     after every frame (e.g. to write a video). Raises ValueError if the first
     frame does not show every marker (the estimator cold-starts on it).
-    target: a printed target (:class:`jaxvs.vision.ArucoTarget`) instead of
+    target: a printed target ([`jaxvs.vision.ArucoTarget`][jaxvs.vision.targets.ArucoTarget]) instead of
     the colour discs: rendered as a texture and found by its own detector;
     its points must be the config's markers (an occlusion then hides it whole)."""
     import jax
@@ -213,7 +213,7 @@ class VideoWriter:
     """Frames (RGB, H x W) to an MP4 (OpenCV, ``mp4v``, lossy), an MKV or AVI
     (OpenCV, FFV1: lossless, what a replay through ``jaxvs servo`` should
     read) or a GIF (Pillow) by the path's suffix, written to a temporary
-    file next to it and moved into place on :meth:`close` (a crash leaves no
+    file next to it and moved into place on `close` (a crash leaves no
     half-written video)."""
 
     def __init__(self, path, fps: float, size: tuple[int, int]):

@@ -1,6 +1,6 @@
 """Offscreen rendering of the end-effector camera's view with MuJoCo.
 
-:class:`SceneRenderer` loads the robot + target scene (``jaxvs.robot.mjcf``,
+[`SceneRenderer`][jaxvs.vision.render.SceneRenderer] loads the robot + target scene (``jaxvs.robot.mjcf``,
 built for the estimator's marker points), sets the MuJoCo camera ``eye`` to
 the jaxvs camera's field of view, poses the robot (joints q) and the target
 (a mocap body, its world pose), and renders an RGB image with ``mujoco.Renderer``.
@@ -11,7 +11,7 @@ coordinates, where pixel (column i, row j) covers [i, i + 1) x [j, j + 1)
 (OpenCV index coordinates are continuous minus 0.5). The jaxvs camera's pixels
 are ``u = fx x / z + cx``; with the paper's negative fx, fy the model image is
 the rendered one turned 180 deg (a sensor behind the pinhole).
-:func:`image_to_model_pixels` and :func:`model_to_image_pixels` convert.
+[`image_to_model_pixels`][jaxvs.vision.render.image_to_model_pixels] and [`model_to_image_pixels`][jaxvs.vision.render.model_to_image_pixels] convert.
 MuJoCo cameras have square pixels and a centred principal point. A camera
 like that (and without lens distortion) is rendered directly; any other
 (``fx != fy``, an off-centre principal point, ``dist_coeffs``: a calibrated
@@ -56,8 +56,8 @@ DEFAULT_BLUR = 0.7
 
 def check_render_camera(camera) -> None:
     """Raise ValueError unless MuJoCo can render this camera directly (square
-    pixels, principal point at the image centre). :class:`SceneRenderer`
-    renders any other camera through :func:`lens_map`."""
+    pixels, principal point at the image centre). [`SceneRenderer`][jaxvs.vision.render.SceneRenderer]
+    renders any other camera through [`lens_map`][jaxvs.vision.render.lens_map]."""
     fx, fy, cx, cy = (float(np.asarray(v)) for v in (camera.fx, camera.fy, camera.cx, camera.cy))
     if not math.isclose(abs(fx), abs(fy), rel_tol=1e-9):
         raise ValueError(f"camera: rendering needs square pixels (|fx| == |fy|), got fx={fx}, fy={fy}")
@@ -144,16 +144,16 @@ def _import_mujoco():
 class SceneRenderer:
     """Render the camera view of the target at the jaxvs camera's intrinsics.
 
-    camera: a :class:`jaxvs.Camera` (default the paper camera, 640 x 480;
-    any other camera, distortion included, through :func:`lens_map`);
+    camera: a [`jaxvs.Camera`][jaxvs.camera.Camera] (default the paper camera, 640 x 480;
+    any other camera, distortion included, through [`lens_map`][jaxvs.vision.render.lens_map]);
     target_points: (n, 3) [m] marker points, n <= 6 (default the 8 cm square),
     drawn as coloured discs; target: instead, a printed target
-    (:class:`jaxvs.vision.ArucoTarget`, a calibration board) drawn as a
+    ([`jaxvs.vision.ArucoTarget`][jaxvs.vision.targets.ArucoTarget], a calibration board) drawn as a
     textured quad (its points are then ``target.points_obj``);
     sensor_noise: Gaussian image noise std [DN of 255] (0 for none);
     blur: Gaussian optical blur sigma [px] (0 for none); seed: the noise stream.
 
-    Use as a context manager (or call :meth:`close`) to free the GL context.
+    Use as a context manager (or call `close`) to free the GL context.
     """
 
     def __init__(self, camera=None, target_points=None, *, target=None, sensor_noise: float = DEFAULT_SENSOR_NOISE,

@@ -10,7 +10,7 @@ texture's right and down are the target's +x and +y.
 ArUco: the feature points are the marker's four outer corners in OpenCV's
 order (top-left, top-right, bottom-right, bottom-left of the printed
 marker) = (-s, -s), (+s, -s), (+s, +s), (-s, +s) with s = side / 2: the
-corners of :func:`jaxvs.camera.square_target` in its order, so the 8 cm
+corners of [`jaxvs.camera.square_target`][jaxvs.camera.square_target] in its order, so the 8 cm
 marker has the same model points (and the analytic loop the same numbers)
 as the default 8 cm disc square. Detection: ``cv2.aruco.ArucoDetector`` with
 sub-pixel corner refinement; the marker's identity is its id. A marker not
@@ -133,7 +133,7 @@ class ArucoTarget:
         return cv2.aruco.ArucoDetector(aruco_dictionary(self.dictionary), params)
 
     def detect(self, image, camera, *, detector=None, border_px: float = 2.0):
-        """Find the marker in an image: a :class:`jaxvs.vision.Detection` of
+        """Find the marker in an image: a [`jaxvs.vision.Detection`][jaxvs.vision.features.Detection] of
         its 4 corners in the jaxvs camera's pixels (all masked if the marker is
         not found, found more than once, or touches the image border)."""
         from .features import Detection
