@@ -41,8 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     def law_flags(p, allow_switch=True):
         p.add_argument("--law", action=LawAction, allow_switch=allow_switch, dest="form", default=None,
-                       metavar="{implicit,explicit,paper}",
-                       help="control-law form, the API's law= (default: the gains file's, else implicit; paper: eq. 17 "
+                       metavar="{" + ",".join(FORMS) + "}",
+                       help="control law, the API's law= (default: the gains file's, else implicit; paper: eq. 17 "
                             "on the paper's arm, a servo lag, one frame of latency and the stop condition)"
                             + ("; the old --law sign|sat still sets --switch" if allow_switch else ""))
         p.add_argument("--form", choices=FORMS, action=Once, default=None, help="old name of --law")
@@ -59,7 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(scenario_default=scenario_default)
         law_flags(p)
         p.add_argument("--switch", choices=SWITCH_CHOICES, action=Once, default=None,
-                       help="Table-1 switching function when no --params (the API's switch=; default sat)")
+                       help="switching function with Table-1 gains when no --params (the API's switch=; default sat; "
+                            "tanh and rational take sat's gains)")
         p.add_argument("--params", help="gains file (jaxvs.gains JSON); default Table 1")
         p.add_argument("--seed", type=seed_arg, default=0, help=f"random seed, 0 to {MAX_SEED} (default 0)")
         p.add_argument("--duration", type=duration_arg, default=None, help=duration_help)

@@ -6,20 +6,23 @@ import argparse
 import math
 import sys
 
-from ..control import paper_gains
+from ..camera import PAPER_FRAME_RATE
+from ..control import LAWS, SMC, SWITCHES, SMCConfig
+from ..sim.config import ARMS, SENSING
 
-
-#: The paper's camera rate [frames/s]: jaxvs.camera.PAPER_FRAME_RATE (kept here: no jax import to parse flags).
-PAPER_FRAME_RATE = 30.0
-
-
+# The flags' choices are the library's own names (one definition each).
+#: ``--scenario``: the paper's two experiments and the random smooth trajectories.
 SCENARIO_CHOICES = ("exp1", "exp2", "random")
+#: ``--sensing``: ``jaxvs.sim.SENSING``.
+SENSING_CHOICES = tuple(SENSING)
+#: ``--arm``: ``jaxvs.sim.ARMS``.
+ARM_CHOICES = tuple(ARMS)
 
 
-SENSING_CHOICES = ("paper", "ideal")  # jaxvs.sim.SENSING (kept here: no jax import to parse flags; tested equal)
-
-
-ARM_CHOICES = ("paper", "ideal", "runtime")  # jaxvs.sim.ARMS (the same; tested equal)
+def table1_gains(switch: str):
+    """Table 1's gains for ``switch`` (the sat values for the smooth switches
+    the paper does not tabulate, as ``jaxvs.control.SMC.initial_params``)."""
+    return SMC(SMCConfig(switch=switch)).initial_params()
 
 
 class CLIError(Exception):
@@ -115,10 +118,12 @@ def runs_arg(text):
     return v
 
 
-FORMS = ("implicit", "explicit", "paper")
-
-
-SWITCH_CHOICES = ("sign", "sat")
+#: ``--law``: the API's ``law=`` (``jaxvs.control.LAWS``).
+FORMS = LAWS
+#: ``--switch``: the API's ``switch=`` (``jaxvs.control.SWITCHES``).
+SWITCH_CHOICES = SWITCHES
+#: The old meaning of ``--law``: the switching function.
+OLD_LAW_SWITCHES = ("sign", "sat")
 
 
 class Once(argparse.Action):
@@ -140,9 +145,9 @@ class Once(argparse.Action):
 
 
 class LawAction(Once):
-    """``--law``: the control-law form, as the API's ``law=`` (implicit |
-    explicit | paper). Its old meaning, the switching function (``--law sign|sat``,
-    now ``--switch``), still works."""
+    """``--law``: the control law, as the API's ``law=`` (`FORMS`). Its
+    old meaning, the switching function (``--law sign|sat``, now
+    ``--switch``), still works."""
 
     def __init__(self, *args, allow_switch: bool = True, **kwargs):
         self.allow_switch = allow_switch
@@ -151,11 +156,11 @@ class LawAction(Once):
     def __call__(self, parser, namespace, value, option_string=None):
         if value in FORMS:
             self._store(parser, namespace, "form", value, option_string)
-        elif value in SWITCH_CHOICES and self.allow_switch:
+        elif value in OLD_LAW_SWITCHES and self.allow_switch:
             self._store(parser, namespace, "switch", value, option_string)
         else:
             extra = " (sign and sat, the old meaning of --law, are --switch)" if self.allow_switch else ""
-            parser.error(f"argument --law: invalid choice {value!r}; choose implicit, explicit or paper{extra}")
+            parser.error(f"argument --law: invalid choice {value!r}; choose one of {', '.join(FORMS)}{extra}")
 
 
 def gains_of(args):
@@ -171,7 +176,7 @@ def gains_of(args):
             return gains, "sat", "pbvs", str(args.params)
         return gains, meta["switch"], meta["law"], str(args.params)
     switch = getattr(args, "switch", None) or "sat"
-    return paper_gains(switch), switch, None, f"Table 1 ({switch})"
+    return table1_gains(switch), switch, None, f"Table 1 ({switch})"
 
 
 def trajectories_of(name: str, runs: int, seed: int, duration: float | None):
