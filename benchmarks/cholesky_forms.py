@@ -37,12 +37,9 @@ def forms():
 
     def ours(form):
         def f(A, B):
-            _linalg.FORM = form
-            try:
+            with _linalg.form(form):
                 L = _linalg.cholesky(A)
                 return L, _linalg.cho_solve(L, B)
-            finally:
-                _linalg.FORM = None
         return f
 
     return {"library": library, "unrolled": ours("unrolled"), "looped": ours("looped")}

@@ -216,32 +216,32 @@ def main(argv=None) -> dict:
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 1024])
     parser.add_argument("--steps", type=int, default=150)
     parser.add_argument("--linalg-form", choices=("auto", "looped", "unrolled"), default="auto",
-                        help="the small factorizations' form (jaxvs._linalg.FORM; auto: loops on CPU, unrolled elsewhere)")
+                        help="the small factorizations' form (jaxvs._linalg.form; auto: loops on CPU, unrolled elsewhere)")
     parser.add_argument("--no-blocks", action="store_true", help="only the whole step and its operation counts")
     parser.add_argument("--out", default=None, help="default benchmarks/results/profile_step_<backend>.json")
     args = parser.parse_args(argv)
     from jaxvs import _linalg
 
-    _linalg.FORM = None if args.linalg_form == "auto" else args.linalg_form
-    rows = []
-    for b in args.batches:
-        r = profile(b, args.steps, blocks=not args.no_blocks)
-        rows.append(r)
-        print(f"batch {b}: evaluate {r['evaluate_us_per_trajectory_step']:.2f} us per trajectory-step "
-              f"({r['evaluate_trajectory_steps_per_s']:,.0f}/s), compile {r['evaluate_compile_s']:.1f} s")
-        for name, v in r["blocks"].items():
-            print(f"  {name:<38} {v['us_per_trajectory_step']:8.2f} us")
-        h = r["hlo"]
-        print(f"  frame body: {h['frame_body_top_level_ops']} top-level ops {h['frame_body_by_kind']}")
-        print(f"  module: {h['while_loops_in_module']} while loops, {h['fusions_in_module']} fusions, "
-              f"{h['custom_calls_in_module']} custom calls, {h['dots_outside_fusions']} unfused dots")
-    mem = memory_per_trajectory()
-    print("streaming evaluation, memory per trajectory by horizon [KiB]:",
-          {k: None if v is None else round(v / 1024, 2) for k, v in mem.items()})
-    out = args.out or RESULTS / f"profile_step_{jax.default_backend()}.json"
-    write_json(out, {"benchmark": "profile_step", "what": __doc__.strip().splitlines()[0], "machine": machine_info(),
-                     "linalg_form": args.linalg_form, "rows": rows, "memory_bytes_per_trajectory_by_horizon": mem})
-    print("wrote", out)
+    with _linalg.form(None if args.linalg_form == "auto" else args.linalg_form):
+        rows = []
+        for b in args.batches:
+            r = profile(b, args.steps, blocks=not args.no_blocks)
+            rows.append(r)
+            print(f"batch {b}: evaluate {r['evaluate_us_per_trajectory_step']:.2f} us per trajectory-step "
+                  f"({r['evaluate_trajectory_steps_per_s']:,.0f}/s), compile {r['evaluate_compile_s']:.1f} s")
+            for name, v in r["blocks"].items():
+                print(f"  {name:<38} {v['us_per_trajectory_step']:8.2f} us")
+            h = r["hlo"]
+            print(f"  frame body: {h['frame_body_top_level_ops']} top-level ops {h['frame_body_by_kind']}")
+            print(f"  module: {h['while_loops_in_module']} while loops, {h['fusions_in_module']} fusions, "
+                  f"{h['custom_calls_in_module']} custom calls, {h['dots_outside_fusions']} unfused dots")
+        mem = memory_per_trajectory()
+        print("streaming evaluation, memory per trajectory by horizon [KiB]:",
+              {k: None if v is None else round(v / 1024, 2) for k, v in mem.items()})
+        out = args.out or RESULTS / f"profile_step_{jax.default_backend()}.json"
+        write_json(out, {"benchmark": "profile_step", "what": __doc__.strip().splitlines()[0], "machine": machine_info(),
+                         "linalg_form": args.linalg_form, "rows": rows, "memory_bytes_per_trajectory_by_horizon": mem})
+        print("wrote", out)
     return {"rows": rows, "memory_bytes_per_trajectory_by_horizon": mem}
 
 

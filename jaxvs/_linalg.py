@@ -39,27 +39,44 @@ tests/test_estimation.py checks both on CPU).
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+
 import jax
 import jax.numpy as jnp
 
-__all__ = ["cholesky", "solve_lower", "solve_upper", "cho_solve", "pivot_floor", "lstsq", "UNROLL_MAX",
+__all__ = ["form", "FORMS", "cholesky", "solve_lower", "solve_upper", "cho_solve", "pivot_floor", "lstsq", "UNROLL_MAX",
            "RELATIVE_PIVOT_FLOOR"]
 
 #: Largest n unrolled off CPU (the loop filters factor at most 8x8 per frame).
 UNROLL_MAX = 12
-#: Which form a program traced from now on uses: None (per backend, above),
+#: The forms a program can be traced with: None (per backend, above),
 #: "looped" or "unrolled" (for tests and benchmarks: the GPU form on a CPU).
-#: Read at trace time; a function already jitted keeps the form it was traced with.
-FORM: str | None = None
+FORMS = (None, "looped", "unrolled")
+_FORM: contextvars.ContextVar = contextvars.ContextVar("jaxvs_linalg_form", default=None)
+
+
+@contextlib.contextmanager
+def form(name: str | None):
+    """Trace the factorizations inside this block in ``name``'s form (one of
+    `FORMS`); scoped to the block and the thread (a context variable,
+    not module state). A function already jitted keeps the form it was
+    traced with."""
+    if name not in FORMS:
+        raise ValueError(f"jaxvs._linalg.form must be one of {FORMS}, got {name!r}")
+    token = _FORM.set(name)
+    try:
+        yield
+    finally:
+        _FORM.reset(token)
 
 
 def _per_backend(looped, unrolled, n, *args):
     """``looped(*args)`` on CPU, ``unrolled(*args)`` elsewhere (for n <= UNROLL_MAX)."""
-    if FORM not in (None, "looped", "unrolled"):
-        raise ValueError(f"jaxvs._linalg.FORM must be None, 'looped' or 'unrolled', got {FORM!r}")
-    if n > UNROLL_MAX or FORM == "looped":
+    chosen = _FORM.get()
+    if n > UNROLL_MAX or chosen == "looped":
         return looped(*args)
-    if FORM == "unrolled":
+    if chosen == "unrolled":
         return unrolled(*args)
     return jax.lax.platform_dependent(*args, cpu=looped, default=unrolled)
 

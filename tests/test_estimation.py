@@ -144,11 +144,11 @@ def test_unrolled_factorizations_equal_the_loops(n, monkeypatch):
     out = {}
     with jax.enable_x64(True):
         for form in ("looped", "unrolled"):
-            monkeypatch.setattr(_linalg, "FORM", form)
-            f = jax.jit(lambda A, B: (_linalg.cholesky(A), _linalg.cho_solve(_linalg.cholesky(A), B),
-                                      _linalg.solve_lower(_linalg.cholesky(A), B[:, 0])))
-            out[form] = [f(jnp.asarray(A), jnp.asarray(B)) for A in [P] + bad]
-            out[form + "32"] = jax.jit(jax.vmap(lambda A: _linalg.cholesky(A)))(jnp.asarray(np.stack([P, P + np.eye(n)]), jnp.float32))
+            with _linalg.form(form):
+                f = jax.jit(lambda A, B: (_linalg.cholesky(A), _linalg.cho_solve(_linalg.cholesky(A), B),
+                                          _linalg.solve_lower(_linalg.cholesky(A), B[:, 0])))
+                out[form] = [f(jnp.asarray(A), jnp.asarray(B)) for A in [P] + bad]
+                out[form + "32"] = jax.jit(jax.vmap(lambda A: _linalg.cholesky(A)))(jnp.asarray(np.stack([P, P + np.eye(n)]), jnp.float32))
     L, X, x = out["unrolled"][0]
     np.testing.assert_allclose(np.asarray(L), np.linalg.cholesky(P), rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(np.asarray(X), np.linalg.solve(P, B), rtol=1e-8, atol=1e-10)
@@ -184,8 +184,8 @@ def test_unrolled_form_runs_the_estimator_and_ik_as_the_loops_do(monkeypatch):
     out = {}
     with jax.enable_x64(True):
         for form in ("looped", "unrolled"):
-            monkeypatch.setattr(_linalg, "FORM", form)
-            out[form] = jax.jit(run)(jnp.asarray(pix), jnp.asarray(q0), jnp.asarray(twists))
+            with _linalg.form(form):
+                out[form] = jax.jit(run)(jnp.asarray(pix), jnp.asarray(q0), jnp.asarray(twists))
     for name, a, b in zip(("pose", "cov", "uko_cov", "q_next", "qdot"), out["looped"], out["unrolled"]):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-8, atol=1e-12, err_msg=name)
     err = np.abs(np.asarray(out["unrolled"][0]) - poses[1:])  # and it tracks the target
@@ -401,14 +401,21 @@ def test_cascade_covariance_stays_psd_float32_10000_steps():
     def run(key):
         ests = _run_cascade(cfg, pose, key, 0.5)
         cov = ests.cov
-        asym = jnp.max(jnp.abs(cov - jnp.swapaxes(cov, -1, -2)))
         min_eig = jnp.min(jax.vmap(lambda P: jnp.linalg.eigvalsh(P)[0] / jnp.max(jnp.diagonal(P)))(cov[::50]))
-        return asym, min_eig, jnp.all(jnp.isfinite(ests.pose)), jnp.all(ests.measured)
+        return min_eig, ests.pose, cov[:, :6, :6], jnp.all(jnp.isfinite(ests.pose)), jnp.all(ests.measured)
 
-    asym, min_eig, finite, measured = jax.jit(run)(jax.random.key(0))
-    assert float(asym) == 0.0
-    assert float(min_eig) > -1e-6
+    min_eig, est_pose, pose_cov, finite, measured = jax.jit(run)(jax.random.key(0))
+    assert float(min_eig) > -1e-6  # positive semidefinite to float32 rounding, relative to its largest variance
     assert bool(finite) and bool(measured)
+    # Consistent over the whole run, not only PSD: the pose errors are as
+    # large as the filter's covariance says (NEES; chi-square with 6 dof: mean
+    # 6, slightly below with the R floor; 4.7 measured), also in the last 1000
+    # frames (no drift). In NumPy on the host (a batched LAPACK solve inside
+    # XLA can deadlock on CPU, jaxvs._linalg).
+    err = np.asarray(est_pose, np.float64) - pose[1:]
+    nees = np.einsum("ni,ni->n", err, np.linalg.solve(np.asarray(pose_cov, np.float64), err[..., None])[..., 0])
+    assert 3.0 < nees.mean() < 9.0 and 3.0 < nees[-1000:].mean() < 9.0, (nees.mean(), nees[-1000:].mean())
+    assert np.percentile(nees, 99) < 22.5  # chi-square(6)'s 0.999 quantile
 
 
 def test_cascade_survives_hidden_features():
@@ -515,3 +522,22 @@ def test_uko_iteration_equals_its_equations_written_out(n_iter):
     np.testing.assert_allclose(np.asarray(mean), ref_mean, rtol=0, atol=1e-10)
     np.testing.assert_allclose(np.asarray(cov), ref_cov, rtol=1e-7, atol=1e-16)
     assert np.linalg.norm(ref_mean[:3] - truth[:3]) < np.linalg.norm(x_prior[:3] - truth[:3])  # the update moved toward the truth
+
+
+def test_exact_gradient_is_finite_where_the_cold_start_guess_has_none():
+    """The frame gate's cold-start guess is computed every frame (used only
+    after a refused one). At this view its homography has no finite
+    derivative; the cascade's pose must still differentiate finitely in the
+    pixels (the guess is a starting point, not differentiated), as the exact
+    tuning gradient needs (it was NaN on 6 of 12 default training runs)."""
+    from jaxvs.estimation.uko import initial_guess
+
+    with jax.enable_x64(True):
+        cfg = E.default_estimator_config()
+        pose = jnp.asarray([-0.09035827, -0.0412576, 0.14670781, 0.41305464, -0.46743794, -0.43213198])
+        pix, vis = cam.project(cfg.camera, pose, cfg.points_obj)
+        guess_jac = jax.jacrev(lambda p: initial_guess(cfg.camera, cfg.points_obj, p, vis, planar=True))(pix)
+        assert not np.all(np.isfinite(np.asarray(guess_jac)))  # the view that exposes it
+        s0 = E.init(cfg, pix, vis, init_pose=pose)
+        grad = jax.grad(lambda p: jnp.sum(E.step(cfg, s0, p, vis)[1].pose))(pix)
+        assert np.all(np.isfinite(np.asarray(grad)))

@@ -81,16 +81,16 @@ def test_lstsq_matches_numpy_on_an_ill_conditioned_system(form, monkeypatch):
     """Householder QR (both forms) against NumPy's SVD least squares, on a
     float32 system of condition 1e3 (normal equations would square it to
     1e6, where float32 keeps ~1 digit): float32 keeps ~1e-4 relative."""
-    monkeypatch.setattr(_linalg, "FORM", form)
     rng = np.random.default_rng(0)
     U, _ = np.linalg.qr(rng.standard_normal((10, 10)))
     V, _ = np.linalg.qr(rng.standard_normal((8, 8)))
     A = U[:, :8] @ np.diag(np.logspace(0, -3, 8)) @ V.T
     b = rng.standard_normal(10)
     ref = np.linalg.lstsq(A, b, rcond=None)[0]
-    x = np.asarray(jax.jit(_linalg.lstsq)(jnp.asarray(A, jnp.float32), jnp.asarray(b, jnp.float32)), np.float64)
+    with _linalg.form(form):
+        x = np.asarray(jax.jit(_linalg.lstsq)(jnp.asarray(A, jnp.float32), jnp.asarray(b, jnp.float32)), np.float64)
     assert np.linalg.norm(x - ref) / np.linalg.norm(ref) < 1e-3
-    with jax.enable_x64(True):
+    with jax.enable_x64(True), _linalg.form(form):
         x64 = np.asarray(_linalg.lstsq(jnp.asarray(A), jnp.asarray(b)))
     np.testing.assert_allclose(x64, ref, rtol=1e-9, atol=1e-9)
     with pytest.raises(ValueError, match="lstsq needs A"):

@@ -31,6 +31,10 @@ def load_tune_config(path) -> TuneConfig:
     if not isinstance(data, dict):
         raise ValueError(f"tune config {path}: top level must be an object")
     fields = {f.name for f in dataclasses.fields(TuneConfig)}
+    if "estimator_gradient" in data:  # SimConfig's name for the same setting
+        if "gradient" in data and data["gradient"] != data["estimator_gradient"]:
+            raise ValueError(f"tune config {path}: gradient and estimator_gradient (the same setting) disagree")
+        data["gradient"] = data.pop("estimator_gradient")
     unknown = set(data) - fields
     if unknown:
         raise ValueError(f"tune config {path}: unknown keys {sorted(unknown)}; known: {sorted(fields)}")

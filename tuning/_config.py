@@ -153,6 +153,11 @@ class TuneConfig:
             return float(self.final_rest)
         return DEFAULT_FINAL_REST if self.duration >= MIN_RESTING_DURATION else 0.0
 
+    @property
+    def estimator_gradient(self) -> str:
+        """``gradient`` under ``SimConfig``'s name for it (a tune config file may use either key)."""
+        return self.gradient
+
     def __post_init__(self):
         for name in ("train_runs", "val_runs", "test_runs", "batch", "steps", "validate_every", "patience", "checkpoint_every"):
             v = getattr(self, name)

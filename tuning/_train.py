@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import collections
+import contextvars
 
 import jax
 import jax.numpy as jnp
@@ -62,12 +64,34 @@ def hyper_of(config: TuneConfig):
     return (np.asarray(config.learning_rate, dtype), np.asarray(config.clip_norm, dtype), np.asarray(config.steps, dtype))
 
 
+#: How many jitted optimizer steps (and, separately, compiled programs) are
+#: kept: the least recently used beyond this are dropped (with their compiles).
+CACHE_SIZE = 16
+
+
+class _LRU(collections.OrderedDict):
+    """A dict that keeps its ``maxsize`` most recently used entries."""
+
+    def __init__(self, maxsize: int):
+        super().__init__()
+        self.maxsize = maxsize
+
+    def get_or_set(self, key, make):
+        if key in self:
+            self.move_to_end(key)
+            return self[key]
+        value = self[key] = make()
+        while len(self) > self.maxsize:
+            self.popitem(last=False)
+        return value
+
+
 #: One jitted optimizer step per distinct (simulation, objective) setting;
 #: the optimizer's learning rate, clip norm and step count, the per-run
 #: mismatch and the terms' normalization are arguments, so another seed,
 #: dataset, start, mismatch or optimizer setting reuses the compile
 #: (a learning-rate sweep, nominal and robust tuning compile once).
-_TRAIN_STEPS: dict = {}
+_TRAIN_STEPS = _LRU(CACHE_SIZE)
 
 
 def train_step_for(config: TuneConfig, optimizer=None, run_objective=None, controller=None, robot=None, limits=None):
@@ -75,7 +99,8 @@ def train_step_for(config: TuneConfig, optimizer=None, run_objective=None, contr
     key = (config.law, config.switch, config.controller if controller is None else controller, config.sensing,
            config.float64, config.weights, config.phi, optimizer, run_objective, robot, limits, fault_capacity(config),
            config.gradient, config.objective)
-    if key not in _TRAIN_STEPS:
+
+    def make():
         sim_config, w, phi = sim_config_for(config, dtype, controller, robot), config.weights, config.phi
         form = config.objective
 
@@ -87,8 +112,9 @@ def train_step_for(config: TuneConfig, optimizer=None, run_objective=None, contr
             updates, opt_state = opt.update(grads, opt_state, raw)
             return optax.apply_updates(raw, updates), opt_state, loss
 
-        _TRAIN_STEPS[key] = train_step
-    return TrainStep(_TRAIN_STEPS[key], hyper_of(config))
+        return train_step
+
+    return TrainStep(_TRAIN_STEPS.get_or_set(key, make), hyper_of(config))
 
 
 class TrainStep:
@@ -146,7 +172,7 @@ def minibatch_like(config: TuneConfig, dtype):
 
 
 #: Ahead-of-time compiled optimizer steps, per (jitted step, argument shapes).
-_COMPILED: dict = {}
+_COMPILED = _LRU(CACHE_SIZE)
 
 
 def compile_in_background(step: TrainStep, raw, opt_state, batch, norm_like, float64: bool):
@@ -157,19 +183,22 @@ def compile_in_background(step: TrainStep, raw, opt_state, batch, norm_like, flo
     trajs, keys, faults = batch
     args = (raw, opt_state, trajs, keys, faults, norm_like, step.hyper)
     shapes = tuple((np.shape(x), str(getattr(x, "dtype", None))) for x in jax.tree_util.tree_leaves(args))
-    key = (id(step.jitted), jax.tree_util.tree_structure(args), shapes)
+    # The jitted step itself (not its id: the key keeps it alive, so no later
+    # function can reuse the id while the entry is cached).
+    key = (step.jitted, jax.tree_util.tree_structure(args), shapes)
     if key in _COMPILED:
         done = Future()
-        done.set_result(_COMPILED[key])
+        done.set_result(_COMPILED.get_or_set(key, None))
         return done
 
     def work():
         with jax.enable_x64(float64):
-            _COMPILED[key] = step.jitted.lower(*args).compile()
-        return _COMPILED[key]
+            compiled = step.jitted.lower(*args).compile()
+        return _COMPILED.get_or_set(key, lambda: compiled)
 
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxvs-compile")
-    future = pool.submit(work)
+    # In the caller's context (jaxvs._linalg.form and other context settings apply to the trace).
+    future = pool.submit(contextvars.copy_context().run, work)
     pool.shutdown(wait=False)
     return future
 

@@ -315,7 +315,10 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
         # 32 random runs with 5 % outliers: without this, two runs went 34
         # and 138 frames without a measurement; with it, 3 each.
         reseed = jnp.asarray(state.refused)
-        guess = initial_guess(config.camera, config.points_obj, clean, vis, planar=bool(config.planar))
+        # A starting point, not a function of the gains: no derivative through it (the
+        # homography guess's is not finite at some views, 4 of 200 random ones, and
+        # 0 x inf made the exact gradient NaN on frames that do not even use the guess).
+        guess = jax.lax.stop_gradient(initial_guess(config.camera, config.points_obj, clean, vis, planar=bool(config.planar)))
         start = jnp.where(reseed, guess, start)
         prior_cov = jnp.where(reseed, broad, prior_cov)
     x, P, iters = _uko(config, pixels, vis, start, config.uko_iters, config.uko_tol, dtype, prior_cov)

@@ -55,7 +55,9 @@ class SimConfig:
     filter noise), desired_pose (6,) (the target in the camera frame the servo
     drives to: in front of the camera and inside its image, see
     [`jaxvs.sim.workspace.check_desired_pose`][jaxvs.sim.workspace.check_desired_pose]), pixel_sigma [px] (the simulated camera's
-    noise), frame_drop_prob. Static: controller ("smc" or "pbvs", the
+    noise; the field's default is the "ideal" preset's 0.12 px, with the
+    estimator told 0.5 px, while [`default_sim_config`][jaxvs.sim.config.default_sim_config]
+    uses the "paper" preset, 1.3 px, unless ``sensing="ideal"``), frame_drop_prob. Static: controller ("smc" or "pbvs", the
     built-in laws with the ``smc`` / ``pbvs`` settings, or any object that
     implements [`jaxvs.control.Controller`][jaxvs.control.protocol.Controller]), smc, ik, latency (0 to MAX_LATENCY
     frames between a command and its execution),

@@ -19,6 +19,9 @@ from .._precision import as_default_float, full_precision
 
 __all__ = ["EvalResult", "evaluate", "trace_count", "rollout_metrics", "batch_mesh", "shard_batch", "chunk_runs", "run_memory_bytes", "lower_evaluate"]
 
+#: Instrumentation, not a cache: how often the batched evaluation was traced
+#: (jit's own ``_cache_size()`` counts dispatch entries, which differ by an
+#: argument's placement without a new compile).
 _TRACES = {"evaluate": 0}
 
 
@@ -108,7 +111,6 @@ def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Tr
 
 def _evaluate_chunk(params, config, trajectories, keys, metrics_config, streaming=True, params_batched=False, faults=None):
     _TRACES["evaluate"] += 1  # runs at trace time only
-
     def one(p, traj, key, f):
         config_f = with_faults(config, f)
         return _one(p, config_f, traj, key)
