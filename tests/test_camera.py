@@ -79,21 +79,24 @@ def test_project_gradient_matches_finite_differences():
     np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=1e-5)
 
 
-def test_vmap_10000_equals_loop_and_float32_close_to_float64():
+def test_vmap_equals_single_calls_and_float32_is_close_to_opencv():
+    """A small batch (16: a vmap's correctness does not depend on its size)
+    equals the calls one by one, and float32 pixels are within 1e-3 px of
+    OpenCV's float64 projectPoints (the independent reference)."""
     rng = np.random.default_rng(1)
     c = cam.paper_camera()
-    poses = _random_poses(rng, 10_000)
+    poses = _random_poses(rng, 16)
     pts = cam.square_target()
     f = jax.jit(jax.vmap(lambda p: cam.project(c, p, pts)[0]))
     pix32 = np.asarray(f(jnp.asarray(poses, dtype=jnp.float32)))
     assert pix32.dtype == np.float32
-    for i in rng.choice(10_000, 25, replace=False):
+    K = np.asarray(cam.camera_matrix(c), np.float64)
+    for i in range(16):
         single = np.asarray(cam.project(c, jnp.asarray(poses[i], dtype=jnp.float32), pts)[0])
         np.testing.assert_allclose(pix32[i], single, atol=1e-4)
-    with jax.enable_x64(True):
-        f64 = jax.jit(jax.vmap(lambda p: cam.project(c, p, jnp.asarray(pts, jnp.float64))[0]))
-        pix64 = np.asarray(f64(jnp.asarray(poses, dtype=jnp.float64)))
-    assert np.max(np.abs(pix32 - pix64)) < 1e-3
+        rvec, _ = cv2.Rodrigues(Rotation.from_euler("ZYX", poses[i, 3:]).as_matrix())
+        ref, _ = cv2.projectPoints(np.asarray(pts, np.float64), rvec, poses[i, :3].copy(), K, None)
+        np.testing.assert_allclose(pix32[i], ref[:, 0, :], atol=1e-3)
 
 
 def test_pixel_noise_is_seeded_and_has_sigma():
@@ -155,8 +158,16 @@ def test_camera_is_a_pytree_through_jit():
     leaves = jax.tree_util.tree_leaves(c)
     assert len(leaves) == 4
     f = jax.jit(lambda cc, p: cam.project(cc, p, cam.square_target())[0])
-    out = f(c, jnp.array([0, 0, 0.3, 0, 0, 0.0]))
-    assert out.shape == (4, 2)
+    pose = jnp.array([0.01, -0.02, 0.3, 0.1, 0.0, 0.0])
+    out = np.asarray(f(c, pose))
+    np.testing.assert_allclose(out, np.asarray(cam.project(c, pose, cam.square_target())[0]), atol=1e-4)
+    # The intrinsics are data: another focal length runs the same program, and
+    # scales every offset from the principal point by the same factor.
+    longer = dataclasses.replace(c, fx=c.fx * 1.1, fy=c.fy * 1.1)
+    out2 = np.asarray(f(longer, pose))
+    centre = np.array([float(c.cx), float(c.cy)])
+    np.testing.assert_allclose(out2 - centre, 1.1 * (out - centre), rtol=1e-5)
+    assert f._cache_size() == 1
 
 
 # A wide-angle lens like the paper's (|f| = 375 px at 640 x 480) calibrated by

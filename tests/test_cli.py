@@ -35,12 +35,16 @@ def test_bench_writes_results_and_plot_on_cpu(tmp_path, capsys):
     data = json.loads(out.read_text())
     rows = data["closed_loop"]
     assert [r["batch"] for r in rows] == [1] and all(r["steps"] == 12 for r in rows)
+    base = data["baseline"]["closed_loop"]
+    # The reported rates are the runs' own arithmetic (nothing hard-coded).
+    assert base["trajectory_steps_per_s"] == pytest.approx(base["trajectories"] * base["steps"] / base["seconds"])
     for r in rows:
-        assert r["seconds"] > 0 and r["compile_s"] > 0 and r["speedup_vs_baseline"] > 0
+        assert 0 < r["seconds"] <= r["seconds_median"] and r["compile_s"] > 0
+        assert r["trajectory_steps_per_s"] == pytest.approx(r["batch"] * r["steps"] / r["seconds"])
+        assert r["speedup_vs_baseline"] == pytest.approx(r["trajectory_steps_per_s"] / base["trajectory_steps_per_s"])
         assert r["memory_bytes_per_trajectory"] is None or r["memory_bytes_per_trajectory"] > 0
     assert [r["batch"] for r in data["estimation"]] == [1]
     assert data["machine"]["jax"] and data["machine"]["platform_name"] == "cpu"
-    assert data["baseline"]["closed_loop"]["trajectory_steps_per_s"] > 0
     assert out.with_suffix(".png").stat().st_size > 0
     assert "trajectory-steps/s" in capsys.readouterr().out
     # A bad batch size is an argparse error (exit 2), before anything runs.
@@ -224,10 +228,16 @@ def test_flags_are_named_as_the_api_and_old_flags_still_work(capsys):
     assert parsed("evaluate", "--scenario", "exp1").scenario == "exp1"
     assert parsed("reproduce").form == "implicit" and parsed("reproduce", "--law", "explicit").form == "explicit"
     assert parsed("simulate", "--law", "paper").form == "paper"  # the paper's law on the paper's arm
+    # The API's names, all of them: every law and every switch.
+    from jaxvs.control import LAWS, SWITCHES
+
+    assert [parsed("simulate", "--law", law).form for law in LAWS] == list(LAWS)
+    assert [parsed("evaluate", "--switch", sw).switch for sw in SWITCHES] == list(SWITCHES)
+    assert "explicit-relative" in cli.build_parser()._subparsers._group_actions[0].choices["simulate"].format_help()
     for argv, match in ((["evaluate", "--switch", "sat", "--law", "sign"], "--law sign: conflicts with --switch sat"),
                         (["simulate", "--form", "explicit", "--law", "implicit"], "--law implicit: conflicts with --form explicit"),
-                        (["evaluate", "--law", "tanh"], "choose implicit, explicit or paper"),
-                        (["reproduce", "--law", "sat"], "choose implicit, explicit or paper")):
+                        (["evaluate", "--law", "tanh"], "choose one of implicit, explicit, explicit-relative, law2, paper"),
+                        (["reproduce", "--law", "sat"], "choose one of implicit, explicit, explicit-relative, law2, paper")):
         with pytest.raises(SystemExit) as exc:  # argparse's exit, status 2, one line
             cli.main(argv)
         assert exc.value.code == 2 and match in capsys.readouterr().err

@@ -111,20 +111,19 @@ def test_exp1_sign_law_converges(run, law):
 def test_exp2_every_move_tracked_within_5_s(run):
     traj = S.exp2()
     tr = run(C.paper_gains("sat"), sim.default_sim_config(), traj, jax.random.key(0))
-    e = np.asarray(tr.e_true) * SCALE
-    k = int(0.5 / DT)
-    smooth = np.stack([np.convolve(e[:, i], np.ones(k) / k, mode="same") for i in range(5)], 1)
-    tol = np.array([1.0, 1.0, 1.0, 2.0, 3.0])
+    # Table 3's definition of "tracked" (jaxvs.paper, what jaxvs reproduce reports).
+    from jaxvs.paper import TRACKED_TOLERANCE, smoothed_error, tracked_at
+
+    smooth = smoothed_error(tr, DT)
     last_start = {axis: t for (axis, _, _, _), (t, _) in zip(S.EXP2_MOVES, S.EXP2_TIMING)}  # A moves twice
     for axis, t0, t_paper, _ in S.EXP2_MOVES:
         i = "xyzAB".index(axis)
         t0 = last_start[axis]
-        k0, k5 = int(t0 / DT), int((t0 + 5.0) / DT)
-        outside = np.flatnonzero(np.abs(smooth[k0:k5 + 30, i]) > tol[i])
-        tracked = t0 + (outside.max() + 1) * DT if outside.size else t0
+        tracked = tracked_at(smooth, DT, axis, t0, 6.0)
         print(f"{axis}: moves at {t0} s, tracked at {tracked:.2f} s (paper: {t_paper} s)")
         assert tracked <= t0 + 5.0
-        assert np.all(np.abs(smooth[k5:k5 + 30, i]) <= tol[i])
+        k5 = int((t0 + 5.0) / DT)
+        assert np.all(np.abs(smooth[k5:k5 + 30, i]) <= TRACKED_TOLERANCE[i])
 
 
 def test_frame_drops_and_latency_still_converge(run):
@@ -265,12 +264,15 @@ def test_comparison_comes_from_runs_with_the_same_seeds():
     controllers = K.default_controllers()
     res = K.compare_controllers(controllers, {"random": (trajs, keys)})["random"]
     assert list(res) == ["SMC (Table 1)", "PBVS (0.5)", "PBVS (4/0.4/30)"]
-    # Each row equals a direct evaluation with the same keys (no constants in the table).
+    # Each row is the runs' own traces with the same keys (recomputed here in
+    # NumPy from stored rollouts, not from the evaluation's accumulator).
     for name, (params, cfg) in controllers.items():
-        direct = sim.evaluate(params, cfg, trajs, keys)
-        rms = np.asarray(direct.per_run["rms_error"])
-        assert res[name]["rms_position_cm"] == pytest.approx(np.mean(np.linalg.norm(rms[:, :3], axis=-1)), rel=1e-6)
-        assert res[name]["chattering"] == pytest.approx(np.mean(np.sum(direct.per_run["chattering"], -1)), rel=1e-6)
+        traces = jax.jit(jax.vmap(sim.rollout, in_axes=(None, None, 0, 0)))(params, cfg, trajs, keys)
+        e_cm = np.asarray(traces.e_true, float) * SCALE
+        rms = np.sqrt(np.mean(e_cm**2, axis=1))  # (runs, 5) over the frames
+        u = np.asarray(traces.u, float)
+        assert res[name]["rms_position_cm"] == pytest.approx(np.mean(np.linalg.norm(rms[:, :3], axis=-1)), rel=1e-4)
+        assert res[name]["chattering"] == pytest.approx(np.mean(np.abs(np.diff(u, axis=1)).sum((1, 2))), rel=1e-4)
     assert res["SMC (Table 1)"]["rms_position_cm"] != res["PBVS (0.5)"]["rms_position_cm"]
     text = K.format_comparison({"random": res})
     assert "PBVS (4/0.4/30)" in text and "same seeds" in text

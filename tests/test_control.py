@@ -78,10 +78,22 @@ def test_physical_raw_physical_round_trip(lam, beta0, eps):
             np.testing.assert_allclose(np.asarray(getattr(back, name)), np.asarray(getattr(g, name)), rtol=1e-12)
 
 
-def test_gains_are_pytrees_under_jit():
+def test_gains_are_pytrees_under_jit_and_grad():
+    """Gains are data under jit (another value, the same program) and their
+    derived beta = phi + beta0 + margin differentiates as that sum."""
     g = C.paper_gains("sat")
-    out = jax.jit(lambda gg: gg.beta * 2.0)(g)
-    np.testing.assert_allclose(np.asarray(out), 0.46, rtol=1e-6)
+    f = jax.jit(lambda gg: gg.beta * 2.0)
+    np.testing.assert_allclose(np.asarray(f(g)), 0.46, rtol=1e-6)
+    other = C.Gains.create(lambda_=2.0, beta0=[0.1, 0.2, 0.3, 0.4, 0.5], eps=0.5, phi=0.05)
+    np.testing.assert_allclose(np.asarray(f(other)), 2 * (0.05 + np.array([0.1, 0.2, 0.3, 0.4, 0.5])), rtol=1e-6)
+    assert f._cache_size() == 1
+    d = jax.grad(lambda gg: jnp.sum(gg.beta * jnp.arange(1.0, 6.0)))(g)
+    for name in ("beta0", "phi", "margin"):
+        np.testing.assert_allclose(np.asarray(getattr(d, name)), np.arange(1.0, 6.0), err_msg=name)
+    np.testing.assert_allclose(np.asarray(d.lambda_), 0.0)
+    leaves, tree = jax.tree_util.tree_flatten(g)
+    back = jax.tree_util.tree_unflatten(tree, leaves)
+    np.testing.assert_array_equal(np.asarray(back.beta), np.asarray(g.beta))
 
 
 # ---------------------------------------------------------------- surface, switches

@@ -121,16 +121,31 @@ def test_a_users_controller_is_tuned_by_gradient_on_the_second_robot():
     tuner with a controller object and with another robot)."""
     from jaxvs.robot import UR5E
 
+    import optax
+    from jax.flatten_util import ravel_pytree
+
     pd = PDFeedforward()
     # One fixed minibatch (train_runs = batch), so the training loss is comparable step to step.
     config = TuneConfig(train_runs=2, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=3, validate_every=1,
                         learning_rate=0.05, float64=False)
-    res = tune(config, controller=pd, robot=UR5E, progress=False)
+    lr = 0.02
+    steps = []
+    res = tune(config, controller=pd, robot=UR5E, progress=False, optimizer=optax.sgd(lr), callbacks=[steps.append])
     assert isinstance(res.gains, PDParams) and res.steps_run == 3
     assert np.all(np.isnan([m for _, m in res.history["condition"]]))  # no beta >= phi + beta0 condition here
     assert np.all(np.isfinite([v for _, v in res.history["val"]]))
-    train = res.history["train"]
-    assert train[-1] < train[0], train  # descending the user's law's objective
+    # Each step moves the user's raw parameters by -lr times the gradient of
+    # the objective the tuner reports: to first order the loss then falls by
+    # |step|^2 / lr (the descent lemma; a wrong gradient, sign or objective
+    # breaks it). steps[s].loss is the loss before step s + 1, .raw after it.
+    theta = [np.asarray(ravel_pytree(pd.to_raw(pd.initial_params()))[0], np.float64)]
+    theta += [np.asarray(ravel_pytree(st.raw)[0], np.float64) for st in steps]
+    losses = [st.loss for st in steps]
+    for k in (0, 1):
+        predicted = -np.sum((theta[k + 1] - theta[k]) ** 2) / lr
+        actual = losses[k + 1] - losses[k]
+        print(f"step {k + 1}: loss change {actual:.5f}, first-order prediction {predicted:.5f}")
+        assert predicted < 0 and actual == pytest.approx(predicted, rel=0.1)
     assert not np.allclose(res.gains.kp, 1.5)
 
 

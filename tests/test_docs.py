@@ -60,6 +60,15 @@ def test_getting_started_examples_run(capsys):
     assert namespace["per_set"].per_run["chattering"].shape == (4, 5) and len(namespace["log"]) == 2
 
 
+def test_no_sphinx_roles_in_the_sources():
+    """Docstrings cross-reference in mkdocstrings' form ([`name`][path]), which
+    the strict build resolves; a Sphinx role (:func:`x`) would show raw."""
+    role = re.compile(r":(?:func|class|data|mod|meth|attr|obj|exc):`")
+    found = [f"{path.relative_to(ROOT)}:{i}" for folder in ("jaxvs", "tuning") for path in sorted((ROOT / folder).rglob("*.py"))
+             for i, line in enumerate(path.read_text().splitlines(), 1) if role.search(line)]
+    assert not found, found[:10]
+
+
 def test_docstring_examples_run():
     """Every jaxvs module with a >>> example runs it (a broken example fails here)."""
     found = 0

@@ -50,19 +50,32 @@ def test_gimbal_lock_puts_rotation_in_roll(pitch):
     assert np.all(np.isfinite(np.asarray(grads)))
 
 
-def test_gradients_finite_at_identity():
-    eye = jnp.eye(3)
-    for fn in (
-        lambda M: jnp.stack(g.matrix_to_euler(M)),
-        g.matrix_to_rotvec,
-        g.orientation_error,
-    ):
-        jac = jax.jit(jax.jacrev(fn))(eye)
-        assert np.all(np.isfinite(np.asarray(jac)))
-    jac = jax.jacfwd(g.rotvec_to_matrix)(jnp.zeros(3))
-    np.testing.assert_allclose(np.asarray(jac), np.asarray(jax.jacfwd(g.skew)(jnp.zeros(3))), atol=1e-7)
-    pose_grad = jax.grad(lambda p: jnp.sum(g.transform_to_pose(g.pose_to_transform(p)) ** 2))(jnp.zeros(6))
-    np.testing.assert_allclose(np.asarray(pose_grad), 0.0, atol=1e-7)
+def test_gradients_at_identity_are_finite_and_correct():
+    """At the identity (where arccos, the rotation angle's norm and x / |x|
+    are singular without the double-where) the derivatives along every
+    rotation direction equal central differences through the exponential
+    map, in float64: d euler = (w_z, w_y, w_x) (roll about z), d rotvec = w,
+    d orientation_error = the rotation vector's rate."""
+    with jax.enable_x64(True):
+        eye = jnp.eye(3)
+        fns = {"euler": lambda M: jnp.stack(g.matrix_to_euler(M)), "rotvec": g.matrix_to_rotvec,
+               "orientation_error": g.orientation_error}
+        rng = np.random.default_rng(0)
+        for name, fn in fns.items():
+            jac = np.asarray(jax.jit(jax.jacrev(fn))(eye))
+            assert np.all(np.isfinite(jac)), name
+            for w in list(np.eye(3)) + list(rng.normal(size=(3, 3))):
+                tangent = np.asarray(g.skew(jnp.asarray(w)))  # d/dt exp(t [w]x) at t = 0
+                h = 1e-6
+                fd = (np.asarray(fn(g.rotvec_to_matrix(jnp.asarray(h * w)))) - np.asarray(fn(g.rotvec_to_matrix(jnp.asarray(-h * w))))) / (2 * h)
+                np.testing.assert_allclose(np.tensordot(jac, tangent, axes=2), fd, atol=1e-8, err_msg=name)
+            if name == "euler":  # the paper's names: roll about z, pitch about y, yaw about x
+                np.testing.assert_allclose(np.tensordot(jac, np.asarray(g.skew(jnp.array([0.1, 0.2, 0.3]))), axes=2),
+                                           [0.3, 0.2, 0.1], atol=1e-12)
+        jac = jax.jacfwd(g.rotvec_to_matrix)(jnp.zeros(3))
+        np.testing.assert_allclose(np.asarray(jac), np.asarray(jax.jacfwd(g.skew)(jnp.zeros(3))), atol=1e-12)
+        pose_grad = jax.grad(lambda p: jnp.sum(g.transform_to_pose(g.pose_to_transform(p)) ** 2))(jnp.zeros(6))
+        np.testing.assert_allclose(np.asarray(pose_grad), 0.0, atol=1e-12)
 
 
 @given(st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3))
@@ -134,3 +147,5 @@ def test_vmap_and_jit_match_single_calls():
     for i in range(0, 64, 9):
         single = g.transform_to_pose(g.pose_to_transform(poses[i]))
         np.testing.assert_allclose(np.asarray(batched[i]), np.asarray(single), atol=1e-6)
+    # and the round trip is the identity (away from the gimbal lock the poses are drawn off)
+    np.testing.assert_allclose(np.asarray(batched), np.asarray(poses), atol=2e-5)
