@@ -536,8 +536,8 @@ def test_exact_gradient_is_finite_where_the_cold_start_guess_has_none():
         cfg = E.default_estimator_config()
         pose = jnp.asarray([-0.09035827, -0.0412576, 0.14670781, 0.41305464, -0.46743794, -0.43213198])
         pix, vis = cam.project(cfg.camera, pose, cfg.points_obj)
-        guess_jac = jax.jacrev(lambda p: initial_guess(cfg.camera, cfg.points_obj, p, vis, planar=True))(pix)
+        guess_jac = jax.jit(jax.jacrev(lambda p: initial_guess(cfg.camera, cfg.points_obj, p, vis, planar=True)))(pix)
         assert not np.all(np.isfinite(np.asarray(guess_jac)))  # the view that exposes it
         s0 = E.init(cfg, pix, vis, init_pose=pose)
-        grad = jax.grad(lambda p: jnp.sum(E.step(cfg, s0, p, vis)[1].pose))(pix)
+        grad = jax.jit(jax.grad(lambda p: jnp.sum(E.step(cfg, s0, p, vis)[1].pose)))(pix)
         assert np.all(np.isfinite(np.asarray(grad)))

@@ -11,6 +11,7 @@ import sys
 from .._io_util import OutputLock, check_writable_file, check_writable_folder
 from .. import __version__
 from .._cli_checks import check_outputs_not_inputs
+from ..sim.config import ARMS
 from ._common import (ARM_CHOICES, FORMS, MAX_SEED, SCENARIO_CHOICES, SENSING_CHOICES, SWITCH_CHOICES, CLIError, LawAction, Once, Parser,
                       bounded_int, duration_arg, exp2_cut_warning, nonnegative_float, positive_float, resolution_arg, runs_arg,
                       seed_arg)
@@ -34,10 +35,12 @@ def build_parser() -> argparse.ArgumentParser:
     def sensing_flag(p, default_help="paper"):
         p.add_argument("--sensing", choices=SENSING_CHOICES, default=None,
                        help=f"sensing preset: simulated pixel noise and the estimator's assumed noise (default {default_help})")
+        paper = ARMS["paper"]
         p.add_argument("--arm", choices=ARM_CHOICES, default=None,
-                       help=f"the simulated arm: paper (a 50 ms servo lag, one frame of latency, the stop condition), "
-                            f"ideal (each frame's joint rates at once) or runtime (the stop condition alone: what "
-                            f"jaxvs servo computes, the real arm being the servo) (default {default_help})")
+                       help=f"the simulated arm: paper (a {1000 * paper['servo_time_constant']:g} ms servo lag, "
+                            f"{paper['latency']} frame(s) of latency, the stop condition), ideal (each frame's joint "
+                            f"rates at once) or runtime (the stop condition alone: what jaxvs servo computes, the "
+                            f"real arm being the servo) (default {default_help})")
 
     def law_flags(p, allow_switch=True):
         p.add_argument("--law", action=LawAction, allow_switch=allow_switch, dest="form", default=None,

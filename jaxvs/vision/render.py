@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import numpy as np
 
 from .. import camera as camera_mod
@@ -114,13 +115,12 @@ def lens_map(camera):
     cols, rows = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
     model = image_to_model_pixels(camera, np.stack([cols, rows], -1))
     xd, yd = (model[..., 0] - cx) / fx, (model[..., 1] - cy) / fy
-    x, y = xd, yd  # the rays' normalized coordinates: camera_mod.undistort_normalized's iteration, in NumPy
-    if camera.dist_coeffs is not None:
-        k1, k2, p1, p2, k3 = (float(v) for v in np.asarray(camera.dist_coeffs, np.float64))
-        for _ in range(20):
-            r2 = x * x + y * y
-            inv = 1.0 / (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)))
-            x, y = (xd - (2 * p1 * x * y + p2 * (r2 + 2 * x * x))) * inv, (yd - (p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)) * inv
+    x, y = xd, yd  # the rays' normalized coordinates
+    if camera.dist_coeffs is not None:  # the loop's own inverse of the lens model, in float64
+        with jax.enable_x64(True):
+            xy = np.asarray(camera_mod.undistort_normalized(np.asarray(camera.dist_coeffs, np.float64),
+                                                            np.stack([xd, yd], -1).astype(np.float64)))
+        x, y = xy[..., 0], xy[..., 1]
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
         raise ValueError("camera: its distortion cannot be inverted over the whole image (the lens model folds back)")
     f_src = max(abs(fx), abs(fy))
