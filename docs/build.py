@@ -15,6 +15,7 @@ fails the suite).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import logging
 import os
 import sys
@@ -23,8 +24,14 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-#: The hook's variable (docs/hooks.py): the folder of notebooks to render.
-NOTEBOOKS_ENV = "JAXVS_DOCS_NOTEBOOKS"
+
+
+def _hooks():
+    """docs/hooks.py, the mkdocs hook (loaded by path: docs/ is no package)."""
+    spec = importlib.util.spec_from_file_location("jaxvs_docs_hooks", Path(__file__).with_name("hooks.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def execute_notebook(src: Path, dst: Path, timeout: int = 900) -> Path:
@@ -66,17 +73,18 @@ def build(out: Path, *, notebooks: list[Path] | None = None, execute: bool = Tru
         folder = None if notebooks is None else {Path(nb).resolve().parent for nb in notebooks}
         if folder is not None and len(folder) != 1:
             raise ValueError(f"notebooks must lie in one folder, got {sorted(map(str, folder))}")
-        previous = os.environ.get(NOTEBOOKS_ENV)
+        env = _hooks().NOTEBOOKS_ENV  # the variable the hook reads
+        previous = os.environ.get(env)
         if folder is not None:
-            os.environ[NOTEBOOKS_ENV] = str(folder.pop())
+            os.environ[env] = str(folder.pop())
         try:
             config = load_config(config_file=str(ROOT / "mkdocs.yml"), site_dir=str(out), strict=True)
             mkdocs_build(config)
         finally:
             if previous is None:
-                os.environ.pop(NOTEBOOKS_ENV, None)
+                os.environ.pop(env, None)
             else:
-                os.environ[NOTEBOOKS_ENV] = previous
+                os.environ[env] = previous
     return out
 
 

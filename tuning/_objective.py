@@ -56,11 +56,10 @@ U_REF = 0.23  # [m/s | rad/s]: fixed units of the command terms (unnormalized ob
 FAILURE_WINDOW = int(round(sim.MetricsConfig().final_window * 30))
 
 
-def _run_terms(trace, gains, dt, scale=None, has_surface=True, *, controller=None):
-    """The six objective terms (`TERMS`) of one run's trace.
-    ``controller``: the run's law (its boundary layer and V-dot bound give
-    the Lyapunov term; none for a law without a surface); None: the paper's
-    SMC at surface ``scale`` when ``has_surface``."""
+def _run_terms(trace, gains, dt, controller):
+    """The six objective terms (`TERMS`) of one run's trace. ``controller``:
+    the run's law (its boundary layer and V-dot bound give the Lyapunov
+    term; none for a law without a surface)."""
     e = trace.e_true * jnp.asarray(REPORT_SCALE / _TOL, trace.e_true.dtype)  # in tolerances
     n = e.shape[0]
     t = jnp.arange(n, dtype=e.dtype) / n
@@ -69,8 +68,6 @@ def _run_terms(trace, gains, dt, scale=None, has_surface=True, *, controller=Non
     tv = C.total_variation(trace.u, axis=0) / (n * dt)  # per second
     chattering = jnp.sum(tv) / U_REF
     effort = jnp.mean(jnp.sum((trace.u / U_REF) ** 2, -1))
-    if controller is None:
-        controller = C.SMC(C.SMCConfig(surface_scale=tuple(np.asarray(scale, float)))) if has_surface else C.PBVS()
     if not C.controller_has_surface(controller):
         lyap = jnp.zeros((), e.dtype)  # no sliding surface, no Lyapunov bound to violate
     else:
@@ -162,7 +159,7 @@ def objective_run_terms(raw, sim_config, trajectories, keys, phi: float, *, faul
 
     def one(traj, key, f):
         return _one_run(sim_config, gains, traj, key, f,
-                        lambda trace, cfg: _run_terms(trace, gains, cfg.dt, controller=controller))
+                        lambda trace, cfg: _run_terms(trace, gains, cfg.dt, controller))
 
     return jax.vmap(one)(trajectories, keys, faults)
 

@@ -128,7 +128,7 @@ def metrics_update(acc: dict, record, params, *, n_steps: int, dt: float, surfac
     tol = jnp.asarray(config.settle_tolerance, dtype)
     controller = _controller(params, controller, surface_scale)
     lo, hi = jnp.asarray(np.asarray(robot.lower), dtype), jnp.asarray(np.asarray(robot.upper), dtype)
-    sliding = has_surface(params, controller)
+    sliding = controller_has_surface(controller)
     n, k = n_steps, acc["k"]
     err = jnp.abs(e_true) * scale
     V, V1, V2 = 0.5 * S**2, 0.5 * acc["S1"] ** 2, 0.5 * acc["S2"] ** 2
@@ -164,7 +164,7 @@ def metrics_finalize(acc: dict, params, *, n_steps: int, dt: float, surface_scal
     n = n_steps
     dtype = acc["sq"].dtype
     controller = _controller(params, controller, surface_scale)
-    sliding = has_surface(params, controller)
+    sliding = controller_has_surface(controller)
     # The last sample's V-dot is one-sided.
     o, v = _lyapunov_sample(controller, params, acc["S1"], (0.5 * acc["S1"] ** 2 - 0.5 * acc["S2"] ** 2) / dt, sliding)
     n_out, n_viol = acc["n_out"] + o, acc["n_viol"] + v
