@@ -77,7 +77,7 @@ def test_draws_are_the_same_in_every_dtype():
 
 
 @pytest.mark.parametrize("form", ["looped", "unrolled"])
-def test_lstsq_matches_numpy_on_an_ill_conditioned_system(form, monkeypatch):
+def test_lstsq_matches_numpy_on_an_ill_conditioned_system(form):
     """Householder QR (both forms) against NumPy's SVD least squares, on a
     float32 system of condition 1e3 (normal equations would square it to
     1e6, where float32 keeps ~1 digit): float32 keeps ~1e-4 relative."""
