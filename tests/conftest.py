@@ -125,11 +125,11 @@ def _release_compiled_programs():
 # it keeps the collection order, and this hook makes it longest first. Seconds of test time per file on the 2-core machine (pytest
 # --durations=0, with the legacy emitters); a file not listed goes after these, in its usual order.
 _FILE_SECONDS = {
-    "test_tuning.py": 560, "test_closed_loop.py": 450, "test_reliability.py": 306, "test_docs.py": 296,
+    "test_tuning.py": 560, "test_closed_loop.py": 450, "test_reliability.py": 270, "test_docs.py": 296,
     "test_sharding.py": 131, "test_cascade.py": 85, "test_estimation.py": 55, "test_controllers.py": 86, "test_paper_law.py": 80,
     "test_vision.py": 78, "test_real_camera.py": 73, "test_pytrees.py": 67, "test_robots.py": 61, "test_safe_stop.py": 60,
     "test_cli.py": 60, "test_identify.py": 60, "test_limits.py": 57, "test_numerics.py": 51, "test_joint_margins.py": 41,
-    "test_gate.py": 37,
+    "test_gate.py": 37, "test_input_checks.py": 36,
 }
 
 

@@ -1,5 +1,6 @@
-"""Reliability at the edges: one-line errors (exit 2) at the CLI boundary,
-checkpoints that cannot mix runs, divergence, output-folder locks, fuzzing."""
+"""Reliability at the edges: checkpoints that cannot mix runs, divergence,
+output-folder locks, files that cannot be trusted; the flag and file checks
+at the CLI boundary are in tests/test_input_checks.py."""
 
 import json
 import os
@@ -8,128 +9,12 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
+from cli_checks import TINY, one_line_error as _one_line_error, tiny_config as _config
 from jaxvs import cli, io
 from jaxvs import control as C
-from jaxvs._io_util import LOCK_NAME, MAX_JSON_DEPTH, OutputLock, read_json
+from jaxvs._io_util import LOCK_NAME, OutputLock
 from tuning import TuneConfig, run_tune, tune
-
-TINY = {"train_runs": 2, "val_runs": 1, "test_runs": 1, "duration": 0.2, "batch": 1, "steps": 6,
-        "validate_every": 1, "checkpoint_every": 1, "patience": 100}
-
-
-def _one_line_error(capsys, code, expected=2):
-    err = capsys.readouterr().err.strip()
-    assert code == expected, err
-    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
-    return err
-
-
-def _config(tmp_path, **fields):
-    path = tmp_path / f"cfg{len(list(tmp_path.glob('cfg*.json')))}.json"
-    path.write_text(json.dumps({**TINY, **fields}))
-    return str(path)
-
-
-# ---------------------------------------------------------------- files and flags
-
-
-def test_json_caps_give_one_line_errors(tmp_path, capsys):
-    gains = tmp_path / "g.json"
-    io.save_gains(gains, C.paper_gains())
-    good = json.loads(gains.read_text())
-    cases = {
-        "digits": gains.read_text().replace('"schema_version": 1', '"schema_version": ' + "9" * 400),
-        "nested deeper": '{"notes": ' + "[" * 100_000 + "]" * 100_000 + "}",
-        "out of range": json.dumps(good).replace('"surface_scale": [', '"surface_scale": [1e999, ', 1),
-    }
-    for match, text in cases.items():
-        gains.write_text(text)
-        with pytest.raises(ValueError, match=match):
-            io.load_gains(gains)
-        code = cli.main(["evaluate", "--params", str(gains), "--out", str(tmp_path / "m.json")])
-        assert match.split()[0] in _one_line_error(capsys, code)
-    cfg = tmp_path / "deep.json"
-    cfg.write_text("[" * (MAX_JSON_DEPTH + 1) + "]" * (MAX_JSON_DEPTH + 1))
-    with pytest.raises(ValueError, match="nested deeper"):
-        read_json(cfg, "tune config")
-    cfg.write_text('{"seed": ' + "1" * 25 + "}")
-    assert "digits" in _one_line_error(capsys, cli.main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t")]))
-
-
-@pytest.mark.parametrize("mutate, match", [
-    (lambda d: d.__setitem__("schema_version", True), "schema_version"),
-    (lambda d: d.__setitem__("surface_scale", [True] * 5), "surface_scale"),
-    (lambda d: d["gains"].__setitem__("lambda_", [1e300] * 5), "at most"),
-    (lambda d: d["gains"].__setitem__("eps", [True, 1, 1, 1, 1]), "gains.eps"),
-])
-def test_gains_file_values_are_checked(tmp_path, mutate, match):
-    path = tmp_path / "g.json"
-    io.save_gains(path, C.paper_gains())
-    data = json.loads(path.read_text())
-    mutate(data)
-    path.write_text(json.dumps(data))
-    with pytest.raises(ValueError, match=match):
-        io.load_gains(path)
-
-
-def test_surface_scale_of_a_gains_file_is_applied(tmp_path):
-    """eps is in surface units: a file written at scale 1 (SI surface) holds
-    eps / c, and loads back as the same boundary layer in the paper's units."""
-    g = C.paper_gains("sat")
-    c = np.asarray(C.PAPER_SURFACE_SCALE)
-    si = C.Gains(lambda_=g.lambda_, beta0=g.beta0, eps=np.asarray(g.eps) / c, phi=g.phi, margin=g.margin)
-    io.save_gains(tmp_path / "si.json", si, surface_scale=[1.0] * 5)
-    back = io.load_gains(tmp_path / "si.json")
-    np.testing.assert_allclose(np.asarray(back.eps), np.asarray(g.eps), rtol=1e-12)
-    io.save_gains(tmp_path / "paper.json", g)
-    np.testing.assert_array_equal(np.asarray(io.load_gains(tmp_path / "paper.json").eps), np.asarray(g.eps))  # exact
-
-
-def test_bad_flags_and_outputs_fail_before_any_compute(tmp_path, capsys):
-    a_file = tmp_path / "file.txt"
-    a_file.write_text("x")
-    cases = [
-        (["tune", "--config", _config(tmp_path), "--out", str(a_file)], "is a file"),
-        (["tune", "--config", _config(tmp_path), "--out", str(a_file / "sub")], "cannot write"),
-        (["simulate", "--out", str(a_file)], "is a file"),
-        (["evaluate", "--out", str(tmp_path)], "is a folder"),
-        (["tune", "--config", _config(tmp_path, duration=0.01), "--out", str(tmp_path / "t1")], "duration"),
-        (["tune", "--config", _config(tmp_path, seed=2**64), "--out", str(tmp_path / "t2")], "seed"),
-        (["tune", "--config", _config(tmp_path, devices=5), "--out", str(tmp_path / "t3")], "devices"),
-    ]
-    for argv, match in cases:
-        assert match in _one_line_error(capsys, cli.main(argv)), argv
-    for argv in (["evaluate", "--seed", "9" * 23], ["evaluate", "--duration", "0.01"], ["evaluate", "--runs", "0"],
-                 ["bench", "--steps", "1"]):
-        with pytest.raises(SystemExit) as exc:
-            cli.main(argv)
-        assert exc.value.code == 2
-        assert "Traceback" not in capsys.readouterr().err
-
-
-_json = st.recursive(st.none() | st.booleans() | st.integers(-10**30, 10**30) | st.floats(allow_nan=True)
-                     | st.text(max_size=6), lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=6), c, max_size=3),
-                     max_leaves=5)
-
-
-@settings(max_examples=40)
-@given(st.dictionaries(st.sampled_from(sorted(TINY) + ["seed", "phi", "law", "switch", "controller", "sensing", "devices",
-                                                       "float64", "weights", "learning_rate", "bogus"]), _json, max_size=3))
-def test_fuzzed_tune_configs_exit_0_or_2_with_one_line(tmp_path_factory, data):
-    d = tmp_path_factory.mktemp("fuzz")
-    (d / "cfg.json").write_text(json.dumps({**TINY, **data}, allow_nan=True))
-    import contextlib
-    import io as _io
-
-    err = _io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(_io.StringIO()):
-        code = cli.main(["tune", "--config", str(d / "cfg.json"), "--out", str(d / "out"), "--check"])
-    assert code in (0, 2)
-    text = err.getvalue().strip()
-    assert "Traceback" not in text and (code == 0 or len(text.splitlines()) == 1)
 
 
 # ---------------------------------------------------------------- tuning runs
@@ -500,37 +385,3 @@ def test_a_run_whose_validation_never_improves_warns_and_says_so_in_the_file(tun
     # A run that improves records that too (the fixture's run).
     out, _ = tuned
     assert json.loads((out / "tuned_gains.json").read_text())["metrics"]["validation_improved"] is True
-
-
-_bad_numbers = st.one_of(st.integers(max_value=-1).map(str), st.integers(min_value=2**30 + 1).map(str),
-                         st.sampled_from(["nan", "inf", "-inf", "", "1e999", "0x10", "1.5.2", "9" * 400, "0", "-0.0"]),
-                         st.text(max_size=6).filter(lambda t: _not_a_number(t)))
-
-
-def _not_a_number(text):
-    try:
-        float(text)
-    except ValueError:
-        return True
-    return False
-
-
-@settings(max_examples=60)
-@given(st.sampled_from([("evaluate", "--seed"), ("evaluate", "--runs"), ("evaluate", "--duration"), ("simulate", "--seed"),
-                        ("simulate", "--duration"), ("reproduce", "--seed"), ("reproduce", "--compare-runs"),
-                        ("bench", "--steps"), ("bench", "--batches")]), _bad_numbers)
-def test_fuzzed_numeric_flags_exit_2_before_running(flag, value):
-    """Out-of-range, non-finite or non-numeric flag values are argparse
-    errors (exit 2, one line), never a traceback or a run."""
-    import contextlib
-    import io as _io
-
-    command, name = flag
-    if name == "--compare-runs" and value in ("0", "-0.0") or (name != "--duration" and value == "0" and name == "--seed"):
-        return  # valid values: 0 runs / seed 0
-    err = _io.StringIO()
-    with contextlib.redirect_stderr(err), pytest.raises(SystemExit) as exc:
-        cli.main([command, f"{name}={value}"])
-    assert exc.value.code == 2
-    text = err.getvalue()
-    assert "Traceback" not in text and "error:" in text and len(text.strip().splitlines()) == 1
