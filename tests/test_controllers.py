@@ -182,10 +182,24 @@ def test_a_users_sliding_surface_drives_the_trace_metrics_summaries_and_tuning()
     trace records and what reaching_time, lyapunov_violation, the evaluation's
     summaries and the tuner's Lyapunov term use (recomputed here in NumPy from
     the trace, with the user's definitions)."""
-    from tuning import objective_run_terms
-
     law = BoundaryLayerSMC()
     assert C.controller_has_surface(law) and not C.controller_has_surface(PDFeedforward())
+    # In float64: the trace, the evaluation and the objective are three
+    # compiled programs of the same loop, and the Lyapunov term takes the
+    # positive part of V-dot, a central difference of S^2 / 2 that cancels
+    # where V changes little. In float32 the programs' ulp-level differences
+    # (XLA fuses and orders each differently, by CPU) become 1e-3 of the
+    # term there; in float64 the loop's rounding is 1e-16, and what is left is
+    # the draws' float32 rounding (made in float32 and cast: an ulp, 6e-8, if
+    # a program evaluates a transcendental differently), below 1e-6 after
+    # that cancellation on these runs. Hence rel=1e-5 below.
+    with jax.enable_x64(True):
+        _check_a_users_surface(law)
+
+
+def _check_a_users_surface(law):
+    from tuning import objective_run_terms
+
     cfg = sim.default_sim_config(controller=law)
     params = law.initial_params()
     trajs = S.random_smooth_batch(jax.random.split(jax.random.key(1), 4), 30)
@@ -221,5 +235,5 @@ def test_a_users_sliding_surface_drives_the_trace_metrics_summaries_and_tuning()
         tr = jax.tree_util.tree_map(lambda x: np.asarray(x[i], float), traces)
         soft_outside = 1.0 / (1.0 + np.exp(-(np.abs(tr.S) - width) / (0.1 * width)))
         lyap = np.mean(np.sum(soft_outside * np.maximum(np.asarray(tr.V_dot) + 0.5 * eta * np.abs(tr.S), 0.0), -1)) / 1e3
-        assert terms[i, 4] == pytest.approx(lyap, rel=1e-3, abs=1e-9)
+        assert terms[i, 4] == pytest.approx(lyap, rel=1e-5, abs=1e-12)
     assert np.all(terms[:, 4] > 0)
