@@ -19,6 +19,7 @@ nav:
       - On a real camera: real-camera.md
       - Identify, then tune: identification.md
       - Numerics: numerics.md
+      - "Design note: files, the servo's inputs, belief and truth": design-0.2.md
   - Reproducing the paper: reproduction.md
   - The paper's law: paper-law.md
   - SMC vs classical PBVS: comparison.md
@@ -41,7 +42,7 @@ nav:
       - jaxvs.runtime (the servo runtime): api/runtime.md
       - jaxvs.identify (servo logs, identification): api/identify.md
       - tuning (jaxvs tune): api/tuning.md
-      - files, CLI, compile cache: api/io.md
+      - files, tables and figures, jaxvs tune, compile cache: api/io.md
 plugins:
   - search
   - mkdocstrings:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import jax
 
-from jaxvs._io_util import atomic_write_json
+from jaxvs.files import atomic_write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -31,6 +31,6 @@ def best_of(fn, repeats: int = 3) -> float:
 
 def write_json(path: Path, payload: dict) -> Path:
     """Atomic JSON write (temp file + rename); NaN as null, +-inf as "inf" / "-inf" (strict JSON)."""
-    from jaxvs._io_util import jsonable
+    from jaxvs.files import jsonable
 
     return atomic_write_json(path, jsonable(payload))

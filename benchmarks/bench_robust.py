@@ -29,7 +29,8 @@ from jaxvs import control as C
 from jaxvs import sim
 from jaxvs.sim.compare import summarize
 from jaxvs.stats import PairedComparison, bootstrap_interval
-from tuning import NO_MISMATCH, TuneConfig, tune
+from jaxvs.sim.mismatch import NO_MISMATCH
+from tuning import TuneConfig, tune
 from tuning import sim_config_for
 
 from ._common import RESULTS, machine_info, write_json

@@ -22,8 +22,8 @@ import numpy as np
 import jaxvs  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from jaxvs import camera as cam
 from jaxvs.vision import CharucoBoard, Checkerboard, SceneRenderer
-from jaxvs.vision.calibrate import calibrate_camera
-from jaxvs.vision.calibration import random_relative_poses
+from jaxvs.vision.camera_calibration import calibrate_camera
+from jaxvs.vision.pixel_noise import random_relative_poses
 
 from ._common import RESULTS, machine_info, write_json
 

@@ -32,6 +32,8 @@ from jaxvs.estimation import default_estimator_config
 from jaxvs.estimation import gate as G
 from jaxvs.sim import closed_loop as cl
 from jaxvs.sim import scenarios
+from jaxvs.sim.config import SENSING, default_sim_config
+from jaxvs.sim.records import Sensed
 
 from ._common import RESULTS, machine_info, write_json
 
@@ -66,7 +68,7 @@ def rollout_corrupted(params, config, trajectory, key, kind, rate, start):
         k_hit, k_how = jax.random.split(jax.random.fold_in(sensed.key, 0xBAD))
         hit = (s.k >= start) & (jax.random.uniform(k_hit) < rate) & (kind > 0)
         pixels = jnp.where(hit, _corrupt(kind, sensed.pixels, k_how, width), sensed.pixels)
-        sensed = cl.Sensed(pixels=pixels, visible=sensed.visible, true_relative=sensed.true_relative,
+        sensed = Sensed(pixels=pixels, visible=sensed.visible, true_relative=sensed.true_relative,
                            camera_jacobian=sensed.camera_jacobian, key=sensed.key)
         estimated = cl.estimate(config, s, sensed)
         commanded = cl.control(params, config, s, estimated)
@@ -92,9 +94,9 @@ def main(argv=None) -> dict:
     run = jax.jit(jax.vmap(rollout_corrupted, in_axes=(None, None, 0, 0, None, None, None)), static_argnums=(6,))
     rows = []
     for gated in (True, False):
-        est = default_estimator_config(pixel_sigma=cl.SENSING["paper"].assumed_pixel_sigma,
+        est = default_estimator_config(pixel_sigma=SENSING["paper"].assumed_pixel_sigma,
                                        frame_gate=G.FrameGate(enabled=gated))
-        cfg = cl.default_sim_config(estimator=est)
+        cfg = default_sim_config(estimator=est)
         for kind, name in enumerate(KINDS):
             tr, hit = jax.device_get(run(gains, cfg, traj, keys, kind, args.rate, 30))
             hit = np.asarray(hit)

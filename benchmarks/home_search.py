@@ -31,9 +31,10 @@ from jaxvs import geometry
 from jaxvs.robot import IKConfig, forward_kinematics, ik_step, rv2aj
 from jaxvs.robot.kinematics import TASK_ROWS
 from jaxvs.sim import scenarios as sc
-from jaxvs.sim.closed_loop import camera_twist, error_from_pose, relative_pose
+from jaxvs.sim.posture import camera_twist, error_from_pose, relative_pose
+from jaxvs.sim.posture import DESIRED_POSE
 
-DESIRED = jnp.asarray(sc.DESIRED_POSE, jnp.float32)
+DESIRED = jnp.asarray(DESIRED_POSE, jnp.float32)
 IK_DT, IK_GAIN = 0.1, 5.0  # [s] per iteration, [1/s]: half the error per iteration
 
 

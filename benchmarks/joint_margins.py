@@ -34,6 +34,8 @@ from jaxvs.control import paper_gains
 from jaxvs.robot import IKConfig
 from jaxvs.robot.description import RV2AJ
 from jaxvs.sim import closed_loop as cl, scenarios as sc
+from jaxvs.sim.config import default_sim_config
+from jaxvs.sim.posture import DESIRED_POSE
 
 from ._common import RESULTS, write_json
 
@@ -43,7 +45,7 @@ SETUPS = {
     "HOME only": (RV2AJ, IKConfig(alignment_weight=100.0, decouple_threshold=0.006), sc.REACH_MARGIN),
     "now": (RV2AJ, IKConfig(), sc.REACH_MARGIN),
 }
-REST = sc.DESIRED_POSE + np.array([0.003, -0.002, 0.003, 0.01, -0.01, 0.0])
+REST = DESIRED_POSE + np.array([0.003, -0.002, 0.003, 0.01, -0.01, 0.0])
 
 
 def _margin_deg(q, robot):
@@ -54,7 +56,7 @@ def _margin_deg(q, robot):
 
 def measure(name: str, n_random: int = 64) -> dict:
     robot, ik, reach = SETUPS[name]
-    cfg = cl.default_sim_config(law="paper", switch="sat", sensing="paper", robot=robot, ik=ik)
+    cfg = default_sim_config(law="paper", switch="sat", sensing="paper", robot=robot, ik=ik)
     run = jax.jit(jax.vmap(lambda t, k: cl.rollout(paper_gains("sat"), cfg, t, k)))
 
     def batch(trajs, seed):

@@ -22,10 +22,12 @@ import sys
 import jax
 import numpy as np
 
-from jaxvs.control import SMCConfig, SI_SURFACE_SCALE, paper_gains
+from jaxvs.control import SMC, SMCConfig, SI_SURFACE_SCALE, paper_gains
 from jaxvs.robot import rv2aj
 from jaxvs.sim import closed_loop as cl
 from jaxvs.sim import scenarios as sc
+from jaxvs.camera import PAPER_FRAME_RATE
+from jaxvs.sim.config import PAPER_ARM, default_sim_config
 
 REPORT = np.array([100.0, 100.0, 100.0, 180 / np.pi, 180 / np.pi])
 SETTLE = np.array([0.5, 0.5, 0.5, 1.5, 2.0])
@@ -37,18 +39,18 @@ CANDIDATES = {
     "paper (e-dot from eq. 10), sign": ("paper", "sign", {}, "the same with sign"),
     "paper, ideal arm, sat": ("paper", "sat", dict(servo_time_constant=0.0, acceleration_time=0.0, latency=0, stop_band=None),
                               "no servo, no latency, no stop condition"),
-    "paper, S in m/s (SI eps), sat": ("paper", "sat", dict(smc=SMCConfig(law="paper", switch="sat", surface_scale=SI_SURFACE_SCALE)),
+    "paper, S in m/s (SI eps), sat": ("paper", "sat", dict(controller=SMC(SMCConfig(law="paper", switch="sat", surface_scale=SI_SURFACE_SCALE))),
                                       "eps read as 0.5 m/s, 0.38 rad/s"),
-    "explicit (e-dot = v_t), sat": ("explicit", "sat", dict(cl.PAPER_ARM), "S = c(v_t + lambda e) from the KF"),
-    "explicit (e-dot = v_t), sign": ("explicit", "sign", dict(cl.PAPER_ARM), "the same with sign"),
-    "explicit-relative (last frame's e-dot), sat": ("explicit-relative", "sat", dict(cl.PAPER_ARM),
+    "explicit (e-dot = v_t), sat": ("explicit", "sat", dict(PAPER_ARM), "S = c(v_t + lambda e) from the KF"),
+    "explicit (e-dot = v_t), sign": ("explicit", "sign", dict(PAPER_ARM), "the same with sign"),
+    "explicit-relative (last frame's e-dot), sat": ("explicit-relative", "sat", dict(PAPER_ARM),
                                                      "S = c(KF rate + last command's rate + lambda e)"),
 }
 
 
 def _settle(es):
     out = np.abs(es) > SETTLE
-    return np.array([(np.nonzero(out[:, i])[0].max() + 1 if out[:, i].any() else 0) for i in range(5)]) / sc.PAPER_FRAME_RATE
+    return np.array([(np.nonzero(out[:, i])[0].max() + 1 if out[:, i].any() else 0) for i in range(5)]) / PAPER_FRAME_RATE
 
 
 def _recover(es):
@@ -63,7 +65,7 @@ def _recover(es):
 
 def run(name, seeds=4):
     law, switch, extra, _ = CANDIDATES[name]
-    cfg = cl.default_sim_config(law=law, switch=switch, sensing="paper", **extra)
+    cfg = default_sim_config(law=law, switch=switch, sensing="paper", **extra)
     gains = paper_gains(switch)
     keys = jax.random.split(jax.random.key(0), seeds)
     out = {}

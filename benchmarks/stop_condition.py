@@ -28,6 +28,7 @@ from jaxvs.sim import closed_loop as cl, scenarios as sc
 from jaxvs.sim.actuator import STOP_RELEASE
 from jaxvs.sim.mismatch import come_to_rest
 from jaxvs.stats import wilson_interval
+from jaxvs.sim.config import default_sim_config
 
 from ._common import RESULTS, write_json
 
@@ -52,7 +53,7 @@ def main(argv=None):
           "| held |\n|---|---|---|---|---|---|")
     for tname, trajs in targets.items():
         for name, kwargs in ARMS.items():
-            cfg = cl.default_sim_config(**kwargs)
+            cfg = default_sim_config(**kwargs)
             tr = jax.jit(jax.vmap(lambda t, k: cl.rollout(gains, cfg, t, k)))(trajs, keys)
             e = np.abs(np.asarray(tr.e_true, np.float64))
             ok = np.all(e[:, -1] < TOLERANCE, axis=1)

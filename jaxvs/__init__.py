@@ -1,5 +1,12 @@
-"""jaxvs: differentiable position-based visual servoing with sliding-mode control."""
+"""jaxvs: differentiable position-based visual servoing with sliding-mode control.
 
+Importing the package imports no JAX: its subpackages (``jaxvs.sim``,
+``jaxvs.control``, ...) do, and the names below load their module on
+first use. ``jaxvs.names`` (the built-in choices) and the command line's
+``--help`` need nothing more.
+"""
+
+import importlib as _importlib
 import os as _os
 import sys as _sys
 
@@ -16,8 +23,20 @@ try:
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
-from . import camera as camera
-from . import geometry as geometry
-from .camera import Camera as Camera, paper_camera as paper_camera, project as project
-
 __all__ = ["__version__", "camera", "geometry", "Camera", "paper_camera", "project"]
+
+#: The package's names and the module each comes from (loaded on first use).
+_LAZY = {"camera": ("jaxvs.camera", None), "geometry": ("jaxvs.geometry", None), "Camera": ("jaxvs.camera", "Camera"),
+         "paper_camera": ("jaxvs.camera", "paper_camera"), "project": ("jaxvs.camera", "project")}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        module, attr = _LAZY[name]
+        value = _importlib.import_module(module)
+        return value if attr is None else getattr(value, attr)
+    raise AttributeError(f"module 'jaxvs' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

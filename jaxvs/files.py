@@ -1,4 +1,10 @@
-"""Atomic file writes: a temp file in the target folder, then os.replace."""
+"""Files jaxvs writes and reads safely: atomic writes (a temp file in the
+target folder, then ``os.replace``), JSON read with size, depth and number
+caps, and the output-folder lock of the CLI's ``--out``.
+
+[`jaxvs.io`][jaxvs.io] defines the file formats (gains, camera, mount,
+versioned schemas); this module is how any of them reaches the disk.
+"""
 
 from __future__ import annotations
 

@@ -22,7 +22,7 @@ no switch, law or surface scale. Files name their controller; a file without
 
 Reading rejects unknown keys, a wrong schema or version, non-finite,
 non-positive or out-of-range gains (above ``MAX_GAIN``), booleans where
-numbers belong, files over the JSON caps of ``jaxvs._io_util.read_json``,
+numbers belong, files over the JSON caps of ``jaxvs.files.read_json``,
 any file where beta < phi + beta0 on some axis, and a file whose beta
 exceeds its own ``limits.beta_max`` (gains the robot cannot execute). ``eps`` is read in the
 file's ``surface_scale`` and converted to the paper's.
@@ -38,10 +38,10 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from ._io_util import atomic_write_json, read_json
+from .files import atomic_write_json, read_json
 from .control import AXES, LAWS, PAPER_SURFACE_SCALE, SWITCHES, Gains, PBVSGains
 
-__all__ = ["SCHEMA", "SCHEMA_VERSION", "save_gains", "load_gains", "read_gains_file", "UNITS", "tuned_robot",
+__all__ = ["SCHEMA", "SCHEMA_VERSION", "save_gains", "load_gains", "read_gains_file", "gains_controller", "UNITS", "tuned_robot",
            "CAMERA_SCHEMA", "CAMERA_SCHEMA_VERSION", "save_camera", "load_camera", "read_camera_file",
            "MOUNT_SCHEMA", "save_mount", "load_mount", "read_mount_file"]
 
@@ -180,6 +180,16 @@ def tuned_robot(data: dict) -> str | None:
     limits = data.get("limits")
     source = limits.get("source") if isinstance(limits, dict) else None
     return source.get("robot_name") if isinstance(source, dict) else None
+
+
+def gains_controller(data: dict) -> tuple[str, dict]:
+    """(name, settings) of the controller a gains file (its validated dict,
+    [`read_gains_file`][jaxvs.io.read_gains_file]) was tuned for:
+    [`jaxvs.control.make_controller`][jaxvs.control.registry.make_controller]``(name, **settings)``
+    builds it. A schema-1 file names ``"smc"`` (also by leaving
+    ``controller`` out) with its ``law`` and ``switch``, or ``"pbvs"``."""
+    name = data.get("controller", "smc")
+    return name, ({"law": data["law"], "switch": data["switch"]} if name == "smc" else {})
 
 
 def read_gains_file(path) -> dict:
@@ -346,7 +356,7 @@ def save_camera(path, camera, *, calibration: dict | None = None, notes: str | N
     ``{"schema": "jaxvs.camera", "schema_version": 1, "jaxvs_version": "...",
     "width": 640, "height": 480, "fx": ..., "fy": ..., "cx": ..., "cy": ...,
     "dist_coeffs": [5], "pixel_convention": "...", "calibration": {...}, "notes": "..."}``"""
-    from ._io_util import jsonable
+    from .files import jsonable
 
     payload = {"schema": CAMERA_SCHEMA, "schema_version": CAMERA_SCHEMA_VERSION, "jaxvs_version": __version__,
                **camera_fields(camera), "pixel_convention": PIXEL_CONVENTION}
@@ -424,7 +434,7 @@ def save_mount(path, flange_camera, *, robot_name: str | None = None, mount_erro
     ``flange_camera`` (4, 4), the camera's pose in the flange frame [m];
     optionally the robot it was measured on, the ``mount_error`` (6,)
     against that robot's nominal mount and the calibration's report."""
-    from ._io_util import jsonable
+    from .files import jsonable
 
     T = np.asarray(flange_camera, np.float64)
     problem = _mount_problem(T)

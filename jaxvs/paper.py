@@ -103,13 +103,13 @@ def table2_row(trace, metrics: dict, dt: float) -> dict:
             "reaching_time_s": rounded(metrics["reaching_time"], 3)}
 
 
-def reproduction_report(tables: dict, *, form: str, seed: int, other: str) -> list[str]:
+def reproduction_report(tables: dict, *, law: str, seed: int, other: str) -> list[str]:
     """The reproduction report's lines (Markdown): Table 2 and 3 next to the
     paper's, and the controller comparison when ``tables`` holds one.
     ``tables``: ``table2`` (per switch, [`table2_row`][jaxvs.paper.table2_row]), ``table3`` and
-    ``table3_<other>`` ([`table3`][jaxvs.paper.table3] with the law ``form`` and ``other``)."""
+    ``table3_<other>`` ([`table3`][jaxvs.paper.table3] with the law ``law`` and ``other``)."""
     axes = ("x [cm]", "y [cm]", "z [cm]", "A [deg]", "B [deg]")
-    report = [f"# jaxvs reproduction of the paper's experiments ({form} law, seed {seed})", "",
+    report = [f"# jaxvs reproduction of the paper's experiments ({law} law, seed {seed})", "",
               "## Table 2 analog: Exp. I (regulation)", "",
               "| axis | paper initial real | ours | paper initial est. | ours (sign / sat) | paper final est. | ours (sign / sat) | our settling time sign / sat [s] |",
               "|---|---|---|---|---|---|---|---|"]
@@ -129,7 +129,7 @@ def reproduction_report(tables: dict, *, form: str, seed: int, other: str) -> li
         "",
         "## Table 3 analog: Exp. II (tracking, sat gains)",
         "",
-        f"| axis | movement starts [s] | displacement | paper: tracked at [s] | ours, {form}: peak error | tracked at [s] | ours, {other}: peak error | tracked at [s] |",
+        f"| axis | movement starts [s] | displacement | paper: tracked at [s] | ours, {law}: peak error | tracked at [s] | ours, {other}: peak error | tracked at [s] |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for axis, row in tables["table3"].items():

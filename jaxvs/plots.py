@@ -1,7 +1,8 @@
-"""Paper-style figures of a closed-loop trace, written to files.
+"""Figures, written to files: paper-style figures of a closed-loop trace,
+and the controller comparison's and the robustness report's.
 
 The figures are ``matplotlib.figure.Figure`` objects made without pyplot
-(`jaxvs._io_util.new_figure`): importing or calling this module never
+(`jaxvs.files.new_figure`): importing or calling this module never
 changes the matplotlib backend, so a notebook's own ``plt.show()`` keeps
 working next to it."""
 
@@ -9,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._io_util import atomic_savefig, new_figure
+from .files import atomic_savefig, new_figure
 from .control import AXES
 from .sim.metrics import REPORT_SCALE
 
-__all__ = ["plot_surface_control_vdot", "plot_pose", "plot_errors", "finish_figure"]
+__all__ = ["plot_surface_control_vdot", "plot_pose", "plot_errors", "finish_figure", "plot_comparison", "plot_robustness"]
 
 _UNITS = ("cm", "cm", "cm", "deg", "deg")
 _S_UNITS = ("cm/s", "cm/s", "cm/s", "deg/s", "deg/s")
@@ -80,3 +81,47 @@ def plot_errors(traces: dict, dt: float, path, *, title: str = ""):
     grid[0].legend(fontsize=8)
     grid[-1].set_xlabel("time [s]")
     return finish_figure(fig, grid, path, title)
+
+
+def plot_comparison(result: dict, path):
+    """Grouped bars: RMS position, RMS angle, chattering and success per scenario."""
+    metrics = (("rms_position_cm", "RMS position [cm]"), ("rms_angle_deg", "RMS angle [deg]"),
+               ("chattering", "chattering, sum TV(u)"), ("success_rate", "success rate"))
+    scen = list(result)
+    ctrls = list(next(iter(result.values())))
+    fig, axes = new_figure(1, len(metrics), figsize=(4.0 * len(metrics), 3.8))
+    width = 0.8 / len(ctrls)
+    for ax, (key, label) in zip(axes, metrics):
+        for j, c in enumerate(ctrls):
+            vals = [result[s][c][key] for s in scen]
+            ax.bar(np.arange(len(scen)) + j * width, vals, width, label=c)
+        ax.set_xticks(np.arange(len(scen)) + 0.4 - width / 2)
+        ax.set_xticklabels(scen)
+        ax.set_title(label)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    out = atomic_savefig(fig, path, dpi=110)
+    return out
+
+
+def plot_robustness(report: dict, path):
+    """RMS position per fault level, one line per gains set (a PNG, written atomically)."""
+
+    faults = list(report)
+    cols = 3
+    rows = int(np.ceil(len(faults) / cols))
+    fig, axes = new_figure(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False)
+    for ax, fault in zip(axes.flat, faults):
+        levels = list(report[fault])
+        for name in next(iter(report[fault].values())):
+            ax.plot(levels, [report[fault][lv][name]["rms_position_cm"] for lv in levels], "o-", label=name)
+        ax.set_title(fault)
+        ax.set_ylabel("RMS position [cm]")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(faults):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=8)
+    fig.tight_layout()
+    out = atomic_savefig(fig, path, dpi=100)
+    return out

@@ -1,4 +1,5 @@
-"""Progress bars: tqdm's notebook widget where it can draw, else the text bar.
+"""Progress bars for long work (the tuner, large evaluations, rendered runs):
+tqdm's notebook widget where it can draw, else the text bar.
 
 ``tqdm.auto`` picks the widget inside Jupyter even when ipywidgets is not
 installed, and then warns "IProgress not found" and shows no bar; here the

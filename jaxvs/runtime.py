@@ -80,10 +80,9 @@ import numpy as np
 from . import camera as camera_mod
 from ._validate import check_finite, check_positive, check_shape
 from .estimation import gate as gate_mod
-from .servo_log import STATUSES, LogRecorder, ServoLog
 from .vision.loop import compiled_frame_step
 
-__all__ = ["Servo", "Command", "STATUSES", "DEFAULT_TIMEOUT_FRAMES", "ServoLog", "LogRecorder"]
+__all__ = ["Servo", "Command", "DEFAULT_TIMEOUT_FRAMES"]
 
 #: Default command time-out: three nominal frame periods (0.1 s at 30 fps).
 DEFAULT_TIMEOUT_FRAMES = 3
@@ -142,38 +141,43 @@ def _time(name: str, value) -> float:
 
 
 def _load_params(params, controller, allow_unlimited: bool = False):
-    """(gains, law, switch, controller, file metadata or None) from gains or a gains file."""
+    """(gains, the controller object they are for, file metadata or None)
+    from gains or a gains file: a file names its controller and settings
+    ([`jaxvs.io.gains_controller`][jaxvs.io.gains_controller]); parameters alone name theirs by their
+    class ([`jaxvs.control.controller_for_params`][jaxvs.control.registry.controller_for_params]). Both resolve through
+    the registry."""
     import jax
 
     from . import io
-    from .control import Gains, PBVSGains
+    from .control import Gains, controller_for_params, make_controller
 
     meta = None
     if isinstance(params, (str, Path)):
         try:
             gains, meta = io.load_gains(params), io.read_gains_file(params)
+            name, settings = io.gains_controller(meta)
         except (FileNotFoundError, ValueError) as exc:
             raise ValueError(f"params: {exc}") from exc
-        if meta.get("controller", "smc") == "smc" and "limits" not in meta and not allow_unlimited:
+        if isinstance(gains, Gains) and "limits" not in meta and not allow_unlimited:
             raise ValueError(f"params: {params} carries no command limits (its 'limits'): nothing bounds what its gains "
                              f"command; tune it with jaxvs tune, or pass allow_unlimited=True")
     else:
         gains = params
-    if isinstance(gains, PBVSGains):
-        kind = "pbvs"
-    elif isinstance(gains, Gains):
-        kind = "smc"
-    else:
-        raise ValueError(f"params must be jaxvs Gains, PBVSGains or a gains file's path, got {type(params).__name__}")
+        entry = controller_for_params(gains)
+        if entry is None:
+            raise ValueError(f"params must be a registered controller's parameters (Gains, PBVSGains, ...) or a gains "
+                             f"file's path, got {type(params).__name__}")
+        name, settings = entry.name, {}
     leaves = [np.asarray(v, np.float64) for v in jax.tree_util.tree_leaves(gains)]
     if not all(np.all(np.isfinite(v)) for v in leaves):
         raise ValueError("params: the gains hold non-finite values (a pytree operation skips the checks Gains(...) makes)")
-    if controller is not None and controller != kind:
-        raise ValueError(f"params: {'the file ' + str(params) if meta else 'these gains'} hold {kind.upper()} gains, "
-                         f"but the servo was asked for controller={controller!r}")
-    law = meta["law"] if meta and kind == "smc" else "implicit"
-    switch = meta["switch"] if meta and kind == "smc" else "sat"
-    return gains, law, switch, kind, meta
+    if controller is not None and controller != name:
+        raise ValueError(f"params: {'the file ' + str(params) if meta else 'these gains'} are for the controller "
+                         f"{name!r}, but the servo was asked for controller={controller!r}")
+    try:
+        return gains, make_controller(name, **settings), meta
+    except ValueError as exc:
+        raise ValueError(f"params: {exc}") from exc
 
 
 class Servo:
@@ -193,8 +197,8 @@ class Servo:
             the estimator, the desired pose, the IK and the stop rule from
             (default ``default_sim_config`` for this law, camera, target and robot).
         timeout: the command time-out [s] (default three nominal frame periods).
-        controller: "smc" or "pbvs" to insist on (a gains file of the other
-            kind is refused).
+        controller: a registered controller's name ("smc", "pbvs", ...) to
+            insist on (gains for another controller are refused).
         pixel_sigma: the feature noise [px] the estimator assumes (default
             0.5 px: the rendered discs' and ArUco corners' measured errors
             are 0.11 and ~0.3 px).
@@ -213,7 +217,7 @@ class Servo:
         from . import io
         from .sim import default_sim_config
 
-        self.gains, law, switch, kind, meta = _load_params(params, controller, allow_unlimited)
+        self.gains, law_controller, meta = _load_params(params, controller, allow_unlimited)
         if isinstance(camera, (str, Path)):
             try:
                 camera = io.load_camera(camera)
@@ -232,10 +236,7 @@ class Servo:
             estimator = default_estimator_config(camera=self.camera, points_obj=points, pixel_sigma=float(pixel_sigma))
             # The real arm is the servo and the latency: the frame step sends
             # the command it computes now (the stop condition stays).
-            if kind == "pbvs":
-                config = default_sim_config(controller="pbvs", estimator=estimator, arm="runtime", **extra)
-            else:
-                config = default_sim_config(law=law, switch=switch, estimator=estimator, arm="runtime", **extra)
+            config = default_sim_config(controller=law_controller, estimator=estimator, arm="runtime", **extra)
         elif robot is not None and robot is not config.robot:
             raise ValueError("robot: pass the robot or a config that has it, not both")
         self.config = config
@@ -365,7 +366,7 @@ class Servo:
         import jax
         import jax.numpy as jnp
 
-        from .sim.closed_loop import camera_twist
+        from .sim.posture import camera_twist
 
         t = _time("timestamp", timestamp)
         if self._last_t is not None and t <= self._last_t:

@@ -6,7 +6,7 @@ the frame timestamps [s], the detected marker pixels [px, the jaxvs camera's
 pixels] and their visibility, the joint positions read from the robot when
 the frame was taken [m, rad] and the joint-velocity command sent after it
 [m/s, rad/s]. ``jaxvs servo`` writes one (``servo_log.npz``) and
-[`jaxvs.sim.record_log`][jaxvs.sim.record.record_log] logs a simulated run into the same fields, units
+[`jaxvs.sim.record_log`][jaxvs.sim.simulated_log.record_log] logs a simulated run into the same fields, units
 and file. The file is a NumPy ``.npz`` (no pickles) with a JSON header
 (``schema`` ``jaxvs.servo_log``, ``schema_version``, the model camera, the
 target's marker points, the robot's name, the nominal frame period),
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io_util import atomic_savez
+from .files import atomic_savez
 
 __all__ = ["ServoLog", "LogRecorder", "STATUSES", "LOG_SCHEMA", "LOG_SCHEMA_VERSION", "LOG_COLUMNS", "MIN_LOG_FRAMES"]
 

@@ -28,12 +28,14 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 # programs compiled 25-45 % faster (measured on the closed loop: forward
 # 17.5-19.8 s -> 9.5-11.5 s, its float64 gradient 43 -> 33 s, 2 loaded
 # cores), and the suite is compile-bound. They round differently in the last
-# bits (tests compare against references and invariants with tolerances, and
-# programs they compare bit for bit run under the same flags); README's
-# numbers come from XLA's defaults, which jaxvs itself never changes. The
-# flag is probed once in a subprocess (an XLA that no longer knows it aborts
-# on an unknown flag) and inherited by the workers, kernels and CLI
-# subprocesses. JAXVS_TEST_XLA_DEFAULTS=1 keeps XLA's defaults.
+# bits (tests compare against references and invariants with tolerances
+# derived from the arithmetic, and programs they compare bit for bit run
+# under the same flags); README's numbers come from XLA's defaults, which
+# jaxvs itself never changes. The flag is probed once in a subprocess (an
+# XLA that no longer knows it aborts on an unknown flag) and inherited by
+# the workers, kernels and CLI subprocesses. JAXVS_TEST_XLA_DEFAULTS=1 keeps
+# XLA's defaults: CI runs the tests marked ``reference`` again that way
+# (.ci/run), so that the numerical references hold for the code users run.
 _LEGACY_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
 # And LLVM's backend at optimization level 0 for the session: the same
 # programs compile in about half the time (the 8-run closed loop of 2 s:
@@ -67,36 +69,6 @@ import hypothesis
 import pytest
 
 
-def _legacy_emitters_on() -> bool:
-    return _LEGACY_EMITTERS in os.environ.get("XLA_FLAGS", "").split()
-
-
-@pytest.hookimpl(tryfirst=True)
-def pytest_pyfunc_call(pyfuncitem):
-    """A test marked ``both_emitters`` checks a property that must not depend
-    on how XLA's CPU code rounds: besides running here, it runs in a pytest
-    subprocess with the other emitters (XLA's defaults under the session's
-    legacy emitters, and the legacy ones under XLA's defaults; the other
-    run compiles at XLA's default optimization level)."""
-    if pyfuncitem.get_closest_marker("both_emitters") is None or os.environ.get("JAXVS_TEST_OTHER_EMITTERS") == "1":
-        return None
-    import subprocess
-    import sys
-
-    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if f not in (_LEGACY_EMITTERS, _FAST_COMPILE)]
-    if not _legacy_emitters_on():
-        if not _probe_xla_flag(_LEGACY_EMITTERS):
-            return None  # an XLA without the legacy emitters: there is only one
-        flags.append(_LEGACY_EMITTERS)
-    env = dict(os.environ, XLA_FLAGS=" ".join(flags), JAXVS_TEST_XLA_DEFAULTS="1", JAXVS_TEST_OTHER_EMITTERS="1")
-    env.pop("PYTEST_XDIST_WORKER", None)
-    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-n", "0", pyfuncitem.nodeid],
-                         cwd=str(pyfuncitem.config.rootpath), env=env, capture_output=True, text=True)
-    if run.returncode != 0:
-        pytest.fail(f"{pyfuncitem.nodeid} with XLA_FLAGS={env['XLA_FLAGS']!r}:\n{run.stdout[-6000:]}\n{run.stderr[-2000:]}",
-                    pytrace=False)
-    return None  # and the test runs here too
-
 hypothesis.settings.register_profile("ci", deadline=None, max_examples=60, derandomize=True)
 hypothesis.settings.load_profile("ci")
 
@@ -118,23 +90,18 @@ def _release_compiled_programs():
     gc.collect()
 
 
-# Heaviest test files first. pytest-xdist (--dist loadfile) hands whole files
-# to the workers; by default it orders them by their number of tests, which
-# left the 6-minute notebooks and tuning files to start late on one worker
-# while the other one idled. With --no-loadscope-reorder (pyproject.toml)
-# it keeps the collection order, and this hook makes it longest first. Seconds of test time per file on the 2-core machine (pytest
-# --durations=0, with the legacy emitters); a file not listed goes after these, in its usual order.
-_FILE_SECONDS = {
-    "test_tuning.py": 560, "test_closed_loop.py": 450, "test_reliability.py": 270, "test_docs.py": 296,
-    "test_sharding.py": 131, "test_cascade.py": 85, "test_estimation.py": 55, "test_controllers.py": 86, "test_paper_law.py": 80,
-    "test_vision.py": 78, "test_real_camera.py": 73, "test_pytrees.py": 67, "test_robots.py": 61, "test_safe_stop.py": 60,
-    "test_cli.py": 60, "test_identify.py": 60, "test_limits.py": 57, "test_numerics.py": 51, "test_joint_margins.py": 41,
-    "test_gate.py": 37, "test_input_checks.py": 36,
-}
-
-
+# Files with slow tests first. pytest-xdist (--dist loadfile) hands whole
+# files to the workers; by default it orders them by their number of tests,
+# which left the long notebook and tuning files to start late on one worker
+# while the other idled. With --no-loadscope-reorder (pyproject.toml) it
+# keeps the collection order, and this hook puts the files with the most
+# tests marked ``slow`` first (the marks are the one record of what is
+# heavy: no timing table to keep).
 def pytest_collection_modifyitems(session, config, items):
-    items.sort(key=lambda item: -_FILE_SECONDS.get(item.path.name, 0))  # stable: a file's own order is kept
+    slow = {}
+    for item in items:
+        slow[item.path] = slow.get(item.path, 0) + (item.get_closest_marker("slow") is not None)
+    items.sort(key=lambda item: -slow[item.path])  # stable: a file's own order is kept
 
 
 # Where the suite's time goes (opt in: JAXVS_COMPILE_LOG=DIR): every XLA

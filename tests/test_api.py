@@ -1,5 +1,5 @@
-"""The package's shape: no module reaches into another's private names, and
-names moved between modules keep working at their old import paths."""
+"""The package's shape: no module reaches into another's private names, each
+name has one import path, and no import cycles."""
 
 import ast
 from pathlib import Path
@@ -53,24 +53,105 @@ def test_no_module_imports_another_modules_private_names():
     assert _private_imports(probe, "from .. import _pytree\nfrom .closed_loop import rollout\n") == []
 
 
-def test_moved_names_keep_their_old_import_paths():
-    from jaxvs import sim
-    from jaxvs.sim import closed_loop, sensor
+def _defined_names(path: Path) -> set:
+    """Names a module defines at its top level (functions, classes, assignments)."""
+    names = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            for target in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                names.update(n.id for n in ast.walk(target) if isinstance(n, ast.Name))
+    return names
 
-    assert closed_loop.Faults is sensor.Faults is sim.Faults
-    from jaxvs.sim import config, records
 
-    # The loop's settings and records moved out of closed_loop, which re-exports them.
-    assert closed_loop.SimConfig is config.SimConfig is sim.SimConfig
-    assert closed_loop.default_sim_config is config.default_sim_config and closed_loop.SENSING is config.SENSING
-    assert closed_loop.Trace is records.Trace and closed_loop.StepRecord is records.StepRecord
-    from jaxvs.control import smc
-    from jaxvs._validate import per_axis
+def _reexport_imports(sources: dict, modules: dict) -> list:
+    """Names taken from a module (not a package) of ``modules`` ({dotted
+    name: path}) that it does not define, in ``sources`` ({path: text}):
+    ``from M import name`` and ``alias.name`` on an imported ``M``. Each is
+    a second import path for a name another module owns."""
+    defined = {m: _defined_names(p) for m, p in modules.items()}
 
-    assert smc.AXES == ("x", "y", "z", "A", "B") and per_axis("beta", 0.5).shape == (5,)
-    from jaxvs import camera, cli
+    def foreign(module, name):
+        return (module in modules and modules[module].name != "__init__.py" and name not in defined[module]
+                and f"{module}.{name}" not in modules and not name.startswith("__"))
 
-    assert cli.PAPER_FRAME_RATE == camera.PAPER_FRAME_RATE and sim.default_sim_config().dt == 1.0 / camera.PAPER_FRAME_RATE
+    found = []
+    for f, text in sources.items():
+        parts = list(f.relative_to(ROOT).with_suffix("").parts)
+        package = parts[:-1]
+        tree = ast.parse(text)
+        aliases = {}  # local name -> module
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                aliases.update({a.asname: a.name for a in node.names if a.asname})
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    module = ".".join(package[:len(package) - node.level + 1] + ([node.module] if node.module else []))
+                else:
+                    module = node.module
+                for a in node.names:
+                    if f"{module}.{a.name}" in modules:
+                        aliases[a.asname or a.name] = f"{module}.{a.name}"
+                    elif foreign(module, a.name):
+                        found.append(f"{f.relative_to(ROOT)}:{node.lineno}: from {module} import {a.name}")
+        rebound = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store)}
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases
+                    and node.value.id not in rebound):
+                if foreign(aliases[node.value.id], node.attr):
+                    found.append(f"{f.relative_to(ROOT)}:{node.lineno}: {aliases[node.value.id]}.{node.attr}")
+    return sorted(set(found))
+
+
+def test_each_name_is_imported_from_the_module_that_defines_it():
+    """One import path per name: a module is imported from where it is
+    defined, or from its package (whose ``__init__`` re-exports the public
+    names); no module re-exports another module's names."""
+    modules = {}
+    for d in ("jaxvs", "tuning"):
+        for p in (ROOT / d).rglob("*.py"):
+            parts = list(p.relative_to(ROOT).with_suffix("").parts)
+            modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
+    sources = {p: p.read_text() for d in ("jaxvs", "tuning", "benchmarks", "tests") for p in sorted((ROOT / d).rglob("*.py"))}
+    found = _reexport_imports(sources, modules)
+    assert found == [], "\n".join(found)
+    # The check sees a second path when there is one (a module checked as if it were in jaxvs/sim; nothing is written).
+    probe = {ROOT / "jaxvs" / "sim" / "_probe.py": "from .closed_loop import SimConfig\nfrom .config import SimConfig\n"}
+    assert _reexport_imports(probe, modules) == ["jaxvs/sim/_probe.py:1: from jaxvs.sim.closed_loop import SimConfig"]
+
+
+def test_names_kept_for_old_import_paths_are_gone():
+    """Before 1.0 a rename leaves no alias behind (CHANGELOG says where each went)."""
+    import importlib
+
+    import pytest
+
+    import tuning
+    from jaxvs import cli
+    from jaxvs.sim import closed_loop
+
+    assert not {"SimConfig", "SimState", "Trace", "default_sim_config", "Faults", "SENSING", "CONTROLLERS"} & set(closed_loop.__all__)
+    for name in ("PAPER_TABLE2", "PAPER_TABLE3", "PAPER_FRAME_RATE", "MAX_RUNS", "_sim_config", "_SENSING_CHOICES"):
+        assert not hasattr(cli, name), f"jaxvs.cli.{name}"
+    for name in ("run_tune", "check_out", "TRAIN_MISMATCH", "NO_MISMATCH"):
+        assert not hasattr(tuning, name), f"tuning.{name}"
+    for gone in ("jaxvs._lazy", "jaxvs._io_util", "jaxvs._progress", "jaxvs.reports", "jaxvs.sim.record", "jaxvs.sim.limits",
+                 "jaxvs.control.limits", "jaxvs.vision.calibrate", "jaxvs.vision.calibration", "tuning._cli"):
+        with pytest.raises(ModuleNotFoundError):
+            importlib.import_module(gone)
+
+
+def test_tuning_uses_only_public_jaxvs_names():
+    """tuning builds on jaxvs as a user would: no ``jaxvs._*`` module and no private name."""
+    found = []
+    for p in sorted((ROOT / "tuning").rglob("*.py")):
+        for node in ast.walk(ast.parse(p.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else [])
+            found += [f"{p.relative_to(ROOT)}:{node.lineno}: {n}" for n in names
+                      if n.split(".")[0] == "jaxvs" and any(part.startswith("_") for part in n.split("."))]
+    assert found == [], "\n".join(found)
 
 
 def _import_graph(sources: dict) -> dict:
@@ -149,23 +230,43 @@ def test_importing_jaxvs_sim_loads_no_plotting():
     import sys
 
     code = ("import sys, jaxvs.sim, jaxvs.sim.compare, jaxvs.sim.robustness; "
-            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib' or m in ('jaxvs.reports', 'jaxvs.plots')))")
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib' or m in ('jaxvs.tables', 'jaxvs.plots')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT).stdout
     assert out.strip() == "[]", out
-    # The report functions moved to jaxvs.reports stay importable from their old modules.
-    from jaxvs import reports
+    # The formatting and plotting live in jaxvs.tables and jaxvs.plots only (no names kept where they were).
     from jaxvs.sim import compare, robustness
 
-    assert compare.format_comparison is reports.format_comparison and robustness.plot_robustness is reports.plot_robustness
-    with __import__("pytest").raises(AttributeError):
-        compare.no_such_name
+    for module, name in ((compare, "format_comparison"), (compare, "plot_comparison"), (robustness, "format_robustness"),
+                         (robustness, "plot_robustness")):
+        assert not hasattr(module, name), f"{module.__name__}.{name}"
 
 
 def test_nothing_outside_tuning_imports_its_private_modules():
     found = []
-    for d in ("jaxvs", "benchmarks", "notebooks"):
-        for p in sorted((ROOT / d).rglob("*.py")) + sorted((ROOT / d).rglob("*.ipynb")):
+    for d in ("jaxvs", "benchmarks", "notebooks", "tests", "docs"):
+        for p in sorted((ROOT / d).rglob("*.py")) + sorted((ROOT / d).rglob("*.ipynb")) + sorted((ROOT / d).rglob("*.md")):
+            if p == Path(__file__).resolve():
+                continue  # this file names them to check they are gone
             for i, line in enumerate(p.read_text().splitlines(), 1):
                 if "tuning._" in line and ("import" in line or "tuning._" in line.split("#")[0]):
                     found.append(f"{p.relative_to(ROOT)}:{i}: {line.strip()[:100]}")
     assert found == [], "\n".join(found)
+
+
+def _marked(node, name: str) -> bool:
+    return any(isinstance(d, (ast.Attribute, ast.Call)) and name in ast.unparse(d) for d in node.decorator_list)
+
+
+def test_every_test_file_has_a_test_that_is_not_slow():
+    """`pytest -m "not slow"` (the inner loop) runs something of every file."""
+    files = sorted((ROOT / "tests").glob("test_*.py"))
+    assert len(files) > 20
+    only_slow = []
+    for p in files:
+        tree = ast.parse(p.read_text())
+        module_slow = any(isinstance(n, ast.Assign) and any(getattr(t, "id", "") == "pytestmark" for t in n.targets)
+                          and "slow" in ast.unparse(n.value) for n in tree.body)
+        tests = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name.startswith("test_")]
+        if module_slow or not tests or all(_marked(t, "mark.slow") for t in tests):
+            only_slow.append(p.name)
+    assert only_slow == [], only_slow

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from jaxvs import cli, io
+from jaxvs.cli._common import sim_config_of
 from jaxvs.control import Gains, paper_gains
 
 
@@ -55,7 +56,7 @@ def test_bench_writes_results_and_plot_on_cpu(tmp_path, capsys):
 
 def test_simulate_writes_trace_metrics_and_figures(tmp_path, capsys):
     out = tmp_path / "sim"
-    assert cli.main(["simulate", "--scenario", "exp1", "--law", "sat", "--duration", "2", "--out", str(out)]) == 0
+    assert cli.main(["simulate", "--scenario", "exp1", "--switch", "sat", "--duration", "2", "--out", str(out)]) == 0
     for name in ("trace.npz", "metrics.json", "surface_control_vdot.png", "pose.png"):
         assert (out / name).stat().st_size > 0
     trace = np.load(out / "trace.npz", allow_pickle=False)
@@ -139,19 +140,18 @@ def test_cli_sim_config_follows_the_sensing_preset():
     from jaxvs.sim import SENSING
 
     for sensing in (None, "ideal"):
-        cfg = cli._sim_config("sat", None, None, paper_camera(), sensing=sensing)
+        cfg = sim_config_of("smc", {"switch": "sat"}, None, paper_camera(), sensing=sensing)
         preset = SENSING[sensing or "paper"]
         assert float(cfg.pixel_sigma) == preset.pixel_sigma
         assert float(cfg.estimator.pixel_sigma) == preset.assumed_pixel_sigma
 
 
 def test_sensing_flag_names_the_presets():
-    from jaxvs.sim import SENSING
+    from jaxvs.names import ARM_PRESETS, SENSING_PRESETS
+    from jaxvs.sim import ARMS, SENSING
 
-    from jaxvs.sim import ARMS
-
-    assert cli._SENSING_CHOICES == tuple(SENSING)
-    assert cli._ARM_CHOICES == tuple(ARMS)
+    assert SENSING_PRESETS == tuple(SENSING)
+    assert ARM_PRESETS == tuple(ARMS)
     parser = cli.build_parser()
     for command in ("simulate", "evaluate", "reproduce", "tune"):
         assert parser.parse_args([command, "--sensing", "ideal"]).sensing == "ideal"
@@ -195,7 +195,7 @@ def test_progress_bar_uses_the_widget_only_with_ipywidgets(monkeypatch):
     import tqdm.auto
     import tqdm.std
 
-    from jaxvs._progress import progress_bar
+    from jaxvs.progress import progress_bar
 
     monkeypatch.setitem(sys.modules, "ipywidgets", None)  # not installed: import raises ImportError
     bar = progress_bar(range(3), disable=True)
@@ -209,10 +209,10 @@ def test_progress_bar_uses_the_widget_only_with_ipywidgets(monkeypatch):
     bar.close()
 
 
-def test_flags_are_named_as_the_api_and_old_flags_still_work(capsys):
-    """--law is the API's law= (the form), --switch the API's switch=; the old
-    --law sign|sat and --form keep working; two flags for one setting that
-    disagree, and flags a mode ignores, are errors naming them."""
+def test_flags_are_named_as_the_api(capsys):
+    """--law is the API's law=, --switch the API's switch=; the old --law
+    sign|sat and --form are gone; a law for a controller that has none, and
+    flags a mode ignores, are errors naming them."""
     parser = cli.build_parser()
 
     def parsed(*argv):
@@ -221,23 +221,22 @@ def test_flags_are_named_as_the_api_and_old_flags_still_work(capsys):
         return args
 
     a = parsed("simulate", "--law", "explicit", "--switch", "sign")
-    assert (a.form, a.switch, a.scenario) == ("explicit", "sign", "exp1")
-    a = parsed("simulate", "--law", "sign", "--form", "explicit")  # the old spelling of the same run
-    assert (a.form, a.switch) == ("explicit", "sign")
+    assert (a.law, a.switch, a.scenario) == ("explicit", "sign", "exp1")
     assert parsed("evaluate").scenario == "random"  # a Monte Carlo over random trajectories by default
     assert parsed("evaluate", "--scenario", "exp1").scenario == "exp1"
-    assert parsed("reproduce").form == "implicit" and parsed("reproduce", "--law", "explicit").form == "explicit"
-    assert parsed("simulate", "--law", "paper").form == "paper"  # the paper's law on the paper's arm
+    assert parsed("reproduce").law == "implicit" and parsed("reproduce", "--law", "explicit").law == "explicit"
+    assert parsed("simulate", "--law", "paper").law == "paper"  # the paper's law on the paper's arm
     # The API's names, all of them: every law and every switch.
     from jaxvs.control import LAWS, SWITCHES
 
-    assert [parsed("simulate", "--law", law).form for law in LAWS] == list(LAWS)
+    assert [parsed("simulate", "--law", law).law for law in LAWS] == list(LAWS)
     assert [parsed("evaluate", "--switch", sw).switch for sw in SWITCHES] == list(SWITCHES)
     assert "explicit-relative" in cli.build_parser()._subparsers._group_actions[0].choices["simulate"].format_help()
-    for argv, match in ((["evaluate", "--switch", "sat", "--law", "sign"], "--law sign: conflicts with --switch sat"),
-                        (["simulate", "--form", "explicit", "--law", "implicit"], "--law implicit: conflicts with --form explicit"),
-                        (["evaluate", "--law", "tanh"], "choose one of implicit, explicit, explicit-relative, law2, paper"),
-                        (["reproduce", "--law", "sat"], "choose one of implicit, explicit, explicit-relative, law2, paper")):
+    # (argparse quotes the choices on Python 3.11, not on 3.13: the match leaves quotes out)
+    for argv, match in ((["evaluate", "--law", "sign"], "argument --law: invalid choice"),
+                        (["simulate", "--form", "explicit"], "unrecognized arguments: --form"),
+                        (["evaluate", "--law", "tanh"], "argument --law: invalid choice"),
+                        (["reproduce", "--law", "sat"], "explicit-relative")):
         with pytest.raises(SystemExit) as exc:  # argparse's exit, status 2, one line
             cli.main(argv)
         assert exc.value.code == 2 and match in capsys.readouterr().err

@@ -9,6 +9,8 @@ from jaxvs import control as C
 from jaxvs import sim
 from jaxvs.sim import metrics as M
 from jaxvs.sim import scenarios as S
+from jaxvs.sim.posture import DESIRED_POSE
+from jaxvs import tables
 
 SCALE = M.REPORT_SCALE
 DT = 1.0 / 30.0
@@ -54,7 +56,7 @@ def test_metrics_match_their_numpy_definitions(run):
     g = C.paper_gains("sat")
     for law in ("implicit", "explicit"):
         tr = run(g, sim.default_sim_config(law=law), S.exp1(5.0), jax.random.key(0))
-        ours = jax.device_get(M.run_metrics(tr, g, DT, C.PAPER_SURFACE_SCALE))
+        ours = jax.device_get(M.run_metrics(tr, g, DT, controller=C.SMC()))
         ref = _numpy_metrics(tr, g, DT, C.PAPER_SURFACE_SCALE)
         for name, value in ref.items():
             np.testing.assert_allclose(ours[name], value, rtol=2e-5, atol=1e-6, err_msg=f"{law} {name}")
@@ -67,7 +69,7 @@ def test_exp1_sat_converges_and_reports_settling(run):
     g = C.paper_gains("sat")
     tr = run(g, sim.default_sim_config(), traj, jax.random.key(0))
     final = _final(tr)
-    m = M.run_metrics(tr, g, DT, C.PAPER_SURFACE_SCALE)
+    m = M.run_metrics(tr, g, DT, controller=C.SMC())
     print("Exp. I sat (implicit): final |e| [cm, deg]", np.round(final, 3), "settling [s]", np.round(np.asarray(m["settling_time"]), 2))
     assert np.all(final[:3] < 0.5) and final[3] < 1.5 and final[4] < 2.0
     assert np.all(np.asarray(tr.measured))
@@ -151,7 +153,7 @@ def test_evaluate_batch_equals_single_rollouts_and_compiles_once():
         trajs = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), trajs)
         keys = jax.random.split(jax.random.key(3), n)
         g = C.paper_gains("sat")
-        cfg = sim.default_sim_config(desired_pose=S.DESIRED_POSE)
+        cfg = sim.default_sim_config(desired_pose=DESIRED_POSE)
         before = sim.monte_carlo.trace_count()
         res = sim.evaluate(g, cfg, trajs, keys)
         res2 = sim.evaluate(g, cfg, trajs, jax.random.split(jax.random.key(4), n))
@@ -166,7 +168,7 @@ def test_evaluate_batch_equals_single_rollouts_and_compiles_once():
         for name in M.METRIC_NAMES + ("finite", "diverged", "target_lost", "frames_lost"):
             np.testing.assert_allclose(chunked.per_run[name], res.per_run[name], rtol=1e-7, atol=1e-9, err_msg=name)
         assert not np.allclose(res.per_run["rms_error"], res2.per_run["rms_error"])  # other seeds, other noise
-        single = jax.jit(lambda t, k: M.run_metrics(sim.rollout(g, cfg, t, k), g, DT, C.PAPER_SURFACE_SCALE))
+        single = jax.jit(lambda t, k: M.run_metrics(sim.rollout(g, cfg, t, k), g, DT, controller=cfg.controller))
         for i in range(0, n, 9):
             one = single(jax.tree_util.tree_map(lambda x: x[i], trajs), keys[i])
             # evaluate accumulates the metrics in the scan; run_metrics works on
@@ -274,7 +276,7 @@ def test_comparison_comes_from_runs_with_the_same_seeds():
         assert res[name]["rms_position_cm"] == pytest.approx(np.mean(np.linalg.norm(rms[:, :3], axis=-1)), rel=1e-4)
         assert res[name]["chattering"] == pytest.approx(np.mean(np.abs(np.diff(u, axis=1)).sum((1, 2))), rel=1e-4)
     assert res["SMC (Table 1)"]["rms_position_cm"] != res["PBVS (0.5)"]["rms_position_cm"]
-    text = K.format_comparison({"random": res})
+    text = tables.format_comparison({"random": res})
     assert "PBVS (4/0.4/30)" in text and "same seeds" in text
 
 
@@ -362,7 +364,7 @@ def test_robustness_report_runs_each_level_on_the_same_runs():
         assert r["n_runs"] == 2 and 0.0 <= r["success_rate"] <= 1.0 and np.isfinite(r["rms_position_cm"])
         assert 0.0 <= r["lyapunov_violation"] <= 1.0
     assert levels["10%"]["Table 1"]["rms_position_cm"] != levels["0%"]["Table 1"]["rms_position_cm"]
-    assert "outliers" in R.format_robustness(rep)
+    assert "outliers" in tables.format_robustness(rep)
     with pytest.raises(ValueError, match="unknown faults"):
         R.robustness_report({"Table 1": C.paper_gains("sat")}, sim.default_sim_config(), faults=["gremlins"])
 
@@ -417,7 +419,7 @@ def test_loop_and_estimator_trace_every_matmul_at_full_float32_precision():
     assert len(unwrapped) == len(dots) and any(d != highest for d in unwrapped)
 
 
-@pytest.mark.both_emitters
+@pytest.mark.reference
 def test_filter_told_the_measured_small_pixel_noise_stays_finite_in_float32():
     """An estimator told 0.12 px (the measured extraction error) in float32:
     the UKO posterior is ~1e-7 of its broad prior. The covariance form's
@@ -425,7 +427,7 @@ def test_filter_told_the_measured_small_pixel_noise_stays_finite_in_float32():
     them finite under XLA's default CPU code only (with the legacy emitters
     run 3 jumped 22 mm / 14 deg at frame 27 and was NaN from frame 35). The
     information-form update (jaxvs.estimation.uko) keeps every run finite
-    under either: this runs with both CPU emitters (tests/conftest.py). A
+    under either: CI runs it under both CPU emitters (.ci/run). A
     UKO pass this confident sometimes ends unconverged: the frame gate
     refuses such a pass instead of fusing it."""
     from jaxvs.estimation import default_estimator_config

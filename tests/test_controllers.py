@@ -173,8 +173,18 @@ def test_objects_that_are_not_controllers_are_refused():
         def surface(self, params, e, e_dot):
             return e_dot + e
 
-    with pytest.raises(ValueError, match="defines surface.. but not boundary_layer, lyapunov_bound"):
+    with pytest.raises(ValueError, match="has a sliding surface but does not define boundary_layer, lyapunov_bound"):
         sim.default_sim_config(controller=SurfaceOnly())
+
+    @dataclasses.dataclass(frozen=True)
+    class Pre(PDFeedforward):  # has_surface without surface: no longer given the paper's surface
+        name = "pre-surface"
+        has_surface = True
+
+    with pytest.raises(ValueError, match="does not define surface, boundary_layer, lyapunov_bound"):
+        sim.default_sim_config(controller=Pre())
+    with pytest.raises(ValueError, match="must be a controller object.*default_sim_config.controller=name"):
+        sim.SimConfig(estimator=sim.default_sim_config().estimator, controller="pbvs")
 
 
 def test_a_users_sliding_surface_drives_the_trace_metrics_summaries_and_tuning():

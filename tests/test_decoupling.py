@@ -11,6 +11,7 @@ from jaxvs import sim
 from jaxvs.robot import IKConfig, forward_kinematics, ik_step, rv2aj
 from jaxvs.robot import kinematics as K
 from jaxvs.sim import scenarios as S
+from jaxvs.sim.posture import DESIRED_POSE
 
 DT = 1.0 / 30.0
 #: Unit command per task axis, scaled below the joint speed limits [m/s | rad/s].
@@ -148,7 +149,7 @@ def test_circling_target_is_tracked_as_well_on_y_as_on_x():
     stays below 1 deg."""
     n = 300
     t = np.arange(n) * DT
-    rel = np.tile(S.DESIRED_POSE, (n, 1))
+    rel = np.tile(DESIRED_POSE, (n, 1))
     rel[:, 0] += 0.03 * (np.cos(0.6 * t) - 1.0)
     rel[:, 1] += 0.03 * np.sin(0.6 * t)
     rel[:, 3] += 0.05 * t

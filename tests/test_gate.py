@@ -15,10 +15,12 @@ from jaxvs import camera as cam
 from jaxvs.control import paper_gains
 from jaxvs.estimation import default_estimator_config
 from jaxvs.estimation import gate as G
-from jaxvs.runtime import STATUSES, Servo
+from jaxvs.runtime import Servo
+from jaxvs.servo_log import STATUSES
 from jaxvs.sim import closed_loop as cl
 from jaxvs.sim import scenarios
 from jaxvs.sim.sensor import Faults
+from jaxvs.sim.config import SENSING, default_sim_config
 
 GATE = G.FrameGate()
 CAMERA = cam.paper_camera()
@@ -110,8 +112,8 @@ def loop():
 
 
 def _configs(faults, gate=GATE, **kw):
-    est = default_estimator_config(pixel_sigma=cl.SENSING["paper"].assumed_pixel_sigma, frame_gate=gate)
-    one = cl.default_sim_config(estimator=est, **kw)
+    est = default_estimator_config(pixel_sigma=SENSING["paper"].assumed_pixel_sigma, frame_gate=gate)
+    one = default_sim_config(estimator=est, **kw)
     return jax.tree_util.tree_map(lambda *x: np.stack(x), *[cl.with_faults(one, f) for f in faults])
 
 

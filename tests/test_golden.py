@@ -31,6 +31,7 @@ from jaxvs import control as C
 from jaxvs import sim
 from jaxvs.sim import scenarios as S
 from jaxvs.sim.mismatch import TEST_MISMATCH
+from jaxvs.camera import PAPER_FRAME_RATE
 
 GOLDEN = Path(__file__).parent / "golden" / "loop.json"
 METRICS = ("rms_error", "final_error", "settling_time", "chattering", "peak_velocity", "frames_lost",
@@ -39,7 +40,7 @@ DURATION = 2.5
 
 
 def _golden_runs():
-    n = int(round(DURATION * S.PAPER_FRAME_RATE))
+    n = int(round(DURATION * PAPER_FRAME_RATE))
     random = S.random_smooth_batch(jax.random.split(jax.random.key(11), 5), n)
     exp1 = S.exp1(DURATION)
     trajs = jax.tree_util.tree_map(lambda a, b: np.concatenate([np.asarray(a)[None], np.asarray(b)]), exp1, random)

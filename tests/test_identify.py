@@ -14,7 +14,7 @@ import jaxvs.sim as sim
 from jaxvs import cli
 from jaxvs.control import paper_gains
 from jaxvs.identify import IdentificationError, IdentifiedModel, Parameter, identify
-from jaxvs.runtime import ServoLog
+from jaxvs.servo_log import ServoLog
 from jaxvs.sim.mismatch import TRAIN_MISMATCH, Mismatch
 
 #: The test's cell: focal -1.5 %, hand-eye (-1.5, 2, 1) mm and (-0.6, 0.7, -1.2) deg, two frames of latency beyond the

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from cli_checks import TINY, one_line_error as _one_line_error, tiny_config as _config
 from jaxvs import cli, io
 from jaxvs import control as C
-from jaxvs._io_util import MAX_JSON_DEPTH, read_json
+from jaxvs.files import MAX_JSON_DEPTH, read_json
 
 
 # ---------------------------------------------------------------- files and flags

@@ -10,6 +10,8 @@ from jaxvs.control import paper_gains
 from jaxvs.robot import forward_kinematics, rv2aj
 from jaxvs.robot.description import RV2AJ
 from jaxvs.sim import closed_loop as cl, scenarios as sc, workspace
+from jaxvs.sim.config import default_sim_config
+from jaxvs.sim.posture import DESIRED_POSE, joint_margin
 
 LO, HI = np.asarray(RV2AJ.lower), np.asarray(RV2AJ.upper)
 
@@ -29,7 +31,7 @@ def long_runs():
     circles = sc.stack([sc.circle(radius=0.025), sc.circle(radius=0.03)])
     trajs = sc.stack([jax.tree_util.tree_map(lambda x: x[i], random) for i in range(64)]
                      + [jax.tree_util.tree_map(lambda x: x[i], circles) for i in range(2)])
-    cfg = cl.default_sim_config(law="paper", switch="sat", sensing="paper")
+    cfg = default_sim_config(law="paper", switch="sat", sensing="paper")
     run = jax.jit(jax.vmap(lambda t, k: cl.rollout(paper_gains("sat"), cfg, t, k)))
     return run(trajs, jax.random.split(jax.random.key(1), 66))
 
@@ -80,7 +82,7 @@ def test_random_scenarios_are_scaled_into_reach_with_the_margin():
         from jaxvs import geometry
 
         T = np.asarray(geometry.pose_to_transform(np.asarray(traj.world_poses, np.float64).reshape(-1, 6)))
-        return np.asarray(geometry.transform_to_pose(np.linalg.inv(T_wc) @ T)).reshape(len(keys), n, 6) - sc.DESIRED_POSE
+        return np.asarray(geometry.transform_to_pose(np.linalg.inv(T_wc) @ T)).reshape(len(keys), n, 6) - DESIRED_POSE
 
     m_free, m_kept = rel(free), rel(kept)
     big = np.abs(m_free).max(axis=(1, 2)) > 1e-3
@@ -92,7 +94,7 @@ def test_random_scenarios_are_scaled_into_reach_with_the_margin():
     # waypoints), and the next larger one does not.
     seg_end = np.array([0, 90])  # the start, and waypoint 0 (reached at (0 + 1.5) * 2 s); later ones fall after the run
     for i in np.flatnonzero(scale < 1)[:3]:
-        margin, _ = workspace.joint_margin(sc.DESIRED_POSE + m_kept[i, seg_end])
+        margin, _ = joint_margin(DESIRED_POSE + m_kept[i, seg_end])
         assert np.asarray(margin).min() >= workspace.REACH_MARGIN - np.deg2rad(1.0)
     with pytest.raises(ValueError, match="reach_margin"):
         sc.random_smooth_batch(keys, n, reach_margin=-0.1)

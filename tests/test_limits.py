@@ -18,6 +18,7 @@ from jaxvs.robot import ik_step
 from jaxvs.sim import scenarios as S
 from jaxvs.sim.mismatch import TEST_MISMATCH, TRAIN_MISMATCH, Mismatch
 from tuning import TuneConfig, gain_limits, load_tune_config
+from jaxvs.sim.posture import DESIRED_POSE
 
 LIMITS = sim.command_limits()
 raw5 = st.lists(st.floats(-30.0, 30.0, allow_nan=False), min_size=5, max_size=5)
@@ -98,7 +99,7 @@ def test_robot_limit_is_where_the_ik_starts_scaling_and_camera_limit_matches_ope
     # project the markers with OpenCV before and after: 1/20 of 20 px.
     cam = cfg.estimator.camera
     K = np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1]], float)
-    T = np.asarray(geometry.pose_to_transform(jnp.asarray(S.DESIRED_POSE, jnp.float32)), float)
+    T = np.asarray(geometry.pose_to_transform(jnp.asarray(DESIRED_POSE, jnp.float32)), float)
     P = (T[:3, :3] @ np.asarray(cfg.estimator.points_obj, float).T).T + T[:3, 3]
     rows = (0, 1, 2, 5, 4)
     for i in range(5):

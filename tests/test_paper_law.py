@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 
 from jaxvs.control import Gains, paper_gains
-from jaxvs.control.limits import GainLimits, discrete_rho_max
+from jaxvs.control import GainLimits, discrete_rho_max
 from jaxvs.control.lyapunov import discrete_loop_gain, discrete_margin
 from jaxvs.robot.description import RV2AJ
 from jaxvs.sim import Faults, Mismatch, actuator, closed_loop as cl, scenarios as sc
+from jaxvs.sim.config import MAX_LATENCY, default_sim_config
+from jaxvs.sim.posture import DESIRED_POSE
 
 REPORT = np.array([100.0, 100.0, 100.0, 180 / np.pi, 180 / np.pi])
 
@@ -27,32 +29,33 @@ def _rollouts(config, gains, traj, seeds):
 
 def test_every_law_runs_on_the_paper_arm_unless_asked():
     for law in ("paper", "implicit", "explicit"):
-        cfg = cl.default_sim_config(law=law)
+        cfg = default_sim_config(law=law)
         assert cfg.servo_time_constant == actuator.SERVO_TIME_CONSTANT > 0
         assert cfg.latency == actuator.DEFAULT_LATENCY == 1
         assert cfg.stop_band == actuator.STOP_BAND
-    assert cl.default_sim_config(controller="pbvs").stop_band == actuator.STOP_BAND
+    assert default_sim_config(controller="pbvs").stop_band == actuator.STOP_BAND
     # "implicit" and "paper" are the same loop but for the law's name.
     from jaxvs.control.smc import IMPLICIT_LAWS
 
-    a, b = cl.default_sim_config(law="implicit"), cl.default_sim_config(law="paper")
+    a, b = default_sim_config(law="implicit"), default_sim_config(law="paper")
     assert {"implicit", "paper"} <= set(IMPLICIT_LAWS)  # one solver
     fields = ("servo_time_constant", "acceleration_time", "latency", "stop_band", "stop_release", "stop_filter", "ik", "robot")
     assert all(getattr(a, f) == getattr(b, f) for f in fields)
-    assert (a.smc.switch, a.smc.surface_scale, a.smc.velocity_limit) == (b.smc.switch, b.smc.surface_scale, b.smc.velocity_limit)
+    ca, cb = a.controller.config, b.controller.config
+    assert (ca.switch, ca.surface_scale, ca.velocity_limit) == (cb.switch, cb.surface_scale, cb.velocity_limit)
     # The ideal arm on request: SimConfig's own defaults.
-    ideal = cl.default_sim_config(law="implicit", arm="ideal")
+    ideal = default_sim_config(law="implicit", arm="ideal")
     assert (ideal.servo_time_constant, ideal.acceleration_time, ideal.latency, ideal.stop_band) == (0.0, 0.0, 0, None)
     # An explicit keyword wins over the arm's value.
-    assert cl.default_sim_config(law="paper", latency=2).latency == 2
+    assert default_sim_config(law="paper", latency=2).latency == 2
     with pytest.raises(ValueError, match="arm"):
-        cl.default_sim_config(arm="perfect")
+        default_sim_config(arm="perfect")
 
 
 def test_paper_law_exp1_converges_and_stays():
     """Exp. I, Table-1 sat gains, paper sensing: every axis ends inside
     0.5 cm / 1.5 deg (A) / 2 deg (B) and stays there."""
-    cfg = cl.default_sim_config(law="paper", switch="sat", sensing="paper")
+    cfg = default_sim_config(law="paper", switch="sat", sensing="paper")
     tr = _rollouts(cfg, paper_gains("sat"), sc.exp1(), 2)
     es = np.abs(np.asarray(tr.e_true, np.float64)) * REPORT
     tol = np.array([0.5, 0.5, 0.5, 1.5, 2.0])
@@ -67,7 +70,7 @@ def test_paper_law_exp1_converges_and_stays():
 def test_paper_law_exp2_tracks_every_move():
     """Exp. II: no loss (safe stop in <= 3 % of frames) and each move's axis
     back within 1 cm / 3 deg within 5 s of the move's start."""
-    cfg = cl.default_sim_config(law="paper", switch="sat", sensing="paper")
+    cfg = default_sim_config(law="paper", switch="sat", sensing="paper")
     tr = _rollouts(cfg, paper_gains("sat"), sc.exp2(jax.random.key(1)), 2)
     assert float(np.asarray(tr.stopped).mean()) <= 0.03
     es = np.abs(np.asarray(tr.e_true, np.float64)) * REPORT
@@ -97,11 +100,11 @@ def test_stop_condition_holds_the_arm_at_rest(law):
     if law == "pbvs":
         from jaxvs.control import VISP_ADAPTIVE
 
-        cfg, gains = cl.default_sim_config(controller="pbvs", sensing="paper"), VISP_ADAPTIVE
+        cfg, gains = default_sim_config(controller="pbvs", sensing="paper"), VISP_ADAPTIVE
     else:
-        cfg, gains = cl.default_sim_config(law=law, switch="sat", sensing="paper"), paper_gains("sat")
+        cfg, gains = default_sim_config(law=law, switch="sat", sensing="paper"), paper_gains("sat")
     # 5 s, 2 seeds: Exp. I's program (the trajectory is data), compiled once for both.
-    traj = sc.static(sc.DESIRED_POSE + np.array([0.002, 0.001, 0.001, 0.005, 0.005, 0.0]), sc.exp1().n_steps)
+    traj = sc.static(DESIRED_POSE + np.array([0.002, 0.001, 0.001, 0.005, 0.005, 0.0]), sc.exp1().n_steps)
     tr = _rollouts(cfg, gains, traj, 2)
     qdot = np.rad2deg(np.asarray(tr.qdot, np.float64)[:, 60:, 1:])
     rms = np.sqrt((qdot**2).mean(axis=1))
@@ -113,7 +116,7 @@ def test_stop_condition_holds_the_arm_at_rest(law):
     # The metrics count the holds.
     from jaxvs.sim.metrics import run_metrics
 
-    m = run_metrics(jax.tree_util.tree_map(lambda x: x[0], tr), gains, cfg.dt, cfg.smc.surface_scale)
+    m = run_metrics(jax.tree_util.tree_map(lambda x: x[0], tr), gains, cfg.dt, controller=cfg.controller)
     assert np.all(np.asarray(m["held_fraction"]) > 0.5)
 
 
@@ -171,7 +174,7 @@ def test_discrete_condition_predicts_the_delayed_servo_loop():
     noise) converges at 0.8 x rho_max and keeps oscillating at 1.25 x,
     where rho_max with a 50 ms servo and no latency is 3.1x the ideal arm's 2."""
     tau = 0.05
-    cfg = cl.default_sim_config(law="explicit", switch="sat", pixel_sigma=0.0, arm="ideal", servo_time_constant=tau)
+    cfg = default_sim_config(law="explicit", switch="sat", pixel_sigma=0.0, arm="ideal", servo_time_constant=tau)
     rho_max = discrete_rho_max(0, tau / cfg.dt)
     assert rho_max > 2.0
     eps = 0.2  # cm/s: in the layer for |e| < 2 mm
@@ -183,7 +186,7 @@ def test_discrete_condition_predicts_the_delayed_servo_loop():
     assert margin[0] > 0 > margin[1]
     np.testing.assert_allclose(np.asarray(discrete_loop_gain(gains[0], cfg.dt, "explicit"))[0], 0.8 * rho_max, rtol=1e-6)
     stacked = jax.tree_util.tree_map(lambda *x: np.stack(x), *gains)
-    traj = sc.static(sc.DESIRED_POSE + np.array([0.0015, 0, 0, 0, 0, 0]), 150)
+    traj = sc.static(DESIRED_POSE + np.array([0.0015, 0, 0, 0, 0, 0]), 150)
     tr = jax.jit(jax.vmap(lambda g: cl.rollout(g, cfg, traj, jax.random.key(0))))(stacked)
     tail = np.abs(np.asarray(tr.e_true, np.float64)[:, -30:, 0]).max(axis=1)
     assert tail[0] < 1e-4, tail  # stable: converged
@@ -214,11 +217,11 @@ def test_servo_lag_is_a_mismatch_range():
     (dict(stop_band=(0.003, 0.003)), "stop_band"),
     (dict(stop_band=actuator.STOP_BAND, stop_release=0.5), "stop_release"),
     (dict(stop_filter=-0.1), "stop_filter"),
-    (dict(latency=cl.MAX_LATENCY + 1), "latency"),
+    (dict(latency=MAX_LATENCY + 1), "latency"),
 ])
 def test_bad_arm_settings_name_the_argument(kwargs, name):
     with pytest.raises(ValueError, match=name):
-        cl.default_sim_config(**kwargs)
+        default_sim_config(**kwargs)
 
 
 def test_bad_servo_lag_fault_names_the_field():
@@ -233,7 +236,7 @@ def test_tuning_the_paper_law_keeps_the_condition_of_its_arm():
     keeps the 30 Hz condition of that arm's latency and servo lag; with
     arm="ideal" the set is the ideal arm's."""
     from tuning import TuneConfig
-    from tuning._tune import gain_limits
+    from tuning import gain_limits
 
     paper, _ = gain_limits(TuneConfig(law="paper", beta_max=(0.5,) * 5))
     assert (paper.latency, paper.servo_time_constant) == (actuator.DEFAULT_LATENCY, actuator.SERVO_TIME_CONSTANT)
@@ -252,7 +255,7 @@ def test_the_runtime_runs_the_paper_law_with_its_stop_condition_and_no_simulated
 
     path = io.save_gains(tmp_path / "paper.json", paper_gains("sat"), switch="sat", law="paper")
     servo = Servo(path, allow_unlimited=True)
-    assert servo.config.smc.law == "paper" and servo.config.stop_band == actuator.STOP_BAND
+    assert servo.config.controller.config.law == "paper" and servo.config.stop_band == actuator.STOP_BAND
     assert (servo.config.latency, servo.config.servo_time_constant, servo.config.acceleration_time) == (0, 0.0, 0.0)
 
 
@@ -260,7 +263,7 @@ def test_the_arm_and_a_servo_lag_range_change_the_tune_hash():
     """A tuning run's record names its model: the arm and the servo-lag
     range are in the config hash, and a bad arm name is refused."""
     from tuning import TuneConfig
-    from tuning._tune import config_hash
+    from tuning import config_hash
 
     base = config_hash(TuneConfig())
     assert config_hash(TuneConfig(arm="ideal")) != base

@@ -84,7 +84,7 @@ def x64_runs():
         ev_batch = sim.evaluate(_stack(*gains), cfg, tr, keys)
         # The stored traces' metrics of the runs one by one (the no-faults config: runs 0 and 1 of the batch).
         plain = [jax.jit(sim.rollout)(g, cfg, tr, k) for g, k in zip(gains, keys)]
-        ev_single = [jax.device_get(M.run_metrics(t, g, cfg.dt, cfg.smc.surface_scale)) for t, g in zip(plain, gains)]
+        ev_single = [jax.device_get(M.run_metrics(t, g, cfg.dt, controller=cfg.controller)) for t, g in zip(plain, gains)]
     return dict(cfg=cfg, tr=tr, keys=keys, gains=gains, batch=batch, single=single, ev_batch=ev_batch, ev_single=ev_single)
 
 

@@ -14,10 +14,11 @@ from jaxvs import camera as cam
 from jaxvs import cli, io
 from jaxvs.control import paper_gains
 from jaxvs.identify import identify
-from jaxvs.runtime import Servo, ServoLog
+from jaxvs.runtime import Servo
+from jaxvs.servo_log import ServoLog
 from jaxvs.vision import ArucoTarget, CharucoBoard, Checkerboard, SceneRenderer, parse_board
-from jaxvs.vision.calibrate import calibrate_camera
-from jaxvs.vision.calibration import random_relative_poses
+from jaxvs.vision.camera_calibration import calibrate_camera
+from jaxvs.vision.pixel_noise import random_relative_poses
 
 # A calibrated-looking wide-angle camera: non-square pixels, off-centre
 # principal point, barrel distortion (~20 px at the corners), upright image (fx > 0).
@@ -216,7 +217,7 @@ def rendered_run(tmp_path_factory):
     that the replays below give its commands): 1 s."""
     import dataclasses
 
-    from jaxvs.sim.limits import command_limits
+    from jaxvs.sim.task_limits import command_limits
 
     root = tmp_path_factory.mktemp("servo")
     cmd = command_limits()  # the RV-2AJ's at HOME, as jaxvs tune records them
@@ -411,7 +412,7 @@ def test_runtime_compensates_a_known_latency():
 
     from jaxvs import geometry
     from jaxvs.robot.kinematics import link_frames
-    from jaxvs.sim.closed_loop import relative_pose
+    from jaxvs.sim.posture import relative_pose
 
     servo = Servo(paper_gains("sat"))
     robot, camera, points = servo.robot, servo.camera, servo.target.points_obj

@@ -13,8 +13,9 @@ import pytest
 from cli_checks import TINY, one_line_error as _one_line_error, tiny_config as _config
 from jaxvs import cli, io
 from jaxvs import control as C
-from jaxvs._io_util import LOCK_NAME, OutputLock
-from tuning import TuneConfig, run_tune, tune
+from jaxvs.files import LOCK_NAME, OutputLock
+from jaxvs.cli.tune import run_tune
+from tuning import TuneConfig, tune
 
 
 # ---------------------------------------------------------------- tuning runs
@@ -92,30 +93,50 @@ def test_resuming_a_finished_run_changes_nothing(tuned):
     np.testing.assert_allclose(np.asarray(again.gains.lambda_), np.asarray(g.lambda_), rtol=1e-12)
 
 
+_KILLED_AT_STEP_3 = """
+import os, signal, sys
+import tuning
+from jaxvs import cli
+
+tune = tuning.tune
+
+
+def kill_at_step_3(info):  # a tune() callback runs before its step's checkpoint: step 2's is the last
+    if info.step == 3:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def killed_tune(*args, callbacks=(), **kwargs):
+    return tune(*args, callbacks=[*callbacks, kill_at_step_3], **kwargs)
+
+
+tuning.tune = killed_tune
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
 def test_kill_and_resume_gives_the_same_gains(tuned, tmp_path):
-    """Kill ``jaxvs tune`` (SIGKILL) right after its first checkpoint, resume
-    it, and compare with the uninterrupted run of the same config and seed.
+    """Kill ``jaxvs tune`` (SIGKILL, from inside its third step, so the
+    point is the same on every machine) after two checkpoints, resume it,
+    and compare with the uninterrupted run of the same config and seed.
     Both subprocesses read this process's compilation cache (conftest), which
     the ``tuned`` run filled with the same programs; an entry a killed write
     left partial would only be recompiled (JAX warns on unreadable entries)."""
     import signal
-    import time
 
     straight, cfg = tuned
     killed = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "jaxvs", "tune", "--config", str(cfg), "--out", str(killed), "--quiet"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 600
-    while not (killed / "checkpoint.npz").exists() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.005)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    args = ["tune", "--config", str(cfg), "--out", str(killed), "--quiet"]
+    script = tmp_path / "killed_tune.py"
+    script.write_text(_KILLED_AT_STEP_3)
+    proc = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
     step = int(np.load(killed / "checkpoint.npz")["step"])
-    assert 1 <= step < TINY["steps"], step  # killed mid-run, with a complete checkpoint
+    assert step == 2 < TINY["steps"], step  # killed mid-run, with a complete checkpoint
     assert not (killed / "tuned_gains.json").exists()
     assert not list(killed.glob("*.tmp*"))  # atomic writes leave no partial files
     assert (killed / LOCK_NAME).exists()  # the killed process's lock, stale now
-    resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True)
+    resumed = subprocess.run([sys.executable, "-m", "jaxvs", *args, "--resume"], capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     a = io.load_gains(killed / "tuned_gains.json")
     b = io.load_gains(straight / "tuned_gains.json")
@@ -176,7 +197,7 @@ def test_a_checkpoint_knows_its_camera_files_contents(tmp_path):
     """The identity a resume must match holds the camera's parameters: the
     same path with other contents is another run."""
     from jaxvs import camera as cam
-    from tuning._tune import _checkpoint_identity, _differences
+    from tuning import checkpoint_differences as _differences, checkpoint_identity as _checkpoint_identity
 
     path = io.save_camera(tmp_path / "cam.json", cam.paper_camera())
     config = TuneConfig(**TINY, camera=str(path))
@@ -284,11 +305,12 @@ def test_a_running_process_holds_the_output_folder(tmp_path, capsys):
 
 
 _RACE = """
-import sys, time, importlib.util
-spec = importlib.util.spec_from_file_location("_io_util", sys.argv[1])
+import os, sys, time, importlib.util
+spec = importlib.util.spec_from_file_location("files", sys.argv[1])
 m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)
-while time.time() < float(sys.argv[4]):
-    pass
+open(sys.argv[4] + ".ready" + sys.argv[5], "w").close()
+while not os.path.exists(sys.argv[4]):  # every process is up and waiting: all go at once
+    time.sleep(0.001)
 try:
     with m.OutputLock(sys.argv[2], "race"):
         t0 = time.time(); time.sleep(0.15)
@@ -302,20 +324,25 @@ except ValueError:
 def test_a_stale_lock_is_taken_over_by_one_process_only(tmp_path):
     """Six processes find the same stale lock at once: exactly one holds the
     folder at a time (the check and take-over run under an flock of the
-    folder; without it, 12 of 15 such trials had two holders at once)."""
+    folder; without it, 12 of 15 such trials had two holders at once). The
+    processes start together on a barrier: each says it is ready, and the
+    test lets them go once all six are (no clock deadline)."""
     import time
 
-    import jaxvs._io_util as io_util
+    import jaxvs.files as files_mod
 
     script = tmp_path / "race.py"
     script.write_text(_RACE)
     for trial in range(5):
-        folder, log = tmp_path / f"out{trial}", tmp_path / f"log{trial}"
+        folder, log, go = tmp_path / f"out{trial}", tmp_path / f"log{trial}", tmp_path / f"go{trial}"
         folder.mkdir()
         (folder / LOCK_NAME).write_text("999999999 a killed run\n")
-        start = time.time() + 1.0
-        procs = [subprocess.Popen([sys.executable, str(script), io_util.__file__, str(folder), str(log), str(start)])
-                 for _ in range(6)]
+        procs = [subprocess.Popen([sys.executable, str(script), files_mod.__file__, str(folder), str(log), str(go), str(i)])
+                 for i in range(6)]
+        while len(list(tmp_path.glob(f"go{trial}.ready*"))) < 6:
+            assert all(p.poll() is None for p in procs), "a racing process exited before the barrier"
+            time.sleep(0.01)
+        go.touch()
         for p in procs:
             assert p.wait(timeout=60) == 0
         spans = sorted(tuple(map(float, line.split())) for line in log.read_text().splitlines())
@@ -363,7 +390,7 @@ def test_a_run_whose_validation_never_improves_warns_and_says_so_in_the_file(tun
 
     import optax
 
-    import tuning._cli
+    import tuning
     from tuning import TuningWarning
 
     config = TuneConfig(**TINY)
@@ -374,7 +401,7 @@ def test_a_run_whose_validation_never_improves_warns_and_says_so_in_the_file(tun
     np.testing.assert_array_equal(np.asarray(res.gains.lambda_), np.asarray(res.initial_gains.lambda_))
     vals = [v for _, v in res.history["val"]]
     assert min(vals[1:]) >= vals[0]
-    monkeypatch.setattr(tuning._cli, "tune", functools.partial(tune, optimizer=ascent))
+    monkeypatch.setattr(tuning, "tune", functools.partial(tune, optimizer=ascent))
     summary = run_tune(config, tmp_path / "run", progress=False)
     printed = capsys.readouterr().out
     assert sum(line.startswith("warning: validation never improved") for line in printed.splitlines()) == 1

@@ -16,6 +16,7 @@ from jaxvs import sim
 from jaxvs.robot import RV2AJ, UR5E, Robot, camera_jacobian, forward_kinematics
 from jaxvs.robot import description as D
 from jaxvs.sim import scenarios as S
+from jaxvs.robot.mjcf import chain_mjcf
 
 SCALE = np.array([100.0, 100.0, 100.0, 180 / np.pi, 180 / np.pi])
 
@@ -23,7 +24,7 @@ SCALE = np.array([100.0, 100.0, 100.0, 180 / np.pi, 180 / np.pi])
 def test_ur5e_fk_matches_mujoco_and_its_asset_is_its_description():
     import mujoco
 
-    assert Path(UR5E.mjcf).read_text() == D.chain_mjcf(UR5E)  # the asset is generated from the DH table
+    assert Path(UR5E.mjcf).read_text() == chain_mjcf(UR5E)  # the asset is generated from the DH table
     model = mujoco.MjModel.from_xml_path(UR5E.mjcf)
     data = mujoco.MjData(model)
     site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, UR5E.camera_site)
@@ -95,7 +96,7 @@ def test_bad_robot_descriptions_are_refused(tmp_path):
         sim.default_sim_config(robot="ur5e")
     # An MJCF without the camera site, for the MJX backend.
     bad = tmp_path / "no_site.xml"
-    bad.write_text(D.chain_mjcf(UR5E).replace(f'name="{UR5E.camera_site}"', 'name="elsewhere"'))
+    bad.write_text(chain_mjcf(UR5E).replace(f'name="{UR5E.camera_site}"', 'name="elsewhere"'))
     from jaxvs.robot.mjx import load_model
 
     with pytest.raises(ValueError, match="has no site named 'camera_optical'"):
@@ -125,7 +126,7 @@ def test_a_robot_loaded_from_mjcf_is_its_dh_twin_and_servos(tmp_path):
     trajs = S.for_robot(S.random_smooth_batch(jax.random.split(jax.random.key(4), 2), 30), ur)
     res = sim.evaluate(C.paper_gains("sat"), sim.default_sim_config(robot=ur), trajs, jax.random.split(jax.random.key(5), 2))
     assert res.aggregate["n_valid"] == 2
-    text = D.chain_mjcf(UR5E)
+    text = chain_mjcf(UR5E)
     for broken, match in ((text.replace(f'name="{UR5E.camera_site}"', 'name="lens"'), "has no site named 'camera_optical'"),
                           (text.replace('range="-6.28318530717959 6.28318530717959"/>', '/>', 1), "joint 0 needs a range")):
         path = tmp_path / "broken.xml"

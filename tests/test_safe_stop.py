@@ -50,7 +50,7 @@ def test_lost_target_stops_after_the_configured_frames_and_resumes(run, latency)
     measured, stopped = np.asarray(tr.measured), np.asarray(tr.stopped)
     assert not np.any(measured[10:30]) and np.all(measured[30:])
     expected = np.zeros(N, bool)
-    expected[10 + sim.closed_loop.STOP_AFTER_LOST:30] = True
+    expected[10 + sim.config.STOP_AFTER_LOST:30] = True
     np.testing.assert_array_equal(stopped, expected)
     u, q = np.asarray(tr.u), np.asarray(tr.q)
     # Stopped, nothing is commanded; the arm's servo (50 ms lag) brings the
@@ -76,8 +76,8 @@ def test_runs_lost_for_more_than_half_the_frames_are_flagged(run):
     assert not np.any(long.valid)
     # The stored-trace metrics apply the same rule, with the fraction configurable.
     tr = run(g, sim.default_sim_config(faults=_burst(20)), traj, keys[0])
-    assert not bool(M.run_metrics(tr, g, DT, C.PAPER_SURFACE_SCALE)["target_lost"])
-    assert bool(M.run_metrics(tr, g, DT, C.PAPER_SURFACE_SCALE, M.MetricsConfig(max_lost_fraction=0.25))["target_lost"])
+    assert not bool(M.run_metrics(tr, g, DT, controller=C.SMC())["target_lost"])
+    assert bool(M.run_metrics(tr, g, DT, controller=C.SMC(), config=M.MetricsConfig(max_lost_fraction=0.25))["target_lost"])
 
 
 def test_bad_stop_settings_are_refused():

@@ -9,6 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from jaxvs.robot import forward_kinematics, rv2aj
 from jaxvs.sim import scenarios as S
+from jaxvs.sim.posture import DESIRED_POSE
 
 
 def _reference(key, n_steps, frame_rate=30.0, phi=0.1, segment=2.0, initial_offset=(0.06, 0.05, 0.06, 0.35, 0.2, 0.05),
@@ -22,7 +23,7 @@ def _reference(key, n_steps, frame_rate=30.0, phi=0.1, segment=2.0, initial_offs
     offset[2] = offset[2] + initial_offset[2]
     way = np.asarray(jax.random.uniform(k_way, (n_seg, 6), minval=-1.0, maxval=1.0), np.float64) * np.asarray(excursion)
     max_step = 0.8 * phi * segment / 1.875
-    rel = np.tile(S.DESIRED_POSE + offset, (n_steps, 1))
+    rel = np.tile(DESIRED_POSE + offset, (n_steps, 1))
     prev = np.zeros(6)
     for i in range(n_seg):
         step = np.clip(way[i] - prev, -max_step, max_step)

@@ -32,7 +32,7 @@ SCRIPT = textwrap.dedent(
                                                     for k in ("rms_error", "chattering", "final_error"))}
     # One optimizer step of the tuner with the minibatch sharded over 4 devices
     # (the code path tune() takes with devices=4): gradients all-reduced by XLA.
-    from tuning._tune import make_train_step
+    from tuning import make_train_step
     from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
     config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=0.3, batch=4, steps=2, normalize=False, float64=True)
     step, raw, opt, train, tkeys = make_train_step(config)

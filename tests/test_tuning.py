@@ -14,13 +14,13 @@ from jax.flatten_util import ravel_pytree
 from jaxvs import cli, io
 from jaxvs import control as C
 from jaxvs import sim
-from jaxvs.sim import scenarios as S
 from tuning import ObjectiveWeights, TuneConfig, load_tune_config, make_dataset, objective, tune
+from jaxvs.sim.posture import DESIRED_POSE
 
 
 def test_objective_gradient_matches_central_differences():
     with jax.enable_x64(True):
-        cfg = sim.default_sim_config(desired_pose=S.DESIRED_POSE)
+        cfg = sim.default_sim_config(desired_pose=DESIRED_POSE)
         trajs, keys = make_dataset(2, 0, 0.5, np.float64)
         raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), C.Gains.create(
             lambda_=[1.2, 0.9, 1.1, 1.3, 0.8], beta0=[0.13, 0.15, 0.12, 0.2, 0.18], eps=[0.5, 0.45, 0.55, 0.38, 0.3], phi=0.1).to_raw())
@@ -101,7 +101,7 @@ def test_short_tuning_run_improves_validation_and_keeps_constraint(tmp_path):
     # The optimizer settings are data of the one compiled step: another
     # learning rate reuses it and changes the update; the AOT form (what
     # `jaxvs bench` times) takes them (with the per-run faults and the normalization) after the keys.
-    from tuning._tune import make_train_step
+    from tuning import make_train_step
 
     # (float32, the config's default: the tuner's own compiled step.)
     step, raw, opt, train, keys = make_train_step(config)
@@ -122,7 +122,7 @@ def test_objective_terms_are_normalized_to_table1_on_the_training_set():
     training runs (with their drawn mismatch), recomputed here in NumPy from
     the terms' definitions on traces of sim.rollout; normalized, Table 1's
     training objective is the sum of the weights."""
-    from tuning._tune import FAILURE_WINDOW, TERMS, U_REF, make_problem, take_runs, weighted
+    from tuning import FAILURE_WINDOW, TERMS, U_REF, make_problem, take_runs, weighted
 
     config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=4, validate_every=2,
                         checkpoint_every=2, learning_rate=0.1, float64=True)
@@ -139,7 +139,7 @@ def test_objective_terms_are_normalized_to_table1_on_the_training_set():
             n = len(e)
             se = np.sum(e**2, -1)
             S, beta0, lam, eps = tr.S, np.asarray(g.beta0), np.asarray(g.lambda_), np.asarray(g.eps)
-            bound = -np.asarray(cfg.smc.surface_scale) * lam * beta0 * np.abs(S)
+            bound = -np.asarray(cfg.controller.config.surface_scale) * lam * beta0 * np.abs(S)
             outside = 1 / (1 + np.exp(-(np.abs(S) - eps) / (0.1 * eps)))
             worst = np.max(np.sqrt(np.mean(e[-FAILURE_WINDOW:] ** 2, 0) + 1e-12))
             rows.append([np.mean(se), np.mean(np.arange(n) / n * se),
@@ -153,7 +153,7 @@ def test_objective_terms_are_normalized_to_table1_on_the_training_set():
         assert float(plain) == pytest.approx(sum(getattr(w, k) for k in TERMS), rel=1e-12)
         # The bounded objective (the default) counts each run's normalized term
         # x as x / (1 + x / RUN_CAP), the failure indicator as it is.
-        from tuning._tune import RUN_CAP
+        from tuning import RUN_CAP
 
         x = np.asarray(rows) / table1
         x[:, :5] = x[:, :5] / (1 + x[:, :5] / RUN_CAP)
@@ -172,7 +172,7 @@ def _tracking_only(trace, gains, sim_config):
 def test_tune_takes_an_optax_optimizer_a_custom_objective_and_callbacks():
     import optax
 
-    from tuning._tune import objective_jit, take_runs
+    from tuning import objective_jit, take_runs
 
     # gradient="exact": the SGD step is then the objective's own gradient (the
     # default straight-through one is a surrogate, tested against it above).
@@ -324,7 +324,7 @@ def test_one_diverged_run_moves_the_bounded_objective_by_at_most_its_bound():
     past that bound (the squared error of tens of centimetres). The config
     and the run-terms program (2-run chunks) are the normalization test's
     (float64 throughout: the saturation's identities hold to 1e-12)."""
-    from tuning._tune import make_problem, objective_run_terms_jit, run_cost_bound, saturate, take_runs, weighted
+    from tuning import make_problem, objective_run_terms_jit, run_cost_bound, saturate, take_runs, weighted
 
     config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=4, validate_every=2,
                         checkpoint_every=2, learning_rate=0.1, float64=True)

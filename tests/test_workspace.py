@@ -13,6 +13,7 @@ from jaxvs.robot import forward_kinematics, rv2aj
 from jaxvs.sim import scenarios as S
 from jaxvs.sim import workspace as W
 from tuning import TuneConfig
+from jaxvs.sim.posture import DESIRED_POSE
 
 
 @pytest.mark.parametrize("pose, match", [
@@ -31,7 +32,7 @@ def test_desired_poses_in_view_are_accepted():
     """The paper's goal, and goals near the image edge but inside the margin."""
     cam = paper_camera()
     pts = np.asarray(sim.default_sim_config().estimator.points_obj)
-    for pose in (S.DESIRED_POSE, [0.05, -0.04, 0.2, 0.2, -0.2, 0.5], [0.0, 0.0, 0.6, 0.0, 0.0, 0.0]):
+    for pose in (DESIRED_POSE, [0.05, -0.04, 0.2, 0.2, -0.2, 0.5], [0.0, 0.0, 0.6, 0.0, 0.0, 0.0]):
         W.check_desired_pose(pose, cam, pts)
     # The margin is what decides: move the target right until its last marker crosses it.
     z, margin = 0.18, W.IMAGE_MARGIN * cam.width
@@ -59,7 +60,7 @@ def test_a_target_placed_by_reachable_joints_is_reached():
         q = rv2aj.HOME + np.concatenate([[rng.uniform(-0.2, 0.2)], np.deg2rad(rng.uniform(-15, 15, 5))])
         q = np.clip(q, rv2aj.LOWER_LIMITS + 0.05, rv2aj.UPPER_LIMITS - 0.05)
         T_wc = np.asarray(forward_kinematics(jnp.asarray(q, jnp.float32)), np.float64)
-        T_wt = T_wc @ np.asarray(geometry.pose_to_transform(S.DESIRED_POSE), np.float64)
+        T_wt = T_wc @ np.asarray(geometry.pose_to_transform(DESIRED_POSE), np.float64)
         rel.append(np.asarray(geometry.transform_to_pose(np.linalg.inv(T_home) @ T_wt), np.float64))
     traj = S.from_relative(np.stack(rel))
     _, residual = W.reach(traj)

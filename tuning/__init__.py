@@ -1,74 +1,90 @@
-"""Gradient tuning of the sliding-mode gains through the batched closed-loop simulator."""
+"""Gradient tuning of the controller gains through the batched closed-loop simulator.
 
-from ._tune import (
-    ObjectiveWeights as ObjectiveWeights,
-    TuneConfig as TuneConfig,
-    TuneResult as TuneResult,
-    TuneStep as TuneStep,
-    config_hash as config_hash,
-    gain_limits as gain_limits,
-    make_problem as make_problem,
-    objective_terms as objective_terms,
-    objective_run_terms as objective_run_terms,
-    TuningProblem as TuningProblem,
-    TERMS as TERMS,
-    NO_MISMATCH as NO_MISMATCH,
-    TRAIN_MISMATCH as TRAIN_MISMATCH,
-    TEST_MISMATCH as TEST_MISMATCH,
-    make_dataset as make_dataset,
-    objective as objective,
-    objective_jit as objective_jit,
-    tune as tune,
-    TuningWarning as TuningWarning,
-    OBJECTIVES as OBJECTIVES,
-    run_cost_bound as run_cost_bound,
-    make_train_step as make_train_step,
-    take_runs as take_runs,
-    make_sets as make_sets,
-    sim_config_for as sim_config_for,
-    initial_gains as initial_gains,
-    saturate as saturate,
-    RUN_CAP as RUN_CAP,
+The run: [`tune`][tuning.tune] with a [`TuneConfig`][tuning.TuneConfig]. The
+objective and its pieces ([`objective`][tuning.objective],
+[`objective_terms`][tuning.objective_terms], [`saturate`][tuning.saturate],
+[`weighted`][tuning.weighted]); the run sets and the loop a config implies
+([`make_problem`][tuning.make_problem], [`make_sets`][tuning.make_sets],
+[`sim_config_for`][tuning.sim_config_for], [`gain_limits`][tuning.gain_limits],
+[`held_out`][tuning.held_out]); the optimizer step other tuners build on
+([`make_train_step`][tuning.make_train_step], [`take_runs`][tuning.take_runs]:
+``jaxvs.bench`` times it); and the gradient-free baselines
+([`gradient_free`][tuning.gradient_free]). ``jaxvs tune`` is
+[`jaxvs.cli.tune`][jaxvs.cli.tune].
+"""
+
+from ._baselines import BASELINE_METHODS as BASELINE_METHODS, gradient_free as gradient_free
+from ._checkpoint import checkpoint_identity as checkpoint_identity, identity_differences as checkpoint_differences
+from ._config import (
     DEFAULT_FINAL_REST as DEFAULT_FINAL_REST,
     MIN_RESTING_DURATION as MIN_RESTING_DURATION,
+    TuneConfig as TuneConfig,
+    config_hash as config_hash,
+    load_tune_config as load_tune_config,
 )
-from ._cli import check_out as check_out, held_out as held_out, load_tune_config as load_tune_config, run_tune as run_tune
-from ._baselines import BASELINE_METHODS as BASELINE_METHODS, gradient_free as gradient_free
+from ._data import (
+    TuningProblem as TuningProblem,
+    gain_limits as gain_limits,
+    held_out as held_out,
+    initial_gains as initial_gains,
+    make_dataset as make_dataset,
+    make_problem as make_problem,
+    make_sets as make_sets,
+    sim_config_for as sim_config_for,
+    take_runs as take_runs,
+)
+from ._objective import (
+    FAILURE_WINDOW as FAILURE_WINDOW,
+    RUN_CAP as RUN_CAP,
+    TERMS as TERMS,
+    U_REF as U_REF,
+    ObjectiveWeights as ObjectiveWeights,
+    objective as objective,
+    objective_jit as objective_jit,
+    objective_run_terms as objective_run_terms,
+    objective_run_terms_jit as objective_run_terms_jit,
+    objective_terms as objective_terms,
+    run_cost_bound as run_cost_bound,
+    saturate as saturate,
+    weighted as weighted,
+)
+from ._train import make_train_step as make_train_step
+from ._tune import TuneResult as TuneResult, TuneStep as TuneStep, TuningWarning as TuningWarning, tune as tune
 
 __all__ = [
     "tune",
     "TuneConfig",
     "TuneResult",
     "TuneStep",
+    "TuningWarning",
     "ObjectiveWeights",
     "TuningProblem",
     "make_problem",
     "make_dataset",
     "make_sets",
+    "held_out",
     "objective",
     "objective_jit",
     "objective_terms",
     "objective_run_terms",
+    "objective_run_terms_jit",
     "saturate",
+    "weighted",
     "run_cost_bound",
     "gain_limits",
     "config_hash",
+    "load_tune_config",
+    "checkpoint_identity",
+    "checkpoint_differences",
     "initial_gains",
     "sim_config_for",
     "take_runs",
     "make_train_step",
     "gradient_free",
-    "run_tune",
-    "held_out",
-    "load_tune_config",
-    "check_out",
-    "TuningWarning",
     "TERMS",
-    "OBJECTIVES",
     "RUN_CAP",
-    "NO_MISMATCH",
-    "TRAIN_MISMATCH",
-    "TEST_MISMATCH",
+    "U_REF",
+    "FAILURE_WINDOW",
     "DEFAULT_FINAL_REST",
     "MIN_RESTING_DURATION",
     "BASELINE_METHODS",

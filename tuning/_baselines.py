@@ -1,7 +1,7 @@
 """Gradient-free baselines for the tuner: random search and CMA-ES.
 
 Both search the same raw parametrization as the gradient tuner (the
-config's [`GainLimits`][jaxvs.control.limits.GainLimits]), on the same run sets,
+config's [`GainLimits`][jaxvs.control.gain_limits.GainLimits]), on the same run sets,
 mismatch and normalized objective (`make_problem`),
 so every candidate satisfies phi + beta0 <= beta <= beta_max and the 30 Hz
 condition, and both are charged in
@@ -28,7 +28,10 @@ from jax.flatten_util import ravel_pytree
 
 from jaxvs import control as C
 
-from ._tune import TERMS, TuneConfig, TuneResult, TuneStep, take_runs, concrete_gains, make_problem, objective
+from ._config import TuneConfig
+from ._data import concrete_gains, make_problem, take_runs
+from ._objective import TERMS, objective
+from ._tune import TuneResult, TuneStep
 
 __all__ = ["gradient_free", "BASELINE_METHODS"]
 
@@ -78,7 +81,7 @@ def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int
     """
     import time
 
-    from jaxvs._progress import progress_bar as tqdm
+    from jaxvs.progress import progress_bar as tqdm
 
     t_start = time.perf_counter()  # history["seconds"] counts from here: set-up and compiles included
     if method not in BASELINE_METHODS:

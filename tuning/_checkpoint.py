@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxvs._io_util import atomic_savez
+from jaxvs.files import atomic_savez
 from jaxvs.io import read_camera_file
 
 #: The camera file's fields a config's hash and a checkpoint's identity keep (not its name).

@@ -5,20 +5,24 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
+from pathlib import Path
 
 import numpy as np
 
 from jaxvs import control as C
 from jaxvs import sim
 from jaxvs.camera import PAPER_FRAME_RATE
+from jaxvs.files import read_json
 from jaxvs.io import MAX_GAIN, load_camera, read_camera_file
-from jaxvs.sim import limits as command_limits_mod
-from jaxvs.sim.mismatch import REST_RAMP, TEST_MISMATCH, TRAIN_MISMATCH, Mismatch
+from jaxvs.names import ESTIMATOR_GRADIENTS, OBJECTIVES
+from jaxvs.sim import task_limits as task_limits_mod
+from jaxvs.sim.mismatch import NO_MISMATCH, REST_RAMP, TEST_MISMATCH, TRAIN_MISMATCH, Mismatch
 
 from ._checkpoint import CAMERA_HASH_KEYS
-from ._objective import OBJECTIVES, ObjectiveWeights
+from ._objective import ObjectiveWeights
 
-__all__ = ["TuneConfig", "config_hash", "COMMAND_BOUNDS", "DEFAULT_FINAL_REST", "MIN_RESTING_DURATION", "MAX_SEED", "rest_frames"]
+__all__ = ["TuneConfig", "config_hash", "load_tune_config", "COMMAND_BOUNDS", "DEFAULT_FINAL_REST", "MIN_RESTING_DURATION", "MAX_SEED", "rest_frames"]
 
 
 #: Which command limits bound beta (TuneConfig.command_bound).
@@ -76,11 +80,11 @@ class TuneConfig:
 
     Executable gains: every iterate keeps phi + beta0 <= beta <= beta_max;
     ``beta_max`` (5 numbers, m/s and rad/s) or, if None, the command limits
-    of the robot and camera ([`jaxvs.sim.command_limits`][jaxvs.sim.limits.command_limits] with
+    of the robot and camera ([`jaxvs.sim.command_limits`][jaxvs.sim.task_limits.command_limits] with
     ``robot_margin`` and ``max_image_motion`` [px per frame];
     ``command_bound`` "robot+camera", "robot" or "camera" picks which). With
     ``discrete_condition`` (sat switch) the sampled-data margin at 30 Hz
-    stays >= ``min_discrete_margin`` ([`jaxvs.control.GainLimits`][jaxvs.control.limits.GainLimits]).
+    stays >= ``min_discrete_margin`` ([`jaxvs.control.GainLimits`][jaxvs.control.gain_limits.GainLimits]).
     ``normalize``: divide each objective term by its Table-1 value on the
     training set ([`ObjectiveWeights`][tuning.ObjectiveWeights]). ``gradient``: how the
     optimizer's derivatives pass the estimator (``SimConfig.estimator_gradient``):
@@ -133,8 +137,8 @@ class TuneConfig:
     test_mismatch: Mismatch = TEST_MISMATCH
     beta_max: tuple | None = None
     command_bound: str = "robot+camera"
-    robot_margin: float = command_limits_mod.ROBOT_MARGIN
-    max_image_motion: float = command_limits_mod.MAX_IMAGE_MOTION
+    robot_margin: float = task_limits_mod.ROBOT_MARGIN
+    max_image_motion: float = task_limits_mod.MAX_IMAGE_MOTION
     discrete_condition: bool = True
     min_discrete_margin: float = 0.5
     normalize: bool = True
@@ -195,8 +199,9 @@ class TuneConfig:
         if self.batch > self.train_runs:
             raise ValueError(f"TuneConfig.batch ({self.batch}) cannot exceed train_runs ({self.train_runs})")
         C.SMCConfig(law=self.law, switch=self.switch)  # validates the names
-        if self.controller not in sim.closed_loop.CONTROLLERS:
-            raise ValueError(f"TuneConfig.controller must be one of {sim.closed_loop.CONTROLLERS}, got {self.controller!r}")
+        if self.controller not in C.registered_controllers():
+            raise ValueError(f"TuneConfig.controller must be a registered controller ({', '.join(C.registered_controllers())}; "
+                             f"jaxvs.control.register_controller adds one), got {self.controller!r}")
         if self.sensing not in sim.SENSING:
             raise ValueError(f"TuneConfig.sensing must be one of {tuple(sim.SENSING)}, got {self.sensing!r}")
         if self.arm not in sim.ARMS:
@@ -215,8 +220,8 @@ class TuneConfig:
                 raise ValueError(f"TuneConfig.{name} must be true or false, got {getattr(self, name)!r}")
         if self.objective not in OBJECTIVES:
             raise ValueError(f"TuneConfig.objective must be one of {OBJECTIVES}, got {self.objective!r}")
-        if self.gradient not in sim.closed_loop.ESTIMATOR_GRADIENTS:
-            raise ValueError(f"TuneConfig.gradient must be one of {sim.closed_loop.ESTIMATOR_GRADIENTS}, got {self.gradient!r}")
+        if self.gradient not in ESTIMATOR_GRADIENTS:
+            raise ValueError(f"TuneConfig.gradient must be one of {ESTIMATOR_GRADIENTS}, got {self.gradient!r}")
         if self.camera is not None:
             if not isinstance(self.camera, str):
                 raise ValueError(f"TuneConfig.camera must be None or a camera file's path, got {self.camera!r}")
@@ -251,8 +256,20 @@ class TuneConfig:
                 raise ValueError(f"TuneConfig.beta_max must be at most {MAX_GAIN:g} on every axis (what a gains file "
                                  f"holds, jaxvs.io.MAX_GAIN), got {bm!r}")
             object.__setattr__(self, "beta_max", tuple(float(x) for x in bm))
-            if self.controller == "smc":
+            if isinstance(self.tuned_controller().initial_params(), C.Gains):
                 C.GainLimits(beta_max=self.beta_max).check(self.phi, name="TuneConfig.beta_max")
+
+    @property
+    def controller_settings(self) -> dict:
+        """The settings the tuned controller is built with: ``law`` and
+        ``switch`` for the sliding-mode law (``"smc"``, whose settings they
+        are); none for another registered controller (its defaults)."""
+        return {"law": self.law, "switch": self.switch} if self.controller == "smc" else {}
+
+    def tuned_controller(self):
+        """The controller this config tunes ([`jaxvs.control.make_controller`][jaxvs.control.registry.make_controller]
+        of ``controller`` with [`controller_settings`][tuning.TuneConfig.controller_settings])."""
+        return C.make_controller(self.controller, **self.controller_settings)
 
 
 def config_hash(config: TuneConfig) -> str:
@@ -283,3 +300,38 @@ def config_hash(config: TuneConfig) -> str:
         fields["camera"] = {k: v for k, v in read_camera_file(config.camera).items() if k in CAMERA_HASH_KEYS}
     text = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def load_tune_config(path) -> TuneConfig:
+    """TuneConfig from a JSON file of its fields (``weights`` a nested object).
+    Unknown keys and bad values raise ValueError naming them."""
+    path = Path(path)
+    data = read_json(path, "tune config")
+    if not isinstance(data, dict):
+        raise ValueError(f"tune config {path}: top level must be an object")
+    fields = {f.name for f in dataclasses.fields(TuneConfig)}
+    if "estimator_gradient" in data:  # SimConfig's name for the same setting
+        if "gradient" in data and data["gradient"] != data["estimator_gradient"]:
+            raise ValueError(f"tune config {path}: gradient and estimator_gradient (the same setting) disagree")
+        data["gradient"] = data.pop("estimator_gradient")
+    unknown = set(data) - fields
+    if unknown:
+        raise ValueError(f"tune config {path}: unknown keys {sorted(unknown)}; known: {sorted(fields)}")
+    if "weights" in data:
+        w = data["weights"]
+        wfields = {f.name for f in dataclasses.fields(ObjectiveWeights)}
+        if not isinstance(w, dict) or set(w) - wfields:
+            raise ValueError(f"tune config {path}: weights must be an object with keys from {sorted(wfields)}")
+        for k, v in w.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"tune config {path}: weights.{k} must be a finite number >= 0, got {v!r}")
+        data["weights"] = ObjectiveWeights(**w)
+    for name in ("mismatch", "test_mismatch"):
+        if name in data:
+            data[name] = NO_MISMATCH if data[name] is None else Mismatch.from_dict(data[name], name=f"tune config {path}: {name}")
+    if isinstance(data.get("beta_max"), list):
+        data["beta_max"] = tuple(data["beta_max"])
+    try:
+        return TuneConfig(**data)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"tune config {path}: {exc}") from exc

@@ -13,13 +13,14 @@ from jaxvs import sim
 from jaxvs.camera import PAPER_FRAME_RATE
 from jaxvs.io import load_camera
 from jaxvs.sim import scenarios as S
+from jaxvs.sim.posture import DESIRED_POSE
 from jaxvs.sim.mismatch import NO_MISMATCH, PEAK_SPEED, Mismatch, come_to_rest, frames_needed, speed_up
 
 from ._objective import NORM_FLOOR, objective_jit, objective_run_terms_jit, physical, saturate, weighted
 
 from ._config import TuneConfig, rest_frames
 
-__all__ = ["make_dataset", "initial_gains", "fault_capacity", "sim_config_for", "gain_limits", "concrete_gains", "make_sets",
+__all__ = ["held_out", "make_dataset", "initial_gains", "fault_capacity", "sim_config_for", "gain_limits", "concrete_gains", "make_sets",
            "take_runs", "TuningProblem", "make_problem", "SET_CHUNK"]
 
 
@@ -50,11 +51,9 @@ def make_dataset(n: int, seed: int, duration: float, dtype=np.float32, robot=Non
 
 
 def initial_gains(config: "TuneConfig", controller=None):
-    """Where tuning starts: Table 1 (SMC), ViSP's adaptive gain (PBVS), or a
-    controller object's ``initial_params()``."""
-    if controller is not None:
-        return controller.initial_params()
-    return C.VISP_ADAPTIVE if config.controller == "pbvs" else C.paper_gains(config.switch)
+    """Where tuning starts: the tuned controller's ``initial_params()``
+    (Table 1 for SMC, ViSP's adaptive gain for PBVS), or ``controller``'s."""
+    return (config.tuned_controller() if controller is None else controller).initial_params()
 
 
 def fault_capacity(config: "TuneConfig") -> int:
@@ -62,12 +61,14 @@ def fault_capacity(config: "TuneConfig") -> int:
 
 
 def sim_config_for(config: "TuneConfig", dtype=np.float32, controller=None, robot=None):
+    """The loop a config tunes: its controller (or ``controller``), sensing,
+    arm, camera file and robot, the queue its mismatch's latency needs, and
+    its gradient path (``SimConfig.estimator_gradient``)."""
     extra = {} if robot is None else {"robot": robot}
     if config.camera is not None:
         extra["camera"] = load_camera(config.camera)
-    return sim.default_sim_config(law=config.law, switch=config.switch,
-                                  controller=config.controller if controller is None else controller,
-                                  sensing=config.sensing, arm=config.arm, desired_pose=S.DESIRED_POSE.astype(dtype),
+    return sim.default_sim_config(controller=config.tuned_controller() if controller is None else controller,
+                                  sensing=config.sensing, arm=config.arm, desired_pose=DESIRED_POSE.astype(dtype),
                                   max_fault_latency=fault_capacity(config), estimator_gradient=config.gradient, **extra)
 
 
@@ -77,7 +78,7 @@ def gain_limits(config: "TuneConfig", controller=None, robot=None):
     sampled-data cap for the sat switch; (None, None) for PBVS and custom
     controllers (no switching gain). ValueError naming ``beta_max`` where
     phi + beta0 cannot fit under it."""
-    if controller is not None or config.controller != "smc":
+    if controller is not None or not isinstance(initial_gains(config), C.Gains):
         return None, None
     cmd = None
     sim_config = sim_config_for(config, robot=robot)
@@ -270,3 +271,22 @@ def make_problem(config: TuneConfig, initial=None, *, controller=None, robot=Non
     if normalize:
         problem.normalize()
     return problem
+
+
+def held_out(gains, config, data, result: bool = False):
+    """Aggregate metrics plus the success rate (valid and the final error
+    inside the settle tolerance on every axis) and its Wilson interval of
+    gains on a run set of `make_sets` (``data``:
+    trajectories, keys, faults; ``result``: also the EvalResult), as
+    ``jaxvs tune``'s held-out table computes them."""
+    trajs, keys, faults = data
+    res = sim.evaluate(gains, sim_config_for(config), trajs, keys, faults=_as32(faults))
+    out = dict(res.aggregate)
+    iv = res.success_interval()
+    out["success_rate"], out["success_interval"] = iv.value, [iv.lo, iv.hi]
+    return (out, res) if result else out
+
+
+def _as32(tree):
+    return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32) if np.issubdtype(np.asarray(x).dtype, np.floating)
+                                  else np.asarray(x), tree)

@@ -12,6 +12,7 @@ import numpy as np
 
 from jaxvs import control as C
 from jaxvs import sim
+from jaxvs.names import OBJECTIVES
 from jaxvs.sim.metrics import REPORT_SCALE
 
 
@@ -41,7 +42,6 @@ class ObjectiveWeights:
 
 
 #: The objective's forms (``TuneConfig.objective``).
-OBJECTIVES = ("bounded", "mean-square")
 #: The objective's terms, in the order of `objective_terms`.
 TERMS = ("tracking", "settling", "chattering", "effort", "lyapunov", "failure")
 #: Smallest normalization per term (a term that is ~0 at Table 1, e.g. no
@@ -131,7 +131,7 @@ def weighted(terms, weights: ObjectiveWeights, norm=None):
 
 def physical(raw, phi: float, controller=None, limits=None):
     """Physical gains from raw ones: ``limits.from_raw`` (a
-    [`GainLimits`][jaxvs.control.limits.GainLimits]: executable, sampled-data stable),
+    [`GainLimits`][jaxvs.control.gain_limits.GainLimits]: executable, sampled-data stable),
     ``controller.from_raw(raw, phi=phi)``, or without either Gains for
     RawGains, PBVSGains for RawPBVSGains."""
     if limits is not None:
@@ -154,7 +154,7 @@ def objective_run_terms(raw, sim_config, trajectories, keys, phi: float, *, faul
     [`saturate`][tuning.saturate]) for raw gains; ``faults`` one
     [`Faults`][jaxvs.sim.sensor.Faults] per run (model mismatch), ``limits`` the
     parametrization (`physical`)."""
-    controller = sim.closed_loop.controller_of(sim_config)
+    controller = sim_config.controller
     gains = physical(raw, phi, controller, limits)
 
     def one(traj, key, f):
@@ -181,14 +181,14 @@ def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, ph
     ``run_objective(trace, gains, sim_config) -> scalar``, if given, replaces
     the weighted default for each run (``weights``, ``norm`` and ``form``
     are then unused). ``faults``: one Faults per run; ``limits``: the
-    [`GainLimits`][jaxvs.control.limits.GainLimits] the raw values map through;
+    [`GainLimits`][jaxvs.control.gain_limits.GainLimits] the raw values map through;
     ``norm`` (6,): the terms' normalization (None: raw terms); ``form``:
     "bounded" (each run's terms saturate, [`saturate`][tuning.saturate]) or
     "mean-square" (the plain means)."""
     if run_objective is None:
         return weighted(objective_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits, norm=norm,
                                         form=form), weights, norm)
-    controller = sim.closed_loop.controller_of(sim_config)
+    controller = sim_config.controller
     gains = physical(raw, phi, controller, limits)
 
     def one(traj, key, f):

@@ -15,29 +15,14 @@ import numpy as np
 
 from jaxvs import control as C
 from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
-from jaxvs.sim.mismatch import NO_MISMATCH, TEST_MISMATCH, TRAIN_MISMATCH
 
-from ._checkpoint import (CAMERA_HASH_KEYS, CHECKPOINT_VERSION, checkpoint_identity, identity_differences,  # noqa: F401
-                          load_checkpoint, save_checkpoint)
-from ._objective import (FAILURE_WINDOW, NORM_FLOOR, OBJECTIVES, RUN_CAP, TERMS, U_REF, ObjectiveWeights,  # noqa: F401
-                         objective, objective_jit, objective_run_terms, objective_run_terms_jit, objective_terms,
-                         objective_terms_jit, physical, run_cost_bound, saturate, weighted)
-from ._config import (COMMAND_BOUNDS, DEFAULT_FINAL_REST, MAX_SEED, MIN_RESTING_DURATION, TuneConfig,  # noqa: F401
-                      config_hash, rest_frames)
-from ._train import (CompiledStep, TrainStep, compile_in_background, hyper_of, make_train_step,  # noqa: F401
-                     minibatch_like, optimizer_for, train_step_for)
-from ._data import (SET_CHUNK, TuningProblem, concrete_gains, fault_capacity, gain_limits, initial_gains,  # noqa: F401
-                    make_dataset, make_problem, make_sets, sim_config_for, take_runs)
+from ._checkpoint import checkpoint_identity, load_checkpoint, save_checkpoint
+from ._config import TuneConfig
+from ._data import concrete_gains, make_problem, take_runs
+from ._objective import TERMS, physical
+from ._train import CompiledStep, compile_in_background, make_train_step, minibatch_like, optimizer_for, train_step_for
 
-# The names these had when they lived here (kept importable).
-_CAMERA_HASH_KEYS, _checkpoint_identity, _differences = CAMERA_HASH_KEYS, checkpoint_identity, identity_differences
-_load_checkpoint, _save_checkpoint = load_checkpoint, save_checkpoint
-_rest_frames, _fault_capacity = rest_frames, fault_capacity
-
-__all__ = ["ObjectiveWeights", "TuneConfig", "objective", "objective_jit", "objective_terms", "objective_terms_jit", "make_dataset",
-           "objective_run_terms", "saturate", "run_cost_bound", "OBJECTIVES", "RUN_CAP", "TuningWarning",
-           "make_problem", "TuningProblem", "gain_limits", "tune", "TuneResult", "TuneStep", "config_hash", "concrete_gains",
-           "TERMS", "take_runs", "make_sets", "NO_MISMATCH", "TRAIN_MISMATCH", "TEST_MISMATCH"]
+__all__ = ["tune", "TuneResult", "TuneStep", "TuningWarning"]
 
 
 class TuningWarning(UserWarning):
@@ -55,9 +40,9 @@ class TuneResult:
     non-finite: the run stopped there, that step was discarded, and gains
     are the best validated before it). normalization: each term's value at
     the starting gains on the training set (what the objective divides by;
-    None without ``normalize``); limits: the [`GainLimits`][jaxvs.control.limits.GainLimits]
+    None without ``normalize``); limits: the [`GainLimits`][jaxvs.control.gain_limits.GainLimits]
     the gains were kept in (None for PBVS), command_limits: the robot's and
-    camera's [`CommandLimits`][jaxvs.sim.limits.CommandLimits] they came from (None if
+    camera's [`CommandLimits`][jaxvs.sim.task_limits.CommandLimits] they came from (None if
     ``beta_max`` was given). improved: whether any validation beat the
     start's (False: ``gains`` are the starting gains, and ``warnings``
     says so; a [`TuningWarning`][tuning.TuningWarning] was issued)."""
@@ -177,7 +162,7 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         ValueError: a controller that does not implement the protocol, a
             hook that is not callable, or a checkpoint of another config.
     """
-    from jaxvs._progress import progress_bar as tqdm
+    from jaxvs.progress import progress_bar as tqdm
 
     callbacks = _check_hooks(optimizer, run_objective, callbacks)
     if controller is not None:

@@ -154,7 +154,7 @@ def bench_tuning(device, steps: int = 5) -> dict:
 
 
 def plot_scaling(result: dict, path) -> Path:
-    from .._io_util import atomic_savefig, new_figure
+    from ..files import atomic_savefig, new_figure
 
     rows = result["closed_loop"]
     fig, ax = new_figure(figsize=(6.5, 4.2))
@@ -176,7 +176,7 @@ def run(device: str = "cpu", out=None, *, batches=None, steps: int | None = None
         tuning: bool = True, progress: bool = True) -> dict:
     """Run every benchmark on ``device`` ("cpu" | "gpu"), write JSON (and a
     scaling plot next to it) to ``out`` if given, and return the results."""
-    from .._io_util import atomic_write_json
+    from ..files import atomic_write_json
 
     if device not in ("cpu", "gpu"):
         raise ValueError(f"device must be 'cpu' or 'gpu', got {device!r}")

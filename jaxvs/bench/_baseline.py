@@ -18,6 +18,7 @@ from .. import control as C
 from ..estimation import kf as kfm
 from ..robot import rv2aj
 from ..sim import scenarios as S
+from ..sim.posture import DESIRED_POSE
 
 DT = 1.0 / cam.PAPER_FRAME_RATE
 
@@ -115,7 +116,7 @@ def closed_loop_baseline(n_traj: int, steps: int) -> dict:
     g = C.paper_gains("sat")
     beta, eps, lam = np.asarray(g.beta), np.asarray(g.eps), np.asarray(g.lambda_)
     c = np.asarray(C.PAPER_SURFACE_SCALE)
-    desired = S.DESIRED_POSE
+    desired = DESIRED_POSE
     rng = np.random.default_rng(0)
 
     total = 0.0

@@ -8,11 +8,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .._io_util import OutputLock, check_writable_file, check_writable_folder
+from ..files import OutputLock, check_writable_file, check_writable_folder
 from .. import __version__
 from .._cli_checks import check_outputs_not_inputs
+from ..names import ARM_PRESETS, CONTROLLERS, LAWS, SCENARIOS, SENSING_PRESETS, SWITCHES, TARGETS
 from ..sim.config import ARMS
-from ._common import (ARM_CHOICES, FORMS, MAX_SEED, SCENARIO_CHOICES, SENSING_CHOICES, SWITCH_CHOICES, CLIError, LawAction, Once, Parser,
+from ._common import (MAX_SEED, CLIError, Parser,
                       bounded_int, duration_arg, exp2_cut_warning, nonnegative_float, positive_float, resolution_arg, runs_arg,
                       seed_arg)
 from .bench import cmd_bench
@@ -21,7 +22,6 @@ from .evaluate import cmd_evaluate
 from .reproduce import cmd_reproduce
 from .servo import cmd_servo
 from .simulate import cmd_simulate
-from .tune import beta_max_arg, cmd_tune
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,22 +33,19 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     def sensing_flag(p, default_help="paper"):
-        p.add_argument("--sensing", choices=SENSING_CHOICES, default=None,
+        p.add_argument("--sensing", choices=SENSING_PRESETS, default=None,
                        help=f"sensing preset: simulated pixel noise and the estimator's assumed noise (default {default_help})")
         paper = ARMS["paper"]
-        p.add_argument("--arm", choices=ARM_CHOICES, default=None,
+        p.add_argument("--arm", choices=ARM_PRESETS, default=None,
                        help=f"the simulated arm: paper (a {1000 * paper['servo_time_constant']:g} ms servo lag, "
                             f"{paper['latency']} frame(s) of latency, the stop condition), ideal (each frame's joint "
                             f"rates at once) or runtime (the stop condition alone: what jaxvs servo computes, the "
                             f"real arm being the servo) (default {default_help})")
 
-    def law_flags(p, allow_switch=True):
-        p.add_argument("--law", action=LawAction, allow_switch=allow_switch, dest="form", default=None,
-                       metavar="{" + ",".join(FORMS) + "}",
-                       help="control law, the API's law= (default: the gains file's, else implicit; paper: eq. 17 "
-                            "on the paper's arm, a servo lag, one frame of latency and the stop condition)"
-                            + ("; the old --law sign|sat still sets --switch" if allow_switch else ""))
-        p.add_argument("--form", choices=FORMS, action=Once, default=None, help="old name of --law")
+    def law_flags(p):
+        p.add_argument("--law", choices=LAWS, default=None,
+                       help="the sliding-mode law, the API's law= (default: the gains file's, else implicit; paper: "
+                            "eq. 17 on the paper's arm, a servo lag, one frame of latency and the stop condition)")
         p.add_argument("--no-compile-cache", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
     def camera_flag(p):
@@ -57,11 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
                             "instead of the paper camera")
 
     def common(p, duration_help, scenario_default="exp1"):
-        p.add_argument("--scenario", choices=SCENARIO_CHOICES, default=None,
+        p.add_argument("--scenario", choices=SCENARIOS, default=None,
                        help=f"target trajectory (default {scenario_default})")
         p.set_defaults(scenario_default=scenario_default)
         law_flags(p)
-        p.add_argument("--switch", choices=SWITCH_CHOICES, action=Once, default=None,
+        p.add_argument("--switch", choices=SWITCHES, default=None,
                        help="switching function with Table-1 gains when no --params (the API's switch=; default sat; "
                             "tanh and rational take sat's gains)")
         p.add_argument("--params", help="gains file (jaxvs.gains JSON); default Table 1")
@@ -80,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution", type=resolution_arg, default=None, metavar="WxH",
                    help="image size, same field of view as the paper lens (default 640x480; 320x240 renders 4x faster)")
     camera_flag(p)
-    p.add_argument("--target", choices=("discs", "aruco"), default=None,
+    p.add_argument("--target", choices=TARGETS, default=None,
                    help="the rendered target for --render: four colour discs (default) or an 8 cm ArUco marker "
                         "(DICT_4X4_50 id 0, its corners the same model points)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -103,49 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "on CPU at most 4096); a large evaluation prints its plan and a progress bar")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_evaluate, out_kind="file")
-    p = sub.add_parser("tune", help="tune per-axis lambda, beta0, eps by gradient and export them")
-    p.add_argument("--config", help="TuneConfig as JSON (its field names); default: the built-in config")
-    p.add_argument("--out", default="runs/tune", help="output folder (tuned_gains.json, loss.png, ...)")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz (refused if it is another config's)")
-    p.add_argument("--force", action="store_true", help="overwrite a finished run's gains in OUT (default: refuse)")
-    p.add_argument("--check", action="store_true", help="validate the config and --out, print the config, and stop")
-    p.add_argument("--controller", choices=("smc", "pbvs"), default=None,
-                   help="tune the sliding-mode gains (default) or the classical PBVS gains")
-    from jaxvs.sim.mismatch import REST_RAMP, TRAIN_MISMATCH
-    from tuning import DEFAULT_FINAL_REST, MIN_RESTING_DURATION, OBJECTIVES, RUN_CAP
+    from . import tune as _tune
 
-    p.add_argument("--mismatch", choices=("default", "none"), default=None,
-                   help="train on model mismatch drawn per run (default, jaxvs.sim.mismatch.TRAIN_MISMATCH: "
-                        + TRAIN_MISMATCH.describe().replace("%", "%%") + ") or on the nominal model (none)")
-    p.add_argument("--objective", choices=OBJECTIVES, default=None,
-                   help=f"{OBJECTIVES[0]} (default: each run's terms saturate at {RUN_CAP:g}x Table 1's mean, so a lost or "
-                        f"diverged run adds a bounded cost) or {OBJECTIVES[1]} (the plain means, the earlier objective)")
-    p.add_argument("--final-rest", type=nonnegative_float, default=None, metavar="SECONDS",
-                   help=f"seconds at the end of every run with the target at rest (it stops over {REST_RAMP:g} s first), "
-                        f"so the success band is judged at rest (default {DEFAULT_FINAL_REST:g} on runs of "
-                        f"{MIN_RESTING_DURATION:g} s or more; 0: moving to the end)")
-    p.add_argument("--beta-max", type=beta_max_arg, default=None, metavar="X,Y,Z,A,B",
-                   help="command limits [m/s, rad/s] beta stays under (default: from the robot's joint speeds and the camera)")
-    from jaxvs.sim.closed_loop import ESTIMATOR_GRADIENTS
-
-    p.add_argument("--gradient", choices=ESTIMATOR_GRADIENTS, default=None,
-                   help="derivatives through the estimator: as the identity on the pose (default, 3x cheaper) or exact")
-    p.add_argument("--float64", action="store_true",
-                   help="tune in float64 (default float32: the same runs, gradients within 1 %% in direction; "
-                        "docs/numerics.md)")
-    camera_flag(p)
-    p.add_argument("--model", default=None, metavar="FILE",
-                   help="an identified model (jaxvs identify): train and hold out on mismatch centred on it, with widths "
-                        "from its intervals (default: the mismatch ranges above)")
-    p.add_argument("--no-discrete-condition", action="store_true",
-                   help="do not keep the 30 Hz sampled-data margin (default: kept >= 0.5 for the sat switch)")
-    p.add_argument("--no-compile-cache", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
-    sensing_flag(p, "the config's, paper")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_tune, out_kind="folder")
+    _tune.add_parser(sub, sensing_flag, camera_flag)
     p = sub.add_parser("reproduce", help="the paper's Exp. I (sign, sat) and Exp. II with Table-1 gains")
     p.add_argument("--out", default="runs/reproduce", help="output folder")
-    law_flags(p, allow_switch=False)  # both switches are run
+    law_flags(p)  # both switches are run
     p.add_argument("--seed", type=seed_arg, default=0, help=f"random seed, 0 to {MAX_SEED} (default 0)")
     p.add_argument("--params", help="tuned SMC gains file to add to the controller comparison")
     p.add_argument("--pbvs-params", help="tuned PBVS gains file to add to the controller comparison")
@@ -170,9 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timestamps", default=None, metavar="FILE",
                    help="per-frame times [s] of --video: one a line (text / CSV, first column) or an .npz array t; "
                         "default: frame k at k / fps")
-    p.add_argument("--target", choices=("aruco", "discs"), default="aruco",
+    p.add_argument("--target", choices=TARGETS, default="aruco",
                    help="the target in the video: an 8 cm ArUco marker (DICT_4X4_50 id 0, default) or the colour discs")
-    p.add_argument("--controller", choices=("smc", "pbvs"), default=None, help="refuse a gains file of the other kind")
+    p.add_argument("--controller", choices=CONTROLLERS, default=None, help="refuse a gains file for another controller")
     p.add_argument("--allow-unlimited", action="store_true",
                    help="accept a gains file without command limits (jaxvs tune writes them; default: refuse it)")
     p.add_argument("--latency", type=nonnegative_float, default=0.0, metavar="SECONDS",
@@ -275,7 +235,7 @@ def _resolve_defaults(args) -> None:
         if args.scenario == "exp2" and not (args.command == "evaluate" and (args.compare or args.faults is not None)):
             exp2_cut_warning(args.duration, "")
     if args.command == "reproduce":
-        args.form = args.form or "implicit"
+        args.law = args.law or "implicit"
     if args.command == "calibrate":
         if args.out is None:
             args.out = "mount.json" if args.hand_eye else "camera.json"
@@ -303,11 +263,6 @@ def _compile_setup(args) -> None:
         compilation.report_compiles()
 
 
-# What the single-module cli offered, importable as before.
-from ._common import EXIT_DIVERGED, MAX_DURATION, MAX_RUNS, MIN_DURATION, PAPER_FRAME_RATE, sim_config_of  # noqa: E402
-from .reproduce import PAPER_TABLE2, PAPER_TABLE3  # noqa: E402
+from ._common import EXIT_DIVERGED  # noqa: E402  (the exit status of a diverged tune, part of the CLI's contract)
 
-_SENSING_CHOICES, _ARM_CHOICES, _sim_config = SENSING_CHOICES, ARM_CHOICES, sim_config_of
-
-__all__ = ["main", "build_parser", "CLIError", "EXIT_DIVERGED", "MAX_SEED", "MAX_RUNS", "MIN_DURATION", "MAX_DURATION",
-           "PAPER_FRAME_RATE", "PAPER_TABLE2", "PAPER_TABLE3"]
+__all__ = ["main", "build_parser", "CLIError", "EXIT_DIVERGED"]

@@ -7,22 +7,14 @@ import math
 import sys
 
 from ..camera import PAPER_FRAME_RATE
-from ..control import LAWS, SMC, SWITCHES, SMCConfig
-from ..sim.config import ARMS, SENSING
-
-# The flags' choices are the library's own names (one definition each).
-#: ``--scenario``: the paper's two experiments and the random smooth trajectories.
-SCENARIO_CHOICES = ("exp1", "exp2", "random")
-#: ``--sensing``: ``jaxvs.sim.SENSING``.
-SENSING_CHOICES = tuple(SENSING)
-#: ``--arm``: ``jaxvs.sim.ARMS``.
-ARM_CHOICES = tuple(ARMS)
 
 
 def table1_gains(switch: str):
     """Table 1's gains for ``switch`` (the sat values for the smooth switches
     the paper does not tabulate, as ``jaxvs.control.SMC.initial_params``)."""
-    return SMC(SMCConfig(switch=switch)).initial_params()
+    from ..control import make_controller
+
+    return make_controller("smc", switch=switch).initial_params()
 
 
 class CLIError(Exception):
@@ -118,65 +110,27 @@ def runs_arg(text):
     return v
 
 
-#: ``--law``: the API's ``law=`` (``jaxvs.control.LAWS``).
-FORMS = LAWS
-#: ``--switch``: the API's ``switch=`` (``jaxvs.control.SWITCHES``).
-SWITCH_CHOICES = SWITCHES
-#: The old meaning of ``--law``: the switching function.
-OLD_LAW_SWITCHES = ("sign", "sat")
-
-
-class Once(argparse.Action):
-    """Store a value once: the same setting given twice (``--law`` and its
-    alias ``--form``, or ``--switch`` and the old ``--law sign|sat``) with
-    different values is an error naming both flags."""
-
-    def _store(self, parser, namespace, dest, value, option_string):
-        given = getattr(namespace, "_given", None) or {}
-        previous = given.get(dest)
-        if previous is not None and previous[1] != value:
-            parser.error(f"argument {option_string} {value}: conflicts with {previous[0]} {previous[1]}")
-        given[dest] = (option_string, value)
-        namespace._given = given
-        setattr(namespace, dest, value)
-
-    def __call__(self, parser, namespace, value, option_string=None):
-        self._store(parser, namespace, self.dest, value, option_string)
-
-
-class LawAction(Once):
-    """``--law``: the control law, as the API's ``law=`` (`FORMS`). Its
-    old meaning, the switching function (``--law sign|sat``, now
-    ``--switch``), still works."""
-
-    def __init__(self, *args, allow_switch: bool = True, **kwargs):
-        self.allow_switch = allow_switch
-        super().__init__(*args, **kwargs)
-
-    def __call__(self, parser, namespace, value, option_string=None):
-        if value in FORMS:
-            self._store(parser, namespace, "form", value, option_string)
-        elif value in OLD_LAW_SWITCHES and self.allow_switch:
-            self._store(parser, namespace, "switch", value, option_string)
-        else:
-            extra = " (sign and sat, the old meaning of --law, are --switch)" if self.allow_switch else ""
-            parser.error(f"argument --law: invalid choice {value!r}; choose one of {', '.join(FORMS)}{extra}")
-
-
 def gains_of(args):
+    """(gains, controller name, its settings, where they come from) of
+    ``--params`` (the file's controller, [`jaxvs.io.gains_controller`][jaxvs.io.gains_controller])
+    or Table 1 for ``--switch``."""
     from .. import io
 
     if getattr(args, "params", None):
         try:
             gains = io.load_gains(args.params)
-            meta = io.read_gains_file(args.params)
+            name, settings = io.gains_controller(io.read_gains_file(args.params))
         except (FileNotFoundError, ValueError) as exc:
             raise CLIError(f"--params: {exc}") from exc
-        if meta.get("controller") == "pbvs":
-            return gains, "sat", "pbvs", str(args.params)
-        return gains, meta["switch"], meta["law"], str(args.params)
+        return gains, name, settings, str(args.params)
     switch = getattr(args, "switch", None) or "sat"
-    return table1_gains(switch), switch, None, f"Table 1 ({switch})"
+    return table1_gains(switch), "smc", {"law": "implicit", "switch": switch}, f"Table 1 ({switch})"
+
+
+def controller_label(settings: dict, name: str) -> str:
+    """How the commands' summaries name a controller: its settings' values
+    ("implicit sat" for the sliding-mode law), else its name."""
+    return " ".join(str(v) for v in settings.values()) or name
 
 
 def trajectories_of(name: str, runs: int, seed: int, duration: float | None):
@@ -197,14 +151,19 @@ def trajectories_of(name: str, runs: int, seed: int, duration: float | None):
     return S.random_smooth_batch(keys, n_steps)
 
 
-def sim_config_of(switch: str, law: str | None, form: str | None, camera=None, sensing: str | None = None,
-                arm: str | None = None):
+def sim_config_of(name: str, settings: dict, law: str | None, camera=None, sensing: str | None = None,
+                  arm: str | None = None):
+    """The loop of the controller ``name`` with ``settings`` (``--law``,
+    ``law``, replacing the settings' law), camera, sensing and arm flags."""
+    from ..control import make_controller
     from ..sim import DEFAULT_ARM, DEFAULT_SENSING, default_sim_config
 
-    kwargs = {"camera": camera, "sensing": sensing or DEFAULT_SENSING, "arm": arm or DEFAULT_ARM}
-    if law == "pbvs":  # a PBVS gains file
-        return default_sim_config(controller="pbvs", **kwargs)
-    return default_sim_config(law=form or law or "implicit", switch=switch, **kwargs)
+    settings = dict(settings, **({"law": law} if law else {}))
+    try:
+        controller = make_controller(name, **settings)
+    except ValueError as exc:
+        raise CLIError(f"--law: {exc}" if law else str(exc)) from exc
+    return default_sim_config(controller=controller, camera=camera, sensing=sensing or DEFAULT_SENSING, arm=arm or DEFAULT_ARM)
 
 
 def resolution_arg(text):

@@ -10,7 +10,7 @@ from .servo import read_joints
 
 def cmd_calibrate(args) -> int:
     from .. import io
-    from ..vision.calibrate import calibrate_camera, read_images
+    from ..vision.camera_calibration import calibrate_camera, read_images
     from ..vision.targets import parse_board
 
     board = parse_board(args.board)

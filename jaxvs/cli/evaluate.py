@@ -4,19 +4,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .._io_util import jsonable
+from ..files import jsonable
 from ..control import paper_gains
-from ._common import CLIError, gains_of, load_camera_flag, load_typed, sim_config_of, trajectories_of
+from ._common import CLIError, controller_label, gains_of, load_camera_flag, load_typed, sim_config_of, trajectories_of
 
 
 def cmd_compare(args) -> int:
-    from .._io_util import atomic_write_json
-    from .. import reports
+    from ..files import atomic_write_json
+    from .. import plots, tables
     from ..sim import compare as K
 
     smc = load_typed(args.params, "--params", "Gains") if args.params else None
     pbvs = load_typed(args.pbvs_params, "--pbvs-params", "PBVSGains") if args.pbvs_params else None
-    controllers = K.default_controllers(smc, pbvs, law=args.form or "implicit", sensing=args.sensing, arm=args.arm)
+    controllers = K.default_controllers(smc, pbvs, law=args.law or "implicit", sensing=args.sensing, arm=args.arm)
     d = args.duration
     scenarios = K.default_scenarios(args.runs, args.seed, exp1_duration=d or 5.0, exp2_duration=d or 35.0,
                                     random_duration=d or 10.0, exp2_runs=max(1, min(args.runs, 8)))
@@ -24,15 +24,15 @@ def cmd_compare(args) -> int:
     out = Path(args.out)
     atomic_write_json(out, jsonable({"runs": args.runs, "seed": args.seed, "controllers": list(controllers),
                                      "gains_files": {"smc": args.params, "pbvs": args.pbvs_params}, "comparison": result}))
-    fig = reports.plot_comparison(result, out.with_suffix(".png"))
-    print(reports.format_comparison(result))
+    fig = plots.plot_comparison(result, out.with_suffix(".png"))
+    print(tables.format_comparison(result))
     print(f"wrote {out} and {fig}")
     return 0
 
 
 def cmd_faults(args) -> int:
-    from .._io_util import atomic_write_json
-    from .. import reports
+    from ..files import atomic_write_json
+    from .. import plots, tables
     from ..sim import robustness as R
 
     faults = None if args.faults in ([], ["all"]) else args.faults
@@ -42,12 +42,12 @@ def cmd_faults(args) -> int:
     gains = {"Table 1 (sat)": paper_gains("sat")}
     if args.params:
         gains[f"tuned ({Path(args.params).name})"] = load_typed(args.params, "--params", "Gains")
-    cfg = sim_config_of("sat", None, args.form, sensing=args.sensing, arm=args.arm)
+    cfg = sim_config_of("smc", {"switch": "sat"}, args.law, sensing=args.sensing, arm=args.arm)
     report = R.robustness_report(gains, cfg, runs=args.runs, duration=args.duration or 5.0, seed=args.seed, faults=faults)
     out = Path(args.out)
     atomic_write_json(out, jsonable({"runs": args.runs, "seed": args.seed, "gains": list(gains), "report": report}))
-    fig = reports.plot_robustness(report, out.with_suffix(".png"))
-    print(reports.format_robustness(report))
+    fig = plots.plot_robustness(report, out.with_suffix(".png"))
+    print(tables.format_robustness(report))
     print(f"wrote {out} and {fig}")
     return 0
 
@@ -55,7 +55,7 @@ def cmd_faults(args) -> int:
 def cmd_evaluate(args) -> int:
     import jax
 
-    from .._io_util import atomic_write_json
+    from ..files import atomic_write_json
     from ..sim import evaluate
 
     if args.compare:
@@ -64,19 +64,20 @@ def cmd_evaluate(args) -> int:
         return cmd_faults(args)
     if args.pbvs_params:
         raise CLIError("--pbvs-params is used with --compare (pass a PBVS file alone with --params)")
-    gains, switch, law, source = gains_of(args)
-    cfg = sim_config_of(switch, law, args.form, load_camera_flag(args.camera) if args.camera else None, sensing=args.sensing, arm=args.arm)
+    gains, name, settings, source = gains_of(args)
+    settings = dict(settings, **({"law": args.law} if args.law else {}))
+    cfg = sim_config_of(name, settings, None, load_camera_flag(args.camera) if args.camera else None, sensing=args.sensing, arm=args.arm)
     trajs = trajectories_of(args.scenario, args.runs, args.seed, args.duration)
     keys = jax.random.split(jax.random.key(args.seed + 1), args.runs)
     res = evaluate(gains, cfg, trajs, keys, chunk_size=args.chunk_size, progress=not args.quiet)
     payload = {
         "scenario": args.scenario, "runs": args.runs, "seed": args.seed, "gains": source,
-        "controller": cfg.controller, "law": cfg.smc.law, "switch": switch, "aggregate": res.aggregate,
+        "controller": name, **settings, "aggregate": res.aggregate,
         "per_run": {k: v for k, v in res.per_run.items()}, "valid": res.valid,
     }
     atomic_write_json(args.out, jsonable(payload))
     agg = res.aggregate
-    kind = "PBVS" if cfg.controller == "pbvs" else f"{cfg.smc.law} {switch}"
+    kind = controller_label(settings, name)
     print(f"{args.runs} runs of {args.scenario} ({kind}, {source}): {agg['n_valid']} valid, {agg['n_invalid']} flagged "
           f"({agg['n_diverged']} diverged or non-finite, {agg['n_target_lost']} target lost: no measurement in more than "
           f"half the frames)")

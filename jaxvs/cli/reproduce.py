@@ -4,16 +4,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .._io_util import jsonable
-from ..paper import PAPER_TABLE2, PAPER_TABLE3, reproduction_report, table2_row, table3  # noqa: F401  (old names)
-from ._common import PAPER_FRAME_RATE, load_typed, sim_config_of
+from ..files import jsonable
+from ..paper import PAPER_TABLE2, PAPER_TABLE3, reproduction_report, table2_row, table3
+from ..camera import PAPER_FRAME_RATE
+from ._common import load_typed, sim_config_of
 
 
 def cmd_reproduce(args) -> int:
     import jax
 
     from .. import plots
-    from .._io_util import atomic_write_json, atomic_write_text
+    from ..files import atomic_write_json, atomic_write_text
     from ..control import paper_gains
     from ..sim import rollout
     from ..sim import scenarios as S
@@ -23,44 +24,43 @@ def cmd_reproduce(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     run = jax.jit(rollout)
     dt = 1.0 / PAPER_FRAME_RATE
-    tables = {"form": args.form, "table2": {}, "table3": None, "paper": {"table2": PAPER_TABLE2, "table3": PAPER_TABLE3}}
+    tables = {"law": args.law, "table2": {}, "table3": None, "paper": {"table2": PAPER_TABLE2, "table3": PAPER_TABLE3}}
     for switch in ("sign", "sat"):
         gains = paper_gains(switch)
-        cfg = sim_config_of(switch, None, args.form, sensing=args.sensing, arm=args.arm)
+        cfg = sim_config_of("smc", {"switch": switch}, args.law, sensing=args.sensing, arm=args.arm)
         trace = run(gains, cfg, S.exp1(5.0), jax.random.key(args.seed))
-        m = jax.device_get(run_metrics(trace, gains, dt, cfg.smc.surface_scale))
+        m = jax.device_get(run_metrics(trace, gains, dt, controller=cfg.controller))
         tables["table2"][switch] = table2_row(trace, m, dt)
-        plots.plot_surface_control_vdot(trace, dt, out / f"exp1_{switch}_S_u_Vdot.png", eps=gains.eps, title=f"Exp. I, {args.form} {switch} law (Figs. {'5-7' if switch == 'sign' else '8-10'})")
+        plots.plot_surface_control_vdot(trace, dt, out / f"exp1_{switch}_S_u_Vdot.png", eps=gains.eps, title=f"Exp. I, {args.law} {switch} law (Figs. {'5-7' if switch == 'sign' else '8-10'})")
         plots.plot_pose(trace, dt, out / f"exp1_{switch}_pose.png", desired=cfg.desired_pose, title=f"Exp. I, {switch}")
     gains = paper_gains("sat")
-    cfg = sim_config_of("sat", None, args.form, sensing=args.sensing, arm=args.arm)
+    cfg = sim_config_of("smc", {"switch": "sat"}, args.law, sensing=args.sensing, arm=args.arm)
     exp2 = S.exp2(jax.random.key(args.seed))
     trace = run(gains, cfg, exp2, jax.random.key(args.seed))
     tables["table3"] = table3(trace, dt)
-    other = "paper" if args.form != "paper" else "implicit"  # the paper's law on the paper's arm next to the default
-    tables["table3_" + other] = table3(run(gains, sim_config_of("sat", None, other, sensing=args.sensing, arm=args.arm), exp2, jax.random.key(args.seed)), dt)
+    other = "paper" if args.law != "paper" else "implicit"  # the paper's law on the paper's arm next to the default
+    tables["table3_" + other] = table3(run(gains, sim_config_of("smc", {"switch": "sat"}, other, sensing=args.sensing, arm=args.arm), exp2, jax.random.key(args.seed)), dt)
     plots.plot_pose(trace, dt, out / "exp2_pose.png", desired=cfg.desired_pose, title="Exp. II: estimated relative pose (Fig. 11)")
     plots.plot_surface_control_vdot(trace, dt, out / "exp2_S_u_Vdot.png", axes=("y", "B"), eps=gains.eps, title="Exp. II (Figs. 12-13)")
     atomic_write_json(out / "tables.json", jsonable(tables))
     if args.compare_runs == 0:
-        report = reproduction_report(tables, form=args.form, seed=args.seed, other=other)
+        report = reproduction_report(tables, law=args.law, seed=args.seed, other=other)
         atomic_write_text(out / "report.md", "\n".join(report) + "\n")
         print("\n".join(report))
         print(f"wrote {out}/tables.json, report.md and figures (no controller comparison: --compare-runs 0)")
         return 0
     # Controllers compared on the same seeds (SMC vs classical PBVS).
-    from .. import reports
     from ..sim import compare as K
 
     smc = load_typed(args.params, "--params", "Gains") if args.params else None
     pbvs = load_typed(args.pbvs_params, "--pbvs-params", "PBVSGains") if args.pbvs_params else None
     n = args.compare_runs
-    comparison = K.compare_controllers(K.default_controllers(smc, pbvs, law=args.form, sensing=args.sensing, arm=args.arm),
+    comparison = K.compare_controllers(K.default_controllers(smc, pbvs, law=args.law, sensing=args.sensing, arm=args.arm),
                                        K.default_scenarios(n, args.seed, exp2_runs=max(1, min(n, 4))))
     tables["comparison"] = comparison
     atomic_write_json(out / "tables.json", jsonable(tables))
-    reports.plot_comparison(comparison, out / "comparison.png")
-    report = reproduction_report(tables, form=args.form, seed=args.seed, other=other)
+    plots.plot_comparison(comparison, out / "comparison.png")
+    report = reproduction_report(tables, law=args.law, seed=args.seed, other=other)
     atomic_write_text(out / "report.md", "\n".join(report) + "\n")
     print("\n".join(report))
     print(f"wrote {out}/tables.json, report.md and figures")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .._io_util import jsonable
+from ..files import jsonable
 from ._common import CLIError
 from .simulate import render_target
 
@@ -42,10 +42,11 @@ def cmd_servo(args) -> int:
 
     import numpy as np
 
-    from .._io_util import atomic_write_json, atomic_write_text
-    from .._progress import progress_bar
+    from ..files import atomic_write_json, atomic_write_text
+    from ..progress import progress_bar
     from ..camera import default_target
-    from ..runtime import STATUSES, Servo
+    from ..runtime import Servo
+    from ..servo_log import STATUSES
     from ..servo_log import MIN_LOG_FRAMES, LogRecorder
     from ..sim.metrics import REPORT_SCALE
     from ..vision import VideoWriter, draw_overlay

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .._io_util import check_writable_file, jsonable
-from ._common import CLIError, gains_of, load_camera_flag, sim_config_of, trajectories_of
+from ..files import check_writable_file, jsonable
+from ._common import CLIError, controller_label, gains_of, load_camera_flag, sim_config_of, trajectories_of
 
 
 def cmd_simulate(args) -> int:
@@ -13,12 +13,12 @@ def cmd_simulate(args) -> int:
     import numpy as np
 
     from .. import plots
-    from .._io_util import atomic_savez, atomic_write_json
+    from ..files import atomic_savez, atomic_write_json
     from ..camera import PAPER_PIXEL_PITCH, paper_camera
     from ..sim import rollout
     from ..sim.metrics import run_metrics
 
-    gains, switch, law, source = gains_of(args)
+    gains, name, settings, source = gains_of(args)
     if args.camera:
         if args.resolution is not None:
             raise CLIError("--resolution: the camera file (--camera) fixes the image size; pass one of them")
@@ -29,8 +29,9 @@ def cmd_simulate(args) -> int:
         camera = paper_camera(pixel_pitch=PAPER_PIXEL_PITCH * 640 / width, width=width, height=height)
     # Rendered images carry the renderer's own pixel error: the analytic run
     # beside them uses the preset calibrated on those renders.
-    cfg = sim_config_of(switch, law, args.form, camera, sensing=args.sensing or ("ideal" if args.render else None),
-                      arm=args.arm)
+    cfg = sim_config_of(name, settings, args.law, camera, sensing=args.sensing or ("ideal" if args.render else None),
+                        arm=args.arm)
+    label = controller_label(dict(settings, **({"law": args.law} if args.law else {})), name)
     if args.video and not args.render:
         raise CLIError("--video needs --render")
     if args.target and not args.render:
@@ -48,16 +49,17 @@ def cmd_simulate(args) -> int:
         trace = analytic
     out.mkdir(parents=True, exist_ok=True)
     atomic_savez(out / "trace.npz", **{k: np.asarray(v) for k, v in vars(trace).items()}, **extra)
-    metrics = run_metrics(trace, gains, cfg.dt, cfg.smc.surface_scale)
+    metrics = run_metrics(trace, gains, cfg.dt, controller=cfg.controller)
     mode = "rendered" if args.render else "analytic"
     atomic_write_json(out / "metrics.json", jsonable({
-        "scenario": args.scenario, "gains": source, "law": cfg.smc.law, "switch": switch, "seed": args.seed,
+        "scenario": args.scenario, "gains": source, "controller": name, **dict(settings, **({"law": args.law} if args.law else {})),
+        "seed": args.seed,
         "mode": mode, "resolution": [width, height], "metrics": jax.device_get(metrics)}))
-    title = f"{args.scenario}, {cfg.smc.law} {switch}" + (" (rendered images)" if args.render else "")
+    title = f"{args.scenario}, {label}" + (" (rendered images)" if args.render else "")
     plots.plot_surface_control_vdot(trace, cfg.dt, out / "surface_control_vdot.png", eps=getattr(gains, "eps", None), title=title)
     plots.plot_pose(trace, cfg.dt, out / "pose.png", desired=cfg.desired_pose, title=f"{title}: relative pose")
     final = np.asarray(metrics["final_error"])
-    print(f"{args.scenario} ({cfg.smc.law} {switch}, {source}, {mode} camera {width}x{height}): final |e| x {final[0]:.2f} "
+    print(f"{args.scenario} ({label}, {source}, {mode} camera {width}x{height}): final |e| x {final[0]:.2f} "
           f"y {final[1]:.2f} z {final[2]:.2f} cm, A {final[3]:.2f} B {final[4]:.2f} deg")
     if args.render:
         _print_mode_table(analytic, trace)
@@ -145,7 +147,7 @@ def _write_stills(path, frames):
     import cv2
     import numpy as np
 
-    from .._io_util import atomic_write_bytes
+    from ..files import atomic_write_bytes
 
     if len(frames) % 2:
         frames = frames + [np.zeros_like(frames[0])]

@@ -19,19 +19,14 @@ from .lyapunov import (
     ultimate_bound as ultimate_bound,
     ultimate_error_bound as ultimate_error_bound,
 )
-from .limits import (
-    DISCRETE_LAWS as DISCRETE_LAWS,
-    GainLimits as GainLimits,
-    discrete_rho_max as discrete_rho_max,
-)
+from .gain_limits import DISCRETE_LAWS as DISCRETE_LAWS, GainLimits as GainLimits
+from .lyapunov import discrete_rho_max as discrete_rho_max
 from .smc import (
     AXES as AXES,
     BETA0_MIN as BETA0_MIN,
-    LAWS as LAWS,
     N_AXES as N_AXES,
     PAPER_SURFACE_SCALE as PAPER_SURFACE_SCALE,
     SI_SURFACE_SCALE as SI_SURFACE_SCALE,
-    SWITCHES as SWITCHES,
     DeadbandState as DeadbandState,
     Gains as Gains,
     RawGains as RawGains,
@@ -59,16 +54,24 @@ from .pbvs import (
     adaptive_gain as adaptive_gain,
     pbvs_command as pbvs_command,
 )
+from ..names import LAWS as LAWS, SWITCHES as SWITCHES
 from .protocol import (
-    BUILTIN_CONTROLLERS as BUILTIN_CONTROLLERS,
     PBVS as PBVS,
     SMC as SMC,
     Controller as Controller,
     ControlOutput as ControlOutput,
-    builtin_controller as builtin_controller,
     check_controller as check_controller,
     controller_boundary_layer as controller_boundary_layer,
     controller_has_surface as controller_has_surface,
     controller_lyapunov_bound as controller_lyapunov_bound,
     controller_surface as controller_surface,
+)
+from .registry import (
+    ControllerEntry as ControllerEntry,
+    controller_entry as controller_entry,
+    controller_for_params as controller_for_params,
+    make_controller as make_controller,
+    register_controller as register_controller,
+    registered_controllers as registered_controllers,
+    resolve_controller as resolve_controller,
 )

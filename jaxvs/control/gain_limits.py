@@ -1,12 +1,12 @@
 """Gains the robot can execute and the sampled loop keeps stable, by construction.
 
-[`GainLimits`][jaxvs.control.limits.GainLimits] is a parametrization of [`Gains`][jaxvs.control.smc.Gains]
+[`GainLimits`][jaxvs.control.gain_limits.GainLimits] is a parametrization of [`Gains`][jaxvs.control.smc.Gains]
 for optimizers: any real raw values map to gains with
 
 * ``phi + beta0 <= beta <= beta_max`` per axis (the continuous Lyapunov
   condition of eq. 13-15 and the command limit: ``|u| <= beta`` for law 1,
   so the command never asks for more than the robot and the camera can
-  follow; ``beta_max`` comes from [`jaxvs.sim.command_limits`][jaxvs.sim.limits.command_limits]), and
+  follow; ``beta_max`` comes from [`jaxvs.sim.command_limits`][jaxvs.sim.task_limits.command_limits]), and
 * with ``dt`` set, the sampled-data condition of `.lyapunov` with at
   least ``min_margin``: ``discrete_margin(gains, dt, law, latency=latency)
   >= min_margin`` on every axis. For the implicit sat law the in-layer
@@ -20,8 +20,8 @@ The raw values are [`RawGains`][jaxvs.control.smc.RawGains] (the same pytree as
 [`Gains.to_raw`][jaxvs.control.smc.Gains.to_raw], other maps): ``beta0 = beta0_min + (beta_max - phi
 - beta0_min) sigmoid(r_beta0)``, ``lambda_ = lambda_max sigmoid(r_lambda)``
 where capped (else softplus), ``eps = eps_min(beta, lambda_) +
-softplus(r_eps)``. [`GainLimits.to_raw`][jaxvs.control.limits.GainLimits.to_raw] inverts it for gains inside
-the set; [`GainLimits.project`][jaxvs.control.limits.GainLimits.project] brings gains from outside (Table 1's
+softplus(r_eps)``. [`GainLimits.to_raw`][jaxvs.control.gain_limits.GainLimits.to_raw] inverts it for gains inside
+the set; [`GainLimits.project`][jaxvs.control.gain_limits.GainLimits.project] brings gains from outside (Table 1's
 explicit-law eps, say) just inside first.
 """
 
@@ -36,7 +36,7 @@ import numpy as np
 from .lyapunov import discrete_margin, discrete_rho_max
 from .smc import AXES, BETA0_MIN, N_AXES, PAPER_SURFACE_SCALE, Gains, RawGains, softplus_inverse
 
-__all__ = ["GainLimits", "discrete_rho_max", "DISCRETE_LAWS"]
+__all__ = ["GainLimits", "DISCRETE_LAWS"]
 
 #: Laws with a linear in-layer region, to which the sampled-data condition applies.
 DISCRETE_LAWS = ("implicit", "explicit", "explicit-relative", "law2", "paper")
@@ -177,7 +177,7 @@ class GainLimits:
 
     def to_raw(self, gains: Gains) -> RawGains:
         """The raw values that map to ``gains`` (inside the set; ValueError
-        naming the bound otherwise: [`project`][jaxvs.control.limits.GainLimits.project] first)."""
+        naming the bound otherwise: [`project`][jaxvs.control.gain_limits.GainLimits.project] first)."""
         g = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), gains)
         if np.any(g.margin > 1e-12):
             raise ValueError("GainLimits.to_raw: gains with margin > 0 are outside the parametrization (beta = phi + beta0); "

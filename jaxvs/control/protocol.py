@@ -34,13 +34,12 @@ its trace then holds the per-axis signal c (e_dot + e) with the paper's
 scale c, and its reaching and Lyapunov metrics are NaN. A user's controller
 gets the same metrics and tuning as the built-ins through these methods
 ([`controller_surface`][jaxvs.control.protocol.controller_surface], [`controller_boundary_layer`][jaxvs.control.protocol.controller_boundary_layer],
-[`controller_lyapunov_bound`][jaxvs.control.protocol.controller_lyapunov_bound] read them). A controller written before
-``surface`` existed, with ``has_surface = True``, gets the paper's surface on
-its params' ``lambda_``, ``beta0`` and ``eps``, as it did then.
+[`controller_lyapunov_bound`][jaxvs.control.protocol.controller_lyapunov_bound] read them). A law with ``has_surface = True``
+defines all three (`check_controller` refuses it otherwise).
 
-[`SMC`][jaxvs.control.protocol.SMC] and [`PBVS`][jaxvs.control.protocol.PBVS] are the built-in ones. ``SimConfig(controller=...)``
-takes one of them, a user's own object, or the old names ``"smc"`` /
-``"pbvs"`` (which mean the built-ins with ``SimConfig.smc`` / ``.pbvs``).
+[`SMC`][jaxvs.control.protocol.SMC] and [`PBVS`][jaxvs.control.protocol.PBVS] are the built-in ones; the registry
+([`jaxvs.control.registry`][jaxvs.control.registry]) resolves their names, and a user's, for
+``SimConfig(controller=...)``, the tuner, the gains files and the servo.
 """
 
 from __future__ import annotations
@@ -52,10 +51,10 @@ import jax.numpy as jnp
 
 from .lyapunov import lyapunov_bound as _paper_bound
 from .pbvs import VISP_ADAPTIVE, PBVSConfig, PBVSGains, pbvs_command
-from .smc import PAPER_SURFACE_SCALE, Gains, SMCConfig, SMCOutput, paper_gains, sliding_surface, smc_command
+from .smc import Gains, SMCConfig, SMCOutput, paper_gains, sliding_surface, smc_command
 
-__all__ = ["Controller", "ControlOutput", "SMC", "PBVS", "check_controller", "BUILTIN_CONTROLLERS", "controller_surface",
-           "controller_boundary_layer", "controller_lyapunov_bound", "controller_has_surface", "builtin_controller"]
+__all__ = ["Controller", "ControlOutput", "SMC", "PBVS", "check_controller", "controller_surface", "controller_boundary_layer",
+           "controller_lyapunov_bound", "controller_has_surface"]
 
 #: What a controller's ``command`` returns: u (5,) the command; S (5,) the
 #: surface it switched on (or any per-axis signal for laws without one);
@@ -94,11 +93,12 @@ def check_controller(controller, name: str = "controller"):
         hash(controller)
     except TypeError:
         raise ValueError(f"{name} must be hashable (a frozen dataclass): it is static under jit") from None
-    if callable(getattr(controller, "surface", None)) and getattr(controller, "has_surface", True):
-        lacking = [m for m in ("boundary_layer", "lyapunov_bound") if not callable(getattr(controller, m, None))]
+    if controller_has_surface(controller):
+        lacking = [m for m in ("surface", "boundary_layer", "lyapunov_bound") if not callable(getattr(controller, m, None))]
         if lacking:
-            raise ValueError(f"{name} ({type(controller).__name__}) defines surface() but not {', '.join(lacking)}: "
-                             "a law with a sliding surface says where its layer starts and what decrease it guarantees")
+            raise ValueError(f"{name} ({type(controller).__name__}) has a sliding surface but does not define "
+                             f"{', '.join(lacking)}: a law with a sliding surface gives it, says where its layer starts "
+                             "and what decrease it guarantees")
     return controller
 
 
@@ -113,32 +113,20 @@ def controller_has_surface(controller) -> bool:
 
 
 def controller_surface(controller, params, e, e_dot):
-    """``controller.surface(params, e, e_dot)`` (5,), or None for a law
-    without a surface (and the paper's surface on ``params.lambda_`` for a
-    controller with ``has_surface = True`` that predates ``surface``)."""
-    if not controller_has_surface(controller):
-        return None
-    if _defines_surface(controller):
-        return controller.surface(params, e, e_dot)
-    return sliding_surface(e, e_dot, params.lambda_, PAPER_SURFACE_SCALE)
+    """``controller.surface(params, e, e_dot)`` (5,), or None for a law without a surface."""
+    return controller.surface(params, e, e_dot) if controller_has_surface(controller) else None
 
 
 def controller_boundary_layer(controller, params):
     """The width (5,) of the controller's boundary layer (|S| below it counts
     as reached), or None for a law without a surface."""
-    if not controller_has_surface(controller):
-        return None
-    return controller.boundary_layer(params) if _defines_surface(controller) else params.eps
+    return controller.boundary_layer(params) if controller_has_surface(controller) else None
 
 
 def controller_lyapunov_bound(controller, params, S):
     """The V-dot bound (5,) the controller guarantees outside its layer at
     surface S, or None for a law without a surface."""
-    if not controller_has_surface(controller):
-        return None
-    if _defines_surface(controller):
-        return controller.lyapunov_bound(params, S)
-    return _paper_bound(S, params.lambda_, params.beta0, PAPER_SURFACE_SCALE)
+    return controller.lyapunov_bound(params, S) if controller_has_surface(controller) else None
 
 
 def _check_params(controller, params, expected):
@@ -208,19 +196,3 @@ class PBVS:
 
     def from_raw(self, raw, *, phi=None) -> PBVSGains:
         return PBVSGains.from_raw(raw)
-
-
-#: The names ``SimConfig.controller`` and ``TuneConfig.controller`` accept
-#: (the one registry: ``jaxvs.sim.config.CONTROLLERS`` is this tuple).
-BUILTIN_CONTROLLERS = ("smc", "pbvs")
-
-
-def builtin_controller(name: str, smc: SMCConfig = SMCConfig(), pbvs: PBVSConfig = PBVSConfig()) -> Controller:
-    """The built-in controller called ``name`` (`BUILTIN_CONTROLLERS`)
-    with these settings; ValueError naming the choices for another name."""
-    if name == "smc":
-        return SMC(smc)
-    if name == "pbvs":
-        return PBVS(pbvs)
-    raise ValueError(f"unknown controller {name!r}; choose one of {BUILTIN_CONTROLLERS} or pass a "
-                     f"controller object (jaxvs.control.Controller)")

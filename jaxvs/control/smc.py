@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._pytree import pytree_dataclass
+from ..names import LAWS, SWITCHES
 from .._validate import TASK_AXES, check_choice, is_concrete, per_axis
 
 __all__ = [
@@ -216,8 +217,6 @@ PAPER_SURFACE_SCALE = (100.0, 100.0, 100.0, 180.0 / np.pi, 180.0 / np.pi)
 #: SI surface (no scaling).
 SI_SURFACE_SCALE = (1.0,) * N_AXES
 
-SWITCHES = ("sign", "sat", "tanh", "rational")
-LAWS = ("implicit", "explicit", "explicit-relative", "law2", "paper")
 #: Laws whose command solves u = -beta switch(c (u + v_t + lambda e) / eps)
 #: ("paper": eq. 17 with e-dot from eq. 10, e-dot = u + v_t; the same solver).
 IMPLICIT_LAWS = ("implicit", "paper")

@@ -1,6 +1,6 @@
 """Identification: the real camera and arm, from an ordinary servo log.
 
->>> from jaxvs.runtime import ServoLog                            # doctest: +SKIP
+>>> from jaxvs.servo_log import ServoLog                         # doctest: +SKIP
 >>> model = identify(ServoLog.load("runs/servo/servo_log.npz"))   # doctest: +SKIP
 >>> print(model.table())                                          # doctest: +SKIP
 >>> faults = model.to_faults()   # the same cell in the simulator  # doctest: +SKIP

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io_util import atomic_write_json, jsonable, read_json
+from ..files import atomic_write_json, jsonable, read_json
 
 __all__ = ["Parameter", "IdentifiedModel", "MODEL_SCHEMA", "MODEL_SCHEMA_VERSION", "PARAMETERS"]
 

@@ -28,9 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from . import rv2aj
-from .mjcf import chain_mjcf, write_mjcf  # MJCF text of a DH robot (built with mjcf's helpers)
 
-__all__ = ["Robot", "RV2AJ", "UR5E", "N_ROBOT_JOINTS", "chain_mjcf", "write_mjcf", "ASSETS"]
+__all__ = ["Robot", "RV2AJ", "UR5E", "N_ROBOT_JOINTS", "ASSETS"]
 
 #: Joints a robot has: 6 (5 task axes plus one redundant degree for the IK).
 N_ROBOT_JOINTS = 6

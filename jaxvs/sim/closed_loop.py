@@ -15,7 +15,7 @@ Per frame (T = 1/30 s):
    arm, the default) or through its servo ([`jaxvs.sim.actuator`][jaxvs.sim.actuator]).
 
 The settings are in [`jaxvs.sim.config`][jaxvs.sim.config], the state and records in
-[`jaxvs.sim.records`][jaxvs.sim.records]; this module re-exports both.
+[`jaxvs.sim.records`][jaxvs.sim.records], the task geometry in [`jaxvs.sim.posture`][jaxvs.sim.posture].
 """
 
 from __future__ import annotations
@@ -35,15 +35,15 @@ from ..robot import camera_jacobian, ik_step
 from ..robot.kinematics import link_frames
 from ..robot.mjx import make_forward_kinematics
 from . import actuator, sensor
-from .config import (ARMS, CONTROLLERS, DEFAULT_ARM, DEFAULT_SENSING, ESTIMATOR_GRADIENTS, IDEAL_ARM, MAX_LATENCY, PAPER_ARM, RUNTIME_ARM, SENSING, STOP_AFTER_LOST,
-                     Sensing, SimConfig, command, controller_of, default_sim_config)
+from .config import SimConfig
 from .posture import camera_twist, error_from_pose, relative_pose
 from .records import Commanded, Estimated, Sensed, SimState, StepRecord, Trace
 from .scenarios import Trajectory
 from .sensor import Faults
 from .._precision import as_default_float, full_precision
 
-__all__ = ["Faults", "with_faults", "Sensing", "SENSING", "DEFAULT_SENSING", "SimConfig", "SimState", "Trace", "rollout", "step", "sense", "estimate", "control", "actuate", "Sensed", "Estimated", "Commanded", "StepRecord", "init", "step_from_pixels", "init_from_pixels", "lead_estimate", "trace_from_records", "error_from_pose", "camera_twist", "relative_pose", "default_sim_config", "command", "controller_of", "CONTROLLERS", "STOP_AFTER_LOST", "PAPER_ARM", "IDEAL_ARM", "RUNTIME_ARM", "ARMS", "DEFAULT_ARM", "MAX_LATENCY", "ESTIMATOR_GRADIENTS"]
+__all__ = ["rollout", "step", "sense", "estimate", "control", "actuate", "init", "init_from_pixels", "step_from_pixels",
+           "lead_estimate", "trace_from_records", "with_faults"]
 
 
 def _pose_rate_from_twist(pose_hat, twist):
@@ -157,8 +157,8 @@ def control(params, config: SimConfig, state: SimState, estimated: Estimated) ->
     e_est = error_from_pose(est.pose, config.desired_pose)
     v_target = est.velocity[:5]
     relative_velocity = v_target + state.pose_rate[:5]  # the KF's e-dot: target motion + the last command's effect
-    out = command(params, config, e_est, v_target, relative_velocity=relative_velocity,
-                  target_acceleration=est.acceleration[:5])
+    out = config.controller.command(params, e_est, v_target, relative_velocity=relative_velocity,
+                                    target_acceleration=est.acceleration[:5])
     blind = ~jnp.asarray(est_state.measured_once) | (est_state.frames_lost > config.stop_after_lost)
     non_finite = ~jnp.all(jnp.isfinite(out.u))  # never executed, never queued
     stop = state.stop if state.stop is not None else actuator.stop_init(e_est.dtype)
@@ -252,7 +252,7 @@ def _surface(params, config: SimConfig, e, e_dot):
     """The controller's sliding surface (5,) of (e, e_dot); for a law without
     one, the per-axis signal c (e_dot + e) at the paper's scale c."""
     dtype = jnp.result_type(e)
-    S = controller_surface(controller_of(config), params, e, e_dot)
+    S = controller_surface(config.controller, params, e, e_dot)
     if S is None:
         return sliding_surface(e, e_dot, jnp.ones(5, dtype), jnp.asarray(PAPER_SURFACE_SCALE, dtype))
     return jnp.asarray(S, dtype)

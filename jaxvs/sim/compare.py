@@ -15,13 +15,12 @@ import jax
 import numpy as np
 
 from ..camera import PAPER_FRAME_RATE
-from .closed_loop import SimConfig
+from .config import SimConfig
 from .metrics import MetricsConfig
 from .monte_carlo import evaluate
 from .scenarios import Trajectory
-from .._lazy import moved_names
 
-__all__ = ["compare_controllers", "format_comparison", "plot_comparison", "summarize", "COMPARISON_COLUMNS"]
+__all__ = ["compare_controllers", "summarize", "COMPARISON_COLUMNS"]
 
 COMPARISON_COLUMNS = ("success_rate", "settling_time_worst", "rms_position_cm", "rms_angle_deg", "chattering", "peak_velocity")
 
@@ -82,7 +81,7 @@ def default_controllers(smc_tuned=None, pbvs_tuned=None, law: str = "implicit", 
     default `DEFAULT_SENSING`; ``arm``, default
     `DEFAULT_ARM`, the same for every controller)."""
     from ..control import VISP_ADAPTIVE, VISP_CONSTANT, paper_gains
-    from .closed_loop import DEFAULT_ARM, DEFAULT_SENSING, default_sim_config
+    from .config import DEFAULT_ARM, DEFAULT_SENSING, default_sim_config
 
     sensing, arm = sensing or DEFAULT_SENSING, arm or DEFAULT_ARM
     smc_cfg = default_sim_config(law=law, switch="sat", sensing=sensing, arm=arm)
@@ -116,6 +115,3 @@ def default_scenarios(runs: int = 16, seed: int = 0, *, exp1_duration: float = 5
 __all__ += ["default_controllers", "default_scenarios"]
 
 
-# The report functions moved to jaxvs.reports stay importable here, loaded on
-# first use (so that importing jaxvs.sim loads no plotting).
-__getattr__ = moved_names(__name__, "jaxvs.reports", ('format_comparison', 'plot_comparison'))

@@ -12,40 +12,25 @@ import numpy as np
 from .. import camera as camera_mod
 from .._pytree import pytree_dataclass
 from .._validate import check_choice, check_positive, check_shape, is_concrete
-from ..control import BUILTIN_CONTROLLERS, Controller, PBVSConfig, SMCConfig, builtin_controller, check_controller
+from ..control import SMC, Controller, check_controller, resolve_controller
+from ..names import ESTIMATOR_GRADIENTS
 from ..estimation import EstimatorConfig, default_estimator_config
 from ..robot import IKConfig
 from ..robot.description import RV2AJ, Robot
 from . import actuator
-from .scenarios import DESIRED_POSE
+from .posture import DESIRED_POSE
 from .sensor import Faults
 
-__all__ = ["SimConfig", "Sensing", "SENSING", "DEFAULT_SENSING", "PAPER_ARM", "IDEAL_ARM", "RUNTIME_ARM", "ARMS", "DEFAULT_ARM", "default_sim_config", "command",
-           "controller_of", "CONTROLLERS", "MAX_LATENCY", "ESTIMATOR_GRADIENTS", "STOP_AFTER_LOST"]
+__all__ = ["SimConfig", "Sensing", "SENSING", "DEFAULT_SENSING", "PAPER_ARM", "IDEAL_ARM", "RUNTIME_ARM", "ARMS", "DEFAULT_ARM",
+           "default_sim_config", "MAX_LATENCY", "STOP_AFTER_LOST"]
 
 
-#: The built-in controllers' names (one registry: `jaxvs.control.BUILTIN_CONTROLLERS`).
-CONTROLLERS = BUILTIN_CONTROLLERS
-MAX_LATENCY = 10  # frames
-#: How derivatives pass the estimator (SimConfig.estimator_gradient).
-ESTIMATOR_GRADIENTS = ("exact", "straight-through")
+#: The longest command latency the loop's queue holds [frames]
+#: (``SimConfig.latency`` and ``max_fault_latency``).
+MAX_LATENCY = 10
 #: Default of SimConfig.stop_after_lost [frames]: 0.1 s at 30 fps without a
 #: measurement and the servo stops (a dropped frame or two does not).
 STOP_AFTER_LOST = 3
-
-
-def controller_of(config: "SimConfig") -> Controller:
-    """The loop's controller object: ``config.controller`` itself, or for the
-    names ``"smc"`` / ``"pbvs"`` the built-in [`SMC`][jaxvs.control.protocol.SMC]
-    (with ``config.smc``) / [`PBVS`][jaxvs.control.protocol.PBVS] (``config.pbvs``)."""
-    c = config.controller
-    return builtin_controller(c, config.smc, config.pbvs) if isinstance(c, str) else c
-
-
-def command(params, config: "SimConfig", e, v_target, *, relative_velocity=None, target_acceleration=None):
-    """The configured controller's command (a [`ControlOutput`][jaxvs.control.smc.SMCOutput])."""
-    return controller_of(config).command(params, e, v_target, relative_velocity=relative_velocity,
-                                         target_acceleration=target_acceleration)
 
 
 @pytree_dataclass
@@ -57,9 +42,10 @@ class SimConfig:
     [`jaxvs.sim.workspace.check_desired_pose`][jaxvs.sim.workspace.check_desired_pose]), pixel_sigma [px] (the simulated camera's
     noise; the field's default is the "ideal" preset's 0.12 px, with the
     estimator told 0.5 px, while [`default_sim_config`][jaxvs.sim.config.default_sim_config]
-    uses the "paper" preset, 1.3 px, unless ``sensing="ideal"``), frame_drop_prob. Static: controller ("smc" or "pbvs", the
-    built-in laws with the ``smc`` / ``pbvs`` settings, or any object that
-    implements [`jaxvs.control.Controller`][jaxvs.control.protocol.Controller]), smc, ik, latency (0 to MAX_LATENCY
+    uses the "paper" preset, 1.3 px, unless ``sensing="ideal"``), frame_drop_prob. Static: controller (an object that implements
+    [`jaxvs.control.Controller`][jaxvs.control.protocol.Controller]: the built-in
+    [`SMC`][jaxvs.control.protocol.SMC], the default, or any registered or user's one;
+    [`default_sim_config`][jaxvs.sim.config.default_sim_config] resolves a name), ik, latency (0 to MAX_LATENCY
     frames between a command and its execution),
     fk_backend ("dh" | "mjx"), stop_after_lost (the safe stop: the controller
     commands zero while the estimator has had no measurement for more than
@@ -87,13 +73,11 @@ class SimConfig:
     desired_pose: jax.Array = dataclasses.field(default_factory=lambda: DESIRED_POSE.astype(np.float32))
     pixel_sigma: jax.Array | float = camera_mod.DEFAULT_PIXEL_SIGMA
     frame_drop_prob: jax.Array | float = 0.0
-    smc: SMCConfig = dataclasses.field(default=SMCConfig(), metadata=dict(static=True))
     ik: IKConfig = dataclasses.field(default=IKConfig(), metadata=dict(static=True))
     latency: int = dataclasses.field(default=0, metadata=dict(static=True))
     fk_backend: str = dataclasses.field(default="dh", metadata=dict(static=True))
     faults: Faults = dataclasses.field(default_factory=Faults)
-    controller: str | Controller = dataclasses.field(default="smc", metadata=dict(static=True))
-    pbvs: PBVSConfig = dataclasses.field(default=PBVSConfig(), metadata=dict(static=True))
+    controller: Controller = dataclasses.field(default=SMC(), metadata=dict(static=True))
     stop_after_lost: int = dataclasses.field(default=STOP_AFTER_LOST, metadata=dict(static=True))
     robot: Robot = dataclasses.field(default=RV2AJ, metadata=dict(static=True))
     max_fault_latency: int = dataclasses.field(default=0, metadata=dict(static=True))
@@ -110,9 +94,10 @@ class SimConfig:
         if isinstance(self.stop_after_lost, bool) or not isinstance(self.stop_after_lost, int) or self.stop_after_lost < 0:
             raise ValueError(f"stop_after_lost must be an integer number of frames >= 0, got {self.stop_after_lost!r}")
         if isinstance(self.controller, str):
-            builtin_controller(self.controller)  # ValueError for an unknown name
-        else:
-            check_controller(self.controller)
+            raise ValueError(f"SimConfig.controller must be a controller object (jaxvs.control.Controller), got the name "
+                             f"{self.controller!r}: default_sim_config(controller=name) or jaxvs.control.make_controller(name) "
+                             f"resolves a name")
+        check_controller(self.controller)
         if is_concrete(self.desired_pose):
             check_shape("desired_pose", self.desired_pose, (6,))
             cam = self.estimator.camera
@@ -198,14 +183,19 @@ DEFAULT_ARM = "paper"
 DEFAULT_SENSING = "paper"
 
 
-def default_sim_config(law: str = "implicit", switch: str = "sat", *, sensing: str = DEFAULT_SENSING,
-                       camera=None, arm: str = DEFAULT_ARM, **kwargs) -> SimConfig:
+def default_sim_config(law: str | None = None, switch: str | None = None, *, controller="smc",
+                       sensing: str = DEFAULT_SENSING, camera=None, arm: str = DEFAULT_ARM, **kwargs) -> SimConfig:
     """The paper's loop: its camera (or ``camera``), 8 cm target, estimator, SMC law and arm.
 
     Args:
         law: the SMC law (``jaxvs.control.LAWS``: "implicit", the default,
-            "explicit", "explicit-relative", "law2", "paper").
-        switch: the switching function ("sat", "sign", "tanh", "rational").
+            "explicit", "explicit-relative", "law2", "paper"): a setting of
+            the ``"smc"`` controller.
+        switch: the switching function ("sat", the default, "sign", "tanh",
+            "rational"): a setting of the ``"smc"`` controller.
+        controller: a registered controller's name ("smc", the default;
+            ``jaxvs.control.registered_controllers()``), built with ``law``
+            and ``switch`` where given, or a controller object.
         sensing: the sensing preset (``SENSING``): "paper", the default
             (Table 2's level, 1.3 px), or "ideal" (0.12 px).
         camera: a [`Camera`][jaxvs.camera.Camera] (default the paper's).
@@ -214,8 +204,7 @@ def default_sim_config(law: str = "implicit", switch: str = "sat", *, sensing: s
             ``PAPER_ARM``); "ideal" the perfect integrator (``IDEAL_ARM``);
             "runtime" the stop condition alone, the loop the servo runtime
             computes on a real arm (``RUNTIME_ARM``).
-        **kwargs: other [`SimConfig`][jaxvs.sim.config.SimConfig] fields (e.g.
-            ``controller="pbvs"``). An explicit ``pixel_sigma`` or
+        **kwargs: other [`SimConfig`][jaxvs.sim.config.SimConfig] fields. An explicit ``pixel_sigma`` or
             ``estimator`` overrides the preset's (an estimator passed in
             keeps its own assumed pixel noise); the arm's fields passed
             here win over the preset's.
@@ -224,18 +213,20 @@ def default_sim_config(law: str = "implicit", switch: str = "sat", *, sensing: s
         The [`SimConfig`][jaxvs.sim.config.SimConfig].
 
     Raises:
-        ValueError: an unknown law, switch, sensing or arm preset (naming it
-            and the choices), or an invalid field.
+        ValueError: an unknown controller, law, switch, sensing or arm preset
+            (naming it and the choices), settings a controller does not
+            take (``law`` for "pbvs"), or an invalid field.
     """
     if not isinstance(sensing, str) or sensing not in SENSING:
         raise ValueError(f"unknown sensing preset {sensing!r}; choose one of {tuple(SENSING)}")
     preset = SENSING[sensing]
     estimator = kwargs.pop("estimator", None) or default_estimator_config(camera=camera, pixel_sigma=preset.assumed_pixel_sigma)
-    smc = kwargs.pop("smc", None) or SMCConfig(law=law, switch=switch)
+    settings = {k: v for k, v in (("law", law), ("switch", switch)) if v is not None}
+    controller = resolve_controller(controller, **settings)
     kwargs.setdefault("pixel_sigma", preset.pixel_sigma)
     check_choice("arm", arm, tuple(ARMS))
     for name, value in ARMS[arm].items():  # a field passed in wins over the arm's
         kwargs.setdefault(name, value)
-    return SimConfig(estimator=estimator, smc=smc, **kwargs)
+    return SimConfig(estimator=estimator, controller=controller, **kwargs)
 
 

@@ -11,12 +11,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..control import (PAPER_SURFACE_SCALE, PBVS, SMC, PBVSGains, SMCConfig, controller_boundary_layer,
-                       controller_has_surface, controller_lyapunov_bound)
+from ..control import PAPER_SURFACE_SCALE, controller_boundary_layer, controller_has_surface, controller_lyapunov_bound
 from ..robot.description import RV2AJ, Robot
 
-__all__ = ["MetricsConfig", "run_metrics", "metrics_init", "metrics_update", "metrics_finalize", "has_surface",
-           "REPORT_SCALE", "METRIC_NAMES"]
+__all__ = ["MetricsConfig", "run_metrics", "metrics_init", "metrics_update", "metrics_finalize", "REPORT_SCALE", "METRIC_NAMES"]
 
 #: SI -> report units per axis: cm on x, y, z; degrees on A, B (the same
 #: reading as the paper's surface scale, `jaxvs.control.PAPER_SURFACE_SCALE`).
@@ -60,27 +58,6 @@ METRIC_NAMES = (
 )
 
 
-def has_surface(params, controller=None) -> bool:
-    """Whether the run's controller switches on a sliding surface (its
-    reaching and Lyapunov metrics are defined; else NaN). With ``controller``
-    it is the controller's answer ([`jaxvs.control.controller_has_surface`][jaxvs.control.protocol.controller_has_surface]);
-    without one, whether ``params`` are SMC gains (the call of old)."""
-    if controller is not None:
-        return controller_has_surface(controller)
-    return not isinstance(params, PBVSGains) and all(hasattr(params, n) for n in ("eps", "lambda_", "beta0"))
-
-
-def _controller(params, controller, surface_scale):
-    """The run's controller: ``controller``, or for the old calls with
-    ``surface_scale`` alone the built-in law the params belong to."""
-    if controller is not None:
-        return controller
-    if not has_surface(params):
-        return PBVS()
-    scale = PAPER_SURFACE_SCALE if surface_scale is None else tuple(np.asarray(surface_scale, float).reshape(-1))
-    return SMC(SMCConfig(surface_scale=scale))
-
-
 def _held(record):
     """The frame's stop-condition holds (5,) bool (none in a record without them)."""
     try:
@@ -113,20 +90,18 @@ def _lyapunov_sample(controller, params, S, V_dot, sliding):
     return outside.astype(jnp.int32), violated.astype(jnp.int32)
 
 
-def metrics_update(acc: dict, record, params, *, n_steps: int, dt: float, surface_scale=None,
-                   config: MetricsConfig = MetricsConfig(), robot: Robot = RV2AJ, controller=None) -> dict:
+def metrics_update(acc: dict, record, params, *, controller, n_steps: int, dt: float,
+                   config: MetricsConfig = MetricsConfig(), robot: Robot = RV2AJ) -> dict:
     """The accumulator after one more frame. ``record``: a mapping with the
     frame's e_true (5,), S (5,), u (5,), measured (bool) and q (joints), as the
     loop's step returns it or a `Trace` row holds it. ``controller``:
-    the run's law, whose boundary layer and V-dot bound the reaching and
-    Lyapunov metrics use (None: the built-in law of ``params``, SMC at
-    ``surface_scale``)."""
+    the run's law (``SimConfig.controller``), whose boundary layer and V-dot
+    bound the reaching and Lyapunov metrics use."""
     e_true, S, u, q = (jnp.asarray(record[n]) for n in ("e_true", "S", "u", "q"))
     held = _held(record)
     dtype = acc["sq"].dtype
     scale = jnp.asarray(REPORT_SCALE, dtype)
     tol = jnp.asarray(config.settle_tolerance, dtype)
-    controller = _controller(params, controller, surface_scale)
     lo, hi = jnp.asarray(np.asarray(robot.lower), dtype), jnp.asarray(np.asarray(robot.upper), dtype)
     sliding = controller_has_surface(controller)
     n, k = n_steps, acc["k"]
@@ -158,12 +133,11 @@ def metrics_update(acc: dict, record, params, *, n_steps: int, dt: float, surfac
     )
 
 
-def metrics_finalize(acc: dict, params, *, n_steps: int, dt: float, surface_scale=None,
-                     config: MetricsConfig = MetricsConfig(), robot: Robot = RV2AJ, controller=None) -> dict:
+def metrics_finalize(acc: dict, params, *, controller, n_steps: int, dt: float,
+                     config: MetricsConfig = MetricsConfig(), robot: Robot = RV2AJ) -> dict:
     """The per-run metrics (see [`run_metrics`][jaxvs.sim.metrics.run_metrics]) from the accumulator after the last frame."""
     n = n_steps
     dtype = acc["sq"].dtype
-    controller = _controller(params, controller, surface_scale)
     sliding = controller_has_surface(controller)
     # The last sample's V-dot is one-sided.
     o, v = _lyapunov_sample(controller, params, acc["S1"], (0.5 * acc["S1"] ** 2 - 0.5 * acc["S2"] ** 2) / dt, sliding)
@@ -187,8 +161,8 @@ def metrics_finalize(acc: dict, params, *, n_steps: int, dt: float, surface_scal
     )
 
 
-def run_metrics(trace, gains, dt: float, surface_scale=None, config: MetricsConfig = MetricsConfig(), *,
-                robot: Robot = RV2AJ, controller=None) -> dict:
+def run_metrics(trace, gains, dt: float, *, controller, config: MetricsConfig = MetricsConfig(),
+                robot: Robot = RV2AJ) -> dict:
     """The per-run metrics of a stored [`Trace`][jaxvs.sim.records.Trace].
 
     The accumulator ([`metrics_init`][jaxvs.sim.metrics.metrics_init],
@@ -201,13 +175,11 @@ def run_metrics(trace, gains, dt: float, surface_scale=None, config: MetricsConf
         trace: one run's trace (N >= 2 frames).
         gains: the controller's parameters the run used.
         dt: the frame period [s].
-        surface_scale: the SMC surface scale c, for calls without
-            ``controller`` (default the paper's).
+        controller: the run's law (``SimConfig.controller``), whose
+            boundary layer and V-dot bound the reaching and Lyapunov metrics
+            use ([`jaxvs.control.protocol`][jaxvs.control.protocol]).
         config: the metric settings ([`MetricsConfig`][jaxvs.sim.metrics.MetricsConfig]).
         robot: the robot whose joint limits the margin is measured to.
-        controller: the run's law, whose boundary layer and V-dot bound the
-            reaching and Lyapunov metrics use ([`jaxvs.control.protocol`][jaxvs.control.protocol]);
-            None: the built-in law of ``gains`` (SMC at ``surface_scale``, or PBVS).
 
     Returns:
         A dict, each (5,) per axis unless noted: settling_time [s] (inf if
@@ -230,7 +202,7 @@ def run_metrics(trace, gains, dt: float, surface_scale=None, config: MetricsConf
     n = int(np.shape(trace.e_true)[0])
     if n < 2:
         raise ValueError(f"trace must hold at least 2 frames for the metrics, got {n}")
-    kw = dict(n_steps=n, dt=dt, config=config, robot=robot, controller=_controller(gains, controller, surface_scale))
+    kw = dict(n_steps=n, dt=dt, config=config, robot=robot, controller=controller)
     records = {name: getattr(trace, name) for name in ("e_true", "S", "u", "measured", "q")}
     if getattr(trace, "held", None) is not None:
         records["held"] = trace.held

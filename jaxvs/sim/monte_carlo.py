@@ -10,7 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control import Gains, PBVSGains
-from .closed_loop import Faults, SimConfig, controller_of, init, rollout, step, with_faults
+from .closed_loop import init, rollout, step, with_faults
+from .config import SimConfig
+from .sensor import Faults
 from .metrics import METRIC_NAMES, MetricsConfig, metrics_finalize, metrics_init, metrics_update, run_metrics
 from .scenarios import Trajectory
 from .workspace import check_reachable
@@ -98,7 +100,7 @@ def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Tr
         raise ValueError(f"trajectory must have at least 2 steps for the metrics, got {n}")
     params, config, trajectory = as_default_float((params, config, trajectory))
     state = init(config, trajectory, key)
-    kw = dict(n_steps=n, dt=config.dt, config=metrics_config, robot=config.robot, controller=controller_of(config))
+    kw = dict(n_steps=n, dt=config.dt, config=metrics_config, robot=config.robot, controller=config.controller)
 
     def body(carry, world_pose):
         st, acc = carry
@@ -119,7 +121,7 @@ def _evaluate_chunk(params, config, trajectories, keys, metrics_config, streamin
         if streaming:
             return rollout_metrics(p, config, traj, key, metrics_config)
         trace = rollout(p, config, traj, key)
-        return run_metrics(trace, p, config.dt, config=metrics_config, robot=config.robot, controller=controller_of(config))
+        return run_metrics(trace, p, config.dt, config=metrics_config, robot=config.robot, controller=config.controller)
 
     shared = jnp.ndim(trajectories.world_poses) == 2  # one trajectory, many seeds
     return jax.vmap(one, in_axes=(0 if params_batched else None, None if shared else 0, 0, 0))(params, trajectories, keys, faults)
@@ -371,7 +373,7 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
         print(f"evaluate: {n_runs} runs x {wp[-2]} frames in {len(chunk_starts)} chunk(s) of {chunk} runs "
               f"(about {mb:.0f} MiB of device memory each); the first chunk compiles, then the bar shows the time left",
               file=sys.stderr, flush=True)
-    from .._progress import progress_bar as tqdm
+    from ..progress import progress_bar as tqdm
 
     parts = []
     with tqdm(total=n_runs, disable=not (progress and len(chunk_starts) > 1), desc="evaluate", unit="run") as bar:

@@ -1,8 +1,8 @@
 """The camera's task geometry and where the loop's IK takes the arm.
 
-The paper's task errors of a pose ([`error_from_pose`][jaxvs.sim.closed_loop.error_from_pose]), the target's
-pose in a camera frame ([`relative_pose`][jaxvs.sim.closed_loop.relative_pose]), the camera twist a command
-makes ([`camera_twist`][jaxvs.sim.closed_loop.camera_twist]), and the posture the loop's IK drives the arm
+The paper's task errors of a pose ([`error_from_pose`][jaxvs.sim.posture.error_from_pose]), the target's
+pose in a camera frame ([`relative_pose`][jaxvs.sim.posture.relative_pose]), the camera twist a command
+makes ([`camera_twist`][jaxvs.sim.posture.camera_twist]), and the posture the loop's IK drives the arm
 to from HOME to see a target at the desired pose (`posture`,
 [`joint_margin`][jaxvs.sim.workspace.joint_margin]). The closed loop ([`jaxvs.sim.closed_loop`][jaxvs.sim.closed_loop]), the
 reach checks ([`jaxvs.sim.workspace`][jaxvs.sim.workspace]) and the scenarios' reach scaling

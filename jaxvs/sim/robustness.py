@@ -18,13 +18,13 @@ import numpy as np
 
 from ..robot import IKConfig
 from . import scenarios as S
-from .closed_loop import Faults, SimConfig
+from .config import SimConfig
+from .sensor import Faults
 from .compare import summarize
 from .metrics import MetricsConfig
 from .monte_carlo import evaluate
-from .._lazy import moved_names
 
-__all__ = ["FAULT_LEVELS", "robustness_report", "format_robustness", "plot_robustness"]
+__all__ = ["FAULT_LEVELS", "robustness_report"]
 
 _DEG = np.pi / 180.0
 
@@ -62,7 +62,7 @@ def robustness_report(gains: dict, base_config: SimConfig, *, runs: int = 16, du
                       faults=None, metrics_config: MetricsConfig = MetricsConfig(), progress: bool = True) -> dict:
     """{fault: {level: {gains name: summary}}} for the gains sets ``gains``
     (name -> Gains) over ``faults`` (default every entry of FAULT_LEVELS)."""
-    from .._progress import progress_bar as tqdm
+    from ..progress import progress_bar as tqdm
 
     faults = list(FAULT_LEVELS) if faults is None else list(faults)
     unknown = [f for f in faults if f not in FAULT_LEVELS]
@@ -96,6 +96,3 @@ def robustness_report(gains: dict, base_config: SimConfig, *, runs: int = 16, du
     return out
 
 
-# The report functions moved to jaxvs.reports stay importable here, loaded on
-# first use (so that importing jaxvs.sim loads no plotting).
-__getattr__ = moved_names(__name__, "jaxvs.reports", ('format_robustness', 'plot_robustness'))

@@ -12,6 +12,7 @@ from ..estimation import gate
 from ..robot import ik_step
 from ..servo_log import STATUSES, ServoLog
 from . import closed_loop as cl
+from .posture import camera_twist
 from .config import SimConfig
 from .scenarios import Trajectory
 from .sensor import Faults
@@ -25,7 +26,7 @@ def _sent_command(config: SimConfig, state, sensed, estimated, commanded):
     frame was taken at; zero while stopped, held at rest or not finite."""
     n_queue = config.latency + config.max_fault_latency
     u_now = commanded.pending[-1] if n_queue else commanded.u
-    twist = cl.camera_twist(u_now, estimated.output.pose[:3])
+    twist = camera_twist(u_now, estimated.output.pose[:3])
     _, qdot, _ = ik_step(state.q, twist[jnp.array([0, 1, 2, 5, 4])], config.dt, config.ik,
                          camera_jac=sensed.camera_jacobian, robot=config.robot)
     at_rest = jnp.all(commanded.held) & jnp.all(u_now == 0) if commanded.held is not None else False

@@ -3,7 +3,7 @@
 A gain set whose switching gain beta exceeds what the robot can execute is
 met on paper only: the IK scales the command down (uniformly, so the axes
 lose their decoupling) and the Lyapunov condition beta >= phi + beta0 says
-nothing about what the robot does. [`command_limits`][jaxvs.sim.limits.command_limits] gives per-axis
+nothing about what the robot does. [`command_limits`][jaxvs.sim.task_limits.command_limits] gives per-axis
 command limits (m/s on x, y, z; rad/s on A, B) at the working pose, the
 smaller of
 
@@ -125,7 +125,7 @@ def command_limits(config=None, *, robot=None, q=None, camera=None, points_obj=N
     _check_number("max_image_motion", max_image_motion, 0.0)
     _check_number("frame_rate", frame_rate, 0.0)
     if config is None:
-        from .closed_loop import default_sim_config
+        from .config import default_sim_config
 
         config = default_sim_config()
     robot = config.robot if robot is None else robot

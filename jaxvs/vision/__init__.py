@@ -26,7 +26,7 @@ from .loop import (
     occlusion_schedule as occlusion_schedule,
     rollout_rendered as rollout_rendered,
 )
-from .calibration import (
+from .pixel_noise import (
     measure_pixel_error as measure_pixel_error,
     plot_pixel_error as plot_pixel_error,
     random_relative_poses as random_relative_poses,

@@ -153,7 +153,7 @@ def calibrate_camera(images, board, *, min_views: int = MIN_VIEWS, names=None, f
     [`CharucoBoard`][jaxvs.vision.targets.CharucoBoard]). Raises ValueError when the images differ in size,
     the board is found in fewer than ``min_views`` of them or, with
     ``check``, when the views cannot determine the camera
-    ([`Calibration.problem`][jaxvs.vision.calibrate.Calibration.problem]: standard deviations above the module's
+    ([`Calibration.problem`][jaxvs.vision.camera_calibration.Calibration.problem]: standard deviations above the module's
     bounds, parallel views, an implausible result). ``fix_k3``,
     ``fix_tangential``: hold k3, or p1 and p2, at zero (OpenCV's
     ``CALIB_FIX_K3``, ``CALIB_ZERO_TANGENT_DIST``)."""

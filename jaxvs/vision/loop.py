@@ -19,7 +19,10 @@ from .. import camera as camera_mod
 from .. import geometry
 from ..robot import rv2aj
 from ..sim import closed_loop
-from .._io_util import temp_file_beside
+from ..sim.config import SimConfig
+from ..sim.records import Trace
+from ..sim.sensor import Faults
+from ..files import temp_file_beside
 from ..sim.scenarios import Trajectory
 from .features import Detection, detect_markers
 from .render import SceneRenderer, model_to_image_pixels
@@ -33,13 +36,13 @@ class RenderedRun:
     detected_pixels (N, n, 2) [px] (NaN where not detected), detected_visible
     (N, n), ambiguous (N, n): the features the estimator was given."""
 
-    trace: closed_loop.Trace
+    trace: Trace
     detected_pixels: np.ndarray
     detected_visible: np.ndarray
     ambiguous: np.ndarray
 
 
-def occlusion_schedule(faults: closed_loop.Faults, n_markers: int):
+def occlusion_schedule(faults: Faults, n_markers: int):
     """Frame index -> marker indices hidden by ``faults``' occlusion stretch
     (the same markers and frames the analytic loop masks)."""
     start, length = int(np.asarray(faults.occlusion_start)), int(np.asarray(faults.occlusion_length))
@@ -51,7 +54,7 @@ def occlusion_schedule(faults: closed_loop.Faults, n_markers: int):
     return at
 
 
-def _check_render_faults(config: closed_loop.SimConfig) -> None:
+def _check_render_faults(config: SimConfig) -> None:
     f = config.faults
     unsupported = []
     if float(np.asarray(f.outlier_prob)) > 0:
@@ -66,7 +69,7 @@ def _check_render_faults(config: closed_loop.SimConfig) -> None:
         raise ValueError(f"config: {', '.join(unsupported)} not modelled with rendered images (only occlusion is: the discs are hidden)")
 
 
-def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajectory, key, *,
+def rollout_rendered(params, config: SimConfig, trajectory: Trajectory, key, *,
                      renderer: SceneRenderer | None = None, on_frame=None, progress: bool = False,
                      target=None) -> RenderedRun:
     """Run the loop on rendered images over the whole trajectory.
@@ -120,7 +123,7 @@ def rollout_rendered(params, config: closed_loop.SimConfig, trajectory: Trajecto
     dtype = world.dtype
     bar = None
     if progress:
-        from .._progress import progress_bar as tqdm
+        from ..progress import progress_bar as tqdm
 
         bar = tqdm(total=world.shape[0], desc="rendered loop", unit="frame")
     try:

@@ -1,7 +1,7 @@
 """Pixel-noise calibration: how far the features extracted from rendered
 images fall from the analytic projection, over many poses.
 
-[`measure_pixel_error`][jaxvs.vision.calibration.measure_pixel_error] renders the target at random relative poses in the
+[`measure_pixel_error`][jaxvs.vision.pixel_noise.measure_pixel_error] renders the target at random relative poses in the
 camera's working range, extracts the markers and compares them with
 [`jaxvs.camera.project`][jaxvs.camera.project] -- the error distribution, its bias and its
 dependence on distance are what the analytic model's Gaussian pixel noise
@@ -130,7 +130,7 @@ def summarize_pixel_error(result, depth_bins=(0.12, 0.15, 0.2, 0.3, 0.45, 0.6), 
 def plot_pixel_error(result, path, *, sigma_model: float | None = None, title: str = ""):
     """Histogram of the per-coordinate error (with the model's Gaussian) and
     the error against marker depth."""
-    from .._io_util import new_figure
+    from ..files import new_figure
     from ..plots import finish_figure  # grid, title, atomic write
 
     ok = np.asarray(result["detected"])
