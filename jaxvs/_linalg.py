@@ -21,8 +21,8 @@ floor does, and the rest of the algorithm is invariant to that scaling in
 floating point (van der Sluis), so the factorization needs no explicit
 scaling: it is scale-aware by construction.
 
-Two forms of the same algorithm, picked per backend when the program is
-lowered (``jax.lax.platform_dependent``):
+Two forms of the same algorithm, picked for the default backend
+(``jax.default_backend()``) when the program is traced:
 
 - CPU: the column loops above. A loop iteration costs ~0.1 us there and
   the compiled program stays small (measured: a 6x6 factorization and two
@@ -34,7 +34,13 @@ lowered (``jax.lax.platform_dependent``):
   holds ~25 while loops, most of them these.
 
 The two agree to float rounding (they sum in another order;
-tests/test_estimation.py checks both on CPU).
+tests/test_estimation.py checks both on CPU). The choice is made at trace
+time, not with ``jax.lax.platform_dependent``: that traces, differentiates
+and lowers both forms into every program (17 % of the tuner's gradient
+program, and a ``cond`` per factorization for partial evaluation to walk),
+for a branch the compiler then drops. A program traced for the default
+backend and run on another device (``jax.device_put`` to the CPU under a
+GPU default) runs the other form: the same numbers to rounding, slower.
 """
 
 from __future__ import annotations
@@ -72,13 +78,14 @@ def form(name: str | None):
 
 
 def _per_backend(looped, unrolled, n, *args):
-    """``looped(*args)`` on CPU, ``unrolled(*args)`` elsewhere (for n <= UNROLL_MAX)."""
+    """``looped(*args)`` for a CPU default backend, ``unrolled(*args)``
+    otherwise (for n <= UNROLL_MAX), unless `form` chose one."""
     chosen = _FORM.get()
+    if chosen is None:
+        chosen = "looped" if jax.default_backend() == "cpu" else "unrolled"
     if n > UNROLL_MAX or chosen == "looped":
         return looped(*args)
-    if chosen == "unrolled":
-        return unrolled(*args)
-    return jax.lax.platform_dependent(*args, cpu=looped, default=unrolled)
+    return unrolled(*args)
 
 
 #: A pivot below this fraction of its own diagonal entry marks a degenerate
