@@ -5,6 +5,7 @@ differences and where the cold-start guess has none."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxvs import camera as cam
 from jaxvs import estimation as E
@@ -110,6 +111,7 @@ def test_cascade_survives_hidden_features():
     assert err[105:, :3].max() < 0.005  # recovers within 5 mm once the markers return
 
 
+@pytest.mark.slow
 def test_cascade_gradient_wrt_noise_parameters_matches_finite_differences():
     """d(final pose error)/d(pixel_sigma, jerk_std, r_floor_std), float64, 15 frames."""
     with jax.enable_x64(True):
@@ -143,6 +145,7 @@ def test_cascade_gradient_wrt_noise_parameters_matches_finite_differences():
     np.testing.assert_allclose(g, fd, rtol=2e-3, atol=1e-6 * np.abs(fd).max())
 
 
+@pytest.mark.slow
 def test_exact_gradient_is_finite_where_the_cold_start_guess_has_none():
     """The frame gate's cold-start guess is computed every frame (used only
     after a refused one). At this view its homography has no finite

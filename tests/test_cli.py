@@ -28,6 +28,7 @@ def test_console_script_version():
     assert out.returncode == 0 and out.stdout.startswith("jaxvs ")
 
 
+@pytest.mark.slow
 def test_bench_writes_results_and_plot_on_cpu(tmp_path, capsys):
     out = tmp_path / "bench.json"
     # One batch size: one closed-loop and one estimator compile (the scaling
@@ -54,6 +55,7 @@ def test_bench_writes_results_and_plot_on_cpu(tmp_path, capsys):
     assert exc.value.code == 2
 
 
+@pytest.mark.slow
 def test_simulate_writes_trace_metrics_and_figures(tmp_path, capsys):
     out = tmp_path / "sim"
     assert cli.main(["simulate", "--scenario", "exp1", "--switch", "sat", "--duration", "2", "--out", str(out)]) == 0
@@ -66,6 +68,7 @@ def test_simulate_writes_trace_metrics_and_figures(tmp_path, capsys):
     assert "final |e|" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_evaluate_accepts_a_gains_file_and_rejects_bad_ones(tmp_path, capsys):
     gains_file = io.save_gains(tmp_path / "g.json", paper_gains("sat"))
     out = tmp_path / "metrics.json"

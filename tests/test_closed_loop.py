@@ -49,6 +49,7 @@ def _numpy_metrics(tr, g, dt, c, cfg=M.MetricsConfig()):
                 joint_limit_margin=np.minimum(q - rv2aj.LOWER_LIMITS, rv2aj.UPPER_LIMITS - q).min())
 
 
+@pytest.mark.slow
 def test_metrics_match_their_numpy_definitions(run):
     """run_metrics (the accumulator that the streaming evaluation also runs)
     against the metrics written out in NumPy on the same stored traces: the
@@ -96,6 +97,7 @@ def test_exp1_sat_converges_and_reports_settling(run):
     assert float(m["settling_time"][3]) > 0.8
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", ["explicit", "implicit"])
 def test_exp1_sign_law_converges(run, law):
     tr = run(C.paper_gains("sign"), sim.default_sim_config(law=law, switch="sign"), S.exp1(5.0), jax.random.key(1))
@@ -141,6 +143,7 @@ def _random_batch(n, steps, seed=0):
     return S.random_smooth_batch(jax.random.split(jax.random.key(seed), n), steps)
 
 
+@pytest.mark.slow
 def test_evaluate_batch_equals_single_rollouts_and_compiles_once():
     """In float64 so that "equal" can be tight (measured: 4e-10 apart). This
     test found a real bug: the planar cold start was decided by whether the
@@ -177,6 +180,7 @@ def test_evaluate_batch_equals_single_rollouts_and_compiles_once():
                 np.testing.assert_allclose(res.per_run[name][i], np.asarray(one[name]), rtol=1e-7, atol=1e-9, err_msg=name)
 
 
+@pytest.mark.slow
 def test_divergent_run_is_flagged_and_does_not_poison_the_batch():
     trajs = _random_batch(8, 30, seed=5)
     keys = jax.random.split(jax.random.key(6), 8)
@@ -258,6 +262,7 @@ def test_controller_must_match_params_type():
         sim.default_sim_config(controller="ibvs")
 
 
+@pytest.mark.slow
 def test_comparison_comes_from_runs_with_the_same_seeds():
     from jaxvs.sim import compare as K
 
@@ -280,6 +285,7 @@ def test_comparison_comes_from_runs_with_the_same_seeds():
     assert "PBVS (4/0.4/30)" in text and "same seeds" in text
 
 
+@pytest.mark.slow
 def test_frame_drops_never_poison_the_cold_start():
     """Regression: with 10 % frame drops, 3 of 64 runs went NaN in the first
     frames because the cold-start frame itself could be dropped (no markers,
@@ -295,6 +301,7 @@ def test_frame_drops_never_poison_the_cold_start():
 # ---------------------------------------------------------------- faults and robustness
 
 
+@pytest.mark.slow
 def test_outlier_gating_keeps_pose_error_within_2x_of_clean():
     """5 % of marker detections jump 20-100 px. Measured (32 random runs, 5 s,
     0.12 px noise): true-error RMS x/y/z/A/B clean 1.01/0.67/1.81 cm
@@ -322,6 +329,7 @@ def test_outlier_gating_keeps_pose_error_within_2x_of_clean():
     assert np.any(ungated > 2.0 * clean), (ungated, clean)  # the ungated filter fails
 
 
+@pytest.mark.slow
 def test_fault_options_change_what_the_camera_sees():
     tr = S.exp1(1.0)
     run = jax.jit(sim.rollout)
@@ -341,6 +349,7 @@ def test_fault_options_change_what_the_camera_sees():
             sim.Faults(**bad)
 
 
+@pytest.mark.slow
 def test_multi_frame_latency_delays_the_command_by_that_many_frames():
     tr = S.exp1(1.0)
     run = jax.jit(sim.rollout)
@@ -352,6 +361,7 @@ def test_multi_frame_latency_delays_the_command_by_that_many_frames():
     np.testing.assert_allclose(u3[3], u0[0], rtol=1e-5, atol=1e-7)  # the first command, 3 frames late
 
 
+@pytest.mark.slow
 def test_robustness_report_runs_each_level_on_the_same_runs():
     from jaxvs.sim import robustness as R
 
@@ -389,6 +399,7 @@ def _dot_precisions(closed_jaxpr) -> list:
     return found
 
 
+@pytest.mark.slow
 def test_loop_and_estimator_trace_every_matmul_at_full_float32_precision():
     """On GPUs XLA's default would run float32 products in TF32 (the UKO/KF
     diverges there: 31 cm vs 0.67 cm tracking RMS on an H100). The jaxpr of
@@ -419,6 +430,7 @@ def test_loop_and_estimator_trace_every_matmul_at_full_float32_precision():
     assert len(unwrapped) == len(dots) and any(d != highest for d in unwrapped)
 
 
+@pytest.mark.slow
 @pytest.mark.reference
 def test_filter_told_the_measured_small_pixel_noise_stays_finite_in_float32():
     """An estimator told 0.12 px (the measured extraction error) in float32:
@@ -447,6 +459,7 @@ def test_filter_told_the_measured_small_pixel_noise_stays_finite_in_float32():
     assert np.abs(err).max() < 5e-3  # m
 
 
+@pytest.mark.slow
 def test_paper_sensing_matches_table_2():
     """The default sensing preset gives first-frame estimate errors at Exp.
     I's start (RMS over 300 seeds) within 2x of the paper's Table 2 (Z

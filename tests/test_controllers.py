@@ -87,6 +87,7 @@ class BoundaryLayerSMC:
 # -----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_users_controller_runs_through_rollout_evaluate_and_compare():
     pd = PDFeedforward()
     cfg = sim.default_sim_config(controller=pd)
@@ -116,6 +117,7 @@ def test_a_users_controller_runs_through_rollout_evaluate_and_compare():
     assert out["random"]["SMC (Table 1)"]["rms_position_cm"] != row["rms_position_cm"]
 
 
+@pytest.mark.slow
 def test_a_users_controller_is_tuned_by_gradient_on_the_second_robot():
     """tune with the user's controller on the UR5e (one compile for both: the
     tuner with a controller object and with another robot)."""
@@ -187,6 +189,7 @@ def test_objects_that_are_not_controllers_are_refused():
         sim.SimConfig(estimator=sim.default_sim_config().estimator, controller="pbvs")
 
 
+@pytest.mark.slow
 def test_a_users_sliding_surface_drives_the_trace_metrics_summaries_and_tuning():
     """The surface, layer and V-dot bound a user's law defines are what the
     trace records and what reaching_time, lyapunov_violation, the evaluation's

@@ -72,6 +72,7 @@ def test_home_looks_down_with_camera_y_on_the_pitch_axis():
     assert s[0] / s[-1] < 25
 
 
+@pytest.mark.slow
 def test_unit_commands_move_one_axis_at_home_and_along_the_experiments(experiment_configurations):
     """Each unit task command moves its axis alone (to 1e-2) at HOME and at
     every pose Exp. I and II visit. The rotation about camera x it adds (the

@@ -29,6 +29,7 @@ def executed(tmp_path_factory):
 _PLOTTING = re.compile(r"\bplt\.|\bImage\(|\.plot\(|\bplots\.plot_")
 
 
+@pytest.mark.slow
 def test_every_plotting_cell_of_every_notebook_shows_an_image(executed):
     import nbformat
 
@@ -47,6 +48,7 @@ def test_every_plotting_cell_of_every_notebook_shows_an_image(executed):
     assert total >= 10  # the four notebooks show 10 figures today
 
 
+@pytest.mark.slow
 def test_getting_started_examples_run(capsys):
     """Every ```python block of docs/getting-started.md, in order, in one namespace."""
     text = (ROOT / "docs" / "getting-started.md").read_text()
@@ -82,6 +84,7 @@ def test_docstring_examples_run():
     assert found >= 8
 
 
+@pytest.mark.slow
 def test_site_builds_strict_with_api_reference_and_notebooks(executed, tmp_path):
     """The plain ``mkdocs build --strict`` (what a user runs after ``pip
     install -e '.[docs]'``), here on the executed notebooks (docs/hooks.py)."""

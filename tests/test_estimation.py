@@ -130,6 +130,7 @@ def test_cholesky_never_nan_and_exact_on_pd():
         np.testing.assert_allclose(L @ L.T, np.asarray(P_sing), atol=2e-4 * np.abs(np.asarray(P_sing)).max())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 2, 5, 6, 8, 12])
 def test_unrolled_factorizations_equal_the_loops(n):
     """The GPU form of the small factorizations (straight-line columns) is
@@ -276,6 +277,7 @@ def test_uko_fixed_iterations_equal_while_loop_at_convergence():
     assert 1 < int(a.iterations) < 50
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("params", [ukf.UKFParams(), ukf.UKFParams(alpha=0.7, beta=2.0, kappa=1.0)])
 def test_pose_uko_equals_the_12_state_uko(params):
     """The 6-state UKO (13 sigma points) against the 12-state form (25) on

@@ -117,6 +117,7 @@ def _configs(faults, gate=GATE, **kw):
     return jax.tree_util.tree_map(lambda *x: np.stack(x), *[cl.with_faults(one, f) for f in faults])
 
 
+@pytest.mark.slow
 def test_gated_loop_is_the_ungated_loop_bit_for_bit_on_real_views(loop):
     """Clean, calibration-mismatched, occluded and dropped-frame runs: the
     gate refuses nothing, so the gated loop's trace is the ungated one's, bit

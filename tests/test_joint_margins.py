@@ -45,6 +45,7 @@ def test_home_looks_straight_down_with_the_reach_along_the_gantry():
     assert _arm_margin_deg(rv2aj.HOME[None]).min() >= 15.0
 
 
+@pytest.mark.slow
 def test_random_scenarios_keep_off_the_joint_limits(long_runs):
     """At most 5 % of 64 random_smooth_batch runs come within 2 deg of a
     joint limit (with HOME across the gantry and the w_x = 0 null space,
@@ -55,6 +56,7 @@ def test_random_scenarios_keep_off_the_joint_limits(long_runs):
     assert np.median(margin) >= 10.0
 
 
+@pytest.mark.slow
 def test_a_circling_target_with_an_a_ramp_is_tracked_off_the_limits(long_runs):
     """A target circling in the image plane (2.5 and 3 cm, 0.5 rad/s) while
     A ramps at 0.04 rad/s for 16 s: tracked (no safe stop; within 2 cm and
@@ -67,6 +69,7 @@ def test_a_circling_target_with_an_a_ramp_is_tracked_off_the_limits(long_runs):
     assert np.rad2deg(np.ptp(q[:, :, 5], axis=1)).min() > 25.0
 
 
+@pytest.mark.slow
 def test_random_scenarios_are_scaled_into_reach_with_the_margin():
     """reach_margin: each trajectory is its unchecked motion scaled towards
     the desired pose by the largest factor whose start and waypoints keep the

@@ -117,6 +117,7 @@ def test_robot_limit_is_where_the_ik_starts_scaling_and_camera_limit_matches_ope
     assert np.all(np.asarray(LIMITS.beta_max) > 0.23)
 
 
+@pytest.mark.slow
 def test_latency_as_data_is_the_static_latency_and_faults_apply_per_run():
     cfg = sim.default_sim_config()
     traj, key, g = S.exp1(0.4), jax.random.key(0), C.paper_gains()

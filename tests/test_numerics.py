@@ -33,6 +33,7 @@ def _max_diff(a, b):
     return d[..., :3].max(), d[..., 3:].max()
 
 
+@pytest.mark.slow
 def test_batch_equals_single_runs_in_float32(exp1_runs):
     """A vmapped batch of two identical gain sets is the single run to 1e-6 m /
     1e-5 rad in est_pose at every frame of Exp. I (before the information-form
@@ -46,6 +47,7 @@ def test_batch_equals_single_runs_in_float32(exp1_runs):
         assert dm <= 1e-6 and dr <= 1e-5
 
 
+@pytest.mark.slow
 def test_float32_is_float64_on_the_same_noise(exp1_runs):
     """float32 and float64 runs of Exp. I (the same draws: the simulator draws
     in float32 in both) agree to 1e-5 m / 1e-4 rad at every frame. (It

@@ -52,6 +52,7 @@ def test_every_law_runs_on_the_paper_arm_unless_asked():
         default_sim_config(arm="perfect")
 
 
+@pytest.mark.slow
 def test_paper_law_exp1_converges_and_stays():
     """Exp. I, Table-1 sat gains, paper sensing: every axis ends inside
     0.5 cm / 1.5 deg (A) / 2 deg (B) and stays there."""
@@ -67,6 +68,7 @@ def test_paper_law_exp1_converges_and_stays():
     assert _least_joint_margin_deg(tr) >= 15.0  # every joint keeps 15 deg from its limits
 
 
+@pytest.mark.slow
 def test_paper_law_exp2_tracks_every_move():
     """Exp. II: no loss (safe stop in <= 3 % of frames) and each move's axis
     back within 1 cm / 3 deg within 5 s of the move's start."""
@@ -88,6 +90,7 @@ def _least_joint_margin_deg(trace):
     return float(np.rad2deg(np.minimum(q - lo, hi - q)[..., 1:]).min())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", ["paper", "explicit", "explicit-relative", "pbvs"])
 def test_stop_condition_holds_the_arm_at_rest(law):
     """Target at rest near the desired pose, paper sensing, every law on the
@@ -168,6 +171,7 @@ def test_rho_max_matches_the_sampled_recursion(latency, servo):
     assert not final(1.03 * rho_max) < 1.0  # grows (to inf or nan)
 
 
+@pytest.mark.slow
 def test_discrete_condition_predicts_the_delayed_servo_loop():
     """The 30 Hz condition with the servo lag, against the closed loop: the
     explicit sat law in its layer (a static target 1.5 mm off, no pixel

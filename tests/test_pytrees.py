@@ -88,6 +88,7 @@ def x64_runs():
     return dict(cfg=cfg, tr=tr, keys=keys, gains=gains, batch=batch, single=single, ev_batch=ev_batch, ev_single=ev_single)
 
 
+@pytest.mark.slow
 def test_vmap_over_a_batch_of_gains_and_faults_equals_single_runs(x64_runs):
     batch, single = x64_runs["batch"], x64_runs["single"]
     assert batch.u.dtype == jnp.float64 and batch.est_pose.dtype == jnp.float64
@@ -99,6 +100,7 @@ def test_vmap_over_a_batch_of_gains_and_faults_equals_single_runs(x64_runs):
     assert np.abs(np.asarray(batch.u[0] - batch.u[1])).max() > 1e-3
 
 
+@pytest.mark.slow
 def test_evaluate_takes_a_batch_of_parameter_sets(x64_runs):
     """evaluate over a batch of two gain sets (streaming metrics, vmapped)
     equals the stored-trace metrics of each set's run on its own."""

@@ -37,6 +37,7 @@ def _check_intrinsics(c, rel=0.005, px=1.0):
     assert abs(c.cx - TRUE.cx) < px and abs(c.cy - TRUE.cy) < px
 
 
+@pytest.mark.slow
 def test_jaxvs_calibrate_recovers_the_rendering_camera(tmp_path, capsys):
     """Checkerboard images rendered by MuJoCo through a known lens (the
     pinhole render remapped through TRUE's distortion), calibrated back by
@@ -97,6 +98,7 @@ def test_jaxvs_calibrate_recovers_the_rendering_camera(tmp_path, capsys):
         calibrate_camera([cv2.imread(str(images / "view00.png"))] * 6, Checkerboard(7, 5, 0.02))
 
 
+@pytest.mark.slow
 def test_calibrate_refuses_views_that_cannot_determine_the_camera(tmp_path, capsys):
     """The view sets on which calibration used to exit 0 with a wrong camera
     (8 copies of one view: fx 1206 / fy 1643 for 500; fronto-parallel views;
@@ -235,6 +237,7 @@ def rendered_run(tmp_path_factory):
     return root, gains, camera, out
 
 
+@pytest.mark.slow
 def test_servo_replay_of_the_rendered_video_gives_the_simulated_commands(rendered_run, tmp_path):
     """The lossless raw video replayed through `jaxvs servo` with the
     simulated joints: the runtime runs the loop's own compiled frame step on
@@ -281,6 +284,7 @@ def test_servo_replay_of_the_rendered_video_gives_the_simulated_commands(rendere
     assert not bad.exists() or not [p for p in bad.iterdir() if not p.name.startswith(".jaxvs")]
 
 
+@pytest.mark.slow
 def test_an_interrupted_replay_leaves_no_output(rendered_run, tmp_path, monkeypatch):
     root, gains, camera, sim_out = rendered_run
     calls = []
@@ -300,6 +304,7 @@ def test_an_interrupted_replay_leaves_no_output(rendered_run, tmp_path, monkeypa
     assert [p.name for p in out.iterdir() if not p.name.startswith(".jaxvs")] == []
 
 
+@pytest.mark.slow
 def test_servo_status_timeout_and_irregular_frames(rendered_run):
     """The stop rule, the time-out, measured frame intervals and bad input,
     on the rendered run's detections."""
@@ -348,6 +353,7 @@ def test_servo_status_timeout_and_irregular_frames(rendered_run):
         Servo(str(gains), camera=str(camera), robot=UR5E)
 
 
+@pytest.mark.slow
 def test_replay_warns_when_the_image_does_not_follow_the_commands(rendered_run, tmp_path, capsys):
     """The rendered run replayed with its own joints is a real loop (the
     measured relative motion is the commanded one); its first frame held for
@@ -399,6 +405,7 @@ def test_replay_warns_when_the_image_does_not_follow_the_commands(rendered_run, 
     assert "--capture: cannot open" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_runtime_compensates_a_known_latency():
     """A robot that runs each command two frames after it was sent,
     regulating to a still target 3-5 cm and 11 deg off. Not told, the servo

@@ -76,6 +76,7 @@ def test_the_names_module_imports_no_jax():
     assert out.strip() == "[]", out
 
 
+@pytest.mark.slow
 def test_a_registered_name_resolves_for_the_loop_the_tuner_and_the_runtime(registered):
     from jaxvs.runtime import _load_params
     from tuning import TuneConfig

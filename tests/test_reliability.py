@@ -52,6 +52,7 @@ def tuned(tmp_path_factory):
     return out, cfg_path
 
 
+@pytest.mark.slow
 def test_the_tuned_file_records_the_model_it_was_tuned_for(tuned):
     out, cfg = tuned
     model_path = json.loads(cfg.read_text())["model"]
@@ -66,6 +67,7 @@ def test_the_tuned_file_records_the_model_it_was_tuned_for(tuned):
         assert mm["mount_centre"][:3] == [0.001, -0.001, 0.0] and mm["mount_translation"] == pytest.approx(5e-4)
 
 
+@pytest.mark.slow
 def test_resume_refuses_another_runs_checkpoint(tuned, capsys, tmp_path):
     out, cfg = tuned
     before = (out / "tuned_gains.json").read_bytes()
@@ -81,6 +83,7 @@ def test_resume_refuses_another_runs_checkpoint(tuned, capsys, tmp_path):
     assert (out / "tuned_gains.json").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_resuming_a_finished_run_changes_nothing(tuned):
     out, cfg = tuned
     from tuning import load_tune_config
@@ -115,6 +118,7 @@ sys.exit(cli.main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow
 def test_kill_and_resume_gives_the_same_gains(tuned, tmp_path):
     """Kill ``jaxvs tune`` (SIGKILL, from inside its third step, so the
     point is the same on every machine) after two checkpoints, resume it,
@@ -145,6 +149,7 @@ def test_kill_and_resume_gives_the_same_gains(tuned, tmp_path):
     assert json.loads((killed / "tune_summary.json").read_text())["steps_run"] == TINY["steps"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage, match", [
     (lambda p: p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2]), "unreadable"),
     (lambda p: np.savez(p, step=np.asarray(1)), "no config record"),
@@ -161,6 +166,7 @@ def test_damaged_checkpoints_are_refused(tuned, tmp_path, capsys, damage, match)
     assert match in err
 
 
+@pytest.mark.slow
 def test_divergence_keeps_the_best_gains_and_exits_3(tmp_path, capsys):
     # A 1e6 step on the ideal arm makes the objective non-finite at once (on
     # the paper's arm its servo lag keeps this 6-frame run finite).
@@ -183,6 +189,7 @@ def test_divergence_keeps_the_best_gains_and_exits_3(tmp_path, capsys):
     assert "diverged" in io.read_gains_file(out / "tuned_gains.json")["notes"]
 
 
+@pytest.mark.slow
 def test_resume_without_a_checkpoint_does_not_overwrite_a_finished_run(tuned, tmp_path, capsys):
     out, cfg = tuned
     copy = tmp_path / "run"
@@ -372,6 +379,7 @@ def test_killed_video_writes_are_cleaned_and_outputs_share_one_mode(tmp_path):
     assert (out / "v.mp4").stat().st_mode & 0o777 == json_out.stat().st_mode & 0o777 == 0o644
 
 
+@pytest.mark.slow
 def test_force_overwrites_a_finished_run(tuned, tmp_path):
     out, cfg = tuned
     copy = tmp_path / "run"
@@ -382,6 +390,7 @@ def test_force_overwrites_a_finished_run(tuned, tmp_path):
     assert summary["steps_run"] == TINY["steps"]
 
 
+@pytest.mark.slow
 def test_a_run_whose_validation_never_improves_warns_and_says_so_in_the_file(tuned, tmp_path, monkeypatch, capsys):
     """Gradient ascent (optax.sgd with a negative rate) never improves on
     the start: tune() warns (TuningWarning) and returns the start itself;

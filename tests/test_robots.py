@@ -59,6 +59,7 @@ def ur5e_cfg():
     return sim.default_sim_config(robot=UR5E)
 
 
+@pytest.mark.slow
 def test_the_loop_and_evaluate_run_on_the_ur5e(ur5e_cfg):
     g = C.paper_gains("sat")
     tr = S.for_robot(S.exp1(5.0), UR5E)
@@ -104,6 +105,7 @@ def test_bad_robot_descriptions_are_refused(tmp_path):
     assert RV2AJ.n_joints == UR5E.n_joints == 6 and hash(UR5E) != hash(RV2AJ)
 
 
+@pytest.mark.slow
 def test_a_robot_loaded_from_mjcf_is_its_dh_twin_and_servos(tmp_path):
     """Robot.from_mjcf reads the chain (origins, axes, limits, camera site,
     the "home" keyframe) from an MJCF; on both bundled assets its FK and

@@ -24,6 +24,7 @@ def _burst(length, start=10):
     return sim.Faults(occlusion_start=start, occlusion_length=length, occluded_markers=4)
 
 
+@pytest.mark.slow
 def test_target_never_seen_never_moves_the_robot(run):
     """The target behind the camera: no frame has a marker. Before, the
     estimator's all-zero pose drove u_z = 0.18 m/s on no data."""
@@ -39,6 +40,7 @@ def test_target_never_seen_never_moves_the_robot(run):
     assert res.aggregate["n_target_lost"] == 3 and res.aggregate["n_diverged"] == 0 and res.aggregate["n_valid"] == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("latency", [0, 2])
 def test_lost_target_stops_after_the_configured_frames_and_resumes(run, latency):
     """All markers hidden for frames 10-29: the command is zero and the
@@ -67,6 +69,7 @@ def test_lost_target_stops_after_the_configured_frames_and_resumes(run, latency)
     assert not np.any(np.asarray(tr2.stopped))
 
 
+@pytest.mark.slow
 def test_runs_lost_for_more_than_half_the_frames_are_flagged(run):
     g, traj, keys = C.paper_gains("sat"), S.exp1(N / 30.0), jax.random.split(jax.random.key(2), 2)
     short = sim.evaluate(g, sim.default_sim_config(faults=_burst(20)), traj, keys)  # 20 of 60 frames lost

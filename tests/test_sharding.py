@@ -45,6 +45,7 @@ SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_four_host_devices_match_one_device():
     # The session's XLA flags (conftest: the faster-compiling CPU emitters) plus the 4 devices.
     flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4".strip()

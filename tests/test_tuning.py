@@ -18,6 +18,7 @@ from tuning import ObjectiveWeights, TuneConfig, load_tune_config, make_dataset,
 from jaxvs.sim.posture import DESIRED_POSE
 
 
+@pytest.mark.slow
 def test_objective_gradient_matches_central_differences():
     with jax.enable_x64(True):
         cfg = sim.default_sim_config(desired_pose=DESIRED_POSE)
@@ -84,6 +85,7 @@ def test_exported_gains_satisfy_lyapunov_condition_for_any_raw(tmp_path_factory,
     np.testing.assert_array_equal(np.asarray(back.beta0), np.asarray(g.beta0))
 
 
+@pytest.mark.slow
 def test_short_tuning_run_improves_validation_and_keeps_constraint(tmp_path):
     config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=4, validate_every=2,
                         checkpoint_every=2, learning_rate=0.1)
@@ -117,6 +119,7 @@ def test_short_tuning_run_improves_validation_and_keeps_constraint(tmp_path):
     np.testing.assert_array_equal(np.asarray(r3.lambda_), np.asarray(r1.lambda_))
 
 
+@pytest.mark.slow
 def test_objective_terms_are_normalized_to_table1_on_the_training_set():
     """The stored normalization is each term of Table 1's gains on the
     training runs (with their drawn mismatch), recomputed here in NumPy from
@@ -169,6 +172,7 @@ def _tracking_only(trace, gains, sim_config):
     return jnp.mean(jnp.sum(trace.e_true**2, -1)) * 1e4
 
 
+@pytest.mark.slow
 def test_tune_takes_an_optax_optimizer_a_custom_objective_and_callbacks():
     import optax
 
@@ -238,6 +242,7 @@ def test_tune_config_files(tmp_path, capsys):
     assert "not found" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_gradient_free_baselines_spend_the_budget_and_keep_constraint():
     from tuning import gradient_free
 
@@ -259,6 +264,7 @@ def test_gradient_free_baselines_spend_the_budget_and_keep_constraint():
         gradient_free("random", config, budget=3, population=4)
 
 
+@pytest.mark.slow
 def test_pbvs_gains_tune_with_the_same_objective_and_export(tmp_path):
     config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=1.0, batch=2, steps=4, validate_every=2,
                         learning_rate=0.2, controller="pbvs")
@@ -317,6 +323,7 @@ def test_malformed_gains_files_raise_value_errors(tmp_path_factory, key, value):
         assert np.all(np.asarray(g.beta) >= np.asarray(g.phi) + np.asarray(g.beta0))
 
 
+@pytest.mark.slow
 def test_one_diverged_run_moves_the_bounded_objective_by_at_most_its_bound():
     """Issue 34: one run replaced by a 30 cm divergence (the target jumps
     30 cm away, out of the camera's view) moves the bounded objective's mean

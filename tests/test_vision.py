@@ -39,6 +39,7 @@ def test_mujoco_fovy_is_derived_from_fy_and_height(renderer):
     assert mjcf.fovy_degrees(cam.paper_camera()) == pytest.approx(fovy, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_rendered_features_match_the_projection_and_opencv(renderer):
     poses = vision.random_relative_poses(CAMERA, POINTS, 60, seed=3, z_range=(0.12, 0.45))  # beyond, discs < 4 px at 320 x 240
     # OpenCV's K in its index convention (pixel centres at integers): the
@@ -153,6 +154,7 @@ def exp1_runs():
     return rendered, analytic
 
 
+@pytest.mark.slow
 def test_exp1_with_rendered_images_converges_like_the_analytic_loop(exp1_runs):
     rendered, analytic = exp1_runs
     assert rendered.detected_visible.all() and np.isfinite(rendered.trace.e_true).all()
@@ -189,6 +191,7 @@ def test_first_frame_without_every_marker_raises():
         vision.rollout_rendered(paper_gains("sat"), cfg, traj, jax.random.key(0))
 
 
+@pytest.mark.slow
 def test_simulate_render_writes_trace_video_and_figures(tmp_path, capsys):
     out = tmp_path / "sim"
     argv = ["simulate", "--render", "--resolution", "320x240", "--duration", "1", "--quiet", "--out", str(out)]
