@@ -17,7 +17,7 @@ _FOLDER_OUTPUTS = {
     "tune": ("tuned_gains.json", "tune_summary.json", "loss.png", "exp1_before_after.png", "checkpoint.npz"),
     "reproduce": ("tables.json", "report.md", "comparison.png", "exp2_pose.png", "exp2_S_u_Vdot.png",
                   *(f"exp1_{s}_{f}.png" for s in ("sign", "sat") for f in ("S_u_Vdot", "pose"))),
-    "servo": ("commands.csv", "commands.json", "annotated.mp4", "servo_log.npz"),
+    "servo": ("commands.csv", "commands.json", "annotated.mp4", "servo_log.npz", "servo_log.jsonl"),
 }
 #: Flags that name a file a command reads.
 _INPUT_FLAGS = ("params", "pbvs_params", "camera", "config", "joints", "timestamps", "model", "log")
@@ -64,9 +64,18 @@ def check_outputs_not_inputs(args) -> None:
     outputs (``simulate --video`` on the raw recording)."""
     inputs = inputs_of(args)
     outputs = outputs_of(args)
+    for flag, path in outputs + inputs:
+        try:
+            str(path).encode("utf-8")
+        except UnicodeEncodeError:  # OpenCV's video writer crashes the process on such a name
+            raise ValueError(f"{flag}: the path {str(path).encode('utf-8', 'replace').decode()!r} is not valid UTF-8; "
+                             f"rename it") from None
     for i, (flag_a, a) in enumerate(outputs):
         for flag_b, b in outputs[i + 1:]:
-            if flag_a != flag_b and _same(a, b):
+            if flag_a == flag_b and _same(a, b):  # one flag, two files of the command on one path
+                raise ValueError(f"{flag_a}: {a} would be written twice (the command writes a figure next to its "
+                                 f"JSON output, {a.with_suffix('.png').name}): give {flag_a} a .json name")
+            if _same(a, b):
                 raise ValueError(f"{flag_b}: {b} is also {a.name}, which the command writes into {flag_a}; "
                                  f"choose another {flag_b}")
     for out_flag, out in outputs:

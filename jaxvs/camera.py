@@ -36,6 +36,8 @@ __all__ = [
     "Camera",
     "paper_camera",
     "PAPER_FOCAL_LENGTH",
+    "MAX_RADIAL_DISTORTION",
+    "MIN_IMAGE_SIDE",
     "PAPER_PIXEL_PITCH",
     "PAPER_FRAME_RATE",
     "DEFAULT_PIXEL_SIGMA",
@@ -321,6 +323,13 @@ MAX_PIXEL_ASPECT = 2.0
 _DISTORTION_ROUND_TRIP_PX = 0.5
 
 
+#: The most a plausible lens changes an image point's radius anywhere in
+#: the image: |r_d / r - 1| (a strong wide-angle lens: about 0.3).
+MAX_RADIAL_DISTORTION = 0.5
+#: The smallest image side [px] a plausible camera has.
+MIN_IMAGE_SIDE = 16
+
+
 def plausibility_problem(camera: Camera) -> str | None:
     """What makes ``camera`` implausible for a real sensor, or None.
 
@@ -331,7 +340,11 @@ def plausibility_problem(camera: Camera) -> str | None:
     points undistort (OpenCV's iterative ``undistortPoints``) to directions that
     distort back onto them within half a pixel, and the radial map
     r (1 + k1 r^2 + k2 r^4 + k3 r^6) increases out to the farthest of them
-    (a fold would show two directions at one pixel)."""
+    (a fold would show two directions at one pixel) and changes the radius
+    by at most `MAX_RADIAL_DISTORTION` there (|r_d / r - 1|, a lens's
+    distortion of either sign). Also: an image of at least `MIN_IMAGE_SIDE`
+    px a side, and focal lengths of one sign (the paper's are both
+    negative: a rotated image; mixed signs would mirror it)."""
     import math
 
     values = {k: float(np.asarray(getattr(camera, k))) for k in ("fx", "fy", "cx", "cy")}
@@ -341,6 +354,11 @@ def plausibility_problem(camera: Camera) -> str | None:
     fx, fy, cx, cy = values["fx"], values["fy"], values["cx"], values["cy"]
     if fx == 0 or fy == 0:
         return "fx and fy must be non-zero"
+    if min(camera.width, camera.height) < MIN_IMAGE_SIDE:
+        return f"a {camera.width}x{camera.height} image: a camera has at least {MIN_IMAGE_SIDE} px a side"
+    if (fx > 0) != (fy > 0):
+        return (f"fx = {fx:.6g} and fy = {fy:.6g} have opposite signs: that mirrors the image (both positive, "
+                f"OpenCV's, or both negative, the paper's eq. 2)")
     lo, hi = FIELD_OF_VIEW_RANGE_DEG
     for axis, f, size in (("x", fx, camera.width), ("y", fy, camera.height)):
         fov = math.degrees(2.0 * math.atan(size / (2.0 * abs(f))))
@@ -381,6 +399,10 @@ def plausibility_problem(camera: Camera) -> str | None:
     if np.any(slope <= 0):
         return (f"dist_coeffs {d.tolist()} fold the image: the radial distortion turns back at r = "
                 f"{r[np.argmax(slope <= 0)]:.3g} (normalized), inside the field of view")
+    change = np.abs(d[0] * r**2 + d[1] * r**4 + d[4] * r**6)
+    if np.any(change > MAX_RADIAL_DISTORTION):
+        return (f"dist_coeffs {d.tolist()} change the radius by {100 * float(change.max()):.3g} % inside the image "
+                f"(at most {100 * MAX_RADIAL_DISTORTION:g} %: no lens a servo camera has)")
     return None
 
 

@@ -14,17 +14,20 @@ import tempfile
 from pathlib import Path
 
 
-#: Every temp file jaxvs writes is named ``.NAME<random>.tmp`` or
-#: ``.NAME<random>.tmp.EXT`` (a video keeps its extension: the encoder picks
-#: its container by it): `remove_stale_temp_files` removes both.
-TEMP_PATTERNS = (".*.tmp", ".*.tmp.*")
+#: What marks a temp file as jaxvs's own: every one is named
+#: ``.NAME.jaxvs-<random>.tmp`` or ``.NAME.jaxvs-<random>.tmp.EXT`` (a video
+#: keeps its extension: the encoder picks its container by it).
+TEMP_MARK = ".jaxvs-"
+#: The names `remove_stale_temp_files` removes: jaxvs's temp files only (a
+#: user's ``.notes.tmp`` or ``.thesis.tmp.tex`` in an output folder is theirs).
+TEMP_PATTERNS = (f".*{TEMP_MARK}*.tmp", f".*{TEMP_MARK}*.tmp.*")
 
 
 def temp_file_beside(path, suffix: str = "") -> str:
     """A new, empty temp file next to ``path`` (its name in `TEMP_PATTERNS`),
     with the mode of a finished output (0666 less the umask); returns its path."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.stem, suffix=".tmp" + suffix)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.stem + TEMP_MARK, suffix=".tmp" + suffix)
     os.close(fd)
     os.chmod(tmp, _output_mode())
     return tmp
@@ -39,7 +42,7 @@ def _output_mode() -> int:
 def atomic_write_bytes(path, data: bytes) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name + TEMP_MARK, suffix=".tmp")
     try:
         os.chmod(tmp, _output_mode())
         with os.fdopen(fd, "wb") as f:
@@ -326,7 +329,7 @@ def check_writable_folder(folder, flag: str = "--out") -> Path:
         raise ValueError(f"{flag}: {folder} is a file, not a folder")
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".write-test", suffix=".tmp")
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".write-test" + TEMP_MARK, suffix=".tmp")
         os.close(fd)
         os.unlink(tmp)
     except OSError as exc:

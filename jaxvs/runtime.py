@@ -82,10 +82,25 @@ from ._validate import check_finite, check_positive, check_shape
 from .estimation import gate as gate_mod
 from .vision.loop import compiled_frame_step
 
-__all__ = ["Servo", "Command", "DEFAULT_TIMEOUT_FRAMES"]
+__all__ = ["Servo", "Command", "DEFAULT_TIMEOUT_FRAMES", "MAX_TIMEOUT", "MAX_PIXEL_SIGMA", "JOINT_LIMIT_TOLERANCE",
+           "JOINT_JUMP_FACTOR"]
 
 #: Default command time-out: three nominal frame periods (0.1 s at 30 fps).
 DEFAULT_TIMEOUT_FRAMES = 3
+#: The longest command time-out [s] a servo takes: a command is never
+#: valid for longer (a robot that stops hearing from the servo stops).
+MAX_TIMEOUT = 1.0
+#: The largest feature noise [px] a servo's estimator may assume: the frame
+#: gate's residual limit is 25 times it, and above this it stops refusing
+#: views no target produces (a rectangle for the square).
+MAX_PIXEL_SIGMA = 5.0
+#: A joint reading may lie this far outside the robot's limits [rad, m]
+#: (encoder noise at a limit) before it is refused.
+JOINT_LIMIT_TOLERANCE = 0.02
+#: A joint reading may change by the joint's top speed times the frame
+#: interval times this, plus `JOINT_LIMIT_TOLERANCE`, before it is refused
+#: as a jump no joint makes.
+JOINT_JUMP_FACTOR = 1.5
 #: Feature pixels are clipped to +-this [px] before the float32 step.
 _FAR_PX = 1e30
 #: The replay check (module docstring): its window [s], the least spread
@@ -180,6 +195,26 @@ def _load_params(params, controller, allow_unlimited: bool = False):
         raise ValueError(f"params: {exc}") from exc
 
 
+def _trusted_limits(gains, config):
+    """The command limits of ``config``'s robot and camera, checked against
+    the gains: a switching gain beta above them on any axis is refused (the
+    robot could not execute the commands the Lyapunov condition is about)."""
+    from .control import Gains
+    from .sim.task_limits import command_limits
+
+    limits = command_limits(config)
+    if isinstance(gains, Gains):
+        beta, beta_max = np.asarray(gains.beta, np.float64), np.asarray(limits.beta_max, np.float64)
+        over = beta > beta_max * (1.0 + 1e-9)
+        if np.any(over):
+            from .control import AXES
+
+            raise ValueError(f"params: beta exceeds what {config.robot.name!r} and this camera can execute on axes "
+                             f"{[AXES[i] for i in np.flatnonzero(over)]} (beta {np.round(beta, 4).tolist()}, beta_max "
+                             f"{np.round(beta_max, 4).tolist()}): tune for this robot, or pass allow_unlimited=True")
+    return limits
+
+
 class Servo:
     """The tuned loop for a robot program (see the module docstring).
 
@@ -201,14 +236,20 @@ class Servo:
             insist on (gains for another controller are refused).
         pixel_sigma: the feature noise [px] the estimator assumes (default
             0.5 px: the rendered discs' and ArUco corners' measured errors
-            are 0.11 and ~0.3 px).
-        allow_unlimited: accept a gains file without command limits.
-        latency: the known command latency [s] to compensate (default 0).
+            are 0.11 and ~0.3 px), at most `MAX_PIXEL_SIGMA`.
+        allow_unlimited: accept gains without command limits, or beyond
+            this robot's, and commands up to any size (default: every
+            command is clipped to the robot's and camera's limits,
+            [`jaxvs.sim.command_limits`][jaxvs.sim.task_limits.command_limits], and gains whose
+            switching gain exceeds them are refused).
+        latency: the known command latency [s] to compensate (default 0;
+            at most `jaxvs.sim.MAX_LATENCY` frames, and below ``timeout``).
 
     Raises:
-        ValueError: an implausible camera or gains file, a gains file
-            without command limits (unless ``allow_unlimited``), or a
-            negative setting (the message names the argument).
+        ValueError: an implausible camera or gains file, gains without
+            command limits or beyond this robot's (unless
+            ``allow_unlimited``), or a setting out of its range (the message
+            names the argument).
     """
 
     def __init__(self, params, camera=None, target=None, robot=None, *, config=None, timeout: float | None = None,
@@ -232,6 +273,9 @@ class Servo:
             from .estimation import default_estimator_config
 
             check_positive("pixel_sigma", pixel_sigma)
+            if float(pixel_sigma) > MAX_PIXEL_SIGMA:
+                raise ValueError(f"pixel_sigma must be at most {MAX_PIXEL_SIGMA:g} px (the frame gate's residual limit is "
+                                 f"25 times it: above that it refuses no view), got {pixel_sigma!r}")
             extra = {} if robot is None else {"robot": robot}
             estimator = default_estimator_config(camera=self.camera, points_obj=points, pixel_sigma=float(pixel_sigma))
             # The real arm is the servo and the latency: the frame step sends
@@ -246,9 +290,21 @@ class Servo:
             if tuned_for is not None and tuned_for != self.robot.name:
                 raise ValueError(f"params: {params} was tuned for the robot {tuned_for!r} (its command limits); "
                                  f"this servo drives {self.robot.name!r}")
+            if tuned_for is None and "limits" in meta and robot is None and not allow_unlimited:
+                raise ValueError(f"params: {params}'s command limits name no robot (given by hand, or written before "
+                                 f"jaxvs 0.2): pass robot= (the robot it drives, whose limits are then checked) or "
+                                 f"allow_unlimited=True")
+        #: The robot's and camera's command limits ([`jaxvs.sim.command_limits`][jaxvs.sim.task_limits.command_limits]):
+        #: every command is clipped to them, and gains whose switching gain exceeds them are refused.
+        self.command_limits = None
+        if not allow_unlimited:
+            self.command_limits = _trusted_limits(self.gains, self.config)
+            self.config = config = dataclasses.replace(config, command_limit=self.command_limits.beta_max)
         period = float(config.dt)
         self.timeout = DEFAULT_TIMEOUT_FRAMES * period if timeout is None else timeout
         check_positive("timeout", self.timeout)
+        if not self.timeout <= MAX_TIMEOUT:
+            raise ValueError(f"timeout must be at most {MAX_TIMEOUT:g} s (a command is never valid for longer), got {timeout!r}")
         self.latency = _time("latency", latency)
         if not 0.0 <= self.latency < self.timeout:
             raise ValueError(f"latency must be in [0, timeout = {self.timeout:g} s): a command that runs after its "
@@ -256,6 +312,10 @@ class Servo:
         self._window = max(2, int(round(RESPONSE_WINDOW_S / period)))
         #: Frames from sending a command to its running (0: none modelled).
         self.latency_frames = 0 if self.latency == 0 else max(1, int(round(self.latency / period)))
+        from .sim.config import MAX_LATENCY
+
+        if self.latency_frames > MAX_LATENCY:
+            raise ValueError(f"latency must be at most {MAX_LATENCY} frame periods ({MAX_LATENCY * period:.3g} s), got {latency!r}")
         #: The ArUco detector frames go through (None for colour discs).
         self.detector = self.target.detector() if self.target is not None else None
         # The rendered loop's compiled frame step and cold start; a measured
@@ -281,11 +341,13 @@ class Servo:
     def reset(self) -> None:
         """Forget the estimate: the next frame with the whole target cold-starts the estimator."""
         self._state = None  # the loop's SimState (its joints replaced by the measured ones each frame)
-        self._last_t = None
+        self._last_t = None  # the last frame's time (the time-out counts from it)
+        self._step_t = None  # the last frame the estimator stepped on (its interval counts from it)
         self._last = None
         self._motion = []  # (measured, commanded) changes of the estimated position (3,) over the last frames
         self._inflight = []  # the relative-pose rates (6,) of the commands sent and not yet run, oldest first
         self._last_pose = None
+        self._last_q = None  # the last trusted joint reading and its time
         #: The replay check's slope (module docstring; None until the commands varied enough).
         self.response = None
 
@@ -372,13 +434,30 @@ class Servo:
         if self._last_t is not None and t <= self._last_t:
             raise ValueError(f"timestamp must increase: {t} after {self._last_t}")
         q = np.asarray(joint_positions, np.float64)
-        if q.shape != (self.robot.n_joints,) or not np.all(np.isfinite(q)):
-            raise ValueError(f"joint_positions must be {self.robot.n_joints} finite values [m, rad] of {self.robot.name!r}, "
-                             f"got {np.asarray(joint_positions).shape}")
+        if q.shape != (self.robot.n_joints,):
+            raise ValueError(f"joint_positions must be {self.robot.n_joints} values [m, rad] of {self.robot.name!r}, "
+                             f"got shape {np.asarray(joint_positions).shape}")
         pixels, visible = self._features(frame_or_features)
         frame = self.frames
         self.frames += 1
+        untrusted = self._joint_problem(q, t)
+        if untrusted:  # a reading no joint gives: nothing is computed on this frame, and the arm is sent zero
+            if self._state is not None:
+                # The estimator skips the frame as one the gate refused: the target was seen, so the jump
+                # allowance grows at the refused speed only, and the interval is not one the target moved
+                # unseen (the next prediction spans one frame; the arm stood over this one).
+                st, est = self._state, self._state.estimator
+                est = dataclasses.replace(est, refusals=jnp.asarray(est.refusals) + 1, streak=jnp.zeros_like(est.streak))
+                self._state = dataclasses.replace(st, pending=jnp.zeros_like(st.pending), pose_rate=jnp.zeros_like(st.pose_rate),
+                                                  estimator=est)
+                self._inflight = []
+                self._step_t = t
+            self._last_t = t
+            self._last = _zero_command(t, "rejected", frame, n_visible=int(visible.sum()), reason=untrusted)
+            return self._last
+        self._last_q = (q, t)
         timed_out = self._last_t is not None and t - self._last_t > self.timeout
+        self._last_t = t
         if timed_out:
             self.reset()
         dtype = np.dtype(jnp.zeros(()).dtype)  # float32, or float64 under jax_enable_x64
@@ -392,8 +471,8 @@ class Servo:
             self._state = self._init(self.config, jnp.asarray(q_j), pix_j, visible, jax.random.key(0))
             dt = float(self.config.dt)  # the cold start's frame is the loop's first: no interval before it
         else:
-            dt = t - self._last_t
-        self._last_t = t
+            dt = t - self._step_t
+        self._step_t = t
         state = dataclasses.replace(self._state, q=jnp.asarray(q_j))
         extra = {}
         if self.latency_frames:  # the command that ran over the last interval was sent latency_frames ago
@@ -430,15 +509,37 @@ class Servo:
         if bool(np.asarray(rec.stopped)):
             self._last = _zero_command(t, "target lost", frame, pose, error, n_visible, t + self.timeout, reason)
             return self._last
+        status = "coasting" if code == gate_mod.TOO_FEW_FEATURES else "tracking"  # no features: the last motion, briefly
         twist = np.asarray(camera_twist(np.asarray(u, dtype), np.asarray(pose[:3], dtype)), np.float64)
         if not (np.all(np.isfinite(twist)) and np.all(np.isfinite(qdot)) and np.all(np.isfinite(u))):
             self._state = held  # the last check before a command leaves
             self._last = _zero_command(t, "rejected", frame, pose, error, n_visible, t + self.timeout,
                                        gate_mod.reason(gate_mod.NON_FINITE_COMMAND))
             return self._last
-        self._last = Command(timestamp=t, status="tracking", twist=twist, joint_velocities=qdot, u=u, pose=pose,
+        self._last = Command(timestamp=t, status=status, twist=twist, joint_velocities=qdot, u=u, pose=pose,
                              error=error, n_visible=n_visible, valid_until=t + self.timeout, frame=frame, reason=reason)
         return self._last
+
+    def _joint_problem(self, q, t: float) -> str:
+        """Why the joint reading ``q`` cannot be trusted ("" if it can): not
+        finite, outside the robot's limits by more than `JOINT_LIMIT_TOLERANCE`,
+        or moved since the last trusted reading farther than the joints can:
+        their top speed times `JOINT_JUMP_FACTOR` over the interval, and at
+        most over one time-out (a command runs no longer: after a refusal the
+        arm stands, so a lie that holds is refused until the readings come back)."""
+        if not np.all(np.isfinite(q)):
+            return "joint reading not finite"
+        lo, hi = np.asarray(self.robot.lower, np.float64), np.asarray(self.robot.upper, np.float64)
+        out = (q < lo - JOINT_LIMIT_TOLERANCE) | (q > hi + JOINT_LIMIT_TOLERANCE)
+        if np.any(out):
+            return f"joint reading outside the robot's limits (joint {int(np.flatnonzero(out)[0])})"
+        if self._last_q is not None:
+            q0, t0 = self._last_q
+            reach = np.asarray(self.robot.speed, np.float64) * min(t - t0, self.timeout) * JOINT_JUMP_FACTOR + JOINT_LIMIT_TOLERANCE
+            jump = np.abs(q - q0) > reach
+            if np.any(jump):
+                return f"joint reading jumps faster than the joints move (joint {int(np.flatnonzero(jump)[0])})"
+        return ""
 
     def _check_response(self, state, rec, dt: float, cold: bool) -> None:
         """The replay check (module docstring): the measured change of the

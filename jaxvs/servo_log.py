@@ -33,8 +33,10 @@ LOG_SCHEMA_VERSION = 1
 LOG_COLUMNS = {"t": "s", "pixels": "px", "visible": "bool", "joints": "m (gantry), rad", "commands": "m/s (gantry), rad/s",
                "status": "text"}
 #: The statuses of a `Command` ("rejected": the frame gate refused
-#: the frame, or the command was not finite; ``Command.reason`` says which).
-STATUSES = ("tracking", "target lost", "stopped", "rejected")
+#: the frame, its joint reading or the command could not be trusted,
+#: ``Command.reason`` says which; "coasting": no features this frame, the
+#: last motion continues for at most ``SimConfig.stop_after_lost`` frames).
+STATUSES = ("tracking", "target lost", "stopped", "rejected", "coasting")
 #: The fewest frames a log may hold (a second at 30 fps: identification needs more, and says so).
 MIN_LOG_FRAMES = 2
 _MAX_HEADER = 2**20
@@ -154,11 +156,15 @@ class ServoLog:
 
     @classmethod
     def load(cls, path) -> "ServoLog":
-        """Read and validate a log file; a bad file is a ValueError naming what is wrong."""
+        """Read and validate a log file (``.npz``, or the ``.jsonl`` stream a
+        run leaves as it goes, `LogRecorder`); a bad file is a ValueError
+        naming what is wrong."""
         path = Path(path)
         where = f"servo log {path}"
         if not path.is_file():
             raise FileNotFoundError(f"{where}: no such file")
+        if path.suffix == ".jsonl":
+            return cls._load_stream(path, where)
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
@@ -189,18 +195,78 @@ class ServoLog:
                    robot=header["robot"], dt=header["dt"], status=arrays.get("status"), source=str(header.get("source", "")))
 
 
+    @classmethod
+    def _load_stream(cls, path, where) -> "ServoLog":
+        """A log from its ``.jsonl`` stream: a header line, then a line per frame
+        (a last line cut short by a crash is dropped)."""
+        from .files import MAX_JSON_BYTES
+
+        if path.stat().st_size > 64 * MAX_JSON_BYTES:
+            _fail(where, "stream too large")
+        lines = path.read_text(errors="replace").splitlines()
+        try:
+            header = json.loads(lines[0]) if lines else None
+        except ValueError as exc:
+            _fail(where, f"the first line is not a JSON header: {exc}")
+        if not isinstance(header, dict) or header.get("schema") != LOG_SCHEMA + ".stream":
+            _fail(where, f"not a jaxvs servo log stream (schema {LOG_SCHEMA + '.stream'!r})")
+        if header.get("schema_version") != LOG_SCHEMA_VERSION:
+            _fail(where, f"schema_version {header.get('schema_version')!r} is not supported (this jaxvs reads {LOG_SCHEMA_VERSION})")
+        rec = LogRecorder.from_header(header)
+        for i, line in enumerate(lines[1:], 2):
+            try:
+                row = json.loads(line)
+                rec.add(row["t"], row["pixels"], row["visible"], row["joints"], row["command"], row.get("status", ""))
+            except (ValueError, KeyError, TypeError) as exc:
+                if i == len(lines):  # the line a crash cut short
+                    break
+                _fail(where, f"line {i}: {exc}")
+        return rec.log()
+
+
 class LogRecorder:
     """Collects a [`ServoLog`][jaxvs.servo_log.ServoLog] frame by frame (what ``jaxvs servo`` does
-    around [`jaxvs.runtime.Servo.update`][jaxvs.runtime.Servo.update])."""
+    around [`jaxvs.runtime.Servo.update`][jaxvs.runtime.Servo.update]). With ``stream``, each frame
+    is also appended to that ``.jsonl`` file as it comes (flushed: a crash
+    leaves every frame up to it readable, [`ServoLog.load`][jaxvs.servo_log.ServoLog.load])."""
 
-    def __init__(self, camera, points_obj, robot: str, dt: float, source: str = ""):
+    def __init__(self, camera, points_obj, robot: str, dt: float, source: str = "", *, stream=None):
         self._fixed = dict(camera=ServoLog.camera_fields(camera), points_obj=np.asarray(points_obj, np.float64),
                            robot=robot, dt=float(dt), source=source)
         self._rows = []
+        self._stream = None
+        if stream is not None:
+            from . import __version__
+
+            self._stream = open(stream, "w")
+            header = {"schema": LOG_SCHEMA + ".stream", "schema_version": LOG_SCHEMA_VERSION, "jaxvs_version": __version__,
+                      **{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self._fixed.items()}}
+            self._stream.write(json.dumps(header) + "\n")
+            self._stream.flush()
+
+    @classmethod
+    def from_header(cls, header: dict) -> "LogRecorder":
+        rec = cls.__new__(cls)
+        rec._fixed = dict(camera=header["camera"], points_obj=np.asarray(header["points_obj"], np.float64),
+                          robot=header["robot"], dt=float(header["dt"]), source=str(header.get("source", "")))
+        rec._rows, rec._stream = [], None
+        return rec
 
     def add(self, t, pixels, visible, joints, command, status: str = "") -> None:
-        self._rows.append((float(t), np.asarray(pixels, np.float64), np.asarray(visible, bool),
-                           np.asarray(joints, np.float64), np.asarray(command, np.float64), str(status)))
+        row = (float(t), np.asarray(pixels, np.float64), np.asarray(visible, bool),
+               np.asarray(joints, np.float64), np.asarray(command, np.float64), str(status))
+        self._rows.append(row)
+        if self._stream is not None:
+            self._stream.write(json.dumps({"t": row[0], "pixels": np.where(np.isfinite(row[1]), row[1], 0.0).tolist(),
+                                           "visible": row[2].tolist(), "joints": row[3].tolist(),
+                                           "command": row[4].tolist(), "status": row[5]}) + "\n")
+            self._stream.flush()
+
+    def close(self) -> None:
+        """Close the stream (the rows stay for `log`)."""
+        if self._stream is not None:
+            self._stream.close()
+            self._stream = None
 
     def __len__(self) -> int:
         return len(self._rows)

@@ -304,10 +304,12 @@ def test_frame_drops_never_poison_the_cold_start():
 @pytest.mark.slow
 def test_outlier_gating_keeps_pose_error_within_2x_of_clean():
     """5 % of marker detections jump 20-100 px. Measured (32 random runs, 5 s,
-    0.12 px noise): true-error RMS x/y/z/A/B clean 1.01/0.67/1.81 cm
-    3.31/1.92 deg; gated with outliers 1.04/0.71/2.01/3.62/2.42; ungated
-    1.12/0.84/2.34/4.91/5.18."""
+    0.12 px noise): true-error RMS x/y/z/A/B clean 1.00/0.70/1.77 cm
+    3.29/1.90 deg; gated with outliers within 2x of it. Without the
+    per-marker gate the frame gate alone refuses most outlier frames
+    (1.01/0.72/1.82/3.39/2.66: B 1.4x); with neither, the filter fuses them."""
     from jaxvs import estimation as E
+    from jaxvs.estimation.gate import FrameGate
 
     trajs = _random_batch(32, 150, seed=5)
     keys = jax.random.split(jax.random.key(6), 32)
@@ -316,8 +318,8 @@ def test_outlier_gating_keeps_pose_error_within_2x_of_clean():
     def rms(gate, p):
         # The ideal arm passes the estimate's errors straight to the camera
         # (the paper arm's lag and stop condition smooth part of them away).
-        cfg = sim.default_sim_config(sensing="ideal", arm="ideal", estimator=E.default_estimator_config(gate=gate),
-                                     faults=sim.Faults(outlier_prob=p))
+        est = E.default_estimator_config(gate=gate, frame_gate=FrameGate(enabled=gate is not None))
+        cfg = sim.default_sim_config(sensing="ideal", arm="ideal", estimator=est, faults=sim.Faults(outlier_prob=p))
         res = sim.evaluate(g, cfg, trajs, keys)
         # A random corner of the new (camera-down) workspace can take the
         # target out of view or a joint to its limit: allow 2 of 32 flagged.
@@ -326,7 +328,7 @@ def test_outlier_gating_keeps_pose_error_within_2x_of_clean():
 
     clean, gated, ungated = rms(E.cascade.GATE_CHI2_2DOF_999, 0.0), rms(E.cascade.GATE_CHI2_2DOF_999, 0.05), rms(None, 0.05)
     assert np.all(gated <= 2.0 * clean), (gated, clean)
-    assert np.any(ungated > 2.0 * clean), (ungated, clean)  # the ungated filter fails
+    assert np.any(ungated > 2.0 * clean), (ungated, clean)  # with neither gate the filter fails
 
 
 @pytest.mark.slow

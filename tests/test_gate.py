@@ -67,11 +67,11 @@ def test_feature_gate_accepts_real_views_and_refuses_impossible_layouts():
 def test_pose_gate_refuses_poses_behind_the_camera_wrong_layouts_and_jumps():
     sigma, dt = 1.3, 1.0 / 30
 
-    def code(pixels, pose, predicted=None, check_jump=False):
+    def code(pixels, pose, predicted=None, check_jump=False, **kw):
         pose = np.asarray(pose, np.float32)
         pred = pose if predicted is None else np.asarray(predicted, np.float32)
         return int(G.pose_code(GATE, CAMERA, SQUARE, np.asarray(pixels, np.float32), np.ones(4, bool), pose, sigma,
-                               pred, check_jump, dt))
+                               pred, check_jump, dt, **kw))
 
     good = _pixels(DESIRED)
     assert code(good, DESIRED) == G.ACCEPTED
@@ -85,11 +85,20 @@ def test_pose_gate_refuses_poses_behind_the_camera_wrong_layouts_and_jumps():
     # The pose the UKO would need for a marker set behind the lens.
     assert code(good, [0.0, 0.0, -0.18, 0.0, 0.0, 0.0]) == G.BEHIND_CAMERA
     assert code(good, [0.0, 0.0, np.nan, 0.0, 0.0, 0.0]) == G.NON_FINITE_ESTIMATE
-    # Jumps: 3 m/s x 1/30 s + 3 cm = 13 cm and 4 pi rad/s x 1/30 s + 0.35 rad = 44 deg.
-    for off, want in (([0.12, 0, 0, 0, 0, 0], G.ACCEPTED), ([0.14, 0, 0, 0, 0, 0], G.JUMP),
-                      ([0, 0, 0, 0.7, 0, 0], G.ACCEPTED), ([0, 0, 0, 0, 0.8, 0], G.JUMP)):
+    # Jumps: 1.2 m/s x 1/30 s + 2 cm = 6 cm and 2 pi rad/s x 1/30 s + 0.2 rad = 0.41 rad (23.5 deg).
+    for off, want in (([0.055, 0, 0, 0, 0, 0], G.ACCEPTED), ([0.065, 0, 0, 0, 0, 0], G.JUMP),
+                      ([0, 0, 0, 0.4, 0, 0], G.ACCEPTED), ([0, 0, 0, 0, 0.42, 0], G.JUMP)):
         assert code(good, DESIRED, DESIRED + np.array(off), check_jump=True) == want, off
-    assert code(good, DESIRED, DESIRED + np.array([0.5, 0, 0, 0, 0, 0]), check_jump=False) == G.ACCEPTED  # after a loss
+    assert code(good, DESIRED, DESIRED + np.array([0.5, 0, 0, 0, 0, 0]), check_jump=False) == G.ACCEPTED
+    # Frames since the last accepted one: unseen ones allow the target's top speed each (it may have moved),
+    # refused ones 0.5 cm/s and 2.5 deg/s (it was seen where it cannot be: a lie that holds stays refused).
+    far = DESIRED + np.array([0.13, 0, 0, 0, 0, 0])
+    assert code(good, DESIRED, far, check_jump=True, unseen=1) == G.JUMP  # 2 x 4 cm + 2 cm
+    assert code(good, DESIRED, far, check_jump=True, unseen=2) == G.ACCEPTED  # 3 x 4 cm + 2 cm
+    assert code(good, DESIRED, far, check_jump=True, refused=400) == G.JUMP  # 13.3 s refused: 6.7 + 4 + 2 cm
+    assert code(good, DESIRED, far, check_jump=True, refused=500) == G.ACCEPTED  # 8.3 + 4 + 2 cm
+    assert code(good, DESIRED, DESIRED + np.array([0, 0, 0, 0.7, 0, 0]), check_jump=True,
+                consistency=np.float32(40.0)) == G.PARTIAL_INCONSISTENT
 
 
 def test_frame_gate_settings_are_checked():

@@ -145,3 +145,68 @@ def test_fuzzed_numeric_flags_exit_2_before_running(flag, value):
     assert exc.value.code == 2
     text = err.getvalue()
     assert "Traceback" not in text and "error:" in text and len(text.strip().splitlines()) == 1
+
+
+def test_what_once_raised_a_traceback_is_one_line_now(tmp_path, capsys):
+    """The probes that crashed or printed a traceback (exit 2, one line, the flag named)."""
+    import zipfile
+
+    bad_npz = tmp_path / "joints.npz"
+    np.savez(bad_npz, q=np.zeros((5, 6)))
+    bad_npz.write_bytes(bad_npz.read_bytes()[:40])  # truncated
+    video = tmp_path / "v.mkv"
+    video.write_bytes(b"")
+    huge = _config(tmp_path, train_runs=10**6, val_runs=2, test_runs=2, batch=2, duration=3600.0)
+    ckpt = tmp_path / "ck"
+    (ckpt / "checkpoint.npz").mkdir(parents=True)
+    cases = [
+        (["calibrate", "--images", str(tmp_path), "--board", "checkerboard:9x6:1e300"], "square side"),
+        (["servo", "--video", str(video), "--params", "g.json", "--fps", "1e-9", "--out", str(tmp_path / "s")], "--fps"),
+        (["tune", "--config", huge, "--out", str(tmp_path / "t"), "--check"], "--config"),
+        (["tune", "--config", _config(tmp_path), "--out", str(ckpt), "--resume", "--check"], "checkpoint.npz there is a folder"),
+        (["evaluate", "--compare", "--runs", "2", "--out", str(tmp_path / "m.png")], "written twice"),
+        (["simulate", "--out", str(tmp_path) + "/\udcff"], "not valid UTF-8"),  # a non-UTF-8 byte in a Linux file name
+    ]
+    for argv, match in cases:
+        try:
+            code = cli.main(argv)
+        except SystemExit as exc:  # argparse's own one-line error
+            code = exc.code
+        assert match in _one_line_error(capsys, code), argv
+    from jaxvs.cli.servo import read_joints
+
+    with pytest.raises(cli.CLIError, match="--joints: cannot read"):
+        read_joints(bad_npz, 5, 6)
+    assert zipfile.is_zipfile(bad_npz) is False
+
+
+def test_camera_files_a_lens_cannot_have_are_refused():
+    from jaxvs import camera as cam
+
+    base = cam.paper_camera()
+    good = cam.Camera(fx=375.0, fy=375.0, cx=320.0, cy=240.0, width=640, height=480, dist_coeffs=[-0.1, 0.02, 0.0, 0.0, 0.0])
+    assert cam.plausibility_problem(good) is None and cam.plausibility_problem(base) is None
+    for dist, match in (([0.0, 0.0, 0.0, 0.0, 5.0], "change the radius"), ([0.0, 0.0, 0.0, 0.0, 1000.0], "radius|inverse|fold"),
+                        ([1e6, 0.0, 0.0, 0.0, 0.0], "radius|inverse|fold"), ([-0.9, 0.0, 0.0, 0.0, 0.0], "radius|inverse|fold")):
+        problem = cam.plausibility_problem(cam.Camera(fx=375.0, fy=375.0, cx=320.0, cy=240.0, width=640, height=480,
+                                                      dist_coeffs=dist))
+        assert problem is not None and __import__("re").search(match, problem), (dist, problem)
+    assert "opposite signs" in cam.plausibility_problem(cam.Camera(fx=375.0, fy=-375.0, cx=320.0, cy=240.0))
+    assert "px a side" in cam.plausibility_problem(cam.Camera(fx=0.6, fy=0.6, cx=0.5, cy=0.5, width=1, height=1))
+
+
+def test_calibrate_counts_copied_views_once():
+    from jaxvs.vision import Checkerboard
+    from jaxvs.vision.camera_calibration import calibrate_camera
+
+    board = Checkerboard(9, 6, 0.025)
+
+    def detect(image):  # a board "found" in each image: two distinct views (by the image's value), each four times
+        k = int(image[0, 0])
+        pts = board.object_points()[:, :2] * 4000 + [100 + 7 * k, 80 + 3 * k]
+        return pts.astype(np.float32), board.object_points()
+
+    images = [np.full((480, 640), k % 2, np.uint8) for k in range(8)]
+    board_like = type("B", (), {"detect": staticmethod(detect), "spec": staticmethod(board.spec)})()
+    with pytest.raises(ValueError, match="found in 2 distinct views of 8 images.*the same view as another"):
+        calibrate_camera(images, board_like, min_views=6)

@@ -94,7 +94,7 @@ def test_jaxvs_calibrate_recovers_the_rendering_camera(tmp_path, capsys):
     assert "no image files" in capsys.readouterr().err
     assert not (tmp_path / "c2.json").exists()
     # A board that is not in the images: none found.
-    with pytest.raises(ValueError, match="found in 0 of"):
+    with pytest.raises(ValueError, match="found in 0 distinct views of"):
         calibrate_camera([cv2.imread(str(images / "view00.png"))] * 6, Checkerboard(7, 5, 0.02))
 
 
@@ -105,7 +105,7 @@ def test_calibrate_refuses_views_that_cannot_determine_the_camera(tmp_path, caps
     a board far and central only: k2 0.6, k3 -3) exit 2 with one line."""
     board = Checkerboard(9, 6, 0.02)
     one = _board_images(board, 1, (0.3, 0.5))[0]
-    sets = {"copies": ([one] * 8, "orientation spans"),
+    sets = {"copies": ([one] * 8, "1 distinct views of 8 images"),  # counted once: too few views
             "fronto": (_board_images(board, 8, (0.3, 0.5), seed=3, tilt=0.5), "orientation spans"),
             "central": ([r for r in _central_views(board)], ("moves the image corners", "has a std of"))}
     for name, (images, reason) in sets.items():
@@ -117,7 +117,8 @@ def test_calibrate_refuses_views_that_cannot_determine_the_camera(tmp_path, caps
         assert cli.main(["calibrate", "--images", str(folder), "--board", board.spec(), "--out", str(out)]) == 2, name
         err = capsys.readouterr().err.strip()
         reasons = (reason,) if isinstance(reason, str) else reason  # central views fail one check or the other
-        assert len(err.splitlines()) == 1 and any(r in err for r in reasons) and "cannot determine the camera" in err, (name, err)
+        assert len(err.splitlines()) == 1 and any(r in err for r in reasons), (name, err)
+        assert name == "copies" or "cannot determine the camera" in err, (name, err)
         assert not out.exists()
     # --fix-k3 holds k3 at zero (the good set still calibrates).
     good = calibrate_camera(_board_images(board, 12, (0.3, 0.5)), board, fix_k3=True, fix_tangential=True)
@@ -285,23 +286,42 @@ def test_servo_replay_of_the_rendered_video_gives_the_simulated_commands(rendere
 
 
 @pytest.mark.slow
-def test_an_interrupted_replay_leaves_no_output(rendered_run, tmp_path, monkeypatch):
+def test_an_interrupted_or_crashed_replay_keeps_its_frames(rendered_run, tmp_path, monkeypatch, capsys):
+    """Ctrl-C (or SIGTERM) in the 5th frame: the 4 frames before it are in
+    commands.csv, commands.json and servo_log.npz, exit 130. A crash in the
+    5th frame: the 4 are in commands.csv and the log's stream, which loads.
+    A second run into the same --out is refused without --force."""
+    from jaxvs.servo_log import ServoLog
+
     root, gains, camera, sim_out = rendered_run
-    calls = []
-
-    def interrupt(self, *a, **k):
-        calls.append(1)
-        if len(calls) == 5:
-            raise KeyboardInterrupt
-        return real(self, *a, **k)
-
     real = Servo.update
-    monkeypatch.setattr(Servo, "update", interrupt)
-    out = tmp_path / "replay"
-    argv = ["servo", "--video", str(sim_out / "camera_raw.mkv"), "--params", str(gains), "--camera", str(camera), "--out", str(out),
-            "--quiet"]
-    assert cli.main(argv) == 130
-    assert [p.name for p in out.iterdir() if not p.name.startswith(".jaxvs")] == []
+    argv = ["servo", "--video", str(sim_out / "camera_raw.mkv"), "--params", str(gains), "--camera", str(camera), "--quiet"]
+    for exc, code in ((KeyboardInterrupt, 130), (RuntimeError, None)):
+        calls = []
+
+        def stop_at_5(self, *a, **k):
+            calls.append(1)
+            if len(calls) == 5:
+                raise exc("stop")
+            return real(self, *a, **k)
+
+        monkeypatch.setattr(Servo, "update", stop_at_5)
+        out = tmp_path / exc.__name__
+        if code is not None:
+            assert cli.main(argv + ["--out", str(out)]) == code
+            assert json.loads((out / "commands.json").read_text())["interrupted"] is True
+            assert ServoLog.load(out / "servo_log.npz").t.shape == (4,) and not (out / "servo_log.jsonl").exists()
+            assert ServoLog.load(out / "servo_log.npz").status.tolist()[:1] == [json.loads((out / "commands.json").read_text())["commands"][0]["status"]]
+        else:
+            with pytest.raises(RuntimeError):
+                cli.main(argv + ["--out", str(out)])
+            assert ServoLog.load(out / "servo_log.jsonl").t.shape == (4,)  # the stream up to the crash
+        assert len((out / "commands.csv").read_text().splitlines()) == 1 + 4
+    monkeypatch.setattr(Servo, "update", real)
+    capsys.readouterr()
+    assert cli.main(argv + ["--out", str(tmp_path / "KeyboardInterrupt")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "already holds a servo run" in err and "--force" in err and len(err.splitlines()) == 1
 
 
 @pytest.mark.slow
@@ -331,7 +351,7 @@ def test_servo_status_timeout_and_irregular_frames(rendered_run):
     hair_change = np.max(np.abs(np.array(hair) - np.array(nominal)))  # 2e-3: the sat law's high gain inside its band
     assert late_change > 0.01 and 0 < hair_change < 0.05 * late_change
     lost = [servo.update(blind, q[6], dt + 6 * 1.2 * dt + i * dt) for i in range(1, servo.config.stop_after_lost + 3)]
-    assert lost[0].status == "tracking" and lost[-1].status == "target lost" and np.all(lost[-1].joint_velocities == 0)
+    assert lost[0].status == "coasting" and lost[-1].status == "target lost" and np.all(lost[-1].joint_velocities == 0)
     t = lost[-1].timestamp + 10 * servo.timeout  # a stall: the robot stopped on the time-out
     stalled = servo.update((pix[7], vis[7]), q[7], t)
     assert stalled.status == "stopped" and np.all(stalled.u == 0)

@@ -304,9 +304,9 @@ def test_a_running_process_holds_the_output_folder(tmp_path, capsys):
         sleeper.kill()
         sleeper.wait()
     # Its process gone, the lock is stale: taken over, and the stale temp files of killed writes removed.
-    (out / ".tuned_gains.json.abc.tmp").write_bytes(b"partial")
+    (out / ".tuned_gains.json.jaxvs-abc.tmp").write_bytes(b"partial")
     with OutputLock(out):
-        assert not (out / ".tuned_gains.json.abc.tmp").exists()
+        assert not (out / ".tuned_gains.json.jaxvs-abc.tmp").exists()
         assert (out / LOCK_NAME).read_text().split()[0] == str(os.getpid())
     assert not (out / LOCK_NAME).exists()
 
@@ -362,13 +362,16 @@ def test_killed_video_writes_are_cleaned_and_outputs_share_one_mode(tmp_path):
 
     out = tmp_path / "run"
     out.mkdir()
-    leftovers = [out / ".annotatedq1w2e3.tmp.mp4", out / ".camera_rawx9.tmp.mkv", out / ".tuned_gains.json.abc.tmp"]
+    leftovers = [out / ".annotated.jaxvs-q1w2e3.tmp.mp4", out / ".camera_raw.jaxvs-x9.tmp.mkv",
+                 out / ".tuned_gains.json.jaxvs-abc.tmp"]
     for p in leftovers:
         p.write_bytes(b"partial")
-    keep = out / "notes.tmp.txt"  # not a jaxvs temp name
-    keep.write_text("mine")
+    # The user's own files, temp-like names included, are never touched.
+    keep = [out / "notes.tmp.txt", out / ".notes.tmp", out / ".thesis.tmp.tex", out / ".draft.json.abc.tmp"]
+    for p in keep:
+        p.write_text("mine")
     with OutputLock(out):
-        assert not any(p.exists() for p in leftovers) and keep.exists()
+        assert not any(p.exists() for p in leftovers) and all(p.read_text() == "mine" for p in keep)
     old = os.umask(0o022)
     try:
         with VideoWriter(out / "v.mp4", 30.0, (64, 48)) as w:

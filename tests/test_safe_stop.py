@@ -44,15 +44,16 @@ def test_target_never_seen_never_moves_the_robot(run):
 @pytest.mark.parametrize("latency", [0, 2])
 def test_lost_target_stops_after_the_configured_frames_and_resumes(run, latency):
     """All markers hidden for frames 10-29: the command is zero and the
-    joints hold from the 4th lost frame (stop_after_lost = 3) to the first
-    frame seen again; before and after, the servo moves. With latency the
-    queued commands are dropped too."""
+    joints hold from the 4th lost frame (stop_after_lost = 3) until
+    reacquire_frames (3) frames in a row are seen again: the servo moves on
+    the third; before and after, it moves. With latency the queued commands
+    are dropped too."""
     cfg = sim.default_sim_config(faults=_burst(20), latency=latency)
     tr = run(C.paper_gains("sat"), cfg, S.exp1(N / 30.0), jax.random.key(0))
     measured, stopped = np.asarray(tr.measured), np.asarray(tr.stopped)
     assert not np.any(measured[10:30]) and np.all(measured[30:])
     expected = np.zeros(N, bool)
-    expected[10 + sim.config.STOP_AFTER_LOST:30] = True
+    expected[10 + sim.config.STOP_AFTER_LOST:30 + sim.config.REACQUIRE_FRAMES - 1] = True
     np.testing.assert_array_equal(stopped, expected)
     u, q = np.asarray(tr.u), np.asarray(tr.q)
     # Stopped, nothing is commanded; the arm's servo (50 ms lag) brings the

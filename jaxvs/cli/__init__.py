@@ -13,7 +13,7 @@ from .. import __version__
 from .._cli_checks import check_outputs_not_inputs
 from ..names import ARM_PRESETS, CONTROLLERS, LAWS, SCENARIOS, SENSING_PRESETS, SWITCHES, TARGETS
 from ..sim.config import ARMS
-from ._common import (MAX_SEED, CLIError, Parser,
+from ._common import (MAX_SEED, CLIError, Parser, fps_arg,
                       bounded_int, duration_arg, exp2_cut_warning, nonnegative_float, positive_float, resolution_arg, runs_arg,
                       seed_arg)
 from .bench import cmd_bench
@@ -138,11 +138,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latency", type=nonnegative_float, default=0.0, metavar="SECONDS",
                    help="the known latency from exposure to the command running, compensated by predicting the "
                         "estimate to then (default 0; below the command time-out)")
-    p.add_argument("--fps", type=positive_float, default=None,
+    p.add_argument("--fps", type=fps_arg, default=None,
                    help="frame rate of --video for the timestamps, or asked of --capture (default: the source's)")
     p.add_argument("--max-frames", type=bounded_int(1, 10**9), default=None, metavar="N",
                    help="stop after N frames (a live camera runs until its stream ends or Ctrl-C)")
-    p.add_argument("--out", default="runs/servo", help="output folder")
+    p.add_argument("--out", default="runs/servo", help="output folder (refused if it holds another run's files, unless --force)")
+    p.add_argument("--force", action="store_true", help="replace the servo run already in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_servo, out_kind="folder")
 
@@ -213,6 +214,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"jaxvs {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # OpenCV's own error on a bad input (collinear points, ...): one line, exit 2
+        if type(exc).__module__.split(".")[0] != "cv2":
+            raise
+        message = " ".join(str(exc).split())
+        print(f"jaxvs {args.command}: error: OpenCV refused the input: {message[-300:]}", file=sys.stderr)
+        return 2
     finally:
         if compiles:
             from ..compilation import report_compiles

@@ -26,6 +26,17 @@ class CLIError(Exception):
 EXIT_DIVERGED = 3
 
 
+#: A frame rate [fps] a camera has.
+FPS_RANGE = (0.1, 1000.0)
+
+
+def fps_arg(text):
+    v = positive_float(text)
+    if not FPS_RANGE[0] <= v <= FPS_RANGE[1]:
+        raise argparse.ArgumentTypeError(f"must be a camera's frame rate, {FPS_RANGE[0]:g} to {FPS_RANGE[1]:g} fps, got {text[:40]}")
+    return v
+
+
 def positive_float(text):
     try:
         v = float(text)

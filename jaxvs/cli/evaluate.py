@@ -83,7 +83,8 @@ def cmd_evaluate(args) -> int:
           f"half the frames)")
     print("  axis        " + "".join(f"{a:>8}" for a in ("x", "y", "z", "A", "B")))
     for name, unit in (("rms_error", "cm|deg"), ("final_error", "cm|deg"), ("settling_time", "s"), ("chattering", "TV")):
-        row = agg[name]
-        print(f"  {name:<12}" + "".join(f"{v:8.3f}" for v in row) + f"  [{unit}]")
+        row = agg.get(name)
+        cells = "".join(f"{v:8.3f}" for v in row) if row is not None else f"{'(no valid run)':>40}"
+        print(f"  {name:<12}" + cells + f"  [{unit}]")
     print(f"wrote {args.out}")
     return 0

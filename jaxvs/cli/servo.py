@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import zipfile
 from pathlib import Path
 
 from ..files import jsonable
@@ -25,8 +26,8 @@ def read_joints(path, n_frames: int, n_joints: int):
                 q = np.asarray(data["q"], np.float64)
         else:
             q = np.loadtxt(path, delimiter=",", ndmin=2, comments="#")
-    except (OSError, ValueError) as exc:
-        raise CLIError(f"--joints: cannot read {path}: {exc}") from exc
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise CLIError(f"--joints: cannot read {path}: {exc or type(exc).__name__}") from exc
     if q.ndim != 2 or q.shape[1] != n_joints or q.shape[0] < n_frames or not np.all(np.isfinite(q[:n_frames])):
         raise CLIError(f"--joints: expected at least {n_frames} rows of {n_joints} finite joint positions, got shape {q.shape}")
     return q[:n_frames]
@@ -37,12 +38,27 @@ _SERVO_COLUMNS = (["frame", "timestamp", "status", "n_visible"] + [f"twist_{a}" 
                   + [f"pose_{a}" for a in ("X", "Y", "Z", "roll", "pitch", "yaw")] + [f"error_{a}" for a in ("x", "y", "z", "A", "B")])
 
 
+#: What a servo run writes into --out (a folder holding any of them holds a run).
+SERVO_OUTPUTS = ("commands.csv", "commands.json", "annotated.mp4", "servo_log.npz", "servo_log.jsonl")
+
+
+def check_out(out, force: bool) -> Path:
+    """``--out`` for a new run: refused if it holds another run's files, unless ``force``."""
+    out = Path(out)
+    existing = [n for n in SERVO_OUTPUTS if (out / n).exists()]
+    if existing and not force:
+        raise CLIError(f"--out {out} already holds a servo run ({', '.join(existing)}); pass --force to replace it, "
+                       f"or choose another --out")
+    return out
+
+
 def cmd_servo(args) -> int:
+    import signal
     import warnings
 
     import numpy as np
 
-    from ..files import atomic_write_json, atomic_write_text
+    from ..files import atomic_write_json
     from ..progress import progress_bar
     from ..camera import default_target
     from ..runtime import Servo
@@ -52,6 +68,7 @@ def cmd_servo(args) -> int:
     from ..vision import VideoWriter, draw_overlay
     from ..vision.capture import FrameSource
 
+    out = check_out(args.out, args.force)
     try:
         source = FrameSource(video=args.video, capture=args.capture, fps=args.fps, timestamps=args.timestamps,
                              max_frames=args.max_frames)
@@ -76,61 +93,87 @@ def cmd_servo(args) -> int:
                            f"{first[0].shape[1]}x{first[0].shape[0]}")
         joints = None if args.joints is None else read_joints(args.joints, max(source.n_frames or 1, 1), servo.robot.n_joints)
         q = np.asarray(servo.robot.home, np.float64)
-        out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
+        for name in SERVO_OUTPUTS:  # --force: the earlier run's files go before this run's are streamed
+            (out / name).unlink(missing_ok=True)
         points = np.asarray(servo.config.estimator.points_obj)
-        rows, records = [], []
-        recorder = LogRecorder(servo.camera, points, servo.robot.name, float(servo.config.dt), source="jaxvs servo")
+        records, counts = [], {s: 0 for s in STATUSES}
+        # Streamed as the run goes: every frame up to a crash is in commands.csv and servo_log.jsonl.
+        recorder = LogRecorder(servo.camera, points, servo.robot.name, float(servo.config.dt), source="jaxvs servo",
+                               stream=out / "servo_log.jsonl")
+        csv = open(out / "commands.csv", "w")
+        csv.write(",".join(_SERVO_COLUMNS) + "\n")
+        csv.flush()
         fps = source.fps if source.fps > 0 else 1.0 / float(servo.config.dt)
         bar = progress_bar(total=source.n_frames, desc="servo " + ("live" if source.live else "replay"), unit="frame",
                            disable=args.quiet)
         last_t, last_qdot = None, None
-        with VideoWriter(out / "annotated.mp4", fps, cam.size) as writer, warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", RuntimeWarning)
-            for k, (bgr, t) in enumerate(_chain(first, frames)):
-                if bgr.shape[:2] != (cam.height, cam.width):
-                    raise CLIError(f"--video: frame {k} is {bgr.shape[1]}x{bgr.shape[0]}, the camera {cam.width}x{cam.height}")
-                rgb = np.ascontiguousarray(bgr[:, :, ::-1])
-                if joints is not None:
-                    if k >= joints.shape[0]:
-                        raise CLIError(f"--joints: {joints.shape[0]} rows for a video of more frames")
-                    q = joints[k]
-                elif last_t is not None:  # an ideal robot: it ran the last command's joint velocities until now
-                    q = q + last_qdot * min(t - last_t, servo.timeout)
-                det = servo.detect(rgb)
-                cmd = servo.update(det, q, t)
-                recorder.add(t, det.pixels, det.visible, q, cmd.joint_velocities, cmd.status)
-                last_t, last_qdot = t, np.asarray(cmd.joint_velocities)
-                records.append(cmd.as_dict())
-                rows.append([cmd.frame, f"{cmd.timestamp:.9g}", cmd.status, cmd.n_visible]
-                            + [f"{v:.9g}" for v in (*cmd.twist, *cmd.joint_velocities, *cmd.u, *cmd.pose, *cmd.error)])
-                e = np.nan_to_num(cmd.error) * REPORT_SCALE
-                text = (f"t {cmd.timestamp:5.2f} s  {cmd.status}  e x {e[0]:+.1f} y {e[1]:+.1f} z {e[2]:+.1f} cm  "
-                        f"A {e[3]:+.1f} B {e[4]:+.1f} deg")
-                writer.write(draw_overlay(rgb, det, cam, points, np.nan_to_num(cmd.pose, nan=0.0), text=text))
-                bar.update(1)
-        bar.close()
+        interrupted = False
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGTERM ends the run as Ctrl-C does
+        try:
+            with VideoWriter(out / "annotated.mp4", fps, cam.size) as writer, warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", RuntimeWarning)
+                try:
+                    for k, (bgr, t) in enumerate(_chain(first, frames)):
+                        if bgr.shape[:2] != (cam.height, cam.width):
+                            raise CLIError(f"--video: frame {k} is {bgr.shape[1]}x{bgr.shape[0]}, the camera "
+                                           f"{cam.width}x{cam.height}")
+                        rgb = np.ascontiguousarray(bgr[:, :, ::-1])
+                        if joints is not None:
+                            if k >= joints.shape[0]:
+                                raise CLIError(f"--joints: {joints.shape[0]} rows for a video of more frames")
+                            q = joints[k]
+                        elif last_t is not None:  # an ideal robot: it ran the last command's joint velocities until now
+                            q = q + last_qdot * min(t - last_t, servo.timeout)
+                        det = servo.detect(rgb)
+                        cmd = servo.update(det, q, t)
+                        recorder.add(t, det.pixels, det.visible, q, cmd.joint_velocities, cmd.status)
+                        last_t, last_qdot = t, np.asarray(cmd.joint_velocities)
+                        records.append(cmd.as_dict())
+                        counts[cmd.status] += 1
+                        csv.write(",".join(str(v) for v in [cmd.frame, f"{cmd.timestamp:.9g}", cmd.status, cmd.n_visible]
+                                           + [f"{v:.9g}" for v in (*cmd.twist, *cmd.joint_velocities, *cmd.u, *cmd.pose,
+                                                                   *cmd.error)]) + "\n")
+                        csv.flush()
+                        e = np.nan_to_num(cmd.error) * REPORT_SCALE
+                        text = (f"t {cmd.timestamp:5.2f} s  {cmd.status}  e x {e[0]:+.1f} y {e[1]:+.1f} z {e[2]:+.1f} cm  "
+                                f"A {e[3]:+.1f} B {e[4]:+.1f} deg")
+                        writer.write(draw_overlay(rgb, det, cam, points, np.nan_to_num(cmd.pose, nan=0.0), text=text))
+                        bar.update(1)
+                except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the frames so far are finished below
+                    interrupted = True
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+            bar.close()
+            csv.close()
+            recorder.close()
     notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
     for note in notes:
         print(f"jaxvs servo: warning: {note}", file=sys.stderr)
-    csv = ",".join(_SERVO_COLUMNS) + "\n" + "".join(",".join(str(v) for v in r) + "\n" for r in rows)
-    atomic_write_text(out / "commands.csv", csv)
     if len(recorder) >= MIN_LOG_FRAMES:
         recorder.log().save(out / "servo_log.npz")
-    counts = {s: sum(r["status"] == s for r in records) for s in STATUSES}
+        (out / "servo_log.jsonl").unlink(missing_ok=True)  # the finished log replaces its stream
     atomic_write_json(out / "commands.json", jsonable({
         "video": args.video, "capture": args.capture, "params": str(args.params), "camera": args.camera, "joints": args.joints,
-        "timestamps": args.timestamps, "fps": fps, "latency_s": servo.latency,
+        "timestamps": args.timestamps, "fps": fps, "latency_s": servo.latency, "interrupted": interrupted,
         "frames": len(records), "status_counts": counts, "timeout_s": servo.timeout, "warnings": notes,
         "response": servo.response,
         "units": {"twist": "camera optical frame: m/s (vx, vy, vz), rad/s (wx, wy, wz)", "joint_velocities": "m/s (gantry), rad/s",
                   "u": "x, y, z m/s; A, B rad/s", "pose": "target in the camera frame: m, rad", "error": "m, rad"},
         "commands": records}))
-    print(f"{len(records)} frames of {source.name}" + ("" if source.live else f" at {fps:g} fps") + ": "
-          + ", ".join(f"{v} {s}" for s, v in counts.items()))
+    print(f"{len(records)} frames of {source.name}" + ("" if source.live else f" at {fps:g} fps")
+          + (" (interrupted)" if interrupted else "") + ": " + ", ".join(f"{v} {s}" for s, v in counts.items()))
+    if records and counts["target lost"] + counts["rejected"] == len(records):
+        why = "; ".join(sorted({r["reason"] for r in records if r["reason"]})) or "no target in any frame"
+        print(f"jaxvs servo: no frame was tracked ({why}): is --target the target in the video "
+              f"(--target {args.target})?", file=sys.stderr)
     print(f"wrote {out}/: commands.csv, commands.json, annotated.mp4"
           + (", servo_log.npz (jaxvs identify takes it)" if len(recorder) >= MIN_LOG_FRAMES else ""))
-    return 0
+    return 130 if interrupted and not source.live else 0
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def _chain(first, rest):

@@ -134,8 +134,16 @@ def cmd_tune(args) -> int:
                 raise CLIError(f"--model: {exc}") from exc
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
+    from jaxvs._cli_checks import check_evaluation_fits
+    from jaxvs.camera import PAPER_FRAME_RATE
     from tuning import gain_limits
 
+    try:  # the run sets fit in memory (they are made before any compile): refused here, before --check says OK
+        n_runs = config.train_runs + config.val_runs + 2 * config.test_runs
+        # The source trajectories are played faster for the target-speed mismatch: up to twice as many frames.
+        check_evaluation_fits(n_runs, 2 * int(round(config.duration * PAPER_FRAME_RATE)), PAPER_FRAME_RATE)
+    except ValueError as exc:
+        raise CLIError(f"--config: {exc}") from exc
     try:
         limits, cmd = gain_limits(config)  # beta_max from the robot and camera: refused here if phi + beta0 cannot fit
     except ValueError as exc:
@@ -276,6 +284,9 @@ def check_out(out, *, resume: bool = False, force: bool = False) -> str:
     gains, checkpoint = (out / "tuned_gains.json").exists(), (out / "checkpoint.npz").exists()
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a folder")
+    for name in ("tuned_gains.json", "checkpoint.npz", "tune_summary.json", "loss.png", "exp1_before_after.png"):
+        if (out / name).is_dir():
+            raise ValueError(f"--out {out}: {name} there is a folder, not a file; move it or choose another --out")
     if gains and not (resume or force):
         raise ValueError(f"{out} already holds a tuned run (tuned_gains.json); pass --resume to continue it, "
                          f"--force to overwrite it, or choose another --out")
@@ -346,7 +357,8 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     limits_record = None
     if limits is not None:
         limits_record = {"beta_max": list(limits.beta_max),
-                         "source": "TuneConfig.beta_max" if result.command_limits is None else result.command_limits.as_dict(),
+                         "source": ({"given": "TuneConfig.beta_max", "robot_name": problem.sim_config.robot.name}
+                                    if result.command_limits is None else result.command_limits.as_dict()),
                          "discrete": dict({k: v for k, v in limits.as_dict().items() if k != "beta_max"}, margin=margin,
                                           table1_margin=None if limits.dt is None else limits.margin(result.initial_gains).tolist())}
     metrics = {"held_out_runs": config.test_runs, "objective": {"table1": obj_before, "tuned": obj_after, **objectives},

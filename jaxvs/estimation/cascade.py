@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _linalg
 from .. import camera as camera_mod
 from .._pytree import pytree_dataclass
 from .._validate import check_int, check_positive, check_shape, is_concrete
@@ -147,12 +148,25 @@ class EstimatorState:
     included) had a measurement (before that, the pose is a guess from no
     data); refused: the frame gate refused the last frame (the next UKO then
     starts from the frame's own cold-start guess, not from the prediction
-    that may have led it astray)."""
+    that may have led it astray); unseen: frames since the last measured
+    one in which the target was not seen (too few features; a refused frame
+    saw it, somewhere it cannot be, and does not count): the gate's jump
+    allowance grows with them at the target's top speed; refusals: frames
+    since the last measured one that the gate refused (the allowance grows
+    with them at the refused speed, `FrameGate`); anchor (6,): the pose of
+    the last measured frame (the jump check's reference: the prediction
+    drifts on its velocity and acceleration while nothing is measured);
+    streak: consecutive measured frames (the safe stop's re-acquisition
+    counts them)."""
 
     kf: KFState
     frames_lost: jax.Array
     measured_once: jax.Array | bool = True
     refused: jax.Array | bool = False
+    unseen: jax.Array | int = 0
+    streak: jax.Array | int = 0
+    refusals: jax.Array | int = 0
+    anchor: jax.Array | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -259,7 +273,9 @@ def init(config: EstimatorConfig, first_pixels, visible=None, init_pose=None) ->
         code = jnp.where(code == gate_mod.ACCEPTED, gate_mod.pose_code(
             fg, config.camera, config.points_obj, clean, vis, x[:6], config.pixel_sigma, x[:6], False, config.dt), code)
         seen = seen & (code == gate_mod.ACCEPTED) & ~off_image
-    return EstimatorState(kf=KFState(mean=mean, cov=cov), frames_lost=jnp.where(seen, 0, 1), measured_once=seen)
+    return EstimatorState(kf=KFState(mean=mean, cov=cov), frames_lost=jnp.where(seen, 0, 1), measured_once=seen,
+                          unseen=jnp.int32(0), streak=jnp.where(seen, 1, 0).astype(jnp.int32), refusals=jnp.int32(0),
+                          anchor=mean[:6])
 
 
 @full_precision
@@ -277,6 +293,12 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     if fg.enabled:  # a marker outside the image cannot have been detected there: the frame is refused
         inside = gate_mod.in_image(fg, config.camera, jnp.where(vis[:, None], jnp.asarray(pixels, dtype), 0.0))
         off_image, vis = jnp.any(vis & ~inside), vis & inside
+        # The layout of every marker detected, before the outlier gate below
+        # drops any: two markers swapped leave, once one of them is dropped,
+        # three in a possible layout (which three points always fit).
+        raw_layout = gate_mod.feature_code(fg, config.camera, config.points_obj,
+                                           jnp.where(vis[:, None], jnp.asarray(pixels, dtype), 0.0), vis, bool(config.planar))
+        raw_wrong = raw_layout == gate_mod.WRONG_LAYOUT
     F = ca_transition(dt, dtype)
     Q = ca_process_noise(dt, jnp.asarray(config.jerk_std, dtype))
     pred = kf_predict(state.kf, F, Q, dt, control)
@@ -307,8 +329,9 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     start = pred.mean[:6]
     if fg.enabled:
         clean = jnp.where(vis[:, None], jnp.asarray(pixels, dtype), 0.0)
-        code = jnp.where(off_image, gate_mod.OUTSIDE_IMAGE,
-                         gate_mod.feature_code(fg, config.camera, config.points_obj, clean, vis, bool(config.planar)))
+        code = jnp.where(off_image, gate_mod.OUTSIDE_IMAGE, jnp.where(
+            raw_wrong, gate_mod.WRONG_LAYOUT,
+            gate_mod.feature_code(fg, config.camera, config.points_obj, clean, vis, bool(config.planar))))
         # After a refused frame the prediction may be what led the UKO astray
         # (a residual it could not close in uko_iters iterations): start from
         # the frame's own cold-start guess, with the broad prior. Measured on
@@ -324,9 +347,18 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     x, P, iters = _uko(config, pixels, vis, start, config.uko_iters, config.uko_tol, dtype, prior_cov)
     n_visible = jnp.sum(vis)
     if fg.enabled:
+        # A view of fewer markers than the target has cannot show a wrong
+        # layout in its residual (three points fit any pose): it must agree
+        # with the prediction, within the two covariances.
+        partial = n_visible < n_pts
+        d = pose_residual(x[:6], pred.mean[:6])
+        S = symmetrize(pred.cov[:6, :6] + P[:6, :6])
+        d2 = d @ _linalg.cho_solve(_linalg.cholesky(S), d)
+        anchor = pred.mean[:6] if state.anchor is None else state.anchor
         code = jnp.where(code == gate_mod.ACCEPTED, gate_mod.pose_code(
-            fg, config.camera, config.points_obj, clean, vis, x[:6], config.pixel_sigma, pred.mean[:6],
-            state.frames_lost == 0, dt), code)
+            fg, config.camera, config.points_obj, clean, vis, x[:6], config.pixel_sigma,
+            anchor, True, dt, unseen=state.unseen, refused=state.refusals,
+            consistency=jnp.where(partial, d2, 0.0)), code)
     else:
         code = jnp.int32(gate_mod.ACCEPTED)
     # Keep the measured angles on the prediction's branch: no 2 pi jumps.
@@ -342,8 +374,13 @@ def step(config: EstimatorConfig, state: EstimatorState, pixels, visible=None, c
     R = jnp.where(valid, R, jnp.eye(6, dtype=dtype))
     post, _ = kf_update(pred, z, R, valid=valid)
     refused = jnp.isin(rejected, jnp.asarray(gate_mod.REFUSED))
+    unseen = jnp.where(valid, 0, jnp.asarray(state.unseen) + (rejected == gate_mod.TOO_FEW_FEATURES)).astype(jnp.int32)
+    refusals = jnp.where(valid, 0, jnp.asarray(state.refusals) + refused).astype(jnp.int32)
+    old_anchor = pred.mean[:6] if state.anchor is None else state.anchor
     new_state = EstimatorState(kf=post, frames_lost=jnp.where(valid, 0, state.frames_lost + 1),
-                               measured_once=jnp.asarray(state.measured_once) | valid, refused=refused)
+                               measured_once=jnp.asarray(state.measured_once) | valid, refused=refused, unseen=unseen,
+                               streak=jnp.where(valid, jnp.asarray(state.streak) + 1, 0).astype(jnp.int32),
+                               refusals=refusals, anchor=jnp.where(valid, post.mean[:6], old_anchor))
     est = Estimate(
         pose=post.mean[:6],
         velocity=post.mean[6:12],

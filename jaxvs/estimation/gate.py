@@ -50,7 +50,8 @@ from .. import camera as camera_mod
 from ..geometry import pose_to_transform, transform_points, wrap_angle
 
 __all__ = ["FrameGate", "REASONS", "ACCEPTED", "TOO_FEW_FEATURES", "OUTSIDE_IMAGE", "DEGENERATE", "WRONG_LAYOUT",
-           "BEHIND_CAMERA", "RESIDUAL", "JUMP", "NON_FINITE_ESTIMATE", "NON_FINITE_COMMAND", "REFUSED",
+           "BEHIND_CAMERA", "RESIDUAL", "JUMP", "NON_FINITE_ESTIMATE", "NON_FINITE_COMMAND", "PARTIAL_INCONSISTENT",
+           "REFUSED", "PARTIAL_CHI2_6DOF",
            "in_image", "feature_code", "pose_code", "reason"]
 
 #: Why a frame was not used (``Estimate.rejected`` / ``Trace.rejected`` hold the index).
@@ -65,12 +66,19 @@ REASONS = (
     "pose jump beyond the target's motion",
     "non-finite estimate",
     "non-finite command",
+    "a partial view far from the prediction",
 )
 (ACCEPTED, TOO_FEW_FEATURES, OUTSIDE_IMAGE, DEGENERATE, WRONG_LAYOUT, BEHIND_CAMERA, RESIDUAL, JUMP,
- NON_FINITE_ESTIMATE, NON_FINITE_COMMAND) = range(len(REASONS))
+ NON_FINITE_ESTIMATE, NON_FINITE_COMMAND, PARTIAL_INCONSISTENT) = range(len(REASONS))
 #: The codes of frames refused as impossible (the runtime's "rejected"; too
 #: few features is an ordinary loss, "target lost").
-REFUSED = (OUTSIDE_IMAGE, DEGENERATE, WRONG_LAYOUT, BEHIND_CAMERA, RESIDUAL, JUMP, NON_FINITE_ESTIMATE, NON_FINITE_COMMAND)
+REFUSED = (OUTSIDE_IMAGE, DEGENERATE, WRONG_LAYOUT, BEHIND_CAMERA, RESIDUAL, JUMP, NON_FINITE_ESTIMATE, NON_FINITE_COMMAND,
+           PARTIAL_INCONSISTENT)
+#: chi-square 6-dof quantile at p = 1 - 1e-6: a pose from fewer markers
+#: than the target has (three fit any pose) whose squared Mahalanobis
+#: distance from the KF prediction, under the prediction's and the pose's
+#: covariance, is above it is refused (`pose_code`).
+PARTIAL_CHI2_6DOF = 33.1
 
 #: Triangles whose object-side area is below this fraction of the largest
 #: are not checked (three nearly collinear markers of the target itself).
@@ -98,7 +106,13 @@ class FrameGate:
     reprojection RMS, max(max_residual_sigmas x assumed pixel sigma,
     min_residual_px) [px], checked with 4 or more markers (3 fit any view).
     max_speed [m/s], max_angular_speed [rad/s], jump_slack (m, rad): the
-    largest change from the prediction in one frame, speed x dt + slack."""
+    largest change from the last accepted pose in one frame, speed x dt +
+    slack (each frame since in which the target was not seen adds speed x
+    dt: it may have moved unseen). refused_speed [m/s],
+    refused_angular_speed [rad/s]: what each frame since that the gate
+    refused adds (the target was seen, where it cannot be: a lie that
+    holds stays refused for (its size - slack) / this speed; a real motion
+    during a refused stretch is re-acquired once it comes back within it)."""
 
     enabled: bool = True
     image_margin: float = 0.02
@@ -107,13 +121,15 @@ class FrameGate:
     min_depth: float = camera_mod.DEFAULT_Z_MIN
     max_residual_sigmas: float = 25.0
     min_residual_px: float = 5.0
-    max_speed: float = 3.0
-    max_angular_speed: float = 4.0 * np.pi
-    jump_slack: tuple = (0.03, 0.35)
+    max_speed: float = 1.2
+    max_angular_speed: float = 2.0 * np.pi
+    jump_slack: tuple = (0.02, 0.2)
+    refused_speed: float = 0.005
+    refused_angular_speed: float = np.deg2rad(2.5)
 
     def __post_init__(self):
         for name in ("image_margin", "min_triangle_area", "min_foreshortening", "min_depth", "max_residual_sigmas",
-                     "min_residual_px", "max_speed", "max_angular_speed"):
+                     "min_residual_px", "max_speed", "max_angular_speed", "refused_speed", "refused_angular_speed"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"frame_gate.{name} must be a finite number >= 0, got {v!r}")
@@ -176,11 +192,17 @@ def feature_code(gate: FrameGate, camera, points_obj, pixels, visible, planar: b
     return jnp.where(degenerate, DEGENERATE, jnp.where(wrong, WRONG_LAYOUT, ACCEPTED)).astype(jnp.int32)
 
 
-def pose_code(gate: FrameGate, camera, points_obj, pixels, visible, pose, pixel_sigma, predicted, check_jump, dt):
+def pose_code(gate: FrameGate, camera, points_obj, pixels, visible, pose, pixel_sigma, reference, check_jump, dt,
+              unseen=0, refused=0, consistency=None):
     """The gate's verdict on the UKO's pose (6,) for the frame's pixels (int32):
-    ACCEPTED, NON_FINITE_ESTIMATE, BEHIND_CAMERA, RESIDUAL or JUMP (against
-    the KF's ``predicted`` pose (6,), when ``check_jump``; ``dt`` [s] the
-    frame interval)."""
+    ACCEPTED, NON_FINITE_ESTIMATE, BEHIND_CAMERA, RESIDUAL, JUMP (from the
+    ``reference`` pose (6,), the last accepted one, when ``check_jump``: by
+    more than the target's top speed over the frame interval ``dt`` [s]
+    and the ``unseen`` frames since in which it was not seen, plus the
+    refused speed over the ``refused`` frames since, plus the slack) or
+    PARTIAL_INCONSISTENT (``consistency``: the squared Mahalanobis distance
+    of the pose from the KF prediction, given for a view of fewer markers
+    than the target has, above `PARTIAL_CHI2_6DOF`)."""
     dtype = pose.dtype
     finite = jnp.all(jnp.isfinite(pose))
     safe = jnp.where(finite, pose, jnp.asarray([0, 0, 1, 0, 0, 0], dtype))
@@ -192,12 +214,17 @@ def pose_code(gate: FrameGate, camera, points_obj, pixels, visible, pose, pixel_
     rms = jnp.sqrt(jnp.sum(r2) / jnp.maximum(2 * n_vis, 1))
     limit = jnp.maximum(gate.max_residual_sigmas * jnp.asarray(pixel_sigma, dtype), gate.min_residual_px)
     residual = (n_vis >= 4) & ~(rms <= limit)
-    d = safe - predicted
+    d = safe - reference
     step_t = jnp.sqrt(jnp.sum(d[:3] ** 2))
     step_r = jnp.sqrt(jnp.sum(wrap_angle(d[3:6]) ** 2))
-    jump = check_jump & ~((step_t <= gate.max_speed * dt + gate.jump_slack[0])
-                          & (step_r <= gate.max_angular_speed * dt + gate.jump_slack[1]))
+    seen_for = (1 + jnp.asarray(unseen, dtype)) * dt  # the frame itself, and those that did not see the target
+    refused_for = jnp.asarray(refused, dtype) * dt
+    jump = check_jump & ~(
+        (step_t <= gate.max_speed * seen_for + gate.refused_speed * refused_for + gate.jump_slack[0])
+        & (step_r <= gate.max_angular_speed * seen_for + gate.refused_angular_speed * refused_for + gate.jump_slack[1]))
     code = jnp.where(jump, JUMP, ACCEPTED)
+    if consistency is not None:
+        code = jnp.where(~(consistency <= PARTIAL_CHI2_6DOF), PARTIAL_INCONSISTENT, code)
     code = jnp.where(residual, RESIDUAL, code)
     code = jnp.where(behind, BEHIND_CAMERA, code)
     return jnp.where(finite, code, NON_FINITE_ESTIMATE).astype(jnp.int32)

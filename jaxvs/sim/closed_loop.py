@@ -100,7 +100,8 @@ def init_from_pixels(config: SimConfig, q, pixels, visible, key) -> SimState:
     est = cascade.init(config.estimator, jnp.asarray(pixels, dtype), visible)
     pending = jnp.zeros((max(config.latency + config.max_fault_latency, 1), 5), dtype)
     return SimState(q=q, estimator=est, pending=pending, pose_rate=jnp.zeros(6, dtype), key=key, k=jnp.int32(0),
-                    e_true_prev=jnp.zeros(5, dtype), joint_velocity=jnp.zeros(6, dtype), stop=actuator.stop_init(dtype))
+                    e_true_prev=jnp.zeros(5, dtype), joint_velocity=jnp.zeros(6, dtype), stop=actuator.stop_init(dtype),
+                    halted=jnp.asarray(False))
 
 
 def _kinematics(config: SimConfig, q):
@@ -159,7 +160,15 @@ def control(params, config: SimConfig, state: SimState, estimated: Estimated) ->
     relative_velocity = v_target + state.pose_rate[:5]  # the KF's e-dot: target motion + the last command's effect
     out = config.controller.command(params, e_est, v_target, relative_velocity=relative_velocity,
                                     target_acceleration=est.acceleration[:5])
-    blind = ~jnp.asarray(est_state.measured_once) | (est_state.frames_lost > config.stop_after_lost)
+    if config.command_limit is not None:  # a bound on every controller's command (the runtime's robot limits)
+        limit = jnp.asarray(config.command_limit, out.u.dtype)
+        clipped = jnp.clip(out.u, -limit, limit)
+        out = dataclasses.replace(out, u=clipped, limited=jnp.asarray(out.limited) | (clipped != out.u))
+    # The safe stop latches once the target has gone unmeasured for more than
+    # stop_after_lost frames, and lets go after reacquire_frames measured ones in a row.
+    halted = (est_state.frames_lost > config.stop_after_lost) | (
+        jnp.asarray(state.halted) & (jnp.asarray(est_state.streak) < config.reacquire_frames))
+    blind = ~jnp.asarray(est_state.measured_once) | halted
     non_finite = ~jnp.all(jnp.isfinite(out.u))  # never executed, never queued
     stop = state.stop if state.stop is not None else actuator.stop_init(e_est.dtype)
     if config.stop_band is None:
@@ -183,7 +192,7 @@ def control(params, config: SimConfig, state: SimState, estimated: Estimated) ->
         # A stop overrides the queue: nothing computed before the loss runs after it.
         u_apply, pending = jnp.where(blind, 0.0, u_apply), jnp.where(blind, 0.0, pending)
     return Commanded(e_est=e_est, v_target=v_target, relative_velocity=relative_velocity, law=out, stopped=blind,
-                     u=u_apply, pending=pending, non_finite=non_finite, held=held, stop=stop)
+                     u=u_apply, pending=pending, non_finite=non_finite, held=held, stop=stop, halted=halted)
 
 
 def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimated: Estimated,
@@ -244,7 +253,7 @@ def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimate
     )
     new_state = SimState(q=q_next, estimator=estimated.state, pending=commanded.pending, pose_rate=pose_rate,
                          key=sensed.key, k=state.k + 1, e_true_prev=e_true, joint_velocity=qdot,
-                         stop=commanded.stop if commanded.stop is not None else state.stop)
+                         stop=commanded.stop if commanded.stop is not None else state.stop, halted=commanded.halted)
     return new_state, record
 
 

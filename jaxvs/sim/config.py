@@ -22,7 +22,7 @@ from .posture import DESIRED_POSE
 from .sensor import Faults
 
 __all__ = ["SimConfig", "Sensing", "SENSING", "DEFAULT_SENSING", "PAPER_ARM", "IDEAL_ARM", "RUNTIME_ARM", "ARMS", "DEFAULT_ARM",
-           "default_sim_config", "MAX_LATENCY", "STOP_AFTER_LOST"]
+           "default_sim_config", "MAX_LATENCY", "STOP_AFTER_LOST", "REACQUIRE_FRAMES"]
 
 
 #: The longest command latency the loop's queue holds [frames]
@@ -31,6 +31,10 @@ MAX_LATENCY = 10
 #: Default of SimConfig.stop_after_lost [frames]: 0.1 s at 30 fps without a
 #: measurement and the servo stops (a dropped frame or two does not).
 STOP_AFTER_LOST = 3
+#: Default of SimConfig.reacquire_frames [frames]: once stopped, the servo
+#: moves again after this many measured frames in a row (0.1 s at 30 fps): a
+#: view the gate accepts once after a loss is not enough.
+REACQUIRE_FRAMES = 3
 
 
 @pytree_dataclass
@@ -50,7 +54,11 @@ class SimConfig:
     fk_backend ("dh" | "mjx"), stop_after_lost (the safe stop: the controller
     commands zero while the estimator has had no measurement for more than
     this many consecutive frames, default `STOP_AFTER_LOST`, and
-    before the target was ever measured; it resumes on the next measured frame),
+    before the target was ever measured), reacquire_frames (once stopped
+    after a loss, the servo moves again after this many measured frames in
+    a row, default `REACQUIRE_FRAMES`; 1: on the first one), command_limit
+    (5,) [m/s, rad/s] or None (every command is clipped to it, whatever the
+    controller: the servo runtime sets the robot's and camera's limits),
     robot (a [`jaxvs.robot.Robot`][jaxvs.robot.description.Robot], default the RV-2AJ + gantry; place
     a scenario for another one with [`jaxvs.sim.scenarios.for_robot`][jaxvs.sim.scenarios.for_robot]),
     max_fault_latency (the largest ``faults.latency`` the command queue
@@ -79,6 +87,8 @@ class SimConfig:
     faults: Faults = dataclasses.field(default_factory=Faults)
     controller: Controller = dataclasses.field(default=SMC(), metadata=dict(static=True))
     stop_after_lost: int = dataclasses.field(default=STOP_AFTER_LOST, metadata=dict(static=True))
+    reacquire_frames: int = dataclasses.field(default=REACQUIRE_FRAMES, metadata=dict(static=True))
+    command_limit: tuple | None = dataclasses.field(default=None, metadata=dict(static=True))
     robot: Robot = dataclasses.field(default=RV2AJ, metadata=dict(static=True))
     max_fault_latency: int = dataclasses.field(default=0, metadata=dict(static=True))
     estimator_gradient: str = dataclasses.field(default="exact", metadata=dict(static=True))
@@ -93,6 +103,13 @@ class SimConfig:
         object.__setattr__(self, "stop_band", actuator.check_stop_settings(self.stop_band, self.stop_release, self.stop_filter))
         if isinstance(self.stop_after_lost, bool) or not isinstance(self.stop_after_lost, int) or self.stop_after_lost < 0:
             raise ValueError(f"stop_after_lost must be an integer number of frames >= 0, got {self.stop_after_lost!r}")
+        if self.command_limit is not None:
+            lim = np.asarray(self.command_limit, float)
+            if lim.shape != (5,) or not np.all(np.isfinite(lim)) or np.any(lim <= 0):
+                raise ValueError(f"command_limit must be None or 5 positive finite numbers [m/s, rad/s], got {self.command_limit!r}")
+            object.__setattr__(self, "command_limit", tuple(float(v) for v in lim))
+        if isinstance(self.reacquire_frames, bool) or not isinstance(self.reacquire_frames, int) or self.reacquire_frames < 1:
+            raise ValueError(f"reacquire_frames must be an integer number of frames >= 1, got {self.reacquire_frames!r}")
         if isinstance(self.controller, str):
             raise ValueError(f"SimConfig.controller must be a controller object (jaxvs.control.Controller), got the name "
                              f"{self.controller!r}: default_sim_config(controller=name) or jaxvs.control.make_controller(name) "

@@ -24,9 +24,12 @@ class SimState:
     caused (told to the KF); key; k the frame index; e_true_prev (5,) last
     frame's true error (for the true surface; 0 before the first frame);
     joint_velocity (6,) the rates the joints move at (the servo's state);
-    stop: the stop condition's state ([`jaxvs.sim.actuator.StopState`][jaxvs.sim.actuator.StopState]).
-    The last three default to None (a state built without them: zero rates,
-    no axis holding)."""
+    stop: the stop condition's state ([`jaxvs.sim.actuator.StopState`][jaxvs.sim.actuator.StopState]);
+    halted: the safe stop holds (it latched after ``SimConfig.stop_after_lost``
+    frames without a measurement and releases after
+    ``SimConfig.reacquire_frames`` measured frames in a row).
+    e_true_prev, joint_velocity and stop default to None (a state built
+    without them: zero rates, no axis holding)."""
 
     q: jax.Array
     estimator: cascade.EstimatorState
@@ -37,6 +40,7 @@ class SimState:
     e_true_prev: jax.Array | None = None
     joint_velocity: jax.Array | None = None
     stop: StopState | None = None
+    halted: jax.Array | bool = False
 
 
 @jax.tree_util.register_dataclass
@@ -122,7 +126,7 @@ class Commanded:
     latency and the stop) and pending (the latency queue after this frame);
     non_finite (bool): the law's command was not finite (it is zeroed, never
     queued); held (5,) bool: the stop condition held the axis; stop: its
-    state after this frame."""
+    state after this frame; halted: the safe stop's latch after this frame."""
 
     e_est: jax.Array
     v_target: jax.Array
@@ -134,6 +138,7 @@ class Commanded:
     non_finite: jax.Array | bool = False
     held: jax.Array | None = None
     stop: StopState | None = None
+    halted: jax.Array | bool = False
 
 
 @pytree_dataclass

@@ -76,7 +76,9 @@ def record_log(params, config: SimConfig, trajectory: Trajectory, key, faults: F
     delay = int(config.latency) + int(np.asarray(config.faults.latency))
     sent = np.concatenate([np.asarray(ran)[delay:], np.asarray(sent)[len(sent) - delay:]]) if delay else np.asarray(ran)
     refused = np.isin(np.asarray(rejected), np.asarray(gate.REFUSED))
-    status = np.where(refused, STATUSES[3], np.where(np.asarray(stopped), STATUSES[1], STATUSES[0]))
+    unseen = np.asarray(rejected) == gate.TOO_FEW_FEATURES
+    status = np.where(refused, STATUSES[3], np.where(np.asarray(stopped), STATUSES[1],
+                                                     np.where(unseen, STATUSES[4], STATUSES[0])))
     n = np.asarray(pixels).shape[0]
     return ServoLog(t=np.arange(n) * float(config.dt), pixels=np.asarray(pixels, np.float64),
                     visible=np.asarray(visible, bool), joints=np.asarray(q, np.float64),

@@ -20,7 +20,7 @@ import numpy as np
 from .._validate import check_int
 
 __all__ = ["Calibration", "calibrate_camera", "read_images", "IMAGE_SUFFIXES", "MIN_VIEWS", "MAX_FOCAL_STD",
-           "MAX_PRINCIPAL_STD", "MAX_CORNER_STD_PX", "MIN_TILT_SPREAD_DEG", "MIN_COVERAGE", "STD_NAMES"]
+           "MAX_PRINCIPAL_STD", "MAX_CORNER_STD_PX", "MIN_TILT_SPREAD_DEG", "MIN_COVERAGE", "STD_NAMES", "DUPLICATE_VIEW_PX"]
 
 #: Image files ``jaxvs calibrate --images DIR`` reads.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -146,6 +146,10 @@ def read_images(folder) -> list[tuple[str, np.ndarray]]:
     return out
 
 
+#: Two views whose board corners all agree within this [px] are one view.
+DUPLICATE_VIEW_PX = 0.5
+
+
 def calibrate_camera(images, board, *, min_views: int = MIN_VIEWS, names=None, fix_k3: bool = False,
                      fix_tangential: bool = False, check: bool = True) -> Calibration:
     """Calibrate from ``images`` (a sequence of (H, W) or (H, W, 3) uint8
@@ -179,9 +183,21 @@ def calibrate_camera(images, board, *, min_views: int = MIN_VIEWS, names=None, f
         img_pts.append(found[0].astype(np.float32).reshape(-1, 1, 2))
         obj_pts.append(found[1].astype(np.float32).reshape(-1, 1, 3))
         used.append(name)
+    # A view whose corners all lie within DUPLICATE_VIEW_PX of an earlier one's
+    # is that view again (a copied file): it adds no information, and counted
+    # twice it would halve the reported deviations.
+    distinct, copies = [], []
+    for i, pts in enumerate(img_pts):
+        same = next((j for j in distinct if img_pts[j].shape == pts.shape
+                     and float(np.max(np.abs(img_pts[j] - pts))) <= DUPLICATE_VIEW_PX), None)
+        (copies if same is not None else distinct).append(i)
+    if copies:
+        rejected += [f"{used[i]} (the same view as another)" for i in copies]
+        obj_pts, img_pts, used = [obj_pts[i] for i in distinct], [img_pts[i] for i in distinct], [used[i] for i in distinct]
     if len(used) < min_views:
-        raise ValueError(f"images: the board ({board.spec()}) was found in {len(used)} of {len(images)} images; "
-                         f"calibration needs at least {min_views} views (not found in: {', '.join(rejected[:10]) or 'none'})")
+        raise ValueError(f"images: the board ({board.spec()}) was found in {len(used)} distinct views of {len(images)} "
+                         f"images; calibration needs at least {min_views} views "
+                         f"(not used: {', '.join(rejected[:10]) or 'none'})")
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
     flags = (cv2.CALIB_FIX_K3 if fix_k3 else 0) | (cv2.CALIB_ZERO_TANGENT_DIST if fix_tangential else 0)
     fixed = (("k3",) if fix_k3 else ()) + (("p1", "p2") if fix_tangential else ())

@@ -160,6 +160,16 @@ class ArucoTarget:
                          ambiguous=ambiguous, area=area)
 
 
+#: A board's square side [m]: a printed board's, from a millimetre to a metre.
+BOARD_SQUARE_RANGE = (1e-3, 1.0)
+
+
+def _check_board_size(name: str, value: float) -> None:
+    lo, hi = BOARD_SQUARE_RANGE
+    if not lo <= float(value) <= hi:
+        raise ValueError(f"{name} must be a board's square side in metres, {lo:g} to {hi:g}, got {value!r}")
+
+
 @dataclasses.dataclass(frozen=True)
 class Checkerboard:
     """A chessboard of ``cols`` x ``rows`` *inner* corners (OpenCV's pattern
@@ -176,6 +186,7 @@ class Checkerboard:
         check_int("cols", self.cols, minimum=3)
         check_int("rows", self.rows, minimum=3)
         check_positive("square", self.square)
+        _check_board_size("square", self.square)
         check_int("texture_px_per_square", self.texture_px_per_square, minimum=8)
 
     def object_points(self) -> np.ndarray:
@@ -236,6 +247,7 @@ class CharucoBoard:
         check_int("rows", self.rows, minimum=3)
         check_positive("square", self.square)
         check_positive("marker", self.marker)
+        _check_board_size("square", self.square)
         if self.marker >= self.square:
             raise ValueError(f"marker ({self.marker}) must be smaller than square ({self.square})")
         check_int("texture_px_per_square", self.texture_px_per_square, minimum=16)
