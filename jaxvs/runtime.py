@@ -43,13 +43,13 @@ What [`Servo.update`][jaxvs.runtime.Servo.update] guarantees:
   played open loop, a camera that is not on the robot), a warning says so,
   once. `Servo.response` is the slope of the measured frame-to-frame
   change of the estimated position on the change the running commands
-  cause, fitted with an intercept over the last ``RESPONSE_WINDOW_S`` (the
+  cause, fitted with an intercept over the last `jaxvs.servo_checks.RESPONSE_WINDOW_S` (the
   intercept takes a target moving at a steady speed, so a well-tracked
   moving target, whose image stands still, is not taken for a replay):
   about 1 in a real loop, 0 open loop (the largest over the lags an unknown
-  delay of up to ``RESPONSE_MAX_LAG`` frames may put between a command and
+  delay of up to `jaxvs.servo_checks.RESPONSE_MAX_LAG` frames may put between a command and
   its image); it is fitted only once the commands have varied enough to
-  tell (``RESPONSE_MIN_VARIATION``), and warned about below ``RESPONSE_WARN``.
+  tell (`jaxvs.servo_checks.RESPONSE_MIN_VARIATION`), and warned about below `jaxvs.servo_checks.RESPONSE_WARN`.
 * The frame gate. Features or a pose the target cannot produce
   ([`jaxvs.estimation.gate`][jaxvs.estimation.gate]: markers outside the image, coincident,
   collinear, swapped or mirrored markers, a pose behind the camera, a
@@ -80,10 +80,10 @@ import numpy as np
 from . import camera as camera_mod
 from ._validate import check_finite, check_positive, check_shape
 from .estimation import gate as gate_mod
+from .servo_checks import ResponseCheck, joint_problem, trusted_limits
 from .vision.loop import compiled_frame_step
 
-__all__ = ["Servo", "Command", "DEFAULT_TIMEOUT_FRAMES", "MAX_TIMEOUT", "MAX_PIXEL_SIGMA", "JOINT_LIMIT_TOLERANCE",
-           "JOINT_JUMP_FACTOR"]
+__all__ = ["Servo", "Command", "DEFAULT_TIMEOUT_FRAMES", "MAX_TIMEOUT", "MAX_PIXEL_SIGMA"]
 
 #: Default command time-out: three nominal frame periods (0.1 s at 30 fps).
 DEFAULT_TIMEOUT_FRAMES = 3
@@ -94,24 +94,8 @@ MAX_TIMEOUT = 1.0
 #: gate's residual limit is 25 times it, and above this it stops refusing
 #: views no target produces (a rectangle for the square).
 MAX_PIXEL_SIGMA = 5.0
-#: A joint reading may lie this far outside the robot's limits [rad, m]
-#: (encoder noise at a limit) before it is refused.
-JOINT_LIMIT_TOLERANCE = 0.02
-#: A joint reading may change by the joint's top speed times the frame
-#: interval times this, plus `JOINT_LIMIT_TOLERANCE`, before it is refused
-#: as a jump no joint makes.
-JOINT_JUMP_FACTOR = 1.5
 #: Feature pixels are clipped to +-this [px] before the float32 step.
 _FAR_PX = 1e30
-#: The replay check (module docstring): its window [s], the least spread
-#: [m] of the commanded per-frame position change over it (root of the sum
-#: of squares about its mean) for a fit, and the slope below which it warns.
-RESPONSE_WINDOW_S = 0.5
-RESPONSE_MIN_VARIATION = 0.002
-RESPONSE_WARN = 0.3
-#: The image may answer a command up to this many frames late (a latency
-#: the servo was not told): the slope is the largest over those lags.
-RESPONSE_MAX_LAG = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,26 +177,6 @@ def _load_params(params, controller, allow_unlimited: bool = False):
         return gains, make_controller(name, **settings), meta
     except ValueError as exc:
         raise ValueError(f"params: {exc}") from exc
-
-
-def _trusted_limits(gains, config):
-    """The command limits of ``config``'s robot and camera, checked against
-    the gains: a switching gain beta above them on any axis is refused (the
-    robot could not execute the commands the Lyapunov condition is about)."""
-    from .control import Gains
-    from .sim.task_limits import command_limits
-
-    limits = command_limits(config)
-    if isinstance(gains, Gains):
-        beta, beta_max = np.asarray(gains.beta, np.float64), np.asarray(limits.beta_max, np.float64)
-        over = beta > beta_max * (1.0 + 1e-9)
-        if np.any(over):
-            from .control import AXES
-
-            raise ValueError(f"params: beta exceeds what {config.robot.name!r} and this camera can execute on axes "
-                             f"{[AXES[i] for i in np.flatnonzero(over)]} (beta {np.round(beta, 4).tolist()}, beta_max "
-                             f"{np.round(beta_max, 4).tolist()}): tune for this robot, or pass allow_unlimited=True")
-    return limits
 
 
 class Servo:
@@ -298,7 +262,7 @@ class Servo:
         #: every command is clipped to them, and gains whose switching gain exceeds them are refused.
         self.command_limits = None
         if not allow_unlimited:
-            self.command_limits = _trusted_limits(self.gains, self.config)
+            self.command_limits = trusted_limits(self.gains, self.config)
             self.config = config = dataclasses.replace(config, command_limit=self.command_limits.beta_max)
         period = float(config.dt)
         self.timeout = DEFAULT_TIMEOUT_FRAMES * period if timeout is None else timeout
@@ -309,7 +273,7 @@ class Servo:
         if not 0.0 <= self.latency < self.timeout:
             raise ValueError(f"latency must be in [0, timeout = {self.timeout:g} s): a command that runs after its "
                              f"time-out never runs; got {latency!r}")
-        self._window = max(2, int(round(RESPONSE_WINDOW_S / period)))
+        self._response = ResponseCheck(period)  # the replay check (module docstring)
         #: Frames from sending a command to its running (0: none modelled).
         self.latency_frames = 0 if self.latency == 0 else max(1, int(round(self.latency / period)))
         from .sim.config import MAX_LATENCY
@@ -322,7 +286,6 @@ class Servo:
         # interval (step_from_pixels' dt) is a second trace of the same step.
         self._step, self._init = compiled_frame_step()
         self.frames = 0
-        self._warned = False  # the replay check warns once per servo
         self.reset()
 
     # -- set-up -----------------------------------------------------------
@@ -344,12 +307,9 @@ class Servo:
         self._last_t = None  # the last frame's time (the time-out counts from it)
         self._step_t = None  # the last frame the estimator stepped on (its interval counts from it)
         self._last = None
-        self._motion = []  # (measured, commanded) changes of the estimated position (3,) over the last frames
         self._inflight = []  # the relative-pose rates (6,) of the commands sent and not yet run, oldest first
-        self._last_pose = None
         self._last_q = None  # the last trusted joint reading and its time
-        #: The replay check's slope (module docstring; None until the commands varied enough).
-        self.response = None
+        self._response.clear()
 
     def stop(self, timestamp: float | None = None) -> Command:
         """Stop now: a zero "stopped" command, and the estimator restarts on the next frame."""
@@ -440,7 +400,7 @@ class Servo:
         pixels, visible = self._features(frame_or_features)
         frame = self.frames
         self.frames += 1
-        untrusted = self._joint_problem(q, t)
+        untrusted = joint_problem(self.robot, q, self._last_q, t, self.timeout)
         if untrusted:  # a reading no joint gives: nothing is computed on this frame, and the arm is sent zero
             if self._state is not None:
                 # The estimator skips the frame as one the gate refused: the target was seen, so the jump
@@ -491,7 +451,8 @@ class Servo:
             new, rec = self._step(self.gains, self.config, state, world, pix_j, visible, **extra)
         else:
             new, rec = self._step(self.gains, self.config, state, world, pix_j, visible, dt=jnp.asarray(dt, dtype), **extra)
-        self._check_response(state, rec, dt, cold)
+        self._response.update(np.asarray(rec.est_pose, np.float64)[:3], np.asarray(state.pose_rate, np.float64)[:3] * dt,
+                              not cold and bool(np.asarray(rec.measured)))
         self._state = new
         u, qdot, pose, error = (np.asarray(v, np.float64) for v in (rec.u, rec.qdot_command, rec.est_pose, rec.e_est))
         n_visible = int(np.sum(np.asarray(rec.visible)))
@@ -520,61 +481,10 @@ class Servo:
                              error=error, n_visible=n_visible, valid_until=t + self.timeout, frame=frame, reason=reason)
         return self._last
 
-    def _joint_problem(self, q, t: float) -> str:
-        """Why the joint reading ``q`` cannot be trusted ("" if it can): not
-        finite, outside the robot's limits by more than `JOINT_LIMIT_TOLERANCE`,
-        or moved since the last trusted reading farther than the joints can:
-        their top speed times `JOINT_JUMP_FACTOR` over the interval, and at
-        most over one time-out (a command runs no longer: after a refusal the
-        arm stands, so a lie that holds is refused until the readings come back)."""
-        if not np.all(np.isfinite(q)):
-            return "joint reading not finite"
-        lo, hi = np.asarray(self.robot.lower, np.float64), np.asarray(self.robot.upper, np.float64)
-        out = (q < lo - JOINT_LIMIT_TOLERANCE) | (q > hi + JOINT_LIMIT_TOLERANCE)
-        if np.any(out):
-            return f"joint reading outside the robot's limits (joint {int(np.flatnonzero(out)[0])})"
-        if self._last_q is not None:
-            q0, t0 = self._last_q
-            reach = np.asarray(self.robot.speed, np.float64) * min(t - t0, self.timeout) * JOINT_JUMP_FACTOR + JOINT_LIMIT_TOLERANCE
-            jump = np.abs(q - q0) > reach
-            if np.any(jump):
-                return f"joint reading jumps faster than the joints move (joint {int(np.flatnonzero(jump)[0])})"
-        return ""
-
-    def _check_response(self, state, rec, dt: float, cold: bool) -> None:
-        """The replay check (module docstring): the measured change of the
-        estimated pose against the change the running command should cause."""
-        import warnings
-
-        if cold or not bool(np.asarray(rec.measured)):
-            self._motion.clear()
-            return
-        position = np.asarray(rec.est_pose, np.float64)[:3]  # the well-estimated part of the pose
-        commanded = np.asarray(state.pose_rate, np.float64)[:3] * dt
-        if self._last_pose is not None:
-            keep = self._window + RESPONSE_MAX_LAG
-            self._motion = (self._motion + [(position - self._last_pose, commanded)])[-keep:]
-        self._last_pose = position
-        # A known latency is in the commanded series already (the command that ran).
-        if len(self._motion) < self._window + RESPONSE_MAX_LAG:
-            return
-        measured_all, cmd_all = (np.stack([m[i] for m in self._motion]) for i in (0, 1))
-        slopes = []
-        for lag in range(RESPONSE_MAX_LAG + 1):  # the image answers a command `lag` frames later (a latency)
-            measured = measured_all[len(measured_all) - self._window:]
-            cmd = cmd_all[len(cmd_all) - self._window - lag:len(cmd_all) - lag]
-            measured, cmd = measured - measured.mean(0), cmd - cmd.mean(0)  # the intercept: a steady target motion
-            spread = float(np.sum(cmd * cmd))
-            if spread >= RESPONSE_MIN_VARIATION**2:  # else the commands have not varied enough to tell
-                slopes.append(float(np.sum(measured * cmd) / spread))
-        if not slopes:
-            return
-        self.response = max(slopes)
-        if self.response < RESPONSE_WARN and not self._warned:
-            self._warned = True
-            warnings.warn(f"the image does not follow the commands: over the last {RESPONSE_WINDOW_S:g} s the target's "
-                          f"image moved {100 * self.response:.0f} % of the way the commands moved the camera (a recording "
-                          f"replayed open loop, or a camera that is not on the robot?)", RuntimeWarning, stacklevel=3)
+    @property
+    def response(self):
+        """The replay check's slope (module docstring; None until the commands varied enough)."""
+        return self._response.response
 
     def command_at(self, now: float) -> Command:
         """The last command while it is valid (``now <= valid_until``), else a zero "stopped" one."""

@@ -1,0 +1,132 @@
+"""The servo runtime's checks of what it is told: joint readings no arm
+gives, gains whose commands the robot cannot execute, and images that do
+not follow the commands (a replay).
+
+[`jaxvs.runtime.Servo`][jaxvs.runtime.Servo] runs both on every frame: a
+joint reading with a problem (`joint_problem`) gives a zero "rejected"
+command; the `ResponseCheck` warns, once, when the estimated pose does not
+move the way the commands move the camera.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+__all__ = ["JOINT_LIMIT_TOLERANCE", "JOINT_JUMP_FACTOR", "RESPONSE_WINDOW_S", "RESPONSE_MIN_VARIATION", "RESPONSE_WARN",
+           "RESPONSE_MAX_LAG", "joint_problem", "trusted_limits", "ResponseCheck"]
+
+#: A joint reading may lie this far outside the robot's limits [rad, m]
+#: (encoder noise at a limit) before it is refused.
+JOINT_LIMIT_TOLERANCE = 0.02
+#: A joint reading may change by the joint's top speed times the frame
+#: interval times this, plus `JOINT_LIMIT_TOLERANCE`, before it is refused
+#: as a jump no joint makes.
+JOINT_JUMP_FACTOR = 1.5
+#: The replay check: its window [s], the least spread [m] of the commanded
+#: per-frame position change over it (root of the sum of squares about its
+#: mean) for a fit, and the slope below which it warns.
+RESPONSE_WINDOW_S = 0.5
+RESPONSE_MIN_VARIATION = 0.002
+RESPONSE_WARN = 0.3
+#: The image may answer a command up to this many frames late (a latency
+#: the servo was not told): the slope is the largest over those lags.
+RESPONSE_MAX_LAG = 3
+
+
+def joint_problem(robot, q, last, t: float, timeout: float) -> str:
+    """Why the joint reading ``q`` (n,) at time ``t`` [s] cannot be trusted
+    ("" if it can): not finite, outside ``robot``'s limits by more than
+    `JOINT_LIMIT_TOLERANCE`, or moved since ``last`` (the last trusted
+    ``(q, t)``, or None) farther than the joints can: their top speed times
+    `JOINT_JUMP_FACTOR` over the interval, and at most over one ``timeout``
+    (a command runs no longer: after a refusal the arm stands, so a lie that
+    holds is refused until the readings come back)."""
+    if not np.all(np.isfinite(q)):
+        return "joint reading not finite"
+    lo, hi = np.asarray(robot.lower, np.float64), np.asarray(robot.upper, np.float64)
+    out = (q < lo - JOINT_LIMIT_TOLERANCE) | (q > hi + JOINT_LIMIT_TOLERANCE)
+    if np.any(out):
+        return f"joint reading outside the robot's limits (joint {int(np.flatnonzero(out)[0])})"
+    if last is not None:
+        q0, t0 = last
+        reach = np.asarray(robot.speed, np.float64) * min(t - t0, timeout) * JOINT_JUMP_FACTOR + JOINT_LIMIT_TOLERANCE
+        jump = np.abs(q - q0) > reach
+        if np.any(jump):
+            return f"joint reading jumps faster than the joints move (joint {int(np.flatnonzero(jump)[0])})"
+    return ""
+
+
+def trusted_limits(gains, config):
+    """The command limits of ``config``'s robot and camera
+    ([`jaxvs.sim.task_limits.command_limits`][jaxvs.sim.task_limits.command_limits]), checked against
+    the gains: a switching gain beta above them on any axis is refused (the
+    robot could not execute the commands the Lyapunov condition is about)."""
+    from .control import Gains
+    from .sim.task_limits import command_limits
+
+    limits = command_limits(config)
+    if isinstance(gains, Gains):
+        beta, beta_max = np.asarray(gains.beta, np.float64), np.asarray(limits.beta_max, np.float64)
+        over = beta > beta_max * (1.0 + 1e-9)
+        if np.any(over):
+            from .control import AXES
+
+            raise ValueError(f"params: beta exceeds what {config.robot.name!r} and this camera can execute on axes "
+                             f"{[AXES[i] for i in np.flatnonzero(over)]} (beta {np.round(beta, 4).tolist()}, beta_max "
+                             f"{np.round(beta_max, 4).tolist()}): tune for this robot, or pass allow_unlimited=True")
+    return limits
+
+
+class ResponseCheck:
+    """The replay check: over the last `RESPONSE_WINDOW_S`, the slope of the
+    measured frame-to-frame change of the estimated position against the
+    change the running commands should cause (the largest over lags of up to
+    `RESPONSE_MAX_LAG` frames; the intercept absorbs a steady target motion).
+    ``response`` holds it (None until the commands varied enough); below
+    `RESPONSE_WARN` it warns, once per check."""
+
+    def __init__(self, period: float):
+        self.window = max(2, int(round(RESPONSE_WINDOW_S / period)))
+        self.warned = False
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget the motion seen (a reset of the estimator)."""
+        self.motion = []  # (measured, commanded) changes of the estimated position (3,) over the last frames
+        self.last_pose = None
+        self.response = None
+
+    def update(self, position, commanded, measured: bool) -> None:
+        """One frame: the estimated ``position`` (3,) [m] and the position
+        change ``commanded`` (3,) [m] the command that ran over the interval
+        should cause; ``measured``: the frame was a measurement (else the
+        series restarts)."""
+        if not measured:
+            self.motion.clear()
+            return
+        position = np.asarray(position, np.float64)
+        if self.last_pose is not None:
+            keep = self.window + RESPONSE_MAX_LAG
+            self.motion = (self.motion + [(position - self.last_pose, np.asarray(commanded, np.float64))])[-keep:]
+        self.last_pose = position
+        if len(self.motion) < self.window + RESPONSE_MAX_LAG:
+            return
+        measured_all, cmd_all = (np.stack([m[i] for m in self.motion]) for i in (0, 1))
+        slopes = []
+        for lag in range(RESPONSE_MAX_LAG + 1):  # the image answers a command `lag` frames later (a latency)
+            got = measured_all[len(measured_all) - self.window:]
+            cmd = cmd_all[len(cmd_all) - self.window - lag:len(cmd_all) - lag]
+            got, cmd = got - got.mean(0), cmd - cmd.mean(0)  # the intercept: a steady target motion
+            spread = float(np.sum(cmd * cmd))
+            if spread >= RESPONSE_MIN_VARIATION**2:  # else the commands have not varied enough to tell
+                slopes.append(float(np.sum(got * cmd) / spread))
+        if not slopes:
+            return
+        self.response = max(slopes)
+        if self.response < RESPONSE_WARN and not self.warned:
+            self.warned = True
+            warnings.warn(f"the image does not follow the commands: over the last {RESPONSE_WINDOW_S:g} s the target's "
+                          f"image moved {100 * self.response:.0f} % of the way the commands moved the camera (a recording "
+                          f"replayed open loop, or a camera that is not on the robot?)", RuntimeWarning, stacklevel=3)
