@@ -26,7 +26,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import geometry
 from .._validate import check_shape
 from ..control import PAPER_SURFACE_SCALE, Gains, controller_surface, lyapunov, lyapunov_dot_fd, sliding_surface
 from ..estimation import cascade
@@ -36,7 +35,7 @@ from ..robot.kinematics import link_frames
 from ..robot.mjx import make_forward_kinematics
 from . import actuator, sensor
 from .config import SimConfig
-from .posture import camera_twist, error_from_pose, relative_pose
+from .posture import camera_twist, error_from_pose, pose_rate_from_twist, relative_pose
 from .records import Commanded, Estimated, Sensed, SimState, StepRecord, Trace
 from .scenarios import Trajectory
 from .sensor import Faults
@@ -44,17 +43,6 @@ from .._precision import as_default_float, full_precision
 
 __all__ = ["rollout", "step", "sense", "estimate", "control", "actuate", "init", "init_from_pixels", "step_from_pixels",
            "lead_estimate", "trace_from_records", "with_faults"]
-
-
-def _pose_rate_from_twist(pose_hat, twist):
-    """Rate of the target's relative pose (6,) caused by a camera twist (6,):
-    p-dot = -nu - omega x p; Euler rates of R-dot = -[omega]x R."""
-    p = pose_hat[:3]
-    nu, omega = twist[:3], twist[3:]
-    R = geometry.euler_to_matrix(pose_hat[3], pose_hat[4], pose_hat[5])
-    R_dot = -geometry.skew(omega) @ R
-    _, euler_rate = jax.jvp(lambda M: jnp.stack(geometry.matrix_to_euler(M)), (R,), (R_dot,))
-    return jnp.concatenate([-nu - jnp.cross(omega, p), euler_rate])
 
 
 def _observe(config: SimConfig, rel_pose, key, drop: bool = True, k=0):
@@ -220,7 +208,7 @@ def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimate
     q_next, qdot = jnp.where(halt, state.q, q_next), jnp.where(halt, 0.0, qdot)
     robot_limited = (ik_info.speed_scale < 1.0) | jnp.any(ik_info.at_limit)
     # The camera motion the robot actually made (after speed / joint limits).
-    pose_rate = _pose_rate_from_twist(est.pose, J_cam @ qdot)
+    pose_rate = pose_rate_from_twist(est.pose, J_cam @ qdot)
     rel = sensed.true_relative
     e_true = error_from_pose(rel, config.desired_pose)
     # The controller's surface (the paper's S = c (e_dot + lambda e) for SMC):

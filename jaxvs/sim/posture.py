@@ -20,7 +20,7 @@ from ..robot import IKConfig, ik_step
 from ..robot.description import RV2AJ, Robot
 from ..robot.kinematics import TASK_ROWS, forward_kinematics
 
-__all__ = ["DESIRED_POSE", "error_from_pose", "relative_pose", "camera_twist", "posture", "solve", "joint_margin",
+__all__ = ["DESIRED_POSE", "error_from_pose", "relative_pose", "camera_twist", "pose_rate_from_twist", "posture", "solve", "joint_margin",
            "REACH_ITERS", "REACH_DT", "REACH_GAIN"]
 
 #: The desired relative pose: 18 cm straight ahead, aligned (Table 2's discussion).
@@ -53,6 +53,17 @@ def camera_twist(u, p_hat):
     omega = jnp.stack([jnp.zeros_like(u[0]), -u[4], -u[3]])
     nu = -u[:3] - jnp.cross(omega, p_hat)
     return jnp.concatenate([nu, omega])
+
+
+def pose_rate_from_twist(pose_hat, twist):
+    """Rate of the target's relative pose (6,) caused by a camera twist (6,):
+    p-dot = -nu - omega x p; Euler rates of R-dot = -[omega]x R."""
+    p = pose_hat[:3]
+    nu, omega = twist[:3], twist[3:]
+    R = geometry.euler_to_matrix(pose_hat[3], pose_hat[4], pose_hat[5])
+    R_dot = -geometry.skew(omega) @ R
+    _, euler_rate = jax.jvp(lambda M: jnp.stack(geometry.matrix_to_euler(M)), (R,), (R_dot,))
+    return jnp.concatenate([-nu - jnp.cross(omega, p), euler_rate])
 
 
 def solve(world_pose, desired_pose, ik: IKConfig, robot: Robot = RV2AJ):
