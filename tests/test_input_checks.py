@@ -186,8 +186,11 @@ def test_camera_files_a_lens_cannot_have_are_refused():
     base = cam.paper_camera()
     good = cam.Camera(fx=375.0, fy=375.0, cx=320.0, cy=240.0, width=640, height=480, dist_coeffs=[-0.1, 0.02, 0.0, 0.0, 0.0])
     assert cam.plausibility_problem(good) is None and cam.plausibility_problem(base) is None
-    for dist, match in (([0.0, 0.0, 0.0, 0.0, 5.0], "change the radius"), ([0.0, 0.0, 0.0, 0.0, 1000.0], "radius|inverse|fold"),
-                        ([1e6, 0.0, 0.0, 0.0, 0.0], "radius|inverse|fold"), ([-0.9, 0.0, 0.0, 0.0, 0.0], "radius|inverse|fold")):
+    # A mild k3 only changes the radius too much; the extreme ones fail several checks, and which comes
+    # first depends on OpenCV's iterative undistortion (the round trip, the fold or the radius: any refuses).
+    extreme = "radius|inverse|fold|into itself"
+    for dist, match in (([0.0, 0.0, 0.0, 0.0, 5.0], "change the radius"), ([0.0, 0.0, 0.0, 0.0, 1000.0], extreme),
+                        ([1e6, 0.0, 0.0, 0.0, 0.0], extreme), ([-0.9, 0.0, 0.0, 0.0, 0.0], extreme)):
         problem = cam.plausibility_problem(cam.Camera(fx=375.0, fy=375.0, cx=320.0, cy=240.0, width=640, height=480,
                                                       dist_coeffs=dist))
         assert problem is not None and __import__("re").search(match, problem), (dist, problem)
