@@ -2,8 +2,8 @@
 
 For 64 and 256 runs per set: the time to evaluate Table 1 and the tuned
 gains (``runs/tune/tuned_gains.json`` if present, else Table 1 twice) on
-the nominal and the mismatch held-out sets (metrics and per-run objectives,
-what ``jaxvs tune`` prints), first with its compiles, then compiled. Writes
+the nominal and the mismatch held-out sets (metrics and per-run objectives
+from one pass, ``TuningProblem.held_out``, what ``jaxvs tune`` prints), first with its compiles, then compiled. Writes
 ``benchmarks/results/held_out_cost.json``.
 
     python -m benchmarks.held_out_cost
@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from jaxvs import io
-from tuning import TuneConfig, held_out
+from tuning import TuneConfig
 from tuning import make_problem
 
 from ._common import RESULTS, machine_info, write_json
@@ -38,8 +38,7 @@ def main(argv=None):
             t = time.perf_counter()
             for name in ("test", "test_mismatch"):
                 for gains in (problem.initial, tuned):
-                    held_out(gains, config, problem.sets[name])
-                    problem.gains_run_losses(gains, name)
+                    problem.held_out(gains, name)
             times.append(time.perf_counter() - t)
         rows[n] = {"first_s": times[0], "compiled_s": times[1]}
         print(f"{n} runs per set: {times[0]:.1f} s with compiles, {times[1]:.1f} s compiled")

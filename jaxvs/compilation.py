@@ -23,7 +23,7 @@ import sys
 import threading
 from pathlib import Path
 
-__all__ = ["default_cache_dir", "enable_cache", "report_compiles", "CACHE_ENV", "DISABLE_ENV"]
+__all__ = ["default_cache_dir", "enable_cache", "report_compiles", "compile_counts", "describe_compiles", "CACHE_ENV", "DISABLE_ENV"]
 
 #: Environment variable naming the cache folder (overrides the default).
 CACHE_ENV = "JAXVS_CACHE_DIR"
@@ -48,12 +48,16 @@ def cache_disabled_by_env() -> bool:
     return os.environ.get(DISABLE_ENV, "").strip().lower() in ("0", "false", "no", "off")
 
 
-def enable_cache(path: str | os.PathLike | None = None, *, min_compile_time_s: float = 1.0) -> Path:
+def enable_cache(path: str | os.PathLike | None = None, *, min_compile_time_s: float = 0.0) -> Path:
     """Turn on JAX's persistent compilation cache in ``path`` (made if
     missing; default: a folder JAX already uses via ``JAX_COMPILATION_CACHE_DIR``
     or ``jax_compilation_cache_dir``, else [`default_cache_dir`][jaxvs.compilation.default_cache_dir]). Programs
-    that compile in at least ``min_compile_time_s`` are written. Returns the
-    folder. Call before the first compile of the process."""
+    that compile in at least ``min_compile_time_s`` are written: by default
+    every one, the small eager operations too (about 220 entries, 3.6 MB
+    for ``jaxvs tune``), which read back in milliseconds where each compiles
+    in about 50 ms: a warm ``jaxvs tune`` took 39 s instead of 50 s with
+    JAX's 1 s threshold (2 cores). Returns the folder. Call before the
+    first compile of the process."""
     import jax
 
     current = jax.config.jax_compilation_cache_dir
@@ -72,12 +76,15 @@ def enable_cache(path: str | os.PathLike | None = None, *, min_compile_time_s: f
 
 
 class _Reporter:
-    def __init__(self, stream, after_s: float, min_report_s: float):
-        self.stream, self.after_s, self.min_report_s = stream, after_s, min_report_s
+    def __init__(self, stream, after_s: float, min_report_s: float, lines: bool = True):
+        self.stream, self.after_s, self.min_report_s, self.lines = stream, after_s, min_report_s, lines
         self.local = threading.local()
         self.lock = threading.Lock()
+        self.counts = {"compiled": 0, "compiled_s": 0.0, "read": 0}
 
     def _say(self, text: str) -> None:
+        if not self.lines:
+            return
         with self.lock:
             print(f"jaxvs: {text}", file=self.stream or sys.stderr, flush=True)
 
@@ -96,6 +103,12 @@ class _Reporter:
             if timer is not None:
                 timer.cancel()
                 state.timer = None
+            with self.lock:
+                if getattr(state, "hit", False):
+                    self.counts["read"] += 1
+                elif duration >= self.min_report_s:
+                    self.counts["compiled"] += 1
+                    self.counts["compiled_s"] += duration
             if getattr(state, "hit", False):
                 if duration >= self.min_report_s:
                     self._say(f"loaded {name} from the compile cache in {duration:.1f} s")
@@ -105,7 +118,7 @@ class _Reporter:
     def _announce(self, state, name):
         if getattr(state, "hit", False):  # being read from the cache: the "loaded" line follows
             return
-        state.announced = True
+        state.announced = self.lines
         self._say(f"compiling {name} ...")
 
     def on_event(self, event: str, **kwargs) -> None:
@@ -116,10 +129,12 @@ class _Reporter:
 _ACTIVE: list = []
 
 
-def report_compiles(enable: bool = True, *, stream=None, after_s: float = 1.0, min_report_s: float = 1.0) -> None:
+def report_compiles(enable: bool = True, *, stream=None, after_s: float = 1.0, min_report_s: float = 1.0,
+                    lines: bool = True) -> None:
     """Print a line when a compile has run ``after_s`` seconds and one when it
     ends (compiles shorter than ``min_report_s`` are not reported), on
-    ``stream`` (default stderr). ``enable=False`` removes the reporter."""
+    ``stream`` (default stderr), and count them for `compile_counts`
+    (``lines=False``: count only). ``enable=False`` removes the reporter."""
     import jax
 
     for reporter in _ACTIVE:
@@ -127,7 +142,36 @@ def report_compiles(enable: bool = True, *, stream=None, after_s: float = 1.0, m
         jax.monitoring.unregister_event_listener(reporter.on_event)
     _ACTIVE.clear()
     if enable:
-        reporter = _Reporter(stream, after_s, min_report_s)
+        reporter = _Reporter(stream, after_s, min_report_s, lines)
         jax.monitoring.register_event_duration_secs_listener(reporter)
         jax.monitoring.register_event_listener(reporter.on_event)
         _ACTIVE.append(reporter)
+
+
+def compile_counts() -> dict | None:
+    """Since `report_compiles` was turned on: ``{"compiled": n, "compiled_s":
+    seconds, "read": m}``, the programs compiled in at least its
+    ``min_report_s`` (1 s)
+    and their compile time, and the programs read back from the persistent
+    cache; None when no reporter is on."""
+    if not _ACTIVE:
+        return None
+    with _ACTIVE[-1].lock:
+        return dict(_ACTIVE[-1].counts)
+
+
+def describe_compiles() -> str:
+    """One line for a command's output: "compiled 2 programs (41 s), read 5
+    from the cache at <folder>" (or "the compile cache off"); "" when no
+    reporter is on."""
+    import jax
+
+    counts = compile_counts()
+    if counts is None:
+        return ""
+    folder = jax.config.jax_compilation_cache_dir
+    n = counts["compiled"]
+    head = f"compiled {n} program{'s' if n != 1 else ''} ({counts['compiled_s']:.0f} s)"
+    if not folder:
+        return f"{head}; the compile cache off"
+    return f"{head}, read {counts['read']} from the cache at {folder}"

@@ -69,10 +69,11 @@ def plot_pose(trace, dt: float, path, *, desired=None, title: str = ""):
 
 
 def plot_errors(traces: dict, dt: float, path, *, title: str = ""):
-    """True error per axis for several labelled traces (e.g. Table-1 vs tuned)."""
+    """True error per axis for several labelled traces (e.g. Table-1 vs
+    tuned): each a [`Trace`][jaxvs.sim.records.Trace] or its true error (N, 5)."""
     fig, grid = new_figure(5, 1, figsize=(8, 10), sharex=True)
     for label, trace in traces.items():
-        e = np.asarray(trace.e_true) * REPORT_SCALE
+        e = np.asarray(getattr(trace, "e_true", trace)) * REPORT_SCALE
         t = np.arange(e.shape[0]) * dt
         for i, ax in enumerate(grid):
             ax.plot(t, e[:, i], lw=1, label=label)

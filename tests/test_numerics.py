@@ -48,6 +48,25 @@ def test_batch_equals_single_runs_in_float32(exp1_runs):
 
 
 @pytest.mark.slow
+def test_rollout_batch_is_the_vmapped_rollout(exp1_runs):
+    """sim.closed_loop.rollout_batch (one scan of the vmapped frame step,
+    faults per run) gives each run's rollout: in float64 two copies of the
+    Exp. I run equal the single run to 1e-9 (the two programs round
+    differently, by ~1e-16 relative per operation; the loop amplifies that
+    by about 1e2 over 150 frames, as float32's 1e-7 becomes 1e-5)."""
+    p64, u64 = exp1_runs["single64"]
+    with jax.enable_x64(True):
+        cfg, traj, gains, key = sim.default_sim_config(), S.exp1(), C.paper_gains("sat"), jax.random.key(0)
+        two = jax.tree_util.tree_map(lambda x: jnp.stack([jnp.asarray(x)] * 2), traj)
+        faults = jax.tree_util.tree_map(lambda x: jnp.stack([jnp.asarray(x)] * 2), sim.Faults())
+        tr = jax.jit(lambda t, k, f: sim.closed_loop.rollout_batch(gains, cfg, t, k, f))(two, jnp.stack([key, key]), faults)
+        pose, u = np.asarray(tr.est_pose, np.float64), np.asarray(tr.u, np.float64)
+    assert pose.shape == (2, 150, 6)
+    np.testing.assert_allclose(pose, np.broadcast_to(p64, pose.shape), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(u, np.broadcast_to(u64, u.shape), rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow
 def test_float32_is_float64_on_the_same_noise(exp1_runs):
     """float32 and float64 runs of Exp. I (the same draws: the simulator draws
     in float32 in both) agree to 1e-5 m / 1e-4 rad at every frame. (It

@@ -16,11 +16,11 @@ from jaxvs.sim import scenarios as S
 from jaxvs.sim.posture import DESIRED_POSE
 from jaxvs.sim.mismatch import NO_MISMATCH, PEAK_SPEED, Mismatch, come_to_rest, frames_needed, speed_up
 
-from ._objective import NORM_FLOOR, objective_jit, objective_run_terms_jit, physical, saturate, weighted
+from ._objective import NORM_FLOOR, objective_jit, physical, run_outcomes_jit, saturate, weighted
 
 from ._config import TuneConfig, rest_frames
 
-__all__ = ["held_out", "make_dataset", "initial_gains", "fault_capacity", "sim_config_for", "gain_limits", "concrete_gains", "make_sets",
+__all__ = ["held_out", "outcomes", "exp1_errors", "make_dataset", "initial_gains", "fault_capacity", "sim_config_for", "gain_limits", "concrete_gains", "make_sets",
            "take_runs", "TuningProblem", "make_problem", "SET_CHUNK"]
 
 
@@ -178,16 +178,12 @@ class TuningProblem:
     _DEFAULT = object()
 
     def run_terms(self, raw, name: str, limits=_DEFAULT) -> np.ndarray:
-        """Each run's raw terms (n, 6) of raw gains on run set ``name``, in
-        validation-sized chunks (the validation's compiled program).
-        ``limits``: the parametrization (default this problem's)."""
+        """Each run's raw terms (n, 6) of raw gains on run set ``name``
+        ([`outcomes`][tuning.outcomes]: validation-sized chunks, the one
+        compiled forward program). ``limits``: the parametrization (default
+        this problem's)."""
         limits = self.limits if limits is TuningProblem._DEFAULT else limits
-        trajs, keys, faults = self.sets[name]
-        n, step = int(keys.shape[0]), self.config.val_runs
-        chunks = [(i, i + step) for i in range(0, n, step)] if n % step == 0 else [(0, n)]
-        return np.concatenate([np.asarray(objective_run_terms_jit(raw, self.sim_config, take_runs(trajs, slice(a, b)), keys[a:b],
-                                                                  self.config.phi, faults=take_runs(faults, slice(a, b)),
-                                                                  limits=limits), np.float64) for a, b in chunks])
+        return self.gains_run_terms(physical(raw, self.config.phi, self.controller, limits), name)
 
     def terms(self, raw, name: str, limits=_DEFAULT, form: str | None = None) -> np.ndarray:
         """Mean terms (6,) of raw gains on run set ``name``, each run's terms
@@ -215,13 +211,17 @@ class TuningProblem:
     def gains_run_terms(self, gains, name: str) -> np.ndarray:
         """Each run's raw terms (n, 6) of physical gains (any: Table 1's
         explicit-law eps may lie outside the limits) on run set ``name``."""
-        try:
-            return self.run_terms(self.raw_of(gains), name)
-        except ValueError:  # outside the limits (GainLimits.to_raw refuses): the plain map
-            pass
-        raw = jax.tree_util.tree_map(lambda x: jnp.asarray(x, self.dtype),
-                                     gains.to_raw() if self.controller is None else self.controller.to_raw(gains))
-        return self.run_terms(raw, name, limits=None)
+        return np.asarray(outcomes(gains, self.sim_config, self.sets[name], self.config.val_runs)["terms"], np.float64)
+
+    def held_out(self, gains, name: str):
+        """``(aggregate, EvalResult, per-run objective (n,))`` of physical gains
+        on run set ``name``, from one pass of [`outcomes`][tuning.outcomes]:
+        the held-out table's metrics (as [`held_out`][tuning.held_out]) and
+        the losses [`gains_run_losses`][tuning.TuningProblem.gains_run_losses] gives."""
+        o = outcomes(gains, self.sim_config, self.sets[name], self.config.val_runs)
+        res = sim.EvalResult.of_runs(o["metrics"])
+        losses = np.asarray(weighted(self.count(np.asarray(o["terms"], np.float64)), self.config.weights, self.norm), np.float64)
+        return _with_success(res), res, losses
 
     def gains_terms(self, gains, name: str) -> np.ndarray:
         """The mean terms (6,) of physical gains on run set ``name`` (as [`terms`][tuning.TuningProblem.terms] counts them)."""
@@ -273,18 +273,55 @@ def make_problem(config: TuneConfig, initial=None, *, controller=None, robot=Non
     return problem
 
 
+def outcomes(gains, sim_config, data, chunk: int) -> dict:
+    """[`run_outcomes`][tuning.run_outcomes] of physical gains on a run set
+    ``data`` (trajectories, keys, faults), in calls of ``chunk`` runs when
+    they divide the set (else one call): NumPy arrays, the runs in order."""
+    trajs, keys, faults = data
+    n = int(keys.shape[0])
+    chunks = [(i, i + chunk) for i in range(0, n, chunk)] if chunk > 0 and n % chunk == 0 else [(0, n)]
+    parts = [jax.device_get(run_outcomes_jit(gains, sim_config, take_runs(trajs, slice(a, b)), keys[a:b],
+                                             take_runs(faults, slice(a, b)))) for a, b in chunks]
+    return jax.tree_util.tree_map(lambda *x: np.concatenate([np.asarray(v) for v in x]), *parts)
+
+
 def held_out(gains, config, data, result: bool = False):
     """Aggregate metrics plus the success rate (valid and the final error
     inside the settle tolerance on every axis) and its Wilson interval of
     gains on a run set of `make_sets` (``data``:
     trajectories, keys, faults; ``result``: also the EvalResult), as
-    ``jaxvs tune``'s held-out table computes them."""
+    ``jaxvs tune``'s held-out table computes them: from the rollouts of
+    [`outcomes`][tuning.outcomes] (validation-sized chunks, the program
+    validation compiled)."""
     trajs, keys, faults = data
-    res = sim.evaluate(gains, sim_config_for(config), trajs, keys, faults=_as32(faults))
+    res = sim.EvalResult.of_runs(outcomes(gains, sim_config_for(config), (trajs, keys, _as32(faults)), config.val_runs)["metrics"])
+    out = _with_success(res)
+    return (out, res) if result else out
+
+
+def _with_success(res) -> dict:
+    """The aggregate of an EvalResult with its success rate and Wilson interval."""
     out = dict(res.aggregate)
     iv = res.success_interval()
     out["success_rate"], out["success_interval"] = iv.value, [iv.lo, iv.hi]
-    return (out, res) if result else out
+    return out
+
+
+def exp1_errors(gains, config, data) -> np.ndarray:
+    """The true error (N, 5) of gains on the paper's Exp. I, over the run
+    set's duration: run in a validation-sized call (the program validation
+    compiled) of copies, with the key and faults of ``data``'s first run
+    (pass the nominal "test" set for the nominal cell)."""
+    trajs, keys, faults = data
+    n = int(keys.shape[0])
+    k = min(config.val_runs, n) if n % config.val_runs == 0 else n
+    n_steps = int(np.shape(trajs.world_poses)[-2])
+    exp1 = S.exp1(n_steps / PAPER_FRAME_RATE)
+    dtype = np.asarray(trajs.world_poses).dtype
+    batch = S.Trajectory(world_poses=np.repeat(np.asarray(exp1.world_poses, dtype)[None], k, 0),
+                         initial_relative=np.repeat(np.asarray(exp1.initial_relative, dtype)[None], k, 0))
+    first = jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x)[:1], k, 0), faults)
+    return outcomes(gains, sim_config_for(config), (batch, jnp.repeat(keys[:1], k, 0), _as32(first)), k)["e_true"][0]
 
 
 def _as32(tree):

@@ -164,6 +164,27 @@ def objective_run_terms(raw, sim_config, trajectories, keys, phi: float, *, faul
     return jax.vmap(one)(trajectories, keys, faults)
 
 
+def run_outcomes(gains, sim_config, trajectories, keys, faults, metrics_config=sim.MetricsConfig()):
+    """What one rollout per run gives the tuner for physical ``gains``: a
+    dict of each run's objective terms ``"terms"`` (B, 6) (`TERMS`, before
+    [`saturate`][tuning.saturate]), its metrics ``"metrics"`` (metric ->
+    (B, ...), [`run_metrics`][jaxvs.sim.metrics.run_metrics] of the trace)
+    and its true error ``"e_true"`` (B, N, 5). Validation, the normalization,
+    the held-out table and the Exp. I figure all read it, so a tuning run
+    compiles one forward program (`run_outcomes_jit`) for them."""
+    controller, dt = sim_config.controller, sim_config.dt
+
+    def one(trace):
+        return {"terms": _run_terms(trace, gains, dt, controller),
+                "metrics": sim.run_metrics(trace, gains, dt, config=metrics_config, robot=sim_config.robot, controller=controller),
+                "e_true": trace.e_true}
+
+    # One scan of the vmapped frame step (sim.closed_loop.rollout_batch): this forward program compiled in 15.3 s
+    # against 18.3 s as a vmap of rollouts (2 cores). The gradient programs keep the vmap of rollouts: their
+    # trace and compile did not shrink.
+    return jax.vmap(one)(sim.closed_loop.rollout_batch(gains, sim_config, trajectories, keys, faults))
+
+
 def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None, norm=None,
                     form: str = "mean-square"):
     """The mean over runs of each objective term (`TERMS`, (6,)) for
@@ -201,3 +222,4 @@ def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, ph
 objective_jit = jax.jit(objective, static_argnames=("weights", "phi", "run_objective", "limits", "form"))
 objective_terms_jit = jax.jit(objective_terms, static_argnames=("phi", "limits", "form"))
 objective_run_terms_jit = jax.jit(objective_run_terms, static_argnames=("phi", "limits"))
+run_outcomes_jit = jax.jit(run_outcomes, static_argnames=("metrics_config",))

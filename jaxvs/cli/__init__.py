@@ -14,7 +14,7 @@ from .._cli_checks import check_outputs_not_inputs
 from ..names import ARM_PRESETS, CONTROLLERS, LAWS, SCENARIOS, SENSING_PRESETS, SWITCHES, TARGETS
 from ..sim.config import ARMS
 from ._common import (MAX_SEED, CLIError, Parser, fps_arg,
-                      bounded_int, duration_arg, exp2_cut_warning, nonnegative_float, positive_float, resolution_arg, runs_arg,
+                      bounded_int, duration_arg, exp2_cut_warning, nonnegative_float, resolution_arg, runs_arg,
                       seed_arg)
 from .bench import cmd_bench
 from .calibrate import cmd_calibrate
@@ -258,7 +258,8 @@ _COMPILING_COMMANDS = ("simulate", "evaluate", "tune", "reproduce", "identify")
 
 def _compile_setup(args) -> None:
     """The persistent compilation cache (unless --no-compile-cache or
-    JAXVS_COMPILE_CACHE=0) and "compiling ..." lines (unless --quiet)."""
+    JAXVS_COMPILE_CACHE=0) and "compiling ..." lines (unless --quiet);
+    compiles are counted either way (`jaxvs.compilation.describe_compiles`)."""
     from .. import compilation
 
     if not (args.no_compile_cache or compilation.cache_disabled_by_env()):
@@ -266,8 +267,8 @@ def _compile_setup(args) -> None:
             compilation.enable_cache()
         except ValueError as exc:  # an unwritable cache folder must not stop the run
             print(f"jaxvs {args.command}: warning: {exc}; running without the compile cache", file=sys.stderr)
-    if not getattr(args, "quiet", False):
-        compilation.report_compiles()
+    # The lines unless --quiet; the counts always (the main job's summary line).
+    compilation.report_compiles(lines=not getattr(args, "quiet", False))
 
 
 from ._common import EXIT_DIVERGED  # noqa: E402  (the exit status of a diverged tune, part of the CLI's contract)

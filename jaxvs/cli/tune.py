@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import math
 import sys
 import time
@@ -167,52 +166,6 @@ def cmd_tune(args) -> int:
     return 0
 
 
-@functools.cache
-def _rollout():
-    """The Exp. I figure's rollout (one jitted function: the warm-up compiles what the figure calls)."""
-    import jax
-
-    from jaxvs import sim
-
-    return jax.jit(sim.rollout)
-
-
-def _warm_up(config: TuneConfig):
-    """Compile the held-out evaluation and the Exp. I figure's rollout with the
-    shapes run_tune will call them with (Exp. I's start held still as the
-    runs), so that their compiles overlap the optimizer steps instead of
-    following them."""
-    import jax
-
-    from jaxvs.camera import PAPER_FRAME_RATE
-    from jaxvs.sim import scenarios as S
-    from tuning import held_out, initial_gains, sim_config_for
-
-    n_steps = int(round(config.duration * PAPER_FRAME_RATE))
-    trajs = jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x)[None], config.test_runs, 0), S.static(S.EXP1_INITIAL, n_steps))
-    keys = jax.random.split(jax.random.key(0), config.test_runs)
-    gains = initial_gains(config)
-    with jax.enable_x64(config.float64):
-        faults = config.test_mismatch.sample(jax.random.key(0), config.test_runs, np.float64 if config.float64 else np.float32)[0]
-        held_out(gains, config, (jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64 if config.float64 else np.float32), trajs),
-                                  keys, faults))
-    jax.block_until_ready(_rollout()(gains, sim_config_for(config), S.exp1(5.0), jax.random.key(config.seed)))
-
-
-def _warm_up_after_first_step(config: TuneConfig):
-    """A tune() callback that starts `_warm_up` in a thread after the first step."""
-    import threading
-
-    started = []
-
-    def callback(info):
-        if not started:
-            started.append(threading.Thread(target=_warm_up, args=(config,), name="jaxvs-warm-up", daemon=True))
-            started[0].start()
-
-    return callback
-
-
 def _start_label(config, short: bool = False) -> str:
     """What the tables and figures call the start: the registered
     controller's ``initial_label`` ("Table 1", "ViSP adaptive"), with the
@@ -317,9 +270,8 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
 
     from jaxvs import io, plots
     from jaxvs.files import atomic_savefig, atomic_write_json, jsonable, new_figure
-    from jaxvs.sim import scenarios as S
     from jaxvs.stats import PairedComparison, bootstrap_interval
-    from tuning import TuningWarning, config_hash, held_out, sim_config_for, tune
+    from tuning import TuningWarning, config_hash, exp1_errors, sim_config_for, tune
 
     out = Path(out)
     check_out(out, resume=resume, force=force)
@@ -329,17 +281,14 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     t0 = time.perf_counter()
     with warnings.catch_warnings():  # printed below in one line, with the table
         warnings.simplefilter("ignore", TuningWarning)
-        result = tune(config, checkpoint=out / "checkpoint.npz", resume=resume, progress=progress,
-                      callbacks=[_warm_up_after_first_step(config)])
+        result = tune(config, checkpoint=out / "checkpoint.npz", resume=resume, progress=progress)
     with jax.enable_x64(config.float64):
         problem = result.problem  # the run's sets and normalization
-        sets = {"nominal": problem.sets["test"], "mismatch": problem.sets["test_mismatch"]}
         cols, objectives, comparisons = {}, {}, {}
-        for which, data in sets.items():
+        for which in ("nominal", "mismatch"):
             per_run = {}
             for who, g in (("table1", result.initial_gains), ("tuned", result.gains)):
-                agg, res = held_out(g, config, data, result=True)
-                losses = problem.gains_run_losses(g, "test" if which == "nominal" else "test_mismatch")
+                agg, res, losses = problem.held_out(g, "test" if which == "nominal" else "test_mismatch")
                 agg["objective"] = float(np.mean(losses))
                 if len(losses) >= 2:  # one run has no spread to resample
                     iv = bootstrap_interval(losses, seed=config.seed)
@@ -390,11 +339,12 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     fig.tight_layout()
     atomic_savefig(fig, out / "loss.png", dpi=110)
     # Before / after on Exp. I.
-    cfg32 = sim_config_for(config)
-    run = _rollout()
-    traces = {_start_label(config): run(result.initial_gains, cfg32, S.exp1(5.0), jax.random.key(config.seed)),
-              "tuned": run(result.gains, cfg32, S.exp1(5.0), jax.random.key(config.seed))}
-    plots.plot_errors(traces, cfg32.dt, out / "exp1_before_after.png", title=f"Exp. I true error: {_start_label(config)} vs tuned")
+    # (the held-out runs' program: the runs' duration, a nominal run's key)
+    with jax.enable_x64(config.float64):
+        errors = {_start_label(config): exp1_errors(result.initial_gains, config, problem.sets["test"]),
+                  "tuned": exp1_errors(result.gains, config, problem.sets["test"])}
+    plots.plot_errors(errors, sim_config_for(config).dt, out / "exp1_before_after.png",
+                      title=f"Exp. I true error ({config.duration:g} s): {_start_label(config)} vs tuned")
     summary = {"config": dataclasses.asdict(config), "config_hash": config_hash(config), "steps_run": result.steps_run,
                "validation_improved": result.improved, "warnings": list(result.warnings),
                "stopped_early": result.stopped_early, "diverged": result.diverged, "seconds": time.perf_counter() - t0, "metrics": jsonable(metrics),
@@ -422,6 +372,10 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
         if margin is not None:
             print("30 Hz sampled-data margin (>= {:.2g} kept): ".format(limits.min_margin) + " ".join(f"{v:.2f}" for v in margin))
     print(f"exported: {gains_path}  ({time.perf_counter() - t0:.0f} s; loss.png, exp1_before_after.png in {out})")
+    from jaxvs.compilation import describe_compiles
+
+    if describe_compiles():
+        print(describe_compiles())
     return summary
 
 

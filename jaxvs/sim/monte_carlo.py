@@ -47,6 +47,38 @@ class EvalResult:
     aggregate: dict
     metrics_config: MetricsConfig = MetricsConfig()
 
+    @classmethod
+    def of_runs(cls, per_run: dict, metrics_config: MetricsConfig = MetricsConfig()) -> "EvalResult":
+        """The result of per-run metrics (``metric -> (B, ...)``, as
+        [`run_metrics`][jaxvs.sim.metrics.run_metrics] gives them, batched):
+        which runs are valid, and the aggregate over those."""
+        diverged = ~np.asarray(per_run["finite"]) | np.asarray(per_run["diverged"])
+        lost = np.asarray(per_run["target_lost"]) & ~diverged
+        valid = ~diverged & ~lost
+        aggregate = {"n_runs": int(valid.size), "n_valid": int(valid.sum()), "n_invalid": int((~valid).sum()),
+                     "n_diverged": int(diverged.sum()), "n_target_lost": int(lost.sum())}
+        for name in METRIC_NAMES:
+            values = np.asarray(per_run[name], dtype=float)[valid]
+            if values.size and np.all(np.isnan(values)):  # a metric that does not apply (PBVS: no surface)
+                aggregate[name] = None
+                if name == "reaching_time":
+                    aggregate["reached_fraction"] = None
+                continue
+            if name in ("settling_time", "reaching_time"):
+                # Mean over the runs that settled / reached (inf where none did),
+                # and the fraction that did.
+                finite = np.isfinite(values)
+                count = finite.sum(0)
+                total = np.where(finite, values, 0.0).sum(0)
+                mean = np.where(count > 0, total / np.maximum(count, 1), np.inf)
+                aggregate[name] = mean.tolist() if values.size else None
+                fraction = {"settling_time": "settled_fraction", "reaching_time": "reached_fraction"}[name]
+                aggregate[fraction] = finite.mean(0).tolist() if values.size else None
+            else:
+                aggregate[name] = values.mean(0).tolist() if values.size else None
+        return cls(per_run={k: np.asarray(v) for k, v in per_run.items()}, valid=valid, aggregate=aggregate,
+                   metrics_config=metrics_config)
+
     @property
     def success(self) -> np.ndarray:
         """(B,) bool: the run is valid and its final error is inside the
@@ -388,30 +420,4 @@ def evaluate(params: Gains | PBVSGains, config: SimConfig, trajectories: Traject
             parts.append(_run_chunk(sub_params, config, sub_trajs, sub_keys, batched, chunk, mesh, metrics_config, streaming,
                                     params_batched, sub_faults))
             bar.update(stop - start)
-    per_run = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    diverged = ~np.asarray(per_run["finite"]) | np.asarray(per_run["diverged"])
-    lost = np.asarray(per_run["target_lost"]) & ~diverged
-    valid = ~diverged & ~lost
-    aggregate = {"n_runs": int(valid.size), "n_valid": int(valid.sum()), "n_invalid": int((~valid).sum()),
-                 "n_diverged": int(diverged.sum()), "n_target_lost": int(lost.sum())}
-    for name in METRIC_NAMES:
-        values = np.asarray(per_run[name], dtype=float)[valid]
-        if values.size and np.all(np.isnan(values)):  # a metric that does not apply (PBVS: no surface)
-            aggregate[name] = None
-            if name == "reaching_time":
-                aggregate["reached_fraction"] = None
-            continue
-        if name in ("settling_time", "reaching_time"):
-            # Mean over the runs that settled / reached (inf where none did),
-            # and the fraction that did.
-            finite = np.isfinite(values)
-            count = finite.sum(0)
-            total = np.where(finite, values, 0.0).sum(0)
-            mean = np.where(count > 0, total / np.maximum(count, 1), np.inf)
-            aggregate[name] = mean.tolist() if values.size else None
-            fraction = {"settling_time": "settled_fraction", "reaching_time": "reached_fraction"}[name]
-            aggregate[fraction] = finite.mean(0).tolist() if values.size else None
-        else:
-            aggregate[name] = values.mean(0).tolist() if values.size else None
-    return EvalResult(per_run={k: np.asarray(v) for k, v in per_run.items()}, valid=valid, aggregate=aggregate,
-                      metrics_config=metrics_config)
+    return EvalResult.of_runs({k: np.concatenate([p[k] for p in parts]) for k in parts[0]}, metrics_config)
