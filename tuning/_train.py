@@ -191,13 +191,20 @@ def compile_in_background(step: TrainStep, raw, opt_state, batch, norm_like, flo
         done.set_result(_COMPILED.get_or_set(key, None))
         return done
 
+    # Traced and lowered here, compiled in the thread: XLA's compile runs
+    # outside the GIL and overlaps the caller's work, tracing would not
+    # (Python holds the GIL); and a trace in a second thread beside the
+    # caller's traces failed once in a full test session with a pytree
+    # mismatch (a PBVS step given SMC-shaped updates) that does not
+    # reproduce alone.
+    with jax.enable_x64(float64):
+        lowered = step.jitted.lower(*args)
+
     def work():
-        with jax.enable_x64(float64):
-            compiled = step.jitted.lower(*args).compile()
+        compiled = lowered.compile()
         return _COMPILED.get_or_set(key, lambda: compiled)
 
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxvs-compile")
-    # In the caller's context (jaxvs._linalg.form and other context settings apply to the trace).
     future = pool.submit(contextvars.copy_context().run, work)
     pool.shutdown(wait=False)
     return future
