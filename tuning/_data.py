@@ -198,7 +198,7 @@ class TuningProblem:
     def run_losses(self, raw, name: str) -> np.ndarray:
         """Each run's objective (n,) of raw gains on run set ``name`` (their
         mean is [`loss`][tuning.TuningProblem.loss]; what the intervals and paired tests resample)."""
-        return np.asarray(weighted(self.count(self.run_terms(raw, name)), self.config.weights, self.norm), np.float64)
+        return self.losses_of(self.run_terms(raw, name))
 
     def loss(self, raw, name: str = "val") -> float:
         """The objective of raw gains on run set ``name`` ("val" for validation)."""
@@ -220,8 +220,7 @@ class TuningProblem:
         the losses [`gains_run_losses`][tuning.TuningProblem.gains_run_losses] gives."""
         o = outcomes(gains, self.sim_config, self.sets[name], self.config.val_runs)
         res = sim.EvalResult.of_runs(o["metrics"])
-        losses = np.asarray(weighted(self.count(np.asarray(o["terms"], np.float64)), self.config.weights, self.norm), np.float64)
-        return _with_success(res), res, losses
+        return _with_success(res), res, self.losses_of(o["terms"])
 
     def gains_terms(self, gains, name: str) -> np.ndarray:
         """The mean terms (6,) of physical gains on run set ``name`` (as [`terms`][tuning.TuningProblem.terms] counts them)."""
@@ -229,7 +228,11 @@ class TuningProblem:
 
     def gains_run_losses(self, gains, name: str) -> np.ndarray:
         """Each run's objective (n,) of physical gains on run set ``name``."""
-        return np.asarray(weighted(self.count(self.gains_run_terms(gains, name)), self.config.weights, self.norm), np.float64)
+        return self.losses_of(self.gains_run_terms(gains, name))
+
+    def losses_of(self, run_terms) -> np.ndarray:
+        """Each run's objective (n,) from its raw terms (n, 6), as the objective counts and weighs them."""
+        return np.asarray(weighted(self.count(np.asarray(run_terms, np.float64)), self.config.weights, self.norm), np.float64)
 
     def gains_loss(self, gains, name: str) -> float:
         """[`gains_terms`][tuning.TuningProblem.gains_terms] weighted with this problem's normalization."""
@@ -314,14 +317,15 @@ def exp1_errors(gains, config, data) -> np.ndarray:
     (pass the nominal "test" set for the nominal cell)."""
     trajs, keys, faults = data
     n = int(keys.shape[0])
-    k = min(config.val_runs, n) if n % config.val_runs == 0 else n
+    k = config.val_runs if n % config.val_runs == 0 else n
     n_steps = int(np.shape(trajs.world_poses)[-2])
     exp1 = S.exp1(n_steps / PAPER_FRAME_RATE)
     dtype = np.asarray(trajs.world_poses).dtype
     batch = S.Trajectory(world_poses=np.repeat(np.asarray(exp1.world_poses, dtype)[None], k, 0),
                          initial_relative=np.repeat(np.asarray(exp1.initial_relative, dtype)[None], k, 0))
     first = jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x)[:1], k, 0), faults)
-    return outcomes(gains, sim_config_for(config), (batch, jnp.repeat(keys[:1], k, 0), _as32(first)), k)["e_true"][0]
+    # The set's own dtype (float64 for a float64 config): the program validation compiled.
+    return outcomes(gains, sim_config_for(config, dtype), (batch, jnp.repeat(keys[:1], k, 0), first), k)["e_true"][0]
 
 
 def _as32(tree):
