@@ -142,7 +142,7 @@ def _time(name: str, value) -> float:
 def _load_params(params, controller, allow_unlimited: bool = False):
     """(gains, the controller object they are for, file metadata or None)
     from gains or a gains file: a file names its controller and settings
-    ([`jaxvs.io.gains_controller`][jaxvs.io.gains_controller]); parameters alone name theirs by their
+    ([`jaxvs.io.gains_controller`][jaxvs.gains_file.gains_controller]); parameters alone name theirs by their
     class ([`jaxvs.control.controller_for_params`][jaxvs.control.registry.controller_for_params]). Both resolve through
     the registry."""
     import jax
