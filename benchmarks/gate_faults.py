@@ -60,7 +60,7 @@ def rollout_corrupted(params, config, trajectory, key, kind, rate, start):
     """The loop (sense, estimate, control, actuate) with a fraction ``rate``
     of the frames from ``start`` on corrupted by ``kind``; returns the trace
     and the per-frame corruption flags."""
-    state = cl.init(config, trajectory, key)
+    state = cl.init(params, config, trajectory, key)
     width = config.estimator.camera.width
 
     def body(s, world_pose):

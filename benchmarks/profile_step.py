@@ -45,7 +45,7 @@ def _record_inputs(gains, cfg, traj, keys):
     """Per frame and run: the loop state and the block outputs (leading axes (B, N))."""
 
     def one(key):
-        state = cl.init(cfg, traj, key)
+        state = cl.init(gains, cfg, traj, key)
 
         def body(s, wp):
             sensed = cl.sense(cfg, s, wp)

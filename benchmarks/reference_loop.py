@@ -78,8 +78,8 @@ def reference_rollout(gains, cfg, world_poses, key, q0, pose0):
         post, _ = kf_update(pred, z, symmetrize(P[:6, :6]) + floor)
         e = error_from_pose(post.mean[:6], cfg.desired_pose)
         v = post.mean[6:11]
-        u = cfg.controller.command(gains, e, v, relative_velocity=v + pose_rate[:5],
-                                   target_acceleration=post.mean[12:17]).u
+        u = cfg.controller.command(gains, (), e, v, relative_velocity=v + pose_rate[:5],
+                                   target_acceleration=post.mean[12:17])[1].u
         twist = camera_twist(u, post.mean[:3])
         q_next, qdot, _ = ik_step(q, twist[jnp.array([0, 1, 2, 5, 4])], dt, cfg.ik, camera_jac=J, robot=robot)
         new_rate = pose_rate_from_twist(post.mean[:6], J @ qdot)  # the camera motion made, told to the KF next frame
@@ -108,7 +108,7 @@ def main(argv=None) -> dict:
     rows = {}
 
     ref_cfg = sim.default_sim_config(arm="ideal")
-    state0 = jax.vmap(lambda k: sim.closed_loop.init(ref_cfg, traj, k))(keys)  # the cold start, outside the timed loop
+    state0 = jax.vmap(lambda k: sim.closed_loop.init(gains, ref_cfg, traj, k))(keys)  # the cold start, outside the timed loop
     pose0 = state0.estimator.kf.mean[:, :6]
     ref = jax.jit(jax.vmap(lambda k, q, p: reference_rollout(gains, ref_cfg, traj.world_poses, k, q, p)))
     t0 = time.perf_counter()

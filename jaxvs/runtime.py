@@ -428,7 +428,7 @@ class Servo:
             if not visible.all():  # cold start needs the whole target
                 self._last = _zero_command(t, "stopped" if timed_out else "target lost", frame, n_visible=int(visible.sum()))
                 return self._last
-            self._state = self._init(self.config, jnp.asarray(q_j), pix_j, visible, jax.random.key(0))
+            self._state = self._init(self.gains, self.config, jnp.asarray(q_j), pix_j, visible, jax.random.key(0))
             dt = float(self.config.dt)  # the cold start's frame is the loop's first: no interval before it
         else:
             dt = t - self._step_t
@@ -473,7 +473,7 @@ class Servo:
         status = "coasting" if code == gate_mod.TOO_FEW_FEATURES else "tracking"  # no features: the last motion, briefly
         twist = np.asarray(camera_twist(np.asarray(u, dtype), np.asarray(pose[:3], dtype)), np.float64)
         if not (np.all(np.isfinite(twist)) and np.all(np.isfinite(qdot)) and np.all(np.isfinite(u))):
-            self._state = held  # the last check before a command leaves
+            self._state = dataclasses.replace(held, controller=state.controller)  # the last check before a command leaves
             self._last = _zero_command(t, "rejected", frame, pose, error, n_visible, t + self.timeout,
                                        gate_mod.reason(gate_mod.NON_FINITE_COMMAND))
             return self._last

@@ -472,7 +472,7 @@ def test_paper_sensing_matches_table_2():
     rms = {}
     for name in ("paper", "ideal"):
         cfg = sim.default_sim_config(sensing=name)
-        est = jax.jit(jax.vmap(lambda k: sim.init(cfg, traj, k).estimator.kf.mean[:6]))(keys)
+        est = jax.jit(jax.vmap(lambda k: sim.init(C.paper_gains("sat"), cfg, traj, k).estimator.kf.mean[:6]))(keys)
         err = np.asarray(est) - np.asarray(traj.initial_relative)
         r = np.sqrt(np.mean(err**2, axis=0))
         rms[name] = np.array([r[2] * 100, np.degrees(r[3]), np.degrees(r[4])])

@@ -32,10 +32,13 @@ class PDFeedforward:
     name = "pd-ff"
     has_surface = False
 
-    def command(self, params, e, target_velocity, *, relative_velocity, target_acceleration):
+    def init(self, params):
+        return ()
+
+    def command(self, params, state, e, target_velocity, *, relative_velocity, target_acceleration):
         u = -params.kp * e - params.kd * relative_velocity - target_velocity
         clipped = jnp.clip(u, -self.u_max, self.u_max)
-        return C.ControlOutput(u=clipped, S=clipped + target_velocity, limited=clipped != u)
+        return state, C.ControlOutput(u=clipped, S=clipped + target_velocity, limited=clipped != u)
 
     def initial_params(self):
         return PDParams(kp=jnp.full(5, 1.5), kd=jnp.full(5, 0.05))
@@ -62,10 +65,13 @@ class BoundaryLayerSMC:
 
     name = "boundary-layer-smc"
 
-    def command(self, params, e, target_velocity, *, relative_velocity, target_acceleration):
+    def init(self, params):
+        return ()
+
+    def command(self, params, state, e, target_velocity, *, relative_velocity, target_acceleration):
         S = self.surface(params, e, relative_velocity)
         u = -target_velocity - params.k * e - params.eta * jnp.clip(S / params.width, -1.0, 1.0)
-        return C.ControlOutput(u=u, S=S, limited=jnp.zeros(5, bool))
+        return state, C.ControlOutput(u=u, S=S, limited=jnp.zeros(5, bool))
 
     def surface(self, params, e, e_dot):
         return e_dot + params.k * e
@@ -157,7 +163,7 @@ def test_objects_that_are_not_controllers_are_refused():
         name = "no-law"
         has_surface = False
 
-    with pytest.raises(ValueError, match="controller must implement the jaxvs controller protocol.*NoLaw lacks command"):
+    with pytest.raises(ValueError, match="controller must implement the jaxvs controller protocol.*NoLaw lacks init, command"):
         sim.default_sim_config(controller=NoLaw())
     with pytest.raises(ValueError, match="unknown controller 'pid'"):
         sim.default_sim_config(controller="pid")
@@ -185,6 +191,15 @@ def test_objects_that_are_not_controllers_are_refused():
 
     with pytest.raises(ValueError, match="does not define surface, boundary_layer, lyapunov_bound"):
         sim.default_sim_config(controller=Pre())
+    @dataclasses.dataclass(frozen=True)
+    class Stateless01(PDFeedforward):  # jaxvs 0.1's command, without the state argument
+        name = "stateless-0.1"
+
+        def command(self, params, e, target_velocity, *, relative_velocity, target_acceleration):
+            raise AssertionError("never called")
+
+    with pytest.raises(ValueError, match=r"command\(params, e, target_velocity.*takes no state: since jaxvs 0.2"):
+        sim.default_sim_config(controller=Stateless01())
     with pytest.raises(ValueError, match="must be a controller object.*default_sim_config.controller=name"):
         sim.SimConfig(estimator=sim.default_sim_config().estimator, controller="pbvs")
 

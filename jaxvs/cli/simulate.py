@@ -48,7 +48,10 @@ def cmd_simulate(args) -> int:
     else:
         trace = analytic
     out.mkdir(parents=True, exist_ok=True)
-    atomic_savez(out / "trace.npz", **{k: np.asarray(v) for k, v in vars(trace).items()}, **extra)
+    fields = {k: np.asarray(v) for k, v in vars(trace).items() if k != "controller_state"}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(trace.controller_state)[0]:  # a stateful law's state per frame
+        fields["controller_state" + jax.tree_util.keystr(path)] = np.asarray(leaf)
+    atomic_savez(out / "trace.npz", **fields, **extra)
     metrics = run_metrics(trace, gains, cfg.dt, controller=cfg.controller)
     mode = "rendered" if args.render else "analytic"
     atomic_write_json(out / "metrics.json", jsonable({

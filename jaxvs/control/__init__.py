@@ -61,6 +61,7 @@ from .protocol import (
     Controller as Controller,
     ControlOutput as ControlOutput,
     check_controller as check_controller,
+    hold_state as hold_state,
     controller_boundary_layer as controller_boundary_layer,
     controller_has_surface as controller_has_surface,
     controller_lyapunov_bound as controller_lyapunov_bound,

@@ -6,8 +6,11 @@ A controller is a hashable object (a frozen dataclass: it is static under
 * ``name`` (str): how files and reports call it;
 * ``has_surface`` (bool): whether it switches on a sliding surface (then
   the reaching and Lyapunov metrics apply; else they are NaN);
-* ``command(params, e, target_velocity, *, relative_velocity, target_acceleration)``
-  -> [`ControlOutput`][jaxvs.control.smc.SMCOutput]: the command u (5,) [m/s | rad/s] on (x, y, z, A,
+* ``init(params) -> state``: the controller's state before the first frame,
+  a pytree of arrays (``()`` for a stateless law: the built-in SMC and PBVS);
+* ``command(params, state, e, target_velocity, *, relative_velocity, target_acceleration)``
+  -> ``(state, output)``: the next state and a
+  [`ControlOutput`][jaxvs.control.smc.SMCOutput], the command u (5,) [m/s | rad/s] on (x, y, z, A,
   B) for the estimated error e (5,) [m | rad], the estimated target motion
   (5,), last frame's estimate of e-dot (5,) and of e-ddot (5,);
 * ``initial_params()``: a parameter pytree to start from (and to tune from);
@@ -29,6 +32,16 @@ A law with a sliding surface also defines
   guarantees outside the layer (``lyapunov_violation`` counts the samples
   above it; the tuner's Lyapunov term penalizes them).
 
+The loop, not the controller, decides when the state may move
+([`hold_state`][jaxvs.control.protocol.hold_state]): it is kept as it was on a frame
+that is refused or unmeasured, while the safe stop holds, when the command
+is not finite, and (per axis, for leaves whose last axis has the 5 task
+axes; for other leaves when every axis holds) while the stop condition
+holds an axis, so that an integral or an adapted gain does not wind up on
+frames where the command is not executed. It starts again from ``init``
+whenever the estimator does (``Servo.reset``, a time-out). ``jax.grad``
+flows through the state like through the estimator's.
+
 A law without a surface returns None from ``surface`` (or leaves it out);
 its trace then holds the per-axis signal c (e_dot + e) with the paper's
 scale c, and its reaching and Lyapunov metrics are NaN. A user's controller
@@ -45,15 +58,17 @@ defines all three (`check_controller` refuses it otherwise).
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from typing import Any, Protocol, runtime_checkable
 
+import jax
 import jax.numpy as jnp
 
 from .lyapunov import lyapunov_bound as _paper_bound
 from .pbvs import VISP_ADAPTIVE, PBVSConfig, PBVSGains, pbvs_command
 from .smc import Gains, SMCConfig, SMCOutput, paper_gains, sliding_surface, smc_command
 
-__all__ = ["Controller", "ControlOutput", "SMC", "PBVS", "check_controller", "controller_surface", "controller_boundary_layer",
+__all__ = ["Controller", "ControlOutput", "SMC", "PBVS", "check_controller", "hold_state", "controller_surface", "controller_boundary_layer",
            "controller_lyapunov_bound", "controller_has_surface"]
 
 #: What a controller's ``command`` returns: u (5,) the command; S (5,) the
@@ -61,7 +76,7 @@ __all__ = ["Controller", "ControlOutput", "SMC", "PBVS", "check_controller", "co
 #: limited (5,) bool, where a limit changed the command.
 ControlOutput = SMCOutput
 
-_METHODS = ("command", "initial_params", "to_raw", "from_raw")
+_METHODS = ("init", "command", "initial_params", "to_raw", "from_raw")
 
 
 @runtime_checkable
@@ -71,7 +86,10 @@ class Controller(Protocol):
     name: str
     has_surface: bool
 
-    def command(self, params, e, target_velocity, *, relative_velocity, target_acceleration) -> ControlOutput: ...
+    def init(self, params) -> Any: ...
+
+    def command(self, params, state, e, target_velocity, *, relative_velocity,
+                target_acceleration) -> tuple[Any, ControlOutput]: ...
 
     def initial_params(self) -> Any: ...
 
@@ -93,6 +111,7 @@ def check_controller(controller, name: str = "controller"):
         hash(controller)
     except TypeError:
         raise ValueError(f"{name} must be hashable (a frozen dataclass): it is static under jit") from None
+    _check_command_signature(controller, name)
     if controller_has_surface(controller):
         lacking = [m for m in ("surface", "boundary_layer", "lyapunov_bound") if not callable(getattr(controller, m, None))]
         if lacking:
@@ -100,6 +119,59 @@ def check_controller(controller, name: str = "controller"):
                              f"{', '.join(lacking)}: a law with a sliding surface gives it, says where its layer starts "
                              "and what decrease it guarantees")
     return controller
+
+
+def _check_command_signature(controller, name):
+    """Refuse a ``command`` without the state argument (jaxvs 0.1's
+    ``command(params, e, target_velocity, ...)``), in one line."""
+    try:
+        sig = inspect.signature(controller.command)
+    except (TypeError, ValueError):
+        return  # a builtin or C callable: nothing to read, the first trace tells
+    kinds = [p.kind for p in sig.parameters.values()]
+    if inspect.Parameter.VAR_POSITIONAL in kinds:
+        return
+    positional = sum(k in (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD) for k in kinds)
+    if positional < 4:
+        raise ValueError(f"{name} ({type(controller).__name__}).command{sig} takes no state: since jaxvs 0.2 a controller "
+                         "defines init(params) -> state and command(params, state, e, target_velocity, *, "
+                         "relative_velocity, target_acceleration) -> (state, output) (a stateless one: init returns ())")
+
+
+def hold_state(old, new, frozen, held):
+    """The controller state to carry to the next frame: ``new`` where it may
+    move, ``old`` where it is frozen.
+
+    Args:
+        old: the state before the frame (the pytree ``init`` made).
+        new: the state ``command`` returned (the same structure).
+        frozen: bool scalar, the whole state is kept (refused or unmeasured
+            frame, safe stop, non-finite command).
+        held: (5,) bool, the axes the stop condition holds: a leaf whose
+            last axis has 5 entries is kept on those axes, another leaf
+            when every axis holds.
+
+    A non-finite entry of ``new`` is never carried (the old value stays).
+
+    Raises:
+        ValueError: ``new`` has another structure or shapes than ``old``
+            (found at trace time).
+    """
+    if jax.tree_util.tree_structure(old) != jax.tree_util.tree_structure(new):
+        raise ValueError(f"controller.command returned a state of structure {jax.tree_util.tree_structure(new)}, "
+                         f"but init made {jax.tree_util.tree_structure(old)}: the state keeps its structure")
+    held = jnp.asarray(held, bool)
+
+    def pick(o, n):
+        o, n = jnp.asarray(o), jnp.asarray(n)
+        if o.shape != n.shape:
+            raise ValueError(f"controller.command returned a state leaf of shape {n.shape}, init made {o.shape}")
+        keep = frozen | (held if n.shape[-1:] == held.shape else jnp.all(held))
+        if jnp.issubdtype(n.dtype, jnp.inexact):
+            keep = keep | ~jnp.isfinite(n)
+        return jnp.where(keep, o, n.astype(o.dtype))
+
+    return jax.tree_util.tree_map(pick, old, new)
 
 
 def _defines_surface(controller) -> bool:
@@ -143,10 +215,15 @@ class SMC:
     name = "smc"
     has_surface = True
 
-    def command(self, params, e, target_velocity, *, relative_velocity=None, target_acceleration=None) -> ControlOutput:
+    def init(self, params) -> tuple:
+        """(): the paper's law has no state."""
+        return ()
+
+    def command(self, params, state, e, target_velocity, *, relative_velocity=None,
+                target_acceleration=None) -> tuple[tuple, ControlOutput]:
         _check_params(self, params, Gains)
-        return smc_command(params, self.config, e, target_velocity, relative_velocity=relative_velocity,
-                           target_acceleration=target_acceleration)
+        return state, smc_command(params, self.config, e, target_velocity, relative_velocity=relative_velocity,
+                                  target_acceleration=target_acceleration)
 
     def initial_params(self) -> Gains:
         return paper_gains(self.config.switch if self.config.switch in ("sign", "sat") else "sat")
@@ -179,10 +256,15 @@ class PBVS:
     name = "pbvs"
     has_surface = False
 
-    def command(self, params, e, target_velocity, *, relative_velocity=None, target_acceleration=None) -> ControlOutput:
+    def init(self, params) -> tuple:
+        """(): ViSP's law has no state (its adaptive gain is a function of the error)."""
+        return ()
+
+    def command(self, params, state, e, target_velocity, *, relative_velocity=None,
+                target_acceleration=None) -> tuple[tuple, ControlOutput]:
         _check_params(self, params, PBVSGains)
-        return pbvs_command(params, self.config, e, target_velocity, relative_velocity=relative_velocity,
-                            target_acceleration=target_acceleration)
+        return state, pbvs_command(params, self.config, e, target_velocity, relative_velocity=relative_velocity,
+                                   target_acceleration=target_acceleration)
 
     def initial_params(self) -> PBVSGains:
         return VISP_ADAPTIVE

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._validate import check_shape
-from ..control import PAPER_SURFACE_SCALE, Gains, controller_surface, lyapunov, lyapunov_dot_fd, sliding_surface
+from ..control import PAPER_SURFACE_SCALE, Gains, controller_surface, hold_state, lyapunov, lyapunov_dot_fd, sliding_surface
 from ..estimation import cascade
 from ..estimation.gate import NON_FINITE_COMMAND
 from ..robot import camera_jacobian, ik_step
@@ -63,10 +63,11 @@ def with_faults(config: SimConfig, faults: Faults | None) -> SimConfig:
 
 
 @full_precision
-def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
-    """Robot at HOME (or q0), estimator cold-started on the first frame (never dropped).
-    Float inputs are cast to the default dtype (float64 under ``jax_enable_x64``)."""
-    config, trajectory = as_default_float((config, trajectory))
+def init(params, config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
+    """Robot at HOME (or q0), estimator cold-started on the first frame (never
+    dropped), the controller's state its ``init(params)``. Float inputs are
+    cast to the default dtype (float64 under ``jax_enable_x64``)."""
+    params, config, trajectory = as_default_float((params, config, trajectory))
     dtype = jnp.asarray(trajectory.world_poses).dtype
     q = jnp.asarray(np.asarray(config.robot.home) if q0 is None else q0, dtype)
     k_obs, key = jax.random.split(key)
@@ -74,22 +75,23 @@ def init(config: SimConfig, trajectory: Trajectory, key, q0=None) -> SimState:
     # The loop starts on the first frame in which the target is detected: that
     # frame is never dropped (a cold start without markers has no pose).
     pixels, visible = _observe(config, rel, k_obs, drop=False)
-    return init_from_pixels(config, q, pixels, visible, key)
+    return init_from_pixels(params, config, q, pixels, visible, key)
 
 
 @full_precision
-def init_from_pixels(config: SimConfig, q, pixels, visible, key) -> SimState:
+def init_from_pixels(params, config: SimConfig, q, pixels, visible, key) -> SimState:
     """The loop's state at joints q (6,) with the estimator cold-started on
-    the first frame's measured ``pixels`` (n, 2) [px], ``visible`` (n,); ``key``
-    seeds the later frames. ([`init`][jaxvs.sim.closed_loop.init] draws the frame from the model
-    camera; ``jaxvs.vision`` passes the features of a rendered image.)"""
+    the first frame's measured ``pixels`` (n, 2) [px], ``visible`` (n,) and
+    the controller's state its ``init(params)``; ``key`` seeds the later
+    frames. ([`init`][jaxvs.sim.closed_loop.init] draws the frame from the model
+    camera; ``jaxvs.vision`` and ``Servo`` pass measured features.)"""
     q = jnp.asarray(q)
     dtype = q.dtype
     est = cascade.init(config.estimator, jnp.asarray(pixels, dtype), visible)
     pending = jnp.zeros((max(config.latency + config.max_fault_latency, 1), 5), dtype)
     return SimState(q=q, estimator=est, pending=pending, pose_rate=jnp.zeros(6, dtype), key=key, k=jnp.int32(0),
                     e_true_prev=jnp.zeros(5, dtype), joint_velocity=jnp.zeros(6, dtype), stop=actuator.stop_init(dtype),
-                    halted=jnp.asarray(False))
+                    halted=jnp.asarray(False), controller=config.controller.init(params))
 
 
 def _kinematics(config: SimConfig, q):
@@ -146,8 +148,9 @@ def control(params, config: SimConfig, state: SimState, estimated: Estimated) ->
     e_est = error_from_pose(est.pose, config.desired_pose)
     v_target = est.velocity[:5]
     relative_velocity = v_target + state.pose_rate[:5]  # the KF's e-dot: target motion + the last command's effect
-    out = config.controller.command(params, e_est, v_target, relative_velocity=relative_velocity,
-                                    target_acceleration=est.acceleration[:5])
+    ctrl_state, out = config.controller.command(params, state.controller, e_est, v_target,
+                                                relative_velocity=relative_velocity,
+                                                target_acceleration=est.acceleration[:5])
     if config.command_limit is not None:  # a bound on every controller's command (the runtime's robot limits)
         limit = jnp.asarray(config.command_limit, out.u.dtype)
         clipped = jnp.clip(out.u, -limit, limit)
@@ -167,6 +170,8 @@ def control(params, config: SimConfig, state: SimState, estimated: Estimated) ->
                                         filter_time=config.stop_filter, dt=config.dt)
         held = held & ~blind
     u_now = jnp.where(blind | non_finite | held, 0.0, out.u)
+    # The controller's state moves only on frames whose command can run (no wind-up).
+    ctrl_state = hold_state(state.controller, ctrl_state, blind | non_finite | ~jnp.asarray(est.measured, bool), held)
     if config.max_fault_latency:  # the delay is data: latency + faults.latency frames, a queue of the largest
         n_queue = state.pending.shape[0]
         delay = config.latency + jnp.clip(jnp.asarray(config.faults.latency, jnp.int32), 0, config.max_fault_latency)
@@ -180,7 +185,8 @@ def control(params, config: SimConfig, state: SimState, estimated: Estimated) ->
         # A stop overrides the queue: nothing computed before the loss runs after it.
         u_apply, pending = jnp.where(blind, 0.0, u_apply), jnp.where(blind, 0.0, pending)
     return Commanded(e_est=e_est, v_target=v_target, relative_velocity=relative_velocity, law=out, stopped=blind,
-                     u=u_apply, pending=pending, non_finite=non_finite, held=held, stop=stop, halted=halted)
+                     u=u_apply, pending=pending, non_finite=non_finite, held=held, stop=stop, halted=halted,
+                     controller=ctrl_state)
 
 
 def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimated: Estimated,
@@ -238,10 +244,12 @@ def actuate(params, config: SimConfig, state: SimState, sensed: Sensed, estimate
                            jnp.asarray(est.rejected, jnp.int32)).astype(jnp.int32),
         held=jnp.zeros(5, bool) if commanded.held is None else commanded.held,
         qdot_command=qdot_cmd,
+        controller_state=commanded.controller,
     )
     new_state = SimState(q=q_next, estimator=estimated.state, pending=commanded.pending, pose_rate=pose_rate,
                          key=sensed.key, k=state.k + 1, e_true_prev=e_true, joint_velocity=qdot,
-                         stop=commanded.stop if commanded.stop is not None else state.stop, halted=commanded.halted)
+                         stop=commanded.stop if commanded.stop is not None else state.stop, halted=commanded.halted,
+                         controller=commanded.controller)
     return new_state, record
 
 
@@ -361,7 +369,7 @@ def rollout(params: Gains, config: SimConfig, trajectory: Trajectory, key) -> Tr
         raise ValueError("trajectory.world_poses must hold at least one frame, and 2 for the trace's Lyapunov rate "
                          f"(a finite difference), got {np.shape(trajectory.world_poses)[0]}")
     params, config, trajectory = as_default_float((params, config, trajectory))
-    state = init(config, trajectory, key)
+    state = init(params, config, trajectory, key)
     _, rec = jax.lax.scan(lambda s, wp: step(params, config, s, wp), state, trajectory.world_poses)
     return trace_from_records(config, rec)
 
@@ -392,7 +400,7 @@ def rollout_batch(params, config: SimConfig, trajectories: Trajectory, keys, fau
         configs, axis = config, None
     else:
         configs, axis = jax.vmap(lambda f: with_faults(config, f))(faults), 0
-    states = jax.vmap(init, in_axes=(axis, 0, 0))(configs, trajectories, keys)
+    states = jax.vmap(init, in_axes=(None, axis, 0, 0))(params, configs, trajectories, keys)
     frame = jax.vmap(step, in_axes=(None, axis, 0, 0))
     _, rec = jax.lax.scan(lambda s, wp: frame(params, configs, s, wp), states, jnp.swapaxes(trajectories.world_poses, 0, 1))
     rec = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), rec)

@@ -131,7 +131,7 @@ def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Tr
     if n < 2:
         raise ValueError(f"trajectory must have at least 2 steps for the metrics, got {n}")
     params, config, trajectory = as_default_float((params, config, trajectory))
-    state = init(config, trajectory, key)
+    state = init(params, config, trajectory, key)
     kw = dict(n_steps=n, dt=config.dt, config=metrics_config, robot=config.robot, controller=config.controller)
 
     def body(carry, world_pose):

@@ -6,6 +6,7 @@ and the stacked [`Trace`][jaxvs.sim.records.Trace]."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 
@@ -27,7 +28,9 @@ class SimState:
     stop: the stop condition's state ([`jaxvs.sim.actuator.StopState`][jaxvs.sim.actuator.StopState]);
     halted: the safe stop holds (it latched after ``SimConfig.stop_after_lost``
     frames without a measurement and releases after
-    ``SimConfig.reacquire_frames`` measured frames in a row).
+    ``SimConfig.reacquire_frames`` measured frames in a row);
+    controller: the controller's state (its ``init(params)``; ``()`` for a
+    stateless law).
     e_true_prev, joint_velocity and stop default to None (a state built
     without them: zero rates, no axis holding)."""
 
@@ -41,6 +44,7 @@ class SimState:
     joint_velocity: jax.Array | None = None
     stop: StopState | None = None
     halted: jax.Array | bool = False
+    controller: Any = ()
 
 
 @jax.tree_util.register_dataclass
@@ -67,7 +71,9 @@ class Trace:
     refusals, or a non-finite command, which is zeroed); held (5,) bool: the
     stop condition held the axis (``SimConfig.stop_band``); qdot_command
     (6,) the joint rates the IK commanded (``qdot`` is what the arm made,
-    through its servo)."""
+    through its servo); controller_state: the controller's state after the
+    frame (its ``init``'s pytree, each leaf with the leading axis N; ``()``
+    for a stateless law)."""
 
     true_relative: jax.Array
     est_pose: jax.Array
@@ -89,6 +95,7 @@ class Trace:
     rejected: jax.Array | None = None
     held: jax.Array | None = None
     qdot_command: jax.Array | None = None
+    controller_state: Any = ()
 
 
 @pytree_dataclass
@@ -126,7 +133,9 @@ class Commanded:
     latency and the stop) and pending (the latency queue after this frame);
     non_finite (bool): the law's command was not finite (it is zeroed, never
     queued); held (5,) bool: the stop condition held the axis; stop: its
-    state after this frame; halted: the safe stop's latch after this frame."""
+    state after this frame; halted: the safe stop's latch after this frame;
+    controller: the controller's state after this frame
+    ([`hold_state`][jaxvs.control.protocol.hold_state])."""
 
     e_est: jax.Array
     v_target: jax.Array
@@ -139,6 +148,7 @@ class Commanded:
     held: jax.Array | None = None
     stop: StopState | None = None
     halted: jax.Array | bool = False
+    controller: Any = ()
 
 
 @pytree_dataclass
@@ -167,6 +177,7 @@ class StepRecord:
     rejected: jax.Array
     held: jax.Array
     qdot_command: jax.Array
+    controller_state: Any = ()
 
     def keys(self):
         return tuple(f.name for f in dataclasses.fields(self))

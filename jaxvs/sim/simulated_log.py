@@ -37,7 +37,7 @@ def _sent_command(config: SimConfig, state, sensed, estimated, commanded):
 @full_precision
 def _record(params, config: SimConfig, trajectory: Trajectory, key):
     params, config, trajectory = as_default_float((params, config, trajectory))
-    state = cl.init(config, trajectory, key)
+    state = cl.init(params, config, trajectory, key)
 
     def frame(s, wp):
         sensed = cl.sense(config, s, wp)

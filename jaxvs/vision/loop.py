@@ -13,6 +13,7 @@ import functools
 import os
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from .. import camera as camera_mod
@@ -133,7 +134,7 @@ def rollout_rendered(params, config: SimConfig, trajectory: Trajectory, key, *,
         if not first.visible.all():
             raise ValueError(f"trajectory: the first frame shows {first.n_visible} of {n} markers; the estimator "
                              "cold-starts on a frame with every marker visible")
-        state = init(config, q0, first.pixels, first.visible, key)
+        state = init(params, config, q0, first.pixels, first.visible, key)
         records, pixels_log, visible_log, ambiguous_log = [], [], [], []
         for k in range(world.shape[0]):
             if k == 0 and not hidden_at(0):
@@ -160,7 +161,7 @@ def rollout_rendered(params, config: SimConfig, trajectory: Trajectory, key, *,
             bar.close()
         if own:
             renderer.close()
-    stacked = {name: np.stack([r[name] for r in records]) for name in records[0]}
+    stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *records)
     trace = closed_loop.trace_from_records(config, stacked)
     return RenderedRun(trace=jax.device_get(trace), detected_pixels=np.stack(pixels_log),
                        detected_visible=np.stack(visible_log), ambiguous=np.stack(ambiguous_log))
