@@ -10,12 +10,16 @@ joins `CONTROLLERS` in its process only: the registry, not this tuple, is
 what the loop, ``jaxvs.io`` and ``jaxvs.runtime.Servo`` resolve a name with.
 """
 
-__all__ = ["CONTROLLERS", "LAWS", "SWITCHES", "SENSING_PRESETS", "ARM_PRESETS", "ESTIMATOR_GRADIENTS", "OBJECTIVES",
+__all__ = ["CONTROLLERS", "SLIDING_MODE", "LAWS", "SWITCHES", "SENSING_PRESETS", "ARM_PRESETS", "ESTIMATOR_GRADIENTS", "OBJECTIVES",
            "SCENARIOS", "TARGETS"]
 
 #: The built-in controllers ([`jaxvs.control.make_controller`][jaxvs.control.registry.make_controller]):
-#: the paper's sliding-mode law and ViSP's classical PBVS.
-CONTROLLERS = ("smc", "pbvs")
+#: the paper's sliding-mode law, ViSP's classical PBVS and the sliding-mode
+#: law with an adapted switching gain.
+CONTROLLERS = ("smc", "pbvs", "adaptive-smc")
+#: The built-in controllers with a sliding surface, which take the law and
+#: switch settings (``--law``, ``--switch``).
+SLIDING_MODE = ("smc", "adaptive-smc")
 #: The sliding-mode law's forms (``SMCConfig.law``, ``--law``).
 LAWS = ("implicit", "explicit", "explicit-relative", "law2", "paper")
 #: The switching functions of the sliding-mode law (``SMCConfig.switch``, ``--switch``).

@@ -29,9 +29,12 @@ class Proportional:
     name = "proportional-test"
     has_surface = False
 
-    def command(self, params, e, target_velocity, *, relative_velocity, target_acceleration):
+    def init(self, params):
+        return ()
+
+    def command(self, params, state, e, target_velocity, *, relative_velocity, target_acceleration):
         u = jnp.clip(-params.kp * e - target_velocity, -self.u_max, self.u_max)
-        return C.ControlOutput(u=u, S=u + target_velocity, limited=jnp.abs(u) >= self.u_max)
+        return state, C.ControlOutput(u=u, S=u + target_velocity, limited=jnp.abs(u) >= self.u_max)
 
     def initial_params(self):
         return PParams(kp=jnp.full(5, 1.5))
@@ -57,7 +60,7 @@ def test_the_built_in_names_are_the_registered_and_implemented_ones():
     import tuning  # noqa: F401  (the tuner checks its objective names against jaxvs.names)
     from jaxvs.cli import build_parser
 
-    assert C.registered_controllers()[:2] == names.CONTROLLERS == ("smc", "pbvs")
+    assert C.registered_controllers()[:3] == names.CONTROLLERS == ("smc", "pbvs", "adaptive-smc")
     assert [C.make_controller(n).name for n in names.CONTROLLERS] == list(names.CONTROLLERS)
     assert tuple(SENSING) == names.SENSING_PRESETS and tuple(ARMS) == names.ARM_PRESETS
     assert C.LAWS is names.LAWS and C.SWITCHES is names.SWITCHES

@@ -15,7 +15,7 @@ from jaxvs import sim
 from jaxvs.camera import PAPER_FRAME_RATE
 from jaxvs.files import read_json
 from jaxvs.io import MAX_GAIN, load_camera, read_camera_file
-from jaxvs.names import ESTIMATOR_GRADIENTS, OBJECTIVES
+from jaxvs.names import ESTIMATOR_GRADIENTS, OBJECTIVES, SLIDING_MODE
 from jaxvs.sim import task_limits as task_limits_mod
 from jaxvs.sim.mismatch import NO_MISMATCH, REST_RAMP, TEST_MISMATCH, TRAIN_MISMATCH, Mismatch
 
@@ -62,7 +62,10 @@ class TuneConfig:
     without improvement; a checkpoint every ``checkpoint_every`` steps.
     ``controller="pbvs"`` tunes the classical PBVS gains (lambda_0,
     lambda_inf, lambda_slope from ViSP's adaptive defaults) with the same
-    objective (no Lyapunov term: PBVS has no sliding surface) and budget.
+    objective (no Lyapunov term: PBVS has no sliding surface) and budget;
+    ``"adaptive-smc"`` the adaptive sliding-mode law's lambda_, beta0
+    (beta_min = phi + beta0), eps, gamma and leak, inside the same limits
+    (its beta_max: the command limit).
     ``sensing``: the sensing preset trained on (`jaxvs.sim.SENSING`); ``arm``: the
     simulated arm (`jaxvs.sim.ARMS`; the paper's by default, whatever the law).
     ``devices``: shard each minibatch over that many local devices (the
@@ -256,15 +259,15 @@ class TuneConfig:
                 raise ValueError(f"TuneConfig.beta_max must be at most {MAX_GAIN:g} on every axis (what a gains file "
                                  f"holds, jaxvs.io.MAX_GAIN), got {bm!r}")
             object.__setattr__(self, "beta_max", tuple(float(x) for x in bm))
-            if isinstance(self.tuned_controller().initial_params(), C.Gains):
+            if isinstance(self.tuned_controller().initial_params(), (C.Gains, C.AdaptiveGains)):
                 C.GainLimits(beta_max=self.beta_max).check(self.phi, name="TuneConfig.beta_max")
 
     @property
     def controller_settings(self) -> dict:
         """The settings the tuned controller is built with: ``law`` and
-        ``switch`` for the sliding-mode law (``"smc"``, whose settings they
-        are); none for another registered controller (its defaults)."""
-        return {"law": self.law, "switch": self.switch} if self.controller == "smc" else {}
+        ``switch`` for the sliding-mode laws (``"smc"``, ``"adaptive-smc"``,
+        whose settings they are); none for another registered controller (its defaults)."""
+        return {"law": self.law, "switch": self.switch} if self.controller in SLIDING_MODE else {}
 
     def tuned_controller(self):
         """The controller this config tunes ([`jaxvs.control.make_controller`][jaxvs.control.registry.make_controller]

@@ -75,10 +75,11 @@ def sim_config_for(config: "TuneConfig", dtype=np.float32, controller=None, robo
 def gain_limits(config: "TuneConfig", controller=None, robot=None):
     """(GainLimits, CommandLimits or None) of a config: beta_max from
     ``config.beta_max`` or the robot's and camera's command limits, the
-    sampled-data cap for the sat switch; (None, None) for PBVS and custom
-    controllers (no switching gain). ValueError naming ``beta_max`` where
+    sampled-data cap for the sat switch, for the sliding-mode laws (fixed
+    or adaptive gain); (None, None) for PBVS and custom controllers (no
+    switching gain). ValueError naming ``beta_max`` where
     phi + beta0 cannot fit under it."""
-    if controller is not None or not isinstance(initial_gains(config), C.Gains):
+    if controller is not None or not isinstance(initial_gains(config), (C.Gains, C.AdaptiveGains)):
         return None, None
     cmd = None
     sim_config = sim_config_for(config, robot=robot)

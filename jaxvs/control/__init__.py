@@ -1,4 +1,4 @@
-"""Sliding-mode control (gains, surface, switches, laws, Lyapunov tools, chattering) and the classical PBVS baseline."""
+"""Sliding-mode control (gains, surface, switches, laws, Lyapunov tools, chattering), its adaptive-gain form and the classical PBVS baseline."""
 
 from .chattering import (
     mean_abs_rate as mean_abs_rate,
@@ -53,6 +53,12 @@ from .pbvs import (
     RawPBVSGains as RawPBVSGains,
     adaptive_gain as adaptive_gain,
     pbvs_command as pbvs_command,
+)
+from .adaptive import (
+    AdaptiveGains as AdaptiveGains,
+    AdaptiveSMC as AdaptiveSMC,
+    AdaptiveState as AdaptiveState,
+    RawAdaptiveGains as RawAdaptiveGains,
 )
 from ..names import LAWS as LAWS, SWITCHES as SWITCHES
 from .protocol import (

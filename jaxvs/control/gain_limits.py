@@ -23,6 +23,11 @@ where capped (else softplus), ``eps = eps_min(beta, lambda_) +
 softplus(r_eps)``. [`GainLimits.to_raw`][jaxvs.control.gain_limits.GainLimits.to_raw] inverts it for gains inside
 the set; [`GainLimits.project`][jaxvs.control.gain_limits.GainLimits.project] brings gains from outside (Table 1's
 explicit-law eps, say) just inside first.
+
+The adaptive law's [`AdaptiveGains`][jaxvs.control.adaptive.AdaptiveGains] go through the same
+maps: its fixed gains (beta_min = phi + beta0) as above, gamma and leak
+through softplus, and beta_max set just inside this set's ``beta_max`` (the
+most the adapted gain may reach); its sampled-data margin is the one at beta_max.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .lyapunov import discrete_margin, discrete_rho_max
+from .adaptive import AdaptiveGains, RawAdaptiveGains
 from .smc import AXES, BETA0_MIN, N_AXES, PAPER_SURFACE_SCALE, Gains, RawGains, softplus_inverse
 
 __all__ = ["GainLimits", "DISCRETE_LAWS"]
@@ -125,6 +131,11 @@ class GainLimits:
     def from_raw(self, raw: RawGains, phi, margin=0.0) -> Gains:
         """Gains inside the set from any real raw values (jit- and grad-safe).
         ``margin`` must be 0 (beta is bounded through beta0)."""
+        if isinstance(raw, RawAdaptiveGains):
+            g = self.from_raw(raw.gains, phi)
+            return AdaptiveGains(gains=g, gamma=jax.nn.softplus(raw.gamma), leak=jax.nn.softplus(raw.leak),
+                                 beta_max=jnp.broadcast_to(jnp.asarray(self.beta_max, g.beta0.dtype) * (1.0 - _INSIDE),
+                                                           g.beta0.shape))
         dtype = jnp.result_type(raw.lambda_)
         phi = jnp.broadcast_to(jnp.asarray(phi, dtype), jnp.shape(raw.lambda_))
         bmax = jnp.asarray(self.beta_max, dtype)
@@ -144,6 +155,9 @@ class GainLimits:
         """The nearest gains inside the set (per value: beta0 and lambda_
         clipped below their caps, eps raised to its floor, margin dropped);
         gains already inside come back unchanged but for a zero margin."""
+        if isinstance(gains, AdaptiveGains):
+            return AdaptiveGains(gains=self.project(gains.gains), gamma=np.asarray(gains.gamma, float),
+                                 leak=np.asarray(gains.leak, float), beta_max=np.asarray(self.beta_max) * (1.0 - _INSIDE))
         phi = np.asarray(gains.phi, float)
         bmax = np.asarray(self.beta_max)
         lo = self.beta0_min
@@ -160,6 +174,9 @@ class GainLimits:
 
     def contains(self, gains: Gains, tol: float = 1e-9) -> np.ndarray:
         """Per axis (5,): whether the gains satisfy every bound (to ``tol`` relative)."""
+        if isinstance(gains, AdaptiveGains):
+            top = np.asarray(gains.beta_max, float) <= np.asarray(self.beta_max) * (1 + tol)
+            return self.contains(gains.gains, tol) & top & (self.margin(gains) >= self.min_margin - tol if self.dt else True)
         g = jax.tree_util.tree_map(lambda x: np.asarray(x, float), gains)
         beta = g.phi + g.beta0 + g.margin
         ok = (beta >= (g.phi + g.beta0) * (1 - tol)) & (beta <= np.asarray(self.beta_max) * (1 + tol))
@@ -169,7 +186,12 @@ class GainLimits:
         return ok
 
     def margin(self, gains: Gains):
-        """The sampled-data margin of ``gains`` (5,) with this set's dt, law and latency."""
+        """The sampled-data margin of ``gains`` (5,) with this set's dt, law
+        and latency (adaptive gains: at beta_max, the least margin they reach)."""
+        if isinstance(gains, AdaptiveGains):
+            g = gains.gains
+            gains = Gains(lambda_=g.lambda_, beta0=g.beta0, eps=g.eps, phi=g.phi,
+                          margin=np.maximum(np.asarray(gains.beta_max, float) - np.asarray(g.phi, float) - np.asarray(g.beta0, float), 0.0))
         if self.dt is None:
             return np.full(N_AXES, np.nan)
         return np.asarray(discrete_margin(gains, self.dt, self.law, np.asarray(self.surface_scale), latency=self.latency,
@@ -178,6 +200,9 @@ class GainLimits:
     def to_raw(self, gains: Gains) -> RawGains:
         """The raw values that map to ``gains`` (inside the set; ValueError
         naming the bound otherwise: [`project`][jaxvs.control.gain_limits.GainLimits.project] first)."""
+        if isinstance(gains, AdaptiveGains):
+            return RawAdaptiveGains(gains=self.to_raw(gains.gains), gamma=np.asarray(softplus_inverse(np.asarray(gains.gamma, np.float64))),
+                                    leak=np.asarray(softplus_inverse(np.asarray(gains.leak, np.float64))))
         g = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), gains)
         if np.any(g.margin > 1e-12):
             raise ValueError("GainLimits.to_raw: gains with margin > 0 are outside the parametrization (beta = phi + beta0); "

@@ -22,6 +22,7 @@ import dataclasses
 from typing import Callable
 
 from ..names import CONTROLLERS
+from .adaptive import AdaptiveGains, AdaptiveSMC
 from .pbvs import PBVSConfig, PBVSGains
 from .protocol import PBVS, SMC, Controller, check_controller
 from .smc import Gains, SMCConfig
@@ -148,5 +149,12 @@ def _pbvs(**settings) -> PBVS:
     return PBVS(PBVSConfig(**settings))
 
 
-for _name, _factory, _params, _label in zip(CONTROLLERS, (_smc, _pbvs), (Gains, PBVSGains), ("Table 1", "ViSP adaptive")):
+def _adaptive_smc(dt: float = 1.0 / 30.0, **settings) -> AdaptiveSMC:
+    """The sliding-mode law with an adapted switching gain; settings: ``dt``
+    and [`SMCConfig`][jaxvs.control.smc.SMCConfig]'s fields (law "implicit" or "paper", switch, ...)."""
+    return AdaptiveSMC(SMCConfig(**settings), dt=dt)
+
+
+for _name, _factory, _params, _label in zip(CONTROLLERS, (_smc, _pbvs, _adaptive_smc), (Gains, PBVSGains, AdaptiveGains),
+                                            ("Table 1", "ViSP adaptive", "Table 1, adapted")):
     register_controller(_name, _factory, params=_params, initial_label=_label)  # jaxvs.names lists them
