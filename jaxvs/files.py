@@ -119,6 +119,9 @@ MAX_INT_DIGITS = 20
 #: Largest magnitude of a number read from JSON (float32 holds 3.4e38;
 #: products of gains must stay finite too).
 MAX_JSON_NUMBER = 1e15
+#: Largest gain magnitude a gains file may hold: products of gains and
+#: errors stay finite in float32 (a lambda of 1e300 would be inf).
+MAX_GAIN = 1e6
 
 
 def read_json(path, what: str):

@@ -142,13 +142,13 @@ def _time(name: str, value) -> float:
 def _load_params(params, controller, allow_unlimited: bool = False):
     """(gains, the controller object they are for, file metadata or None)
     from gains or a gains file: a file names its controller and settings
-    ([`jaxvs.io.gains_controller`][jaxvs.gains_file.gains_controller]); parameters alone name theirs by their
+    ([`jaxvs.io.gains_controller`][jaxvs.io.gains_controller]); parameters alone name theirs by their
     class ([`jaxvs.control.controller_for_params`][jaxvs.control.registry.controller_for_params]). Both resolve through
     the registry."""
     import jax
 
     from . import io
-    from .control import Gains, controller_for_params, make_controller
+    from .control import controller_for_params, make_controller
 
     meta = None
     if isinstance(params, (str, Path)):
@@ -157,7 +157,7 @@ def _load_params(params, controller, allow_unlimited: bool = False):
             name, settings = io.gains_controller(meta)
         except (FileNotFoundError, ValueError) as exc:
             raise ValueError(f"params: {exc}") from exc
-        if isinstance(gains, Gains) and "limits" not in meta and not allow_unlimited:
+        if io.command_bound(gains) is not None and "limits" not in meta and not allow_unlimited:
             raise ValueError(f"params: {params} carries no command limits (its 'limits'): nothing bounds what its gains "
                              f"command; tune it with jaxvs tune, or pass allow_unlimited=True")
     else:

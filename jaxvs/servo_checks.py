@@ -63,12 +63,13 @@ def trusted_limits(gains, config):
     ([`jaxvs.sim.task_limits.command_limits`][jaxvs.sim.task_limits.command_limits]), checked against
     the gains: a switching gain beta above them on any axis is refused (the
     robot could not execute the commands the Lyapunov condition is about)."""
-    from .control import Gains
+    from .io import command_bound
     from .sim.task_limits import command_limits
 
     limits = command_limits(config)
-    if isinstance(gains, Gains):
-        beta, beta_max = np.asarray(gains.beta, np.float64), np.asarray(limits.beta_max, np.float64)
+    beta = command_bound(gains)  # a sliding-mode law's switching gain (the adaptive law's beta_max)
+    if beta is not None:
+        beta_max = np.asarray(limits.beta_max, np.float64)
         over = beta > beta_max * (1.0 + 1e-9)
         if np.any(over):
             from .control import AXES

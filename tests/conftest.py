@@ -133,3 +133,22 @@ if _COMPILE_LOG:
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
     _current_test["id"] = item.nodeid  # before the test's fixtures (a module fixture's compiles count to its first test)
+
+
+@pytest.fixture
+def v1_gains(tmp_path):
+    """A function writing a copy of a jaxvs 0.1 (schema 1) gains file from
+    tests/golden/files into tmp_path, optionally changed by ``mutate(data)``:
+    the files 0.1 wrote, which keep loading."""
+    import json
+    from pathlib import Path
+
+    def make(name: str = "gains_v1_smc", mutate=None, to: str = "v1.json"):
+        data = json.loads((Path(__file__).parent / "golden" / "files" / f"{name}.json").read_text())
+        if mutate is not None:
+            mutate(data)
+        path = tmp_path / to
+        path.write_text(json.dumps(data, allow_nan=True))
+        return path
+
+    return make

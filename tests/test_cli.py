@@ -8,7 +8,7 @@ import pytest
 
 from jaxvs import cli, io
 from jaxvs.cli._common import sim_config_of
-from jaxvs.control import Gains, paper_gains
+from jaxvs.control import paper_gains
 
 
 def test_no_command_prints_help_and_exits_2(capsys):
@@ -78,61 +78,15 @@ def test_evaluate_accepts_a_gains_file_and_rejects_bad_ones(tmp_path, capsys):
     assert cli.main(["evaluate", "--params", str(tmp_path / "missing.json"), "--runs", "2"]) == 2
     assert "not found" in capsys.readouterr().err
     bad = json.loads(gains_file.read_text())
-    bad["gains"]["beta"] = [0.1] * 5  # below phi + beta0 = 0.23
+    bad["params"]["margin"] = [-0.1] * 5  # beta below phi + beta0 = 0.23
     (tmp_path / "bad.json").write_text(json.dumps(bad))
     assert cli.main(["evaluate", "--params", str(tmp_path / "bad.json"), "--runs", "2"]) == 2
-    assert "Lyapunov" in capsys.readouterr().err
+    assert "Gains.margin must be >= 0" in capsys.readouterr().err
 
 
 # `jaxvs reproduce` in full (tables, report, figures) runs in
 # notebooks/01_reproduce_paper.ipynb, which tests/test_docs.py executes; its
 # reproduce cell asserts what a test here did (one run of it, not two).
-
-
-# ---------------------------------------------------------------- gains files
-
-
-def test_gains_file_round_trip_is_exact(tmp_path):
-    g = Gains.create(lambda_=[1.1, 1.2, 1.3, 0.7, 0.9], beta0=[0.13, 0.12, 0.11, 0.3, 0.25], eps=[0.5, 0.4, 0.6, 0.38, 0.2], phi=0.1, margin=0.01)
-    path = io.save_gains(tmp_path / "g.json", g, switch="sat", law="implicit", metrics={"rms": [1.0] * 5})
-    back = io.load_gains(path)
-    for name in ("lambda_", "beta0", "eps", "phi", "margin"):
-        np.testing.assert_array_equal(np.asarray(getattr(back, name)), np.asarray(getattr(g, name)))
-    assert np.all(np.asarray(back.beta) >= np.asarray(back.phi) + np.asarray(back.beta0))
-
-
-@pytest.mark.parametrize(
-    "mutate, match",
-    [
-        (lambda d: d.update(schema="other"), "schema"),
-        (lambda d: d.update(schema_version=99), "schema_version"),
-        (lambda d: d.update(extra=1), "unknown keys"),
-        (lambda d: d.pop("gains"), "missing keys"),
-        (lambda d: d["gains"].update(beta0=[0.5] * 5), "Lyapunov|beta must equal"),
-        (lambda d: d["gains"].update(eps=[0.5, 0.5, 0.5, 0.38]), "5 finite numbers"),
-        (lambda d: d["gains"].update(lambda_=[-1.0] * 5), "lambda_"),
-        (lambda d: d.update(switch="relay"), "switch"),
-    ],
-)
-def test_malformed_gains_files_raise(tmp_path, mutate, match):
-    path = io.save_gains(tmp_path / "g.json", paper_gains("sat"))
-    data = json.loads(path.read_text())
-    mutate(data)
-    path.write_text(json.dumps(data))
-    with pytest.raises(ValueError, match=match):
-        io.load_gains(path)
-
-
-def test_nan_in_gains_file_and_failed_write_keep_previous_file(tmp_path):
-    path = io.save_gains(tmp_path / "g.json", paper_gains("sat"))
-    text = path.read_text()
-    (tmp_path / "nan.json").write_text(text.replace("0.13", "NaN", 1))
-    with pytest.raises(ValueError, match="non-finite"):
-        io.load_gains(tmp_path / "nan.json")
-    with pytest.raises(ValueError):
-        io.save_gains(path, paper_gains("sat"), metrics={"rms": float("nan")})  # JSON refuses NaN
-    assert path.read_text() == text  # the previous file is intact
-    assert not list(tmp_path.glob("*.tmp"))
 
 
 def test_cli_sim_config_follows_the_sensing_preset():

@@ -11,7 +11,7 @@ import pytest
 
 import jaxvs  # noqa: F401  (MUJOCO_GL before mujoco)
 from jaxvs import camera as cam
-from jaxvs import cli, geometry, io
+from jaxvs import cli, geometry, io, mount_file
 from jaxvs.robot import RV2AJ
 from jaxvs.robot.kinematics import link_frames
 from jaxvs.vision import Checkerboard, SceneRenderer
@@ -76,7 +76,7 @@ def test_hand_eye_recovers_a_known_mount(views, tmp_path, capsys):
     assert data["calibration"]["board_spread_mm"] < 1.0 and data["calibration"]["views"] == 12 and data["robot_name"] == "rv2aj_gantry"
     assert "mount error" in capsys.readouterr().out
     # The file loads back as the robot's mount.
-    assert np.allclose(io.load_mount(out), M)
+    assert np.allclose(mount_file.load_mount(out), M)
 
 
 def test_hand_eye_refuses_motions_about_one_axis_and_bad_joints(views):

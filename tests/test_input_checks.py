@@ -22,9 +22,9 @@ def test_json_caps_give_one_line_errors(tmp_path, capsys):
     io.save_gains(gains, C.paper_gains())
     good = json.loads(gains.read_text())
     cases = {
-        "digits": gains.read_text().replace('"schema_version": 1', '"schema_version": ' + "9" * 400),
+        "digits": gains.read_text().replace('"schema_version": 2', '"schema_version": ' + "9" * 400),
         "nested deeper": '{"notes": ' + "[" * 100_000 + "]" * 100_000 + "}",
-        "out of range": json.dumps(good).replace('"surface_scale": [', '"surface_scale": [1e999, ', 1),
+        "out of range": json.dumps(good).replace('"lambda_": [', '"lambda_": [1e999, ', 1),
     }
     for match, text in cases.items():
         gains.write_text(text)
@@ -38,35 +38,6 @@ def test_json_caps_give_one_line_errors(tmp_path, capsys):
         read_json(cfg, "tune config")
     cfg.write_text('{"seed": ' + "1" * 25 + "}")
     assert "digits" in _one_line_error(capsys, cli.main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t")]))
-
-
-@pytest.mark.parametrize("mutate, match", [
-    (lambda d: d.__setitem__("schema_version", True), "schema_version"),
-    (lambda d: d.__setitem__("surface_scale", [True] * 5), "surface_scale"),
-    (lambda d: d["gains"].__setitem__("lambda_", [1e300] * 5), "at most"),
-    (lambda d: d["gains"].__setitem__("eps", [True, 1, 1, 1, 1]), "gains.eps"),
-])
-def test_gains_file_values_are_checked(tmp_path, mutate, match):
-    path = tmp_path / "g.json"
-    io.save_gains(path, C.paper_gains())
-    data = json.loads(path.read_text())
-    mutate(data)
-    path.write_text(json.dumps(data))
-    with pytest.raises(ValueError, match=match):
-        io.load_gains(path)
-
-
-def test_surface_scale_of_a_gains_file_is_applied(tmp_path):
-    """eps is in surface units: a file written at scale 1 (SI surface) holds
-    eps / c, and loads back as the same boundary layer in the paper's units."""
-    g = C.paper_gains("sat")
-    c = np.asarray(C.PAPER_SURFACE_SCALE)
-    si = C.Gains(lambda_=g.lambda_, beta0=g.beta0, eps=np.asarray(g.eps) / c, phi=g.phi, margin=g.margin)
-    io.save_gains(tmp_path / "si.json", si, surface_scale=[1.0] * 5)
-    back = io.load_gains(tmp_path / "si.json")
-    np.testing.assert_allclose(np.asarray(back.eps), np.asarray(g.eps), rtol=1e-12)
-    io.save_gains(tmp_path / "paper.json", g)
-    np.testing.assert_array_equal(np.asarray(io.load_gains(tmp_path / "paper.json").eps), np.asarray(g.eps))  # exact
 
 
 def test_bad_flags_and_outputs_fail_before_any_compute(tmp_path, capsys):

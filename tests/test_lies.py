@@ -181,7 +181,7 @@ def test_fuzz_no_lie_is_tracked_with_motion_for_more_than_two_frames(servo, scri
         assert moved <= 2 * DT * np.linalg.norm(beta_max[:3]) + 1e-4, (name, moved)
 
 
-def test_settings_and_gains_a_robot_cannot_execute_are_refused(tmp_path):
+def test_settings_and_gains_a_robot_cannot_execute_are_refused(tmp_path, v1_gains):
     from jaxvs import io
     from jaxvs.control import Gains, VISP_ADAPTIVE
 
@@ -200,11 +200,11 @@ def test_settings_and_gains_a_robot_cannot_execute_are_refused(tmp_path):
     assert Servo(huge, target=POINTS, allow_unlimited=True).command_limits is None
     # A file that declares its own limits: they are checked, not trusted.
     lying = io.save_gains(tmp_path / "lying.json", Gains.create(lambda_=1e6, beta0=5e5, eps=0.5, phi=0.1),
-                          limits={"beta_max": [1e6] * 5, "source": {"robot_name": "rv2aj_gantry"}})
+                          limits={"u_max": [1e6] * 5, "source": {"robot_name": "rv2aj_gantry"}})
     with pytest.raises(ValueError, match="beta exceeds"):
         Servo(str(lying), target=POINTS)
     # Limits that name no robot (a text source, as tune --beta-max wrote before 0.2): no motion unless a robot is named.
-    old = io.save_gains(tmp_path / "old.json", g, limits={"beta_max": [0.3] * 5, "source": "TuneConfig.beta_max"})
+    old = v1_gains("gains_v1_smc", lambda d: d.update(limits={"beta_max": [0.3] * 5, "source": "TuneConfig.beta_max"}))
     with pytest.raises(ValueError, match="name no robot"):
         Servo(str(old), target=POINTS)
     from jaxvs.robot import RV2AJ

@@ -39,8 +39,8 @@ def test_any_raw_values_give_executable_gains_that_meet_both_conditions(tmp_path
     # exported values (not by the parametrization), is at least the one kept.
     m = np.asarray(C.discrete_margin(g, 1 / 30, law, latency=latency))
     assert np.all(m >= margin - 1e-9), m
-    record = {"beta_max": list(LIMITS.beta_max)}
-    path = io.save_gains(tmp_path_factory.mktemp("g") / "g.json", g, law=law, limits=record)
+    record = {"u_max": list(LIMITS.beta_max)}
+    path = io.save_gains(tmp_path_factory.mktemp("g") / "g.json", g, controller=C.make_controller("smc", law=law), limits=record)
     back = io.load_gains(path)
     np.testing.assert_array_equal(np.asarray(back.beta0), np.asarray(g.beta0))
 
@@ -212,17 +212,17 @@ def test_bad_tune_configs_name_the_field_and_export_nothing(tmp_path, capsys):
 
 def test_gains_file_beyond_its_beta_max_is_refused(tmp_path):
     g = C.paper_gains()
-    path = io.save_gains(tmp_path / "g.json", g, limits={"beta_max": list(LIMITS.beta_max)})
+    path = io.save_gains(tmp_path / "g.json", g, limits={"u_max": list(LIMITS.beta_max)})
     io.load_gains(path)
     data = json.loads(path.read_text())
-    data["limits"]["beta_max"][2] = 0.2  # below beta = 0.23 on z
+    data["limits"]["u_max"][2] = 0.2  # below beta = 0.23 on z
     (tmp_path / "bad.json").write_text(json.dumps(data))
-    with pytest.raises(ValueError, match=r"beta exceeds limits.beta_max on axes \['z'\]"):
+    with pytest.raises(ValueError, match=r"switching gain exceeds limits.u_max on axes \['z'\]"):
         io.load_gains(tmp_path / "bad.json")
-    data["limits"]["beta_max"] = [1, 2, -3, 4, 5]
+    data["limits"]["u_max"] = [1, 2, -3, 4, 5]
     (tmp_path / "bad.json").write_text(json.dumps(data))
     with pytest.raises(ValueError, match="5 positive finite"):
         io.load_gains(tmp_path / "bad.json")
-    with pytest.raises(ValueError, match="save_gains: beta exceeds"):
-        io.save_gains(tmp_path / "never.json", g, limits={"beta_max": [0.1] * 5})
+    with pytest.raises(ValueError, match="save_gains: the switching gain exceeds"):
+        io.save_gains(tmp_path / "never.json", g, limits={"u_max": [0.1] * 5})
     assert not (tmp_path / "never.json").exists()

@@ -257,7 +257,9 @@ def test_the_runtime_runs_the_paper_law_with_its_stop_condition_and_no_simulated
     from jaxvs import io
     from jaxvs.runtime import Servo
 
-    path = io.save_gains(tmp_path / "paper.json", paper_gains("sat"), switch="sat", law="paper")
+    from jaxvs.control import make_controller
+
+    path = io.save_gains(tmp_path / "paper.json", paper_gains("sat"), controller=make_controller("smc", law="paper"))
     servo = Servo(path, allow_unlimited=True)
     assert servo.config.controller.config.law == "paper" and servo.config.stop_band == actuator.STOP_BAND
     assert (servo.config.latency, servo.config.servo_time_constant, servo.config.acceleration_time) == (0, 0.0, 0.0)

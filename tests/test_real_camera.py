@@ -224,7 +224,7 @@ def rendered_run(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("servo")
     cmd = command_limits()  # the RV-2AJ's at HOME, as jaxvs tune records them
-    gains = io.save_gains(root / "table1.json", paper_gains("sat"), limits={"beta_max": list(cmd.beta_max), "source": cmd.as_dict()})
+    gains = io.save_gains(root / "table1.json", paper_gains("sat"), limits={"u_max": list(cmd.beta_max), "source": cmd.as_dict()})
     lens = dataclasses.replace(cam.paper_camera(pixel_pitch=cam.PAPER_PIXEL_PITCH * 2, width=320, height=240),
                                dist_coeffs=np.array([-0.25, 0.07, 0.0, 0.0, 0.0]))
     camera = io.save_camera(root / "cam320.json", lens)

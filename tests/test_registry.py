@@ -103,7 +103,7 @@ def test_a_registered_name_resolves_for_the_loop_the_tuner_and_the_runtime(regis
 def test_unknown_names_and_settings_are_refused_in_one_line(registered):
     from tuning import TuneConfig
 
-    with pytest.raises(ValueError, match="unknown controller 'pid'; registered: smc, pbvs, proportional-test"):
+    with pytest.raises(ValueError, match="unknown controller 'pid'; registered: smc, pbvs, adaptive-smc, proportional-test"):
         C.make_controller("pid")
     with pytest.raises(ValueError, match="unknown controller 'pid'"):
         sim.default_sim_config(controller="pid")

@@ -245,37 +245,13 @@ def test_json_files_with_a_key_twice_or_a_fractional_version_are_refused(tmp_pat
     path.write_text(text.replace('"switch": "sat"', '"switch": "sat", "switch": "sign"'))
     with pytest.raises(ValueError, match="'switch' appears twice"):
         io.load_gains(path)
-    path.write_text(text.replace('"schema_version": 1', '"schema_version": 1.0'))
-    with pytest.raises(ValueError, match="schema_version 1.0"):
+    path.write_text(text.replace('"schema_version": 2', '"schema_version": 2.0'))
+    with pytest.raises(ValueError, match="schema_version 2.0"):
         io.load_gains(path)
     cam_path = io.save_camera(tmp_path / "c.json", __import__("jaxvs").paper_camera())
     cam_path.write_text(cam_path.read_text().replace('"schema_version": 1', '"schema_version": 1.0'))
     with pytest.raises(ValueError, match="schema_version 1.0"):
         io.load_camera(cam_path)
-
-
-@pytest.mark.parametrize("limits, match", [
-    ({"beta_max": [1.0] * 5, "bogus": 1}, "unknown keys \\['bogus'\\]"),
-    ({"beta_max": [1.0] * 5, "source": 3}, "limits.source"),
-    ({"beta_max": [1.0] * 5, "source": {"robot_name": 7}}, "robot_name"),
-    ({"beta_max": [1.0] * 5, "discrete": "yes"}, "limits.discrete"),
-])
-def test_limits_records_are_checked(tmp_path, limits, match):
-    path = io.save_gains(tmp_path / "g.json", C.paper_gains())
-    data = json.loads(path.read_text())
-    data["limits"] = limits
-    path.write_text(json.dumps(data))
-    with pytest.raises(ValueError, match=match):
-        io.load_gains(path)
-
-
-def test_a_tiny_surface_scale_cannot_make_eps_infinite(tmp_path):
-    path = io.save_gains(tmp_path / "g.json", C.paper_gains("sat"))
-    data = json.loads(path.read_text())
-    data["surface_scale"] = [1e-300] * 5
-    path.write_text(json.dumps(data))
-    with pytest.raises(ValueError, match="surface_scale"):
-        io.load_gains(path)
 
 
 def test_evaluate_refuses_sizes_that_cannot_fit_before_making_them(capsys):

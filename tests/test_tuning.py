@@ -79,8 +79,8 @@ def test_exported_gains_satisfy_lyapunov_condition_for_any_raw(tmp_path_factory,
         g = C.Gains.from_raw(raw, phi=phi)
         g = C.Gains(**{k: np.asarray(getattr(g, k), np.float64) for k in ("lambda_", "beta0", "eps", "phi", "margin")})
     path = io.save_gains(tmp_path_factory.mktemp("g") / "g.json", g)
-    data = json.loads(path.read_text())["gains"]
-    assert all(b >= p + b0 for b, p, b0 in zip(data["beta"], data["phi"], data["beta0"]))
+    data = json.loads(path.read_text())
+    assert all(b >= p + b0 for b, p, b0 in zip(data["derived"]["beta"], data["params"]["phi"], data["params"]["beta0"]))
     back = io.load_gains(path)
     np.testing.assert_array_equal(np.asarray(back.beta0), np.asarray(g.beta0))
 
@@ -278,7 +278,7 @@ def test_pbvs_gains_tune_with_the_same_objective_and_export(tmp_path):
     back = io.load_gains(path)
     np.testing.assert_array_equal(np.asarray(back.lambda_0), np.asarray(g.lambda_0))
     data = json.loads(path.read_text())
-    data["gains"]["lambda_inf"][0] = data["gains"]["lambda_0"][0] + 1.0  # gain increasing with the error
+    data["params"]["lambda_inf"][0] = data["params"]["lambda_0"][0] + 1.0  # gain increasing with the error
     (tmp_path / "bad.json").write_text(json.dumps(data))
     with pytest.raises(ValueError, match="lambda_0"):
         io.load_gains(tmp_path / "bad.json")
@@ -304,14 +304,14 @@ def test_malformed_tune_configs_raise_clear_errors(tmp_path_factory, data):
         assert isinstance(cfg, TuneConfig)
 
 
-@given(st.sampled_from(["lambda_", "beta0", "eps", "phi", "margin", "beta", "schema", "schema_version", "axes", "switch", "law",
-                        "surface_scale", "extra"]), _json_values)
+@given(st.sampled_from(["lambda_", "beta0", "eps", "phi", "margin", "beta", "schema", "schema_version", "axes", "controller",
+                        "limits", "derived", "extra"]), _json_values)
 def test_malformed_gains_files_raise_value_errors(tmp_path_factory, key, value):
     path = tmp_path_factory.mktemp("g") / "g.json"
     io.save_gains(path, C.paper_gains())
     data = json.loads(path.read_text())
-    if key in data["gains"]:
-        data["gains"][key] = value
+    if key in data["params"]:
+        data["params"][key] = value
     else:
         data[key] = value
     path.write_text(json.dumps(data, allow_nan=True))

@@ -13,8 +13,8 @@ import numpy as np
 from jaxvs import control as C
 from jaxvs import sim
 from jaxvs.camera import PAPER_FRAME_RATE
-from jaxvs.files import read_json
-from jaxvs.io import MAX_GAIN, load_camera, read_camera_file
+from jaxvs.files import MAX_GAIN, read_json
+from jaxvs.io import load_camera, read_camera_file
 from jaxvs.names import ESTIMATOR_GRADIENTS, OBJECTIVES, SLIDING_MODE
 from jaxvs.sim import task_limits as task_limits_mod
 from jaxvs.sim.mismatch import NO_MISMATCH, REST_RAMP, TEST_MISMATCH, TRAIN_MISMATCH, Mismatch
@@ -257,7 +257,7 @@ class TuneConfig:
                 raise ValueError(f"TuneConfig.beta_max must be None or 5 positive finite numbers (x, y, z, A, B), got {bm!r}")
             if any(x > MAX_GAIN for x in bm):  # the gains file could not hold the gains tuned inside it
                 raise ValueError(f"TuneConfig.beta_max must be at most {MAX_GAIN:g} on every axis (what a gains file "
-                                 f"holds, jaxvs.io.MAX_GAIN), got {bm!r}")
+                                 f"holds, jaxvs.files.MAX_GAIN), got {bm!r}")
             object.__setattr__(self, "beta_max", tuple(float(x) for x in bm))
             if isinstance(self.tuned_controller().initial_params(), (C.Gains, C.AdaptiveGains)):
                 C.GainLimits(beta_max=self.beta_max).check(self.phi, name="TuneConfig.beta_max")

@@ -50,6 +50,18 @@ def make_dataset(n: int, seed: int, duration: float, dtype=np.float32, robot=Non
     return trajs, jax.random.split(k_noise, n)
 
 
+def resolve_tuned(config: "TuneConfig", controller=None):
+    """The controller object the tuner passes around: ``controller`` if
+    given, else None for a built-in law by name (whose parameter classes
+    `physical` maps, inside the config's gain limits), else the registered
+    controller ``config.controller`` names (a user's, registered in this
+    process: its own ``from_raw`` / ``to_raw``)."""
+    if controller is not None or isinstance(config.tuned_controller().initial_params(),
+                                            (C.Gains, C.AdaptiveGains, C.PBVSGains)):
+        return controller
+    return config.tuned_controller()
+
+
 def initial_gains(config: "TuneConfig", controller=None):
     """Where tuning starts: the tuned controller's ``initial_params()``
     (Table 1 for SMC, ViSP's adaptive gain for PBVS), or ``controller``'s."""
@@ -265,6 +277,7 @@ def make_problem(config: TuneConfig, initial=None, *, controller=None, robot=Non
     normalization (one forward pass of the start on the training set;
     ``normalize=False`` leaves it to [`TuningProblem.normalize`][tuning.TuningProblem.normalize])."""
     dtype = np.float64 if config.float64 else np.float32
+    controller = resolve_tuned(config, controller)
     sim_config = sim_config_for(config, dtype, controller, robot)
     limits, cmd = gain_limits(config, controller, robot)
     initial = initial_gains(config, controller) if initial is None else initial

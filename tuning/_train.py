@@ -18,7 +18,7 @@ from jaxvs.sim.mismatch import NO_MISMATCH
 from ._objective import objective
 
 from ._config import TuneConfig
-from ._data import fault_capacity, make_problem, sim_config_for
+from ._data import fault_capacity, make_problem, resolve_tuned, sim_config_for
 
 __all__ = ["make_train_step", "TrainStep", "optimizer_for", "hyper_of", "train_step_for", "CompiledStep", "minibatch_like",
            "compile_in_background"]
@@ -34,6 +34,7 @@ def make_train_step(config: TuneConfig, initial: C.Gains | None = None, *, optim
     ``train_step.subset``). ``optimizer`` (an ``optax.GradientTransformation``)
     replaces the config's Adam; ``run_objective`` the weighted objective
     (see [`tune`][tuning.tune]). Call inside ``jax.enable_x64(config.float64)``."""
+    controller = resolve_tuned(config, controller)
     if problem is None:
         problem = make_problem(config, initial, controller=controller, robot=robot, run_objective=run_objective)
     train, train_keys, faults = problem.sets["train"]

@@ -18,7 +18,7 @@ from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
 
 from ._checkpoint import checkpoint_identity, load_checkpoint, save_checkpoint
 from ._config import TuneConfig
-from ._data import concrete_gains, make_problem, take_runs
+from ._data import concrete_gains, make_problem, resolve_tuned, take_runs
 from ._objective import TERMS, physical
 from ._train import CompiledStep, compile_in_background, make_train_step, minibatch_like, optimizer_for, train_step_for
 
@@ -167,6 +167,7 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
     callbacks = _check_hooks(optimizer, run_objective, callbacks)
     if controller is not None:
         C.check_controller(controller)
+    controller = resolve_tuned(config, controller)
     mesh = None if config.devices is None else batch_mesh(config.devices)  # fails before any compile
     ctx = jax.enable_x64(True) if config.float64 else jax.enable_x64(False)
     with ctx:

@@ -123,7 +123,7 @@ def runs_arg(text):
 
 def gains_of(args):
     """(gains, controller name, its settings, where they come from) of
-    ``--params`` (the file's controller, [`jaxvs.io.gains_controller`][jaxvs.gains_file.gains_controller])
+    ``--params`` (the file's controller, [`jaxvs.io.gains_controller`][jaxvs.io.gains_controller])
     or Table 1 for ``--switch``."""
     from .. import io
 

@@ -47,7 +47,7 @@ def cmd_calibrate(args) -> int:
 def _hand_eye(args, board, named) -> int:
     import numpy as np
 
-    from .. import io
+    from .. import mount_file
     from ..robot.description import RV2AJ
     from ..vision.handeye import calibrate_hand_eye
 
@@ -63,7 +63,7 @@ def _hand_eye(args, board, named) -> int:
         text = str(exc)
         raise CLIError(f"--{text}" if text.startswith(("joints", "images")) else text) from exc
     err = result.mount_error(RV2AJ)
-    io.save_mount(args.out, result.flange_camera, robot_name=RV2AJ.name, mount_error=err,
+    mount_file.save_mount(args.out, result.flange_camera, robot_name=RV2AJ.name, mount_error=err,
                   calibration={**result.report(), "images": str(args.images)},
                   notes=f"jaxvs calibrate --hand-eye --board {board.spec()}")
     print(f"{len(result.views)} of {len(named)} views ({result.method}): the board's pose in the base spreads "

@@ -76,7 +76,7 @@ def beta_max_arg(text: str) -> list:
         values = [float(v) for v in text.split(",")]
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be 5 comma-separated numbers (x, y, z, A, B), got {text!r}") from None
-    from ..io import MAX_GAIN
+    from ..files import MAX_GAIN
 
     if len(values) != 5 or not all(math.isfinite(v) and 0 < v <= MAX_GAIN for v in values):
         raise argparse.ArgumentTypeError(f"must be 5 positive numbers up to {MAX_GAIN:g} (what a gains file holds; m/s on "
@@ -305,7 +305,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     margin = None if limits is None or limits.dt is None else limits.margin(result.gains).tolist()
     limits_record = None
     if limits is not None:
-        limits_record = {"beta_max": list(limits.beta_max),
+        limits_record = {"u_max": list(limits.beta_max),
                          "source": ({"given": "TuneConfig.beta_max", "robot_name": problem.sim_config.robot.name}
                                     if result.command_limits is None else result.command_limits.as_dict()),
                          "discrete": dict({k: v for k, v in limits.as_dict().items() if k != "beta_max"}, margin=margin,
@@ -320,7 +320,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
         from jaxvs.identify import IdentifiedModel
 
         metrics["model"] = {"file": str(config.model), **IdentifiedModel.load(config.model).as_dict()}
-    gains_path = io.save_gains(out / "tuned_gains.json", result.gains, switch=config.switch, law=config.law,
+    gains_path = io.save_gains(out / "tuned_gains.json", result.gains, controller=problem.sim_config.controller,
                                metrics=jsonable(metrics), config_hash=config_hash(config), limits=jsonable(limits_record),
                                normalization=result.normalization,
                                notes=f"jaxvs tune, {result.steps_run} steps, seed {config.seed}"

@@ -14,6 +14,8 @@ A controller is a hashable object (a frozen dataclass: it is static under
   B) for the estimated error e (5,) [m | rad], the estimated target motion
   (5,), last frame's estimate of e-dot (5,) and of e-ddot (5,);
 * ``initial_params()``: a parameter pytree to start from (and to tune from);
+* optionally ``settings()``: the keyword arguments its registered factory
+  rebuilds it from (what a gains file stores; default: a dataclass's fields);
 * ``to_raw(params)`` / ``from_raw(raw, *, phi)``: the unconstrained
   parameters a gradient tuner moves and the map back, valid for any real raw
   values (``phi`` is the target-motion bound the tuner was given; laws
@@ -225,6 +227,10 @@ class SMC:
         return state, smc_command(params, self.config, e, target_velocity, relative_velocity=relative_velocity,
                                   target_acceleration=target_acceleration)
 
+    def settings(self) -> dict:
+        """The registry factory's settings that rebuild this law (`SMCConfig`'s fields)."""
+        return dataclasses.asdict(self.config)
+
     def initial_params(self) -> Gains:
         return paper_gains(self.config.switch if self.config.switch in ("sign", "sat") else "sat")
 
@@ -265,6 +271,10 @@ class PBVS:
         _check_params(self, params, PBVSGains)
         return state, pbvs_command(params, self.config, e, target_velocity, relative_velocity=relative_velocity,
                                    target_acceleration=target_acceleration)
+
+    def settings(self) -> dict:
+        """The registry factory's settings that rebuild this law (`PBVSConfig`'s fields)."""
+        return dataclasses.asdict(self.config)
 
     def initial_params(self) -> PBVSGains:
         return VISP_ADAPTIVE

@@ -1,5 +1,5 @@
-"""Gains files: versioned JSON a robot program reads (physical values only),
-re-exported by [`jaxvs.io`][jaxvs.io].
+"""Schema 1 of the gains file (jaxvs 0.1), read only: such files keep
+loading, with their meaning, through [`jaxvs.gains_file.load_gains`][jaxvs.io.load_gains].
 
 Schema ``jaxvs.gains`` version 1::
 
@@ -14,126 +14,36 @@ Schema ``jaxvs.gains`` version 1::
                the command limits beta was tuned inside, and where they came from),
      "normalization": {...} (optional: the objective terms at Table 1)}
 
-A classical-PBVS gains file (``"controller": "pbvs"``) has instead
+A classical-PBVS file (``"controller": "pbvs"``) has instead
 ``"gains": {"lambda_0": [5], "lambda_inf": [5], "lambda_slope": [5]}`` and
-no switch, law or surface scale. Files name their controller; a file without
-``controller`` (written before it was recorded) is an SMC file.
-
-Reading rejects unknown keys, a wrong schema or version, non-finite,
-non-positive or out-of-range gains (above ``MAX_GAIN``), booleans where
-numbers belong, files over the JSON caps of ``jaxvs.files.read_json``,
-any file where beta < phi + beta0 on some axis, and a file whose beta
-exceeds its own ``limits.beta_max`` (gains the robot cannot execute). ``eps`` is read in the
-file's ``surface_scale`` and converted to the paper's.
-Writes are atomic (temp file + rename): an interrupted write leaves the
-previous file intact.
+no switch, law or surface scale; a file without ``controller`` is an SMC
+file. ``eps`` is in the file's ``surface_scale`` (surface units).
 """
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .files import atomic_write_json, read_json
 from .control import AXES, LAWS, PAPER_SURFACE_SCALE, SWITCHES, Gains, PBVSGains
+from .files import MAX_GAIN
 
-__all__ = ["SCHEMA", "SCHEMA_VERSION", "save_gains", "load_gains", "read_gains_file", "gains_controller", "UNITS", "tuned_robot",
-           "MAX_GAIN"]
+__all__ = ["read_v1", "load_v1", "v1_controller"]
 
 SCHEMA = "jaxvs.gains"
-SCHEMA_VERSION = 1
-UNITS = {
-    "lambda_": "1/s",
-    "beta0": "m/s (x, y, z) | rad/s (A, B)",
-    "phi": "m/s (x, y, z) | rad/s (A, B)",
-    "margin": "m/s (x, y, z) | rad/s (A, B)",
-    "beta": "m/s (x, y, z) | rad/s (A, B)",
-    "eps": "surface units: cm/s (x, y, z) | deg/s (A, B) with the paper's surface scale",
-}
 _REQUIRED = {"schema", "schema_version", "jaxvs_version", "axes", "gains", "units", "surface_scale", "switch", "law"}
 _OPTIONAL = {"metrics", "config_hash", "notes", "controller", "limits", "normalization"}
 _GAIN_KEYS = ("lambda_", "beta0", "eps", "phi", "margin", "beta")
 _PBVS_REQUIRED = {"schema", "schema_version", "jaxvs_version", "axes", "gains", "units", "controller"}
 _PBVS_GAIN_KEYS = ("lambda_0", "lambda_inf", "lambda_slope")
-PBVS_UNITS = {k: "1/s" for k in _PBVS_GAIN_KEYS}
 
 
-def save_gains(path, gains: Gains, *, switch: str = "sat", law: str = "implicit",
-               surface_scale=PAPER_SURFACE_SCALE, metrics: dict | None = None,
-               config_hash: str | None = None, notes: str | None = None, limits: dict | None = None,
-               normalization: dict | None = None) -> Path:
-    """Write ``gains`` to a gains file, atomically (a robot program reads it).
-
-    Args:
-        path: the file to write (JSON).
-        gains: one gains set with (5,) leaves, physical values:
-            [`Gains`][jaxvs.control.smc.Gains] or [`PBVSGains`][jaxvs.control.pbvs.PBVSGains].
-        switch: the SMC switch (SMC gains only).
-        law: the SMC law (SMC gains only).
-        surface_scale: the surface scale c eps is in (SMC gains only).
-        metrics: what the gains scored (stored as given).
-        config_hash: the tuning config's hash.
-        notes: free text.
-        limits: the command limits the gains were tuned inside
-            (``{"beta_max": [5], "source": ..., "discrete": ...}``).
-        normalization: the objective terms' Table-1 values.
-
-    Returns:
-        The path written.
-
-    Raises:
-        ValueError: not one gains set, a non-finite or implausible gain, or
-            beta above ``limits``.
-    """
-    if isinstance(gains, PBVSGains):
-        payload = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "jaxvs_version": __version__,
-                   "controller": "pbvs", "axes": list(AXES),
-                   "gains": {k: [float(v) for v in np.asarray(getattr(gains, k), float)] for k in _PBVS_GAIN_KEYS},
-                   "units": PBVS_UNITS}
-        for key, value in (("metrics", metrics), ("config_hash", config_hash), ("notes", notes)):
-            if value is not None:
-                payload[key] = value
-        return atomic_write_json(path, payload)
-    if not isinstance(gains, Gains):
-        raise ValueError(f"gains must be Gains or PBVSGains, got {type(gains).__name__}")
-    if any(np.shape(getattr(gains, k)) != (len(AXES),) for k in ("lambda_", "beta0", "eps", "phi", "margin")):
-        raise ValueError(f"gains must be one gains set with (5,) leaves, got shapes "
-                         f"{[np.shape(getattr(gains, k)) for k in ('lambda_', 'beta0', 'eps', 'phi', 'margin')]}")
-    if switch not in SWITCHES:
-        raise ValueError(f"unknown switch {switch!r}; choose one of {SWITCHES}")
-    if law not in LAWS:
-        raise ValueError(f"unknown law {law!r}; choose one of {LAWS}")
-    g = gains.as_dict()
-    if limits is not None:
-        problem = _limits_problem(limits, np.asarray(g["beta"], float))
-        if problem:
-            raise ValueError(f"save_gains: {problem}")
-    payload = {
-        "schema": SCHEMA,
-        "schema_version": SCHEMA_VERSION,
-        "jaxvs_version": __version__,
-        "controller": "smc",
-        "axes": list(AXES),
-        "gains": {k: [float(v) for v in g[k]] for k in _GAIN_KEYS},
-        "units": UNITS,
-        "surface_scale": [float(v) for v in surface_scale],
-        "switch": switch,
-        "law": law,
-    }
-    if metrics is not None:
-        payload["metrics"] = metrics
-    if config_hash is not None:
-        payload["config_hash"] = config_hash
-    if notes is not None:
-        payload["notes"] = notes
-    if limits is not None:
-        payload["limits"] = limits
-    if normalization is not None:
-        payload["normalization"] = normalization
-    return atomic_write_json(path, payload)
+def v1_controller(data: dict) -> tuple[str, dict]:
+    """(name, settings) of a schema-1 file: ``"smc"`` (also by leaving
+    ``controller`` out) with its ``law`` and ``switch``, or ``"pbvs"``."""
+    name = data.get("controller", "smc")
+    return name, ({"law": data["law"], "switch": data["switch"]} if name == "smc" else {})
 
 
 #: The keys of a gains file's ``limits`` record.
@@ -172,30 +82,8 @@ def _fail(path, message):
     raise ValueError(f"invalid gains file {path}: {message}")
 
 
-def tuned_robot(data: dict) -> str | None:
-    """The name of the robot a gains file's command limits were computed for
-    (``limits.source.robot_name``), or None (no limits, or limits given by hand)."""
-    limits = data.get("limits")
-    source = limits.get("source") if isinstance(limits, dict) else None
-    return source.get("robot_name") if isinstance(source, dict) else None
-
-
-def gains_controller(data: dict) -> tuple[str, dict]:
-    """(name, settings) of the controller a gains file (its validated dict,
-    [`read_gains_file`][jaxvs.gains_file.read_gains_file]) was tuned for:
-    [`jaxvs.control.make_controller`][jaxvs.control.registry.make_controller]``(name, **settings)``
-    builds it. A schema-1 file names ``"smc"`` (also by leaving
-    ``controller`` out) with its ``law`` and ``switch``, or ``"pbvs"``."""
-    name = data.get("controller", "smc")
-    return name, ({"law": data["law"], "switch": data["switch"]} if name == "smc" else {})
-
-
-def read_gains_file(path) -> dict:
-    """Parse and validate a gains file; returns the JSON dict."""
-    path = Path(path)
-    data = read_json(path, "gains file")
-    if not isinstance(data, dict):
-        _fail(path, "top level must be an object")
+def read_v1(path, data: dict) -> dict:
+    """Validate a schema-1 file's parsed ``data`` (read from ``path``); returns it."""
     unknown = set(data) - _REQUIRED - _OPTIONAL
     if unknown:
         _fail(path, f"unknown keys {sorted(unknown)}")
@@ -235,15 +123,10 @@ def read_gains_file(path) -> dict:
 def _check_header(path, data):
     if data["schema"] != SCHEMA:
         _fail(path, f"schema must be {SCHEMA!r}, got {data['schema']!r}")
-    if type(data["schema_version"]) is not int or data["schema_version"] != SCHEMA_VERSION:
-        _fail(path, f"schema_version {data['schema_version']!r} is not supported (this jaxvs reads {SCHEMA_VERSION})")
     if data["axes"] != list(AXES):
         _fail(path, f"axes must be {list(AXES)}, got {data['axes']!r}")
 
 
-#: Largest gain magnitude a file may hold: products of gains and errors stay
-#: finite in float32 (a lambda of 1e300 would be inf).
-MAX_GAIN = 1e6
 
 
 def _gain_lists(path, gains, keys):
@@ -274,26 +157,10 @@ def _check_pbvs(path, data):
     return data
 
 
-def load_gains(path) -> Gains | PBVSGains:
-    """The gains stored in a gains file (exact values).
-
-    The boundary layer eps is converted from the file's ``surface_scale`` to
-    the paper's (``PAPER_SURFACE_SCALE``, the built-in loop's):
-    eps_paper = eps_file * c_paper / c_file.
-
-    Args:
-        path: a file written by [`save_gains`][jaxvs.gains_file.save_gains] (or ``jaxvs tune``).
-
-    Returns:
-        [`Gains`][jaxvs.control.smc.Gains], or [`PBVSGains`][jaxvs.control.pbvs.PBVSGains]
-            for a PBVS file.
-
-    Raises:
-        FileNotFoundError: no file at ``path``.
-        ValueError: not a gains file, another schema version, or an
-            implausible value (the message names the file and the field).
-    """
-    data = read_gains_file(path)
+def load_v1(path, data: dict) -> Gains | PBVSGains:
+    """The gains of a validated schema-1 file (exact values): eps converted
+    from the file's ``surface_scale`` to the paper's (``PAPER_SURFACE_SCALE``,
+    the built-in loop's), eps_paper = eps_file * c_paper / c_file."""
     g = data["gains"]
     if data.get("controller", "smc") == "pbvs":
         return PBVSGains(**{k: np.asarray(g[k], dtype=float) for k in _PBVS_GAIN_KEYS})
