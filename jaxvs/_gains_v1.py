@@ -29,7 +29,7 @@ import numpy as np
 from .control import AXES, LAWS, PAPER_SURFACE_SCALE, SWITCHES, Gains, PBVSGains
 from .files import MAX_GAIN
 
-__all__ = ["read_v1", "load_v1", "v1_controller"]
+__all__ = ["read_v1", "load_v1", "v1_controller", "limits_problem"]
 
 SCHEMA = "jaxvs.gains"
 _REQUIRED = {"schema", "schema_version", "jaxvs_version", "axes", "gains", "units", "surface_scale", "switch", "law"}
@@ -46,35 +46,36 @@ def v1_controller(data: dict) -> tuple[str, dict]:
     return name, ({"law": data["law"], "switch": data["switch"]} if name == "smc" else {})
 
 
-#: The keys of a gains file's ``limits`` record.
-_LIMITS_KEYS = {"beta_max", "source", "discrete"}
-
-
-def _limits_problem(limits, beta) -> str | None:
-    """What is wrong with a limits record for gains with switching gain
-    ``beta`` (beta_max: 5 positive finite numbers, beta <= beta_max; source:
-    a text or an object, with ``robot_name`` a text if present; discrete:
-    an object), or None."""
-    if not isinstance(limits, dict) or "beta_max" not in limits:
-        return "limits must be an object with beta_max (5 numbers, m/s and rad/s)"
-    unknown = set(limits) - _LIMITS_KEYS
+def limits_problem(limits, bound, key: str = "beta_max", text_source: bool = True) -> str | None:
+    """What is wrong with a gains file's limits record for a law whose
+    command is bounded by ``bound`` (5,) (None: not checked), or None. The
+    record holds ``key`` (5 positive finite numbers, bound <= them: schema
+    1's ``beta_max``, schema 2's ``u_max``), ``source`` (an object with
+    ``robot_name`` a text if present; schema 1 also a text) and
+    ``discrete`` (an object)."""
+    keys = {key, "source", "discrete"}
+    if not isinstance(limits, dict) or key not in limits:
+        return f"limits must be an object with {key} (5 numbers, m/s and rad/s)"
+    unknown = set(limits) - keys
     if unknown:
-        return f"limits has unknown keys {sorted(unknown)} (it holds {sorted(_LIMITS_KEYS)})"
+        return f"limits has unknown keys {sorted(unknown)} (it holds {sorted(keys)})"
     source = limits.get("source")
-    if source is not None and not isinstance(source, (str, dict)):
-        return f"limits.source must be a text or an object, got {type(source).__name__}"
+    if source is not None and not isinstance(source, (str, dict) if text_source else dict):
+        return f"limits.source must be {'a text or ' if text_source else ''}an object, got {type(source).__name__}"
     if isinstance(source, dict) and "robot_name" in source and not isinstance(source["robot_name"], str):
         return f"limits.source.robot_name must be a text, got {source['robot_name']!r}"
     if limits.get("discrete") is not None and not isinstance(limits["discrete"], dict):
         return f"limits.discrete must be an object, got {type(limits['discrete']).__name__}"
-    bm = limits["beta_max"]
-    if not (isinstance(bm, list) and len(bm) == 5
-            and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in bm)):
-        return f"limits.beta_max must be 5 positive finite numbers, got {bm!r}"
-    over = beta > np.asarray(bm, float) * (1 + 1e-9)
-    if np.any(over):
-        return (f"beta exceeds limits.beta_max on axes {[AXES[i] for i in np.flatnonzero(over)]} "
-                f"(beta {np.round(beta, 4).tolist()}, beta_max {np.round(bm, 4).tolist()}): the robot or camera cannot execute it")
+    top = limits[key]
+    if not (isinstance(top, list) and len(top) == 5
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in top)):
+        return f"limits.{key} must be 5 positive finite numbers, got {top!r}"
+    if bound is not None:
+        over = bound > np.asarray(top, float) * (1 + 1e-9)
+        if np.any(over):
+            what = "beta" if key == "beta_max" else "the switching gain"
+            return (f"{what} exceeds limits.{key} on axes {[AXES[i] for i in np.flatnonzero(over)]} "
+                    f"(beta {np.round(bound, 4).tolist()}, {key} {np.round(top, 4).tolist()}): the robot or camera cannot execute it")
     return None
 
 
@@ -114,7 +115,7 @@ def read_v1(path, data: dict) -> dict:
     if not np.allclose(beta, phi + beta0 + np.asarray(gains["margin"], float), rtol=1e-12, atol=1e-15):
         _fail(path, "beta must equal phi + beta0 + margin")
     if "limits" in data:
-        problem = _limits_problem(data["limits"], beta)
+        problem = limits_problem(data["limits"], beta)
         if problem:
             _fail(path, problem)
     return data

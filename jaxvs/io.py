@@ -50,7 +50,7 @@ import jax
 import numpy as np
 
 from . import __version__
-from ._gains_v1 import load_v1, read_v1, v1_controller
+from ._gains_v1 import limits_problem, load_v1, read_v1, v1_controller
 from .control import AXES, PAPER_SURFACE_SCALE, AdaptiveGains, Gains
 from .files import MAX_GAIN, atomic_write_json, read_json
 
@@ -70,7 +70,6 @@ UNITS = {"lambda_": "1/s", "beta0": _SPEED, "eps": _SPEED + " (the boundary laye
          "lambda_slope": "1/s"}
 _REQUIRED = {"schema", "schema_version", "jaxvs_version", "controller", "axes", "params", "units"}
 _OPTIONAL = {"derived", "limits", "loop", "metrics", "normalization", "config_hash", "notes"}
-_LIMITS_KEYS = {"u_max", "source", "discrete"}
 
 
 def _fail(path, message):
@@ -136,28 +135,7 @@ def command_bound(params):
 
 
 def _limits_problem(limits, bound) -> str | None:
-    if not isinstance(limits, dict) or "u_max" not in limits:
-        return "limits must be an object with u_max (5 numbers, m/s and rad/s)"
-    unknown = set(limits) - _LIMITS_KEYS
-    if unknown:
-        return f"limits has unknown keys {sorted(unknown)} (it holds {sorted(_LIMITS_KEYS)})"
-    source = limits.get("source")
-    if source is not None and not isinstance(source, dict):
-        return f"limits.source must be an object, got {type(source).__name__}"
-    if isinstance(source, dict) and "robot_name" in source and not isinstance(source["robot_name"], str):
-        return f"limits.source.robot_name must be a text, got {source['robot_name']!r}"
-    if limits.get("discrete") is not None and not isinstance(limits["discrete"], dict):
-        return f"limits.discrete must be an object, got {type(limits['discrete']).__name__}"
-    u = limits["u_max"]
-    if not (isinstance(u, list) and len(u) == 5
-            and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in u)):
-        return f"limits.u_max must be 5 positive finite numbers, got {u!r}"
-    if bound is not None:
-        over = bound > np.asarray(u, float) * (1 + 1e-9)
-        if np.any(over):
-            return (f"the switching gain exceeds limits.u_max on axes {[AXES[i] for i in np.flatnonzero(over)]} "
-                    f"(beta {np.round(bound, 4).tolist()}, u_max {np.round(u, 4).tolist()}): the robot or camera cannot execute it")
-    return None
+    return limits_problem(limits, bound, key="u_max", text_source=False)
 
 
 def _resolve(controller, params):

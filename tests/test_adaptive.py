@@ -3,8 +3,6 @@ against a NumPy recomputation, the premises of its Lyapunov argument on
 closed-loop traces (beta_min <= beta <= beta_max every frame, frozen where
 the command does not run), and what the adaptation buys on Exp. II."""
 
-import dataclasses
-
 import jax
 import numpy as np
 import pytest

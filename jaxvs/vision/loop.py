@@ -87,7 +87,6 @@ def rollout_rendered(params, config: SimConfig, trajectory: Trajectory, key, *,
     target: a printed target ([`jaxvs.vision.ArucoTarget`][jaxvs.vision.targets.ArucoTarget]) instead of
     the colour discs: rendered as a texture and found by its own detector;
     its points must be the config's markers (an occlusion then hides it whole)."""
-    import jax
     import jax.numpy as jnp
 
     world = np.asarray(trajectory.world_poses)
@@ -177,8 +176,6 @@ def compiled_frame_step():
 @functools.lru_cache(maxsize=1)
 def _jitted():
     """The loop's jitted frame step and cold start, shared by every run (one compile per config and shape)."""
-    import jax
-
     return jax.jit(closed_loop.step_from_pixels), jax.jit(closed_loop.init_from_pixels)
 
 
