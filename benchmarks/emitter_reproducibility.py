@@ -13,7 +13,6 @@ time. Writes ``benchmarks/results/emitter_reproducibility.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -22,6 +21,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from jaxvs.io import load_gains
 
 from ._common import RESULTS, machine_info, write_json
 
@@ -35,7 +36,7 @@ def tune(flags: str, out: Path, config: str | None) -> tuple[dict, float]:
         cmd += ["--config", config]
     t0 = time.perf_counter()
     subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
-    gains = json.loads((out / "tuned_gains.json").read_text())["gains"]
+    gains = load_gains(out / "tuned_gains.json").as_dict()  # eps in the law's surface units, as the API gives it
     return gains, time.perf_counter() - t0
 
 
