@@ -373,3 +373,21 @@ def test_one_diverged_run_moves_the_bounded_objective_by_at_most_its_bound():
         # Ordinary runs (x ~ 1 Table-1 mean) count nearly as they are, and never more.
         x = np.asarray(saturate(terms["before"], norm)) / norm
         assert np.all(x <= terms["before"] / norm + 1e-12) and np.all(x[:, :5] >= 0.5 * terms["before"][:, :5] / norm[:5])
+
+
+def test_the_cvar_objective_is_the_mean_of_the_worst_runs_and_its_gradient_reaches_only_them(capsys):
+    from tuning._objective import tail_mean
+
+    x = np.random.default_rng(0).normal(size=(3, 37))
+    for q in (0.1, 0.25, 1.0):
+        k = int(np.ceil(q * 37))
+        np.testing.assert_allclose(np.asarray(tail_mean(jnp.asarray(x), q)), np.sort(x, -1)[:, -k:].mean(-1), rtol=1e-6)
+    np.testing.assert_allclose(float(tail_mean(jnp.asarray(x[0]), None)), x[0].mean(), rtol=1e-6)
+    grad = np.asarray(jax.grad(lambda v: tail_mean(v, 0.25))(jnp.asarray(x[0])))
+    expected = np.zeros(37)
+    expected[np.argsort(x[0])[-10:]] = 1 / 10
+    np.testing.assert_allclose(grad, expected, atol=1e-7)
+    with pytest.raises(ValueError, match="TuneConfig.cvar must be None or a fraction in"):
+        TuneConfig(cvar=1.5)
+    assert cli.main(["tune", "--cvar", "0", "--check", "--out", "unused"]) == 2
+    assert "TuneConfig.cvar" in capsys.readouterr().err

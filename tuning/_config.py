@@ -148,6 +148,7 @@ class TuneConfig:
     gradient: str = "straight-through"
     camera: str | None = None
     objective: str = "bounded"
+    cvar: float | None = None
     final_rest: float | None = None
     model: str | None = None
 
@@ -223,6 +224,9 @@ class TuneConfig:
                 raise ValueError(f"TuneConfig.{name} must be true or false, got {getattr(self, name)!r}")
         if self.objective not in OBJECTIVES:
             raise ValueError(f"TuneConfig.objective must be one of {OBJECTIVES}, got {self.objective!r}")
+        if self.cvar is not None and (isinstance(self.cvar, bool) or not isinstance(self.cvar, (int, float))
+                                      or not np.isfinite(self.cvar) or not 0 < self.cvar <= 1):
+            raise ValueError(f"TuneConfig.cvar must be None or a fraction in (0, 1] of the runs, got {self.cvar!r}")
         if self.gradient not in ESTIMATOR_GRADIENTS:
             raise ValueError(f"TuneConfig.gradient must be one of {ESTIMATOR_GRADIENTS}, got {self.gradient!r}")
         if self.camera is not None:

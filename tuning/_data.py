@@ -16,7 +16,7 @@ from jaxvs.sim import scenarios as S
 from jaxvs.sim.posture import DESIRED_POSE
 from jaxvs.sim.mismatch import NO_MISMATCH, PEAK_SPEED, Mismatch, come_to_rest, frames_needed, speed_up
 
-from ._objective import NORM_FLOOR, objective_jit, physical, run_outcomes_jit, saturate, weighted
+from ._objective import NORM_FLOOR, objective_jit, physical, run_outcomes_jit, saturate, tail_mean, weighted
 
 from ._config import TuneConfig, rest_frames
 
@@ -214,11 +214,15 @@ class TuningProblem:
         return self.losses_of(self.run_terms(raw, name))
 
     def loss(self, raw, name: str = "val") -> float:
-        """The objective of raw gains on run set ``name`` ("val" for validation)."""
+        """The objective of raw gains on run set ``name`` ("val" for validation):
+        the mean over its runs, or with ``config.cvar`` the mean of the worst
+        fraction (what training minimizes, so validation selects on it)."""
         if self.run_objective is not None:
             trajs, keys, faults = self.sets[name]
             return float(objective_jit(raw, self.sim_config, trajs, keys, self.config.weights, self.config.phi,
-                                       self.run_objective, faults=faults, limits=self.limits))
+                                       self.run_objective, faults=faults, limits=self.limits, cvar=self.config.cvar))
+        if self.config.cvar is not None:
+            return float(tail_mean(self.run_losses(raw, name), self.config.cvar))
         return float(weighted(self.terms(raw, name), self.config.weights, self.norm))
 
     def gains_run_terms(self, gains, name: str) -> np.ndarray:

@@ -5,6 +5,7 @@ batch objective the optimizer differentiates."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -196,7 +197,7 @@ def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=N
 
 
 def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float, run_objective=None, *,
-              faults=None, limits=None, norm=None, form: str = "bounded"):
+              faults=None, limits=None, norm=None, form: str = "bounded", cvar: float | None = None):
     """Mean objective over a batch of (trajectory, key) runs for raw gains
     ([`RawGains`][jaxvs.control.smc.RawGains], or RawPBVSGains with a PBVS sim_config).
     ``run_objective(trace, gains, sim_config) -> scalar``, if given, replaces
@@ -205,7 +206,12 @@ def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, ph
     [`GainLimits`][jaxvs.control.gain_limits.GainLimits] the raw values map through;
     ``norm`` (6,): the terms' normalization (None: raw terms); ``form``:
     "bounded" (each run's terms saturate, [`saturate`][tuning.saturate]) or
-    "mean-square" (the plain means)."""
+    "mean-square" (the plain means); ``cvar``: a fraction q of the runs, the
+    objective is then the mean of the worst q of the batch's runs
+    ([`tail_mean`][tuning._objective.tail_mean]) instead of the mean of all."""
+    if run_objective is None and cvar is not None:
+        terms = saturate(objective_run_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits), norm, form)
+        return tail_mean(weighted(terms, weights, norm), cvar)
     if run_objective is None:
         return weighted(objective_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits, norm=norm,
                                         form=form), weights, norm)
@@ -216,10 +222,21 @@ def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, ph
         return _one_run(sim_config, gains, traj, key, f,
                         lambda trace, cfg: jnp.asarray(run_objective(trace, gains, cfg)).reshape(()))
 
-    return jnp.mean(jax.vmap(one)(trajectories, keys, faults))
+    return tail_mean(jax.vmap(one)(trajectories, keys, faults), cvar)
 
 
-objective_jit = jax.jit(objective, static_argnames=("weights", "phi", "run_objective", "limits", "form"))
+def tail_mean(losses, q: float | None):
+    """CVaR_q of per-run losses (..., n): the mean of the worst ceil(q n)
+    (q None or 1: the mean). Differentiable wherever two runs do not tie
+    (the gradient reaches the runs in the tail, like a relu's)."""
+    losses = jnp.asarray(losses)
+    if q is None:
+        return jnp.mean(losses, -1)
+    k = max(1, int(math.ceil(q * losses.shape[-1])))
+    return jnp.mean(jax.lax.top_k(losses, k)[0], -1)
+
+
+objective_jit = jax.jit(objective, static_argnames=("weights", "phi", "run_objective", "limits", "form", "cvar"))
 objective_terms_jit = jax.jit(objective_terms, static_argnames=("phi", "limits", "form"))
 objective_run_terms_jit = jax.jit(objective_run_terms, static_argnames=("phi", "limits"))
 run_outcomes_jit = jax.jit(run_outcomes, static_argnames=("metrics_config",))

@@ -99,16 +99,16 @@ def train_step_for(config: TuneConfig, optimizer=None, run_objective=None, contr
     dtype = np.float64 if config.float64 else np.float32
     key = (config.law, config.switch, config.controller if controller is None else controller, config.sensing,
            config.float64, config.weights, config.phi, optimizer, run_objective, robot, limits, fault_capacity(config),
-           config.gradient, config.objective)
+           config.gradient, config.objective, config.cvar)
 
     def make():
         sim_config, w, phi = sim_config_for(config, dtype, controller, robot), config.weights, config.phi
-        form = config.objective
+        form, cvar = config.objective, config.cvar
 
         @jax.jit
         def train_step(raw, opt_state, trajs, keys, faults, norm, hyper):
             loss, grads = jax.value_and_grad(objective)(raw, sim_config, trajs, keys, w, phi, run_objective,
-                                                        faults=faults, limits=limits, norm=norm, form=form)
+                                                        faults=faults, limits=limits, norm=norm, form=form, cvar=cvar)
             opt = optimizer_for(config, hyper) if optimizer is None else optimizer
             updates, opt_state = opt.update(grads, opt_state, raw)
             return optax.apply_updates(raw, updates), opt_state, loss

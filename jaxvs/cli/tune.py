@@ -46,6 +46,9 @@ def add_parser(sub, sensing_flag, camera_flag) -> None:
     p.add_argument("--objective", choices=OBJECTIVES, default=None,
                    help=f"{OBJECTIVES[0]} (default: each run's terms saturate at {RUN_CAP:g}x Table 1's mean, so a lost or "
                         f"diverged run adds a bounded cost) or {OBJECTIVES[1]} (the plain means, the earlier objective)")
+    p.add_argument("--cvar", type=float, default=None, metavar="Q",
+                   help="train and validate on the mean of the worst fraction Q of the runs (CVaR, 0 < Q <= 1) "
+                        "instead of the mean of all")
     p.add_argument("--final-rest", type=nonnegative_float, default=None, metavar="SECONDS",
                    help=f"seconds at the end of every run with the target at rest (it stops over {REST_RAMP:g} s first), "
                         f"so the success band is judged at rest (default {DEFAULT_FINAL_REST:g} on runs of "
@@ -121,6 +124,8 @@ def cmd_tune(args) -> int:
             config = dataclasses.replace(config, objective=args.objective)
         if args.final_rest is not None:
             config = dataclasses.replace(config, final_rest=args.final_rest)
+        if args.cvar is not None:
+            config = dataclasses.replace(config, cvar=args.cvar)
         if args.camera:
             load_camera_flag(args.camera)
             config = dataclasses.replace(config, camera=str(args.camera))
