@@ -376,7 +376,7 @@ def test_one_diverged_run_moves_the_bounded_objective_by_at_most_its_bound():
 
 
 def test_the_cvar_objective_is_the_mean_of_the_worst_runs_and_its_gradient_reaches_only_them(capsys):
-    from tuning._objective import tail_mean
+    from tuning import tail_mean
 
     x = np.random.default_rng(0).normal(size=(3, 37))
     for q in (0.1, 0.25, 1.0):

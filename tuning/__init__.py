@@ -50,6 +50,7 @@ from ._objective import (
     objective_terms as objective_terms,
     run_cost_bound as run_cost_bound,
     saturate as saturate,
+    tail_mean as tail_mean,
     weighted as weighted,
 )
 from ._train import make_train_step as make_train_step
@@ -77,6 +78,7 @@ __all__ = [
     "objective_run_terms",
     "objective_run_terms_jit",
     "saturate",
+    "tail_mean",
     "weighted",
     "run_cost_bound",
     "gain_limits",
