@@ -368,7 +368,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
         print(f"warning: {w}")
     g = result.gains.as_dict()
     print("tuned gains (x, y, z, A, B): " + " | ".join(f"{k} " + " ".join(f"{v:.3g}" for v in g[k])
-                                                      for k in g if k not in ("phi", "margin")))
+                                                      for k in g if k not in ("phi", "margin", "beta_max")))
     if limits is not None:
         src = ("TuneConfig.beta_max" if result.command_limits is None else
                f"{result.command_limits.source['robot_name']} joint speeds x {config.robot_margin:g} / "
