@@ -1,5 +1,5 @@
 """Schema 1 of the gains file (jaxvs 0.1), read only: such files keep
-loading, with their meaning, through [`jaxvs.gains_file.load_gains`][jaxvs.io.load_gains].
+loading, with their meaning, through [`jaxvs.io.load_gains`][jaxvs.io.load_gains].
 
 Schema ``jaxvs.gains`` version 1::
 

@@ -54,7 +54,7 @@ from ._gains_v1 import limits_problem, load_v1, read_v1, v1_controller
 from .control import AXES, PAPER_SURFACE_SCALE, AdaptiveGains, Gains
 from .files import MAX_GAIN, atomic_write_json, read_json
 
-__all__ = ["SCHEMA", "SCHEMA_VERSION", "READ_VERSIONS", "save_gains", "load_gains", "read_gains_file", "gains_controller",
+__all__ = ["SCHEMA", "SCHEMA_VERSION", "READ_VERSIONS", "save_gains", "load_gains", "read_gains_file", "read_gains", "gains_controller",
            "controller_settings", "UNITS", "tuned_robot", "command_bound",
            "CAMERA_SCHEMA", "CAMERA_SCHEMA_VERSION", "save_camera", "load_camera", "read_camera_file", "camera_fields",
            "camera_from_fields"]
@@ -316,6 +316,13 @@ def _read(path):
 def read_gains_file(path) -> dict:
     """Parse and validate a gains file (schema 1 or 2); returns the JSON dict."""
     return _read(path)[0]
+
+
+def read_gains(path) -> tuple[dict, object]:
+    """(the validated JSON dict, the parameters) of a gains file, read once:
+    [`read_gains_file`][jaxvs.io.read_gains_file] and [`load_gains`][jaxvs.io.load_gains] together."""
+    data, _, params = _read(path)
+    return data, params
 
 
 def load_gains(path):

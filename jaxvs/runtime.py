@@ -153,7 +153,7 @@ def _load_params(params, controller, allow_unlimited: bool = False):
     meta = None
     if isinstance(params, (str, Path)):
         try:
-            gains, meta = io.load_gains(params), io.read_gains_file(params)
+            meta, gains = io.read_gains(params)
             name, settings = io.gains_controller(meta)
         except (FileNotFoundError, ValueError) as exc:
             raise ValueError(f"params: {exc}") from exc

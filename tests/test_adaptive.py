@@ -140,3 +140,21 @@ def test_gain_limits_parametrize_the_adaptive_law_inside_the_command_limits():
         r = jax.tree_util.tree_map(lambda x: rng.normal(0, 4, np.shape(x)), raw)
         p = limits.from_raw(r, 0.1)
         assert limits.contains(p).all()
+
+
+def test_hold_state_keeps_the_old_state_where_frozen_held_or_not_finite():
+    import jax.numpy as jnp
+
+    old = {"axis": jnp.arange(5.0), "scalar": jnp.float32(1.0)}
+    new = {"axis": jnp.array([10.0, np.nan, 12.0, 13.0, 14.0]), "scalar": jnp.float32(2.0)}
+    held = jnp.array([False, False, True, False, False])
+    out = C.hold_state(old, new, jnp.bool_(False), held)
+    np.testing.assert_array_equal(np.asarray(out["axis"]), [10.0, 1.0, 2.0, 13.0, 14.0])  # NaN and the held axis kept
+    assert float(out["scalar"]) == 2.0  # a leaf without the 5 axes moves unless every axis holds
+    assert float(C.hold_state(old, new, jnp.bool_(False), jnp.ones(5, bool))["scalar"]) == 1.0
+    frozen = C.hold_state(old, new, jnp.bool_(True), jnp.zeros(5, bool))
+    np.testing.assert_array_equal(np.asarray(frozen["axis"]), np.arange(5.0))
+    with pytest.raises(ValueError, match="keeps its structure"):
+        C.hold_state(old, {"axis": new["axis"]}, jnp.bool_(False), held)
+    with pytest.raises(ValueError, match="state leaf of shape"):
+        C.hold_state(old, {"axis": jnp.zeros(4), "scalar": new["scalar"]}, jnp.bool_(False), held)

@@ -129,8 +129,8 @@ def gains_of(args):
 
     if getattr(args, "params", None):
         try:
-            gains = io.load_gains(args.params)
-            name, settings = io.gains_controller(io.read_gains_file(args.params))
+            data, gains = io.read_gains(args.params)
+            name, settings = io.gains_controller(data)
         except (FileNotFoundError, ValueError) as exc:
             raise CLIError(f"--params: {exc}") from exc
         return gains, name, settings, str(args.params)
