@@ -11,6 +11,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import numpy as np
 import pytest
 
@@ -19,14 +20,14 @@ from jaxvs import launch
 # The runs: 5 random 0.5 s trajectories (padded to 6 over 2 devices, cut back), each a function of its global
 # index (so that any process builds the same run for the same index), evaluated in float64: the whole arrays on
 # every process (sim.evaluate), each process building only its own runs (sim.evaluate_indexed), and, in the
-# one-process job, on one device, the tuner's step with its minibatch sharded over the 2 devices and unsharded,
-# and the CLI's float32 evaluation.
+# one-process job, on one device; the CLI's float32 evaluation; and a tiny float64 jaxvs tune on one device, sharded
+# over the 2 devices and across the 2 processes, and resumed by the 2 processes from the one process's killed run.
 SCRIPT = textwrap.dedent(
     """
     import json, os, sys
     import jax, numpy as np
     from jaxvs import distributed
-    if distributed.COORDINATOR_ENV in os.environ:
+    if distributed.PROCESS_ID_ENV in os.environ:
         distributed.initialize()
     jax.config.update("jax_enable_x64", True)
     from jaxvs import control as C, sim
@@ -50,8 +51,8 @@ SCRIPT = textwrap.dedent(
            "built": sorted(set(built)), "whole": {k: np.asarray(v).tolist() for k, v in whole.per_run.items()},
            "indexed": {k: np.asarray(v).tolist() for k, v in indexed.per_run.items()},
            "valid": np.asarray(whole.valid).tolist()}
+    import contextlib, io
     if jax.process_count() == 2:  # and the command line in the same job: jaxvs evaluate --distributed (float32)
-        import contextlib, io
         from jaxvs import cli
         jax.config.update("jax_enable_x64", False)
         printed = io.StringIO()
@@ -59,18 +60,38 @@ SCRIPT = textwrap.dedent(
             out["cli_status"] = cli.main(["evaluate", "--distributed", "--runs", "4", "--duration", "0.5", "--quiet",
                                           "--out", sys.argv[1] + ".metrics.json"])
         out["cli_printed"] = printed.getvalue()
-    if jax.process_count() == 1:  # one device, and one optimizer step with the minibatch sharded (tune(devices=2))
+    # jaxvs tune on a tiny float64 config: 3 steps of a minibatch of 4 (normalized, validated every step).
+    TUNE = dict(train_runs=4, val_runs=2, test_runs=2, duration=0.3, batch=4, steps=3, float64=True, validate_every=1,
+                checkpoint_every=1)
+    from tuning import TuneConfig, tune
+    from jaxvs import cli
+    from jaxvs.io import load_gains
+    base = sys.argv[1]
+    if jax.process_count() == 1:  # one device, then the minibatch sharded over 2 (devices=2), and a run killed at step 2
         single = sim.evaluate(g, cfg, trajs, keys)
         out["single"] = {k: np.asarray(v).tolist() for k, v in single.per_run.items()}
-        from tuning import TuneConfig, make_train_step
-        from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
-        config = TuneConfig(train_runs=4, val_runs=2, test_runs=2, duration=0.3, batch=4, steps=2, normalize=False,
-                            float64=True)
-        step, raw, opt, train, tkeys = make_train_step(config)
-        r1, _, l1 = step(raw, opt, train, tkeys)
-        r2, _, l2 = step(raw, opt, *shard_batch((train, tkeys), batch_mesh(2)))
-        out["tune_diff"] = float(max(abs(float(l1) - float(l2)), *(float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
-                                     for a, b in zip(jax.tree_util.tree_leaves(r1), jax.tree_util.tree_leaves(r2)))))
+        out["tune_one_device"] = [np.asarray(x).tolist() for x in jax.tree_util.tree_leaves(tune(TuneConfig(**TUNE), progress=False).gains)]
+        with open(base + ".tune.json", "w") as f:
+            json.dump(dict(TUNE, devices=2), f)
+        out["tune_status"] = cli.main(["tune", "--config", base + ".tune.json", "--out", base + ".tune", "--quiet"])
+        def killed(info):
+            if info.step == 2:
+                raise KeyboardInterrupt  # after step 1's checkpoint, before step 2's
+        os.makedirs(base + ".killed")
+        try:
+            tune(TuneConfig(**TUNE, devices=2), checkpoint=base + ".killed/checkpoint.npz", progress=False, callbacks=[killed])
+        except KeyboardInterrupt:
+            pass
+    else:  # jaxvs tune --distributed: a fresh run, and the one process's killed run resumed (its folder given as argv[2])
+        with open(base + ".tune.json", "w") as f:
+            json.dump(TUNE, f)
+        for key, args in (("tune", []), ("resumed", ["--resume"])):
+            printed = io.StringIO()
+            with contextlib.redirect_stdout(printed):
+                folder = base + ".tune" if key == "tune" else sys.argv[2]
+                out[key + "_status"] = cli.main(["tune", "--distributed", "--config", base + ".tune.json", "--out", folder,
+                                                 "--quiet", *args])
+            out[key + "_printed"] = printed.getvalue()
     if jax.process_count() == 1:  # the CLI's float32 evaluation, for the 2-process jaxvs evaluate
         from jaxvs.cli._common import sim_config_of, trajectories_of
         jax.config.update("jax_enable_x64", False)
@@ -87,7 +108,7 @@ SCRIPT = textwrap.dedent(
 
 def _env(**extra):
     env = dict(os.environ, JAX_PLATFORMS="cpu", **extra)
-    for key in ("JAXVS_COORDINATOR", "JAXVS_NUM_PROCESSES", "JAXVS_PROCESS_ID"):
+    for key in ("JAX_COORDINATOR_ADDRESS", "JAXVS_NUM_PROCESSES", "JAXVS_PROCESS_ID"):
         env.pop(key, None)
     return env
 
@@ -103,8 +124,11 @@ def test_two_processes_give_what_one_process_on_two_devices_gives(tmp_path):
                          env=_env(XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count=2".strip()))
     assert one.returncode == 0, one.stderr[-3000:]
     # 2 processes through the launcher (python -m jaxvs.launch -n 2 -- python job.py), the CLI's run among them.
+    killed = tmp_path / "one.killed"
+    with np.load(killed / "checkpoint.npz") as ckpt:  # killed in step 2: step 1's checkpoint
+        assert int(ckpt["step"]) == 1 and not bool(ckpt["stopped"])
     proc = subprocess.run([sys.executable, "-m", "jaxvs.launch", "-n", "2", "--", sys.executable, str(script),
-                           str(tmp_path / "two")], capture_output=True, text=True, timeout=900, env=_env())
+                           str(tmp_path / "two"), str(killed)], capture_output=True, text=True, timeout=900, env=_env())
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = tmp_path / "two.metrics.json"
 
@@ -129,7 +153,25 @@ def test_two_processes_give_what_one_process_on_two_devices_gives(tmp_path):
     # round differently and the closed loop amplifies it, ~1 % apart after 30 frames).
     for k, v in ref["single"].items():
         np.testing.assert_array_equal(np.asarray(ref["whole"][k], float), np.asarray(v, float), err_msg=f"one device {k}")
-    assert ref["tune_diff"] < 1e-9
+    # jaxvs tune: the minibatch on one device, sharded over 2 devices, across 2 processes, and a killed one-process
+    # run resumed by 2 processes give the same gains (float64; the sharded sum rounds unlike the one-device one).
+    from jaxvs.io import load_gains
+
+    assert ref["tune_status"] == 0
+    want = np.concatenate([np.ravel(x) for x in ref["tune_one_device"]])
+    for folder in (tmp_path / "one.tune", tmp_path / "two.tune", killed):
+        got = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(load_gains(folder / "tuned_gains.json"))])
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-10, err_msg=str(folder))
+        # One writer: the run's files and nothing else (no lock left, no second process's files).
+        assert sorted(p.name for p in folder.iterdir()) == ["checkpoint.npz", "exp1_before_after.png", "loss.png",
+                                                           "tune_summary.json", "tuned_gains.json"], folder
+    for i in (0, 1):  # process 0 prints the table, the other nothing
+        got = json.loads((tmp_path / f"two.{i}.json").read_text())
+        assert got["tune_status"] == 0 and got["resumed_status"] == 0
+        for key in ("tune", "resumed"):
+            assert got[key + "_printed"].count("tuned gains (x, y, z, A, B)") == (1 if i == 0 else 0), got[key + "_printed"]
+    summary = json.loads((killed / "tune_summary.json").read_text())
+    assert summary["steps_run"] == 3
     # float32 (the CLI): the same validity and success, and metrics within 1e-5 relative.
     data = json.loads(out.read_text())
     assert data["processes"] == 2 and data["devices"] == 2 and data["valid"] == ref["float32_valid"]
@@ -157,10 +199,14 @@ def test_the_launcher_and_the_environment_are_checked(monkeypatch, capsys):
     monkeypatch.setenv(distributed.COORDINATOR_ENV, "127.0.0.1:1")
     monkeypatch.setenv(distributed.NUM_PROCESSES_ENV, "2")
     monkeypatch.setenv(distributed.PROCESS_ID_ENV, "two")
-    with pytest.raises(ValueError, match="must be integers"):
+    with pytest.raises(ValueError, match="must both be integers"):
         distributed.initialize()
     monkeypatch.setenv(distributed.PROCESS_ID_ENV, "5")
     with pytest.raises(ValueError, match=r"JAXVS_PROCESS_ID=5 must be in \[0, JAXVS_NUM_PROCESSES=2\)"):
+        distributed.initialize()
+    monkeypatch.setenv(distributed.PROCESS_ID_ENV, "1")
+    monkeypatch.delenv(distributed.COORDINATOR_ENV)
+    with pytest.raises(ValueError, match="need JAX_COORDINATOR_ADDRESS"):
         distributed.initialize()
 
 

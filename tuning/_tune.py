@@ -15,6 +15,7 @@ import jax
 import numpy as np
 
 from jaxvs import control as C
+from jaxvs.distributed import each_process, from_main
 from jaxvs.sim.monte_carlo import batch_mesh, shard_batch
 
 from ._checkpoint import checkpoint_identity, load_checkpoint, save_checkpoint
@@ -118,6 +119,22 @@ def _check_hooks(optimizer, run_objective, callbacks):
     return callbacks
 
 
+def _mesh_of(config: TuneConfig):
+    """The minibatch's mesh (None: one device) and the process count. Under
+    ``jax.distributed`` the mesh is every process's devices, in
+    ``jax.devices()`` order; ``config.devices`` may only name all of them."""
+    processes = jax.process_count()
+    if processes == 1:
+        return (None if config.devices is None else batch_mesh(config.devices)), 1
+    n = jax.device_count()
+    if config.devices not in (None, n):
+        raise ValueError(f"TuneConfig.devices is {config.devices}, but a tune of a jax.distributed job runs on every "
+                         f"process's devices ({n} over {processes} processes): leave it None or give {n}")
+    if config.batch % n:
+        raise ValueError(f"TuneConfig.batch ({config.batch}) must be a multiple of the job's {n} devices")
+    return batch_mesh(jax.devices()), processes
+
+
 def _hook_name(fn) -> str | None:
     return None if fn is None else f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', type(fn).__name__)}"
 
@@ -171,15 +188,13 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
     if controller is not None:
         C.check_controller(controller)
     controller = resolve_tuned(config, controller)
-    if jax.process_count() > 1:
-        raise ValueError(f"tune runs in one process (this is one of {jax.process_count()} of a jax.distributed job); "
-                         f"TuneConfig.devices shards its minibatch over one process's devices")
-    mesh = None if config.devices is None else batch_mesh(config.devices)  # fails before any compile
+    mesh, processes = _mesh_of(config)  # fails before any compile
+    main = jax.process_index() == 0
     from jaxvs.compilation import compiles_reported
 
     ctx = contextlib.ExitStack()
     ctx.enter_context(jax.enable_x64(bool(config.float64)))
-    ctx.enter_context(compiles_reported(progress))  # "compiling ..." lines with the bar, unless a reporter is on
+    ctx.enter_context(compiles_reported(progress and main))  # "compiling ..." lines with the bar, unless a reporter is on
     with ctx:
         problem = make_problem(config, initial, controller=controller, robot=robot, run_objective=run_objective,
                                normalize=False)
@@ -199,6 +214,9 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
                 identity["config"] = dict(identity["config"], robot=robot.name)
         start, stopped, diverged = 0, False, False
         resuming = resume and checkpoint is not None and Path(checkpoint).is_file()
+        if processes > 1 and len(set(each_process(float(resuming)))) > 1:  # every process raises, or none does
+            raise ValueError(f"checkpoint {checkpoint} is a file on some processes of the job and not on others: "
+                             f"resuming needs it on a folder every process reads")
         if resuming:  # refused before any compile if it is another run's
             start, raw, opt_state, best_raw, best_val, history, bad, stopped, diverged = load_checkpoint(
                 checkpoint, (raw, opt_state, raw), identity)  # a diverged run stays diverged on resume
@@ -214,8 +232,10 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
                                                               controller=controller, robot=robot, problem=problem)
         train_faults = problem.sets["train"][2]
         train_step.norm = problem.normalize()
+        if processes > 1 and problem.norm is not None:  # one normalization for the one program every process runs
+            problem.norm = train_step.norm = np.asarray(from_main(problem.norm))
         if not resuming:
-            best_raw, best_val, bad = raw, float(val_loss_fn(raw)), 0
+            best_raw, best_val, bad = raw, from_main(float(val_loss_fn(raw))), 0
             history = {"train": [], "val": [(0, best_val)], "condition": [(0, _condition_margin(raw, phi, controller, limits))],
                        "discrete": [(0, _discrete_margin(raw, phi, limits))]}
             if not np.isfinite(best_val):
@@ -224,7 +244,7 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         batches = [rng.choice(config.train_runs, config.batch, replace=False) for _ in range(config.steps)]
         done = start  # optimizer steps taken
         todo = range(start, config.steps) if not stopped else range(0)  # a finished run stays finished
-        bar = tqdm(todo, initial=start, total=config.steps, disable=not progress, desc="jaxvs tune", unit="step")
+        bar = tqdm(todo, initial=start, total=config.steps, disable=not (progress and main), desc="jaxvs tune", unit="step")
         for step in bar:
             idx = batches[step]
             sub, sub_keys, sub_faults = take_runs(train, idx), train_keys[idx], take_runs(train_faults, idx)
@@ -233,6 +253,8 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
             if pending is not None:  # the normalization is set by now: CompiledStep takes it from train_step
                 train_step, pending = CompiledStep(train_step, pending.result()), None
             new_raw, new_opt_state, loss = train_step(raw, opt_state, sub, sub_keys, sub_faults)
+            if mesh is not None:  # replicated over the mesh: host copies, so that the step and validation take
+                new_raw, new_opt_state = jax.device_get((new_raw, new_opt_state))  # the arguments they compiled for
             loss = float(loss)
             if not (np.isfinite(loss) and _finite(new_raw, phi, controller, limits)):
                 diverged = True  # discard the step; keep the last finite iterate and the best validated gains
@@ -241,7 +263,7 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
             history["train"].append(loss)
             v = None
             if (step + 1) % config.validate_every == 0 or step + 1 == config.steps:
-                v = float(val_loss_fn(raw))
+                v = from_main(float(val_loss_fn(raw)))
                 history["val"].append((step + 1, v))
                 history["condition"].append((step + 1, _condition_margin(raw, phi, controller, limits)))
                 history.setdefault("discrete", []).append((step + 1, _discrete_margin(raw, phi, limits)))
@@ -260,12 +282,12 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
                                 raw=raw)
                 if any([cb(info) is True for cb in callbacks]):  # every callback sees the step
                     stopped = True
-            if checkpoint is not None and ((step + 1) % config.checkpoint_every == 0 or stopped or step + 1 == config.steps):
+            if main and checkpoint is not None and ((step + 1) % config.checkpoint_every == 0 or stopped or step + 1 == config.steps):
                 save_checkpoint(checkpoint, identity, step + 1, raw, opt_state, best_raw, best_val, history, bad, stopped)
             if stopped:
                 break
         bar.close()
-        if diverged and checkpoint is not None:  # the last finite state, so a resume does not redo the bad step blindly
+        if main and diverged and checkpoint is not None:  # the last finite state, so a resume does not redo the bad step blindly
             save_checkpoint(checkpoint, identity, done, raw, opt_state, best_raw, best_val, history, bad, True, diverged=True)
         best = concrete_gains(physical(jax.tree_util.tree_map(np.asarray, best_raw), phi, controller, limits))
         improved, notes = True, []

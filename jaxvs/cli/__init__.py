@@ -6,6 +6,7 @@ parser and ``main`` here."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 
 from ..files import OutputLock, check_writable_file, check_writable_folder
@@ -229,8 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         _compile_setup(args)
     try:
         if kind == "folder":
-            check_writable_folder(args.out, "--out")
-            with OutputLock(args.out, f"jaxvs {args.command}"):
+            with _folder_lock(args):
                 return int(args.func(args))
         if kind == "file":
             check_writable_file(args.out, "--out")
@@ -254,6 +254,34 @@ def main(argv: list[str] | None = None) -> int:
             from ..compilation import report_compiles
 
             report_compiles(False)
+
+
+@contextlib.contextmanager
+def _folder_lock(args):
+    """``--out``'s lock around a folder command. In a ``--distributed`` job
+    only process 0 checks the folder and takes the lock; the others learn
+    whether it did, so that all stop, or none does."""
+    if not getattr(args, "distributed", False):
+        check_writable_folder(args.out, "--out")
+        with OutputLock(args.out, f"jaxvs {args.command}"):
+            yield
+        return
+    from ..distributed import from_main, is_main
+
+    lock, error = None, None
+    if is_main():
+        try:
+            check_writable_folder(args.out, "--out")
+            lock = OutputLock(args.out, f"jaxvs {args.command} (process 0 of a jax.distributed job)").__enter__()
+        except (ValueError, OSError) as exc:
+            error = exc
+    if not from_main(float(error is None)):
+        raise error or CLIError("process 0 of the job refused --out (its error says why)")
+    try:
+        yield
+    finally:
+        if lock is not None:
+            lock.__exit__(None, None, None)
 
 
 def _parse_simulate(argv: list[str]):
@@ -304,7 +332,12 @@ def _compile_setup(args) -> None:
         except ValueError as exc:  # an unwritable cache folder must not stop the run
             print(f"jaxvs {args.command}: warning: {exc}; running without the compile cache", file=sys.stderr)
     # The lines unless --quiet; the counts always (the main job's summary line).
-    compilation.report_compiles(lines=not getattr(args, "quiet", False))
+    lines = not getattr(args, "quiet", False)
+    if lines and getattr(args, "distributed", False):  # process 0 prints
+        from ..distributed import is_main
+
+        lines = is_main()
+    compilation.report_compiles(lines=lines)
 
 
 from ._common import EXIT_DIVERGED  # noqa: E402  (the exit status of a diverged tune, part of the CLI's contract)

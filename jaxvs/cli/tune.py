@@ -70,6 +70,10 @@ def add_parser(sub, sensing_flag, camera_flag) -> None:
                    help="do not keep the 30 Hz sampled-data margin (default: kept >= 0.5 for the sat switch)")
     p.add_argument("--no-compile-cache", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     sensing_flag(p, "the config's, paper")
+    p.add_argument("--distributed", action="store_true",
+                   help="join a jax.distributed job (python -m jaxvs.launch -n N -- jaxvs tune --distributed ..., or a "
+                        "cluster's launcher) and shard each minibatch over every process's devices; process 0 writes "
+                        "and prints")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune, out_kind="folder")
 
@@ -160,10 +164,21 @@ def cmd_tune(args) -> int:
         limits, cmd = gain_limits(config)  # beta_max from the robot and camera: refused here if phi + beta0 cannot fit
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
-    try:
-        plan = check_out(args.out, resume=args.resume, force=args.force)
-    except ValueError as exc:
-        raise CLIError(str(exc)) from exc
+    from jaxvs.distributed import from_main, is_main
+
+    main = not args.distributed or is_main()
+    refusal = None
+    if main:  # a --distributed job: process 0 checks the folder, and every process stops if it refuses
+        try:
+            plan = check_out(args.out, resume=args.resume, force=args.force)
+        except ValueError as exc:
+            refusal = CLIError(str(exc))
+    if args.distributed and not from_main(float(refusal is None)):
+        raise refusal or CLIError("process 0 of the job refused --out (its error says why)")
+    if refusal is not None:
+        raise refusal
+    if args.check and not main:
+        return 0
     if args.check:
         print(f"tune config OK (hash {config_hash(config)}); {plan}")
         if limits is not None:
@@ -173,8 +188,9 @@ def cmd_tune(args) -> int:
         return 0
     summary = run_tune(config, Path(args.out), resume=args.resume, progress=not args.quiet, force=args.force)
     if summary.get("diverged"):
-        print(f"jaxvs tune: the objective or its gradient became non-finite at step {summary['steps_run']}; "
-              f"exported the best gains before it ({summary['gains_file']})", file=sys.stderr)
+        if main:
+            print(f"jaxvs tune: the objective or its gradient became non-finite at step {summary['steps_run']}; "
+                  f"exported the best gains before it ({summary['gains_file']})", file=sys.stderr)
         return EXIT_DIVERGED
     return 0
 
@@ -286,11 +302,21 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     from jaxvs.stats import PairedComparison, bootstrap_interval
     from tuning import TuningWarning, config_hash, exp1_errors, sim_config_for, tune
 
+    from jaxvs.distributed import barrier, from_main
+
     out = Path(out)
-    check_out(out, resume=resume, force=force)
-    out.mkdir(parents=True, exist_ok=True)
-    if force and not resume:
-        (out / "checkpoint.npz").unlink(missing_ok=True)
+    main = jax.process_index() == 0  # under jax.distributed every process runs this, process 0 writes and prints
+    error = None
+    if main:
+        try:
+            check_out(out, resume=resume, force=force)
+            out.mkdir(parents=True, exist_ok=True)
+            if force and not resume:
+                (out / "checkpoint.npz").unlink(missing_ok=True)
+        except (ValueError, OSError) as exc:
+            error = exc
+    if not from_main(float(error is None)):  # every process stops if process 0 refuses the folder
+        raise error or ValueError(f"process 0 of the job refused {out} (its error says why)")
     t0 = time.perf_counter()
     with warnings.catch_warnings():  # printed below in one line, with the table
         warnings.simplefilter("ignore", TuningWarning)
@@ -333,6 +359,9 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
         from jaxvs.identify import IdentifiedModel
 
         metrics["model"] = {"file": str(config.model), **IdentifiedModel.load(config.model).as_dict()}
+    if not main:  # the same numbers on every process: process 0 writes and prints them
+        barrier("jaxvs tune: written")
+        return {"steps_run": result.steps_run, "diverged": result.diverged, "gains_file": str(out / "tuned_gains.json")}
     gains_path = io.save_gains(out / "tuned_gains.json", result.gains, controller=problem.sim_config.controller,
                                metrics=jsonable(metrics), config_hash=config_hash(config), limits=jsonable(limits_record),
                                normalization=result.normalization,
@@ -389,6 +418,7 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
 
     if describe_compiles():
         print(describe_compiles())
+    barrier("jaxvs tune: written")
     return summary
 
 
