@@ -63,8 +63,11 @@ class TuneConfig:
     (its beta_max: the command limit).
     ``sensing``: the sensing preset trained on (`jaxvs.sim.SENSING`); ``arm``: the
     simulated arm (`jaxvs.sim.ARMS`; the paper's by default, whatever the law).
-    ``devices``: shard each minibatch over that many local devices (the
-    gradient's mean is all-reduced by XLA); None: the default device.
+    ``devices``: shard each minibatch over the first that many of
+    ``jax.devices()`` (the gradient's mean is all-reduced by XLA); None: the
+    default device. In a ``jax.distributed`` job the minibatch is sharded
+    over every process's devices: None or ``jax.device_count()``
+    (docs/scale-out.md).
     ``float64``: run the loop and its gradient in float64 (default float32:
     the same runs, the simulator draws its noise in float32 in both, and the
     gradients agree in direction to a cosine of >= 0.99; docs/numerics.md).

@@ -149,6 +149,16 @@ def _one_run(sim_config, gains, traj, key, f, fn):
     return fn(sim.rollout(gains, cfg, traj, key), cfg)
 
 
+def _per_run(gains, keys):
+    """``gains`` broadcast to one copy per run (a leading axis of
+    ``keys``' length). Mapped over as a batched argument, their gradient
+    is summed over the runs once, after the scan: closed over, it was
+    summed inside every step of the backward scan, which a batch sharded
+    over devices or processes turned into one all-reduce per frame."""
+    n = keys.shape[0]
+    return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), gains)
+
+
 def objective_run_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None):
     """Each run's raw objective terms (B, 6) (`TERMS`, before
     [`saturate`][tuning.saturate]) for raw gains; ``faults`` one
@@ -157,11 +167,10 @@ def objective_run_terms(raw, sim_config, trajectories, keys, phi: float, *, faul
     controller = sim_config.controller
     gains = physical(raw, phi, controller, limits)
 
-    def one(traj, key, f):
-        return _one_run(sim_config, gains, traj, key, f,
-                        lambda trace, cfg: _run_terms(trace, gains, cfg.dt, controller))
+    def one(g, traj, key, f):
+        return _one_run(sim_config, g, traj, key, f, lambda trace, cfg: _run_terms(trace, g, cfg.dt, controller))
 
-    return jax.vmap(one)(trajectories, keys, faults)
+    return jax.vmap(one)(_per_run(gains, keys), trajectories, keys, faults)
 
 
 def run_outcomes(gains, sim_config, trajectories, keys, faults, metrics_config=sim.MetricsConfig()):
@@ -217,11 +226,10 @@ def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, ph
     controller = sim_config.controller
     gains = physical(raw, phi, controller, limits)
 
-    def one(traj, key, f):
-        return _one_run(sim_config, gains, traj, key, f,
-                        lambda trace, cfg: jnp.asarray(run_objective(trace, gains, cfg)).reshape(()))
+    def one(g, traj, key, f):
+        return _one_run(sim_config, g, traj, key, f, lambda trace, cfg: jnp.asarray(run_objective(trace, g, cfg)).reshape(()))
 
-    return tail_mean(jax.vmap(one)(trajectories, keys, faults), cvar)
+    return tail_mean(jax.vmap(one)(_per_run(gains, keys), trajectories, keys, faults), cvar)
 
 
 def tail_mean(losses, q: float | None):

@@ -178,9 +178,16 @@ def tune(config: TuneConfig = TuneConfig(), *, checkpoint: str | Path | None = N
         A [`TuneResult`][tuning.TuneResult]: the best gains, the history, the
             held-out evaluation and the normalization.
 
+    In a ``jax.distributed`` job every process calls ``tune`` alike: each
+    minibatch is sharded over every process's devices, the gradient's mean
+    is all-reduced, process 0's validation decides for all, and only
+    process 0 writes ``checkpoint`` (docs/scale-out.md).
+
     Raises:
         ValueError: a controller that does not implement the protocol, a
-            hook that is not callable, or a checkpoint of another config.
+            hook that is not callable, a checkpoint of another config, or in
+            a job, ``config.devices`` other than every device of the job or
+            a checkpoint that only some processes see.
     """
     from jaxvs.progress import progress_bar as tqdm
 
