@@ -68,9 +68,10 @@ def _processes() -> int:
 
 
 def from_main(value):
-    """Process 0's ``value`` (a number or a float array, the same shape on
-    every process) on every process, bit for bit (it travels as its float64
-    bits, so float32 mode rounds nothing); ``value`` itself in one process.
+    """Process 0's ``value`` (a number or a float array, the same shape and
+    dtype on every process) on every process, bit for bit (it travels as its
+    float64 bits, so float32 mode rounds nothing; an array keeps its dtype);
+    ``value`` itself in one process.
     A host-side decision that every process of one program must take alike
     (validation's best, a refusal) is taken by process 0 and sent."""
     if _processes() == 1:
@@ -79,7 +80,7 @@ def from_main(value):
 
     bits = np.atleast_1d(np.asarray(value, np.float64)).view(np.uint32)
     out = np.asarray(multihost_utils.broadcast_one_to_all(bits), np.uint32).view(np.float64)
-    return float(out[0]) if np.ndim(value) == 0 else out.reshape(np.shape(value))
+    return float(out[0]) if np.ndim(value) == 0 else out.reshape(np.shape(value)).astype(np.asarray(value).dtype)
 
 
 def each_process(value: float) -> np.ndarray:

@@ -65,19 +65,33 @@ def gradient_free(method: str, config: TuneConfig = TuneConfig(), *, budget: int
                   initial: C.Gains | None = None, callbacks=()) -> TuneResult:
     """Tune the gains without gradients at a budget of simulated trajectories.
 
-    method: ``"random"`` (Gaussian samples around the initial raw gains with
-    standard deviation ``sigma``; multiplicative for small gains since
-    softplus ~ exp there) or ``"cma"`` (CMA-ES started at the initial gains
-    with step size ``sigma``). budget: training trajectories in all
-    (default ``config.steps * config.batch``, the gradient tuner's); each
-    round costs ``population * config.batch``. The returned history has
-    ``"train"`` (best minibatch objective per round), ``"val"`` as
-    (training trajectories used, validation objective) pairs and
-    ``"seconds"`` (wall time since the start at each of them, compiles included), and
-    ``steps_run`` counts rounds. Each of ``callbacks`` is called with a
-    [`TuneStep`][tuning.TuneStep] after every round (its ``gains``: the round's
-    pick, the CMA-ES mean or the best random candidate; its ``val_loss``:
-    their validation objective); one that returns True ends the search.
+    Args:
+        method: ``"random"`` (Gaussian samples around the initial raw gains
+            with standard deviation ``sigma``; multiplicative for small gains
+            since softplus ~ exp there) or ``"cma"`` (CMA-ES started at the
+            initial gains with step size ``sigma``).
+        config: the [`TuneConfig`][tuning.TuneConfig] (run sets, objective, limits).
+        budget: training trajectories in all (default ``config.steps *
+            config.batch``, the gradient tuner's); each round costs
+            ``population * config.batch``.
+        population: candidates per round.
+        sigma: the search's step size in raw units.
+        progress: show a progress bar.
+        initial: the gains to start from (default: the controller's initial ones).
+        callbacks: each is called with a [`TuneStep`][tuning.TuneStep] after
+            every round (its ``gains``: the round's pick, the CMA-ES mean or the
+            best random candidate; its ``val_loss``: their validation
+            objective); one that returns True ends the search.
+
+    Returns:
+        A [`TuneResult`][tuning.TuneResult] whose history has ``"train"`` (best
+            minibatch objective per round), ``"val"`` as (training trajectories
+            used, validation objective) pairs and ``"seconds"`` (wall time since
+            the start at each of them, compiles included); ``steps_run`` counts rounds.
+
+    Raises:
+        ValueError: an unknown ``method``, a ``budget`` below one round, a
+            ``population`` below 2 for CMA-ES or a ``sigma`` that is not positive.
     """
     import time
 

@@ -22,9 +22,16 @@ CHECKPOINT_VERSION = 2
 
 
 def checkpoint_identity(config: "TuneConfig", template) -> dict:
-    """What a checkpoint must match to be resumed: the config (all but
-    ``devices``; a camera file by its contents), the controller, and the
-    tree structure and shapes of the optimizer state."""
+    """What a checkpoint must match to be resumed.
+
+    Args:
+        config: the run's [`TuneConfig`][tuning.TuneConfig].
+        template: the pytree the checkpoint stores (raw gains, optimizer state, best raw gains).
+
+    Returns:
+        A JSON dict: the config (all but ``devices``; a camera file by its
+            contents), the controller, and the tree structure and shapes of ``template``.
+    """
     fields = dataclasses.asdict(config)
     fields.pop("devices")
     if config.objective == "mean-square":
@@ -63,7 +70,15 @@ def hash_text(fields) -> str:
 
 
 def identity_differences(stored: dict, current: dict) -> list:
-    """Human-readable differences between two checkpoint identities."""
+    """Human-readable differences between two checkpoint identities.
+
+    Args:
+        stored: the checkpoint's identity.
+        current: this run's ([`checkpoint_identity`][tuning.checkpoint_identity]).
+
+    Returns:
+        One line per differing field ("key: checkpoint ..., this run ..."); empty when they match.
+    """
     out = []
     for key in sorted(set(stored["config"]) | set(current["config"])):
         a, b = stored["config"].get(key, "<absent>"), current["config"].get(key, "<absent>")

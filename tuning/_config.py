@@ -50,68 +50,78 @@ class TuneConfig:
 
     Training, validation and held-out test sets are random smooth target
     trajectories (Exp. I-like starts, then motion within 0.8 phi) with
-    independent keys; each run has its own noise seed. ``duration`` [s] is the
-    horizon; ``batch`` trajectories per optimizer step; Adam with global-norm
-    clipping and a cosine learning-rate schedule; validation every
-    ``validate_every`` steps with early stop after ``patience`` validations
-    without improvement; a checkpoint every ``checkpoint_every`` steps.
-    ``controller="pbvs"`` tunes the classical PBVS gains (lambda_0,
-    lambda_inf, lambda_slope from ViSP's adaptive defaults) with the same
-    objective (no Lyapunov term: PBVS has no sliding surface) and budget;
-    ``"adaptive-smc"`` the adaptive sliding-mode law's lambda_, beta0
-    (beta_min = phi + beta0), eps, gamma and leak, inside the same limits
-    (its beta_max: the command limit).
-    ``sensing``: the sensing preset trained on (`jaxvs.sim.SENSING`); ``arm``: the
-    simulated arm (`jaxvs.sim.ARMS`; the paper's by default, whatever the law).
-    ``devices``: shard each minibatch over the first that many of
-    ``jax.devices()`` (the gradient's mean is all-reduced by XLA); None: the
-    default device. In a ``jax.distributed`` job the minibatch is sharded
-    over every process's devices: None or ``jax.device_count()``
-    (docs/scale-out.md).
-    ``float64``: run the loop and its gradient in float64 (default float32:
-    the same runs, the simulator draws its noise in float32 in both, and the
-    gradients agree in direction to a cosine of >= 0.99; docs/numerics.md).
+    independent keys; each run has its own noise seed. Adam with global-norm
+    clipping and a cosine learning-rate schedule. Every iterate keeps
+    phi + beta0 <= beta <= beta_max. Invalid values raise ValueError naming the field.
 
-    Robust tuning: ``mismatch`` (a [`jaxvs.sim.Mismatch`][jaxvs.sim.mismatch.Mismatch]; default
-    `TRAIN_MISMATCH`, whose ranges
-    ``TRAIN_MISMATCH.describe()`` gives in words)
-    is drawn once per training and validation run; ``NO_MISMATCH`` tunes on
-    the nominal model. ``test_mismatch`` is the held-out mismatch set's
-    (wider and shifted, never trained on).
-
-    Executable gains: every iterate keeps phi + beta0 <= beta <= beta_max;
-    ``beta_max`` (5 numbers, m/s and rad/s) or, if None, the command limits
-    of the robot and camera ([`jaxvs.sim.command_limits`][jaxvs.sim.task_limits.command_limits] with
-    ``robot_margin`` and ``max_image_motion`` [px per frame];
-    ``command_bound`` "robot+camera", "robot" or "camera" picks which). With
-    ``discrete_condition`` (sat switch) the sampled-data margin at 30 Hz
-    stays >= ``min_discrete_margin`` ([`jaxvs.control.GainLimits`][jaxvs.control.gain_limits.GainLimits]).
-    ``normalize``: divide each objective term by its Table-1 value on the
-    training set ([`ObjectiveWeights`][tuning.ObjectiveWeights]). ``gradient``: how the
-    optimizer's derivatives pass the estimator (``SimConfig.estimator_gradient``):
-    "straight-through" (default: the estimate's derivative is the true
-    pose's, so the backward pass skips the UKO and KF; a surrogate gradient,
-    1.6x a forward pass instead of 4.9x) or "exact"; objective values are
-    the same either way. ``camera``: a camera file (``jaxvs calibrate``,
-    [`jaxvs.io.load_camera`][jaxvs.io.load_camera]) the loop's camera and estimator use
-    instead of the paper camera (None). ``objective``: "bounded" (default:
-    each run's normalized terms saturate at `RUN_CAP` times Table 1's
-    mean, so a lost or diverged run adds at most [`run_cost_bound`][tuning.run_cost_bound] / n
-    to the mean; [`saturate`][tuning.saturate]) or "mean-square" (the plain means of the
-    terms, the objective before the bounded one: one 30 cm divergence
-    outweighs every other run). ``final_rest``: seconds at the end of every
-    run (training, validation and held-out) with the target at rest
-    ([`jaxvs.sim.mismatch.come_to_rest`][jaxvs.sim.mismatch.come_to_rest]: it slows to a stop over
-    `REST_RAMP` s first), so that the success band,
-    Exp. I's acceptance bounds for a target at rest, is judged at rest; None
-    (default): `DEFAULT_FINAL_REST` on runs of at least
-    `MIN_RESTING_DURATION` s, none on shorter ones ([`rest`][tuning.TuneConfig.rest]); 0:
-    moving to the end (the runs before the rest existed). ``model``: an
-    identified model's file (``jaxvs identify``,
-    [`jaxvs.identify.IdentifiedModel`][jaxvs.identify.model.IdentifiedModel]): the training and held-out
-    mismatch are centred on it, with widths from its intervals
-    ([`to_mismatch`][jaxvs.identify.model.IdentifiedModel.to_mismatch]; what it did not
-    identify keeps ``mismatch``'s / ``test_mismatch``'s range)."""
+    Attributes:
+        train_runs: training trajectories.
+        val_runs: validation trajectories (early stop and the best gains).
+        test_runs: held-out trajectories per held-out set (nominal and mismatch).
+        duration: each run's horizon [s].
+        batch: trajectories per optimizer step.
+        steps: optimizer steps.
+        learning_rate: Adam's peak learning rate (cosine schedule).
+        clip_norm: the gradient's global-norm clip.
+        validate_every: steps between validations.
+        patience: validations without improvement before the early stop.
+        checkpoint_every: steps between checkpoints.
+        seed: the seed of the training, validation and held-out runs.
+        phi: the bound on the target's motion the sliding-mode laws assume.
+        law: the sliding-mode law's form ("implicit", the paper's eq. 17 with eq. 10's velocity).
+        switch: "sat" or "sign".
+        float64: run the loop and its gradient in float64 (default float32:
+            the same runs, and the gradients agree in direction to a cosine of
+            >= 0.99; docs/numerics.md).
+        controller: "smc" (per-axis lambda, beta0, eps), "adaptive-smc" (lambda_,
+            beta0 with beta_min = phi + beta0, eps, gamma, leak; its beta_max
+            the command limit), "pbvs" (ViSP's lambda_0, lambda_inf,
+            lambda_slope; no Lyapunov term) or a registered controller's name.
+        devices: shard each minibatch over the first that many of
+            ``jax.devices()`` (the gradient's mean is all-reduced by XLA); None:
+            the default device. In a ``jax.distributed`` job the minibatch is
+            sharded over every process's devices: None or ``jax.device_count()``
+            (docs/scale-out.md).
+        weights: the [`ObjectiveWeights`][tuning.ObjectiveWeights].
+        sensing: the sensing preset trained on (`jaxvs.sim.SENSING`).
+        arm: the simulated arm (`jaxvs.sim.ARMS`; the paper's by default, whatever the law).
+        mismatch: the model mismatch drawn once per training and validation run
+            (a [`jaxvs.sim.Mismatch`][jaxvs.sim.mismatch.Mismatch]; default
+            `TRAIN_MISMATCH`, which ``describe()`` gives in words; ``NO_MISMATCH``:
+            the nominal model).
+        test_mismatch: the held-out mismatch set's (wider and shifted, never trained on).
+        beta_max: the command limit (5 numbers, m/s and rad/s); None: the robot's
+            and camera's ([`jaxvs.sim.command_limits`][jaxvs.sim.task_limits.command_limits]).
+        command_bound: which limits make ``beta_max``: "robot+camera", "robot" or "camera".
+        robot_margin: the fraction of the joint speeds the command may use.
+        max_image_motion: the image motion per frame the command may cause [px].
+        discrete_condition: keep the 30 Hz sampled-data margin (sat switch,
+            [`jaxvs.control.GainLimits`][jaxvs.control.gain_limits.GainLimits]).
+        min_discrete_margin: the margin kept.
+        normalize: divide each objective term by its Table-1 value on the
+            training set ([`ObjectiveWeights`][tuning.ObjectiveWeights]).
+        gradient: how the derivatives pass the estimator
+            (``SimConfig.estimator_gradient``): "straight-through" (default: as
+            the identity on the pose; 1.6x a forward pass instead of 4.9x) or
+            "exact"; objective values are the same either way.
+        camera: a camera file ([`jaxvs.io.load_camera`][jaxvs.io.load_camera])
+            the loop's camera and estimator use instead of the paper camera (None).
+        objective: "bounded" (default: each run's normalized terms saturate at
+            `RUN_CAP` times Table 1's mean, so a lost or diverged run adds at
+            most [`run_cost_bound`][tuning.run_cost_bound] / n to the mean;
+            [`saturate`][tuning.saturate]) or "mean-square" (the plain means).
+        cvar: train and validate on the mean of the worst fraction of the runs
+            ([`tail_mean`][tuning.tail_mean]); None: the mean of all.
+        final_rest: seconds at the end of every run with the target at rest
+            ([`jaxvs.sim.mismatch.come_to_rest`][jaxvs.sim.mismatch.come_to_rest]),
+            so that the success band is judged at rest; None (default):
+            `DEFAULT_FINAL_REST` on runs of at least `MIN_RESTING_DURATION` s
+            ([`rest`][tuning.TuneConfig.rest]); 0: moving to the end.
+        model: an identified model's file (``jaxvs identify``,
+            [`jaxvs.identify.IdentifiedModel`][jaxvs.identify.model.IdentifiedModel]):
+            the training and held-out mismatch are centred on it, with widths
+            from its intervals ([`to_mismatch`][jaxvs.identify.model.IdentifiedModel.to_mismatch]).
+    """
 
     train_runs: int = 48
     val_runs: int = 16
@@ -273,7 +283,15 @@ class TuneConfig:
 
 
 def config_hash(config: TuneConfig) -> str:
-    """sha256 of the config's JSON (first 16 hex digits)."""
+    """The config's identity, stored in the exported file.
+
+    Args:
+        config: the [`TuneConfig`][tuning.TuneConfig].
+
+    Returns:
+        sha256 of the config's JSON, its first 16 hex digits (``devices`` left
+            out: where a run ran does not change its result).
+    """
     fields = dataclasses.asdict(config)
     fields.pop("devices")  # where it runs does not change the result
     for name in ("mismatch", "test_mismatch"):  # no servo-lag range: the hash configs had before it existed
@@ -303,8 +321,18 @@ def config_hash(config: TuneConfig) -> str:
 
 
 def load_tune_config(path) -> TuneConfig:
-    """TuneConfig from a JSON file of its fields (``weights`` a nested object).
-    Unknown keys and bad values raise ValueError naming them."""
+    """A TuneConfig from a JSON file of its fields (``weights`` a nested object).
+
+    Args:
+        path: the JSON file.
+
+    Returns:
+        The [`TuneConfig`][tuning.TuneConfig].
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: an unknown key or a bad value, naming it.
+    """
     path = Path(path)
     data = read_json(path, "tune config")
     if not isinstance(data, dict):

@@ -30,10 +30,20 @@ SET_CHUNK = 16
 
 
 def make_dataset(n: int, seed: int, duration: float, dtype=np.float32, robot=None):
-    """n random smooth trajectories and n noise keys from ``seed`` (placed
-    for ``robot``'s camera at its HOME, [`jaxvs.sim.scenarios.for_robot`][jaxvs.sim.scenarios.for_robot]).
-    Built in calls of `SET_CHUNK` trajectories (each trajectory is a
-    function of its own key only)."""
+    """Random smooth trajectories and noise keys from a seed, built in calls of
+    `SET_CHUNK` trajectories (each trajectory is a function of its own key only).
+
+    Args:
+        n: the number of runs.
+        seed: the seed of the trajectories and the keys.
+        duration: each run's horizon [s].
+        dtype: the trajectories' float type.
+        robot: place them for this robot's camera at its HOME
+            ([`jaxvs.sim.scenarios.for_robot`][jaxvs.sim.scenarios.for_robot]); None: the paper's arm.
+
+    Returns:
+        (trajectories, keys): a batched [`Trajectory`][jaxvs.sim.scenarios.Trajectory] of n runs and (n,) PRNG keys.
+    """
     k_traj, k_noise = jax.random.split(jax.random.key(seed))
     steps = int(round(duration * PAPER_FRAME_RATE))
     keys = jax.random.split(k_traj, n)
@@ -63,8 +73,16 @@ def resolve_tuned(config: "TuneConfig", controller=None):
 
 
 def initial_gains(config: "TuneConfig", controller=None):
-    """Where tuning starts: the tuned controller's ``initial_params()``
-    (Table 1 for SMC, ViSP's adaptive gain for PBVS), or ``controller``'s."""
+    """Where tuning starts.
+
+    Args:
+        config: the [`TuneConfig`][tuning.TuneConfig].
+        controller: a controller object to start from its ``initial_params()``;
+            None: the config's controller.
+
+    Returns:
+        The controller's ``initial_params()``: Table 1 for SMC, ViSP's adaptive gain for PBVS.
+    """
     return (config.tuned_controller() if controller is None else controller).initial_params()
 
 
@@ -73,9 +91,19 @@ def fault_capacity(config: "TuneConfig") -> int:
 
 
 def sim_config_for(config: "TuneConfig", dtype=np.float32, controller=None, robot=None):
-    """The loop a config tunes: its controller (or ``controller``), sensing,
-    arm, camera file and robot, the queue its mismatch's latency needs, and
-    its gradient path (``SimConfig.estimator_gradient``)."""
+    """The loop a config tunes: its controller, sensing, arm, camera file and
+    robot, the queue its mismatch's latency needs, and its gradient path
+    (``SimConfig.estimator_gradient``).
+
+    Args:
+        config: the [`TuneConfig`][tuning.TuneConfig].
+        dtype: the loop's float type.
+        controller: a controller object replacing the config's.
+        robot: a [`Robot`][jaxvs.robot.description.Robot] replacing the paper's arm.
+
+    Returns:
+        The [`SimConfig`][jaxvs.sim.config.SimConfig].
+    """
     extra = {} if robot is None else {"robot": robot}
     if config.camera is not None:
         extra["camera"] = load_camera(config.camera)
@@ -85,12 +113,22 @@ def sim_config_for(config: "TuneConfig", dtype=np.float32, controller=None, robo
 
 
 def gain_limits(config: "TuneConfig", controller=None, robot=None):
-    """(GainLimits, CommandLimits or None) of a config: beta_max from
-    ``config.beta_max`` or the robot's and camera's command limits, the
-    sampled-data cap for the sat switch, for the sliding-mode laws (fixed
-    or adaptive gain); (None, None) for PBVS and custom controllers (no
-    switching gain). ValueError naming ``beta_max`` where
-    phi + beta0 cannot fit under it."""
+    """The command limits the switching gain stays under, for the sliding-mode
+    laws (fixed or adaptive gain): beta_max from ``config.beta_max`` or the
+    robot's and camera's command limits, with the sampled-data cap for the sat switch.
+
+    Args:
+        config: the [`TuneConfig`][tuning.TuneConfig].
+        controller: a controller object replacing the config's.
+        robot: a [`Robot`][jaxvs.robot.description.Robot] replacing the paper's arm.
+
+    Returns:
+        (GainLimits, CommandLimits or None); (None, None) for PBVS and custom
+            controllers (no switching gain).
+
+    Raises:
+        ValueError: naming ``beta_max``, where phi + beta0 cannot fit under it.
+    """
     if controller is not None or not isinstance(initial_gains(config), (C.Gains, C.AdaptiveGains)):
         return None, None
     cmd = None
@@ -129,11 +167,19 @@ def _mismatch_data(mismatch: Mismatch, n: int, seed: int, duration: float, dtype
 
 
 def make_sets(config: TuneConfig, dtype=np.float32, robot=None) -> dict:
-    """The four run sets of a config, each (trajectories, keys, faults):
-    "train" and "val" (seeds ``seed``, ``seed + 1000``) with the training
-    mismatch drawn per run, "test" (``seed + 2000``) nominal and
-    "test_mismatch" (``seed + 3000``) with ``config.test_mismatch``; all
-    disjoint."""
+    """The four run sets of a config, all disjoint: "train" and "val" (seeds
+    ``seed``, ``seed + 1000``) with the training mismatch drawn per run,
+    "test" (``seed + 2000``) nominal and "test_mismatch" (``seed + 3000``)
+    with ``config.test_mismatch``.
+
+    Args:
+        config: the [`TuneConfig`][tuning.TuneConfig].
+        dtype: the trajectories' float type.
+        robot: place the runs for this robot's camera; None: the paper's arm.
+
+    Returns:
+        A dict: set name -> (trajectories, keys, faults).
+    """
     out = {}
     top = max(config.mismatch.target_speed[1] / PEAK_SPEED, config.test_mismatch.target_speed[1] / PEAK_SPEED, 1.0)
     for name, n, offset, mm in (("train", config.train_runs, 0, config.mismatch), ("val", config.val_runs, 1000, config.mismatch),
@@ -144,17 +190,36 @@ def make_sets(config: TuneConfig, dtype=np.float32, robot=None) -> dict:
 
 
 def take_runs(data, idx):
-    """Runs ``idx`` (indices or a slice) of every leaf of a run set's pytree."""
+    """Some runs of a run set.
+
+    Args:
+        data: a run set's pytree (trajectories, keys or faults, batched).
+        idx: indices or a slice.
+
+    Returns:
+        Every leaf's runs ``idx``.
+    """
     return jax.tree_util.tree_map(lambda x: x[idx], data)
 
 
 @dataclasses.dataclass
 class TuningProblem:
     """One config's tuning problem, shared by the gradient tuner and the
-    gradient-free baselines: the simulation (``sim_config``), the
-    parametrization (``limits``, ``controller``), the run sets
-    ([`make_sets`][tuning.make_sets]), the starting gains (``start``: the initial gains
-    brought inside ``limits``) and the terms' normalization (``norm``)."""
+    gradient-free baselines ([`make_problem`][tuning.make_problem] builds it).
+
+    Attributes:
+        config: the [`TuneConfig`][tuning.TuneConfig].
+        dtype: the float type of the run sets and gains.
+        sim_config: the simulated loop ([`SimConfig`][jaxvs.sim.config.SimConfig]).
+        controller: the controller tuned (None: the config's built-in law).
+        limits: the parametrization ([`GainLimits`][jaxvs.control.gain_limits.GainLimits]), or None.
+        command_limits: the robot's and camera's command limits they came from, or None.
+        initial: the initial gains.
+        start: the initial gains brought inside ``limits`` (where the optimizer starts).
+        norm: the terms' normalization (6,), or None.
+        run_objective: a per-run objective replacing the weighted one, or None.
+        robot: the robot tuned for (None: the paper's arm).
+    """
 
     config: TuneConfig
     dtype: type
@@ -276,10 +341,25 @@ class TuningProblem:
 
 def make_problem(config: TuneConfig, initial=None, *, controller=None, robot=None, run_objective=None,
                  normalize: bool = True) -> TuningProblem:
-    """The [`TuningProblem`][tuning.TuningProblem] of a config (call inside
-    ``jax.enable_x64(config.float64)``): run sets, limits, start and the
-    normalization (one forward pass of the start on the training set;
-    ``normalize=False`` leaves it to [`TuningProblem.normalize`][tuning.TuningProblem.normalize])."""
+    """The [`TuningProblem`][tuning.TuningProblem] of a config: run sets, limits,
+    start and the normalization. Call inside ``jax.enable_x64(config.float64)``.
+
+    Args:
+        config: the [`TuneConfig`][tuning.TuneConfig].
+        initial: the gains to start from (default: the controller's initial ones).
+        controller: a controller object replacing the config's.
+        robot: a [`Robot`][jaxvs.robot.description.Robot] replacing the paper's arm.
+        run_objective: ``run_objective(trace, gains, sim_config) -> scalar`` replacing the weighted objective.
+        normalize: compute the normalization now (one forward pass of the start
+            on the training set); False leaves it to
+            [`TuningProblem.normalize`][tuning.TuningProblem.normalize].
+
+    Returns:
+        The problem.
+
+    Raises:
+        ValueError: limits the start cannot fit (see [`gain_limits`][tuning.gain_limits]).
+    """
     dtype = np.float64 if config.float64 else np.float32
     controller = resolve_tuned(config, controller)
     sim_config = sim_config_for(config, dtype, controller, robot)
@@ -295,9 +375,18 @@ def make_problem(config: TuneConfig, initial=None, *, controller=None, robot=Non
 
 
 def outcomes(gains, sim_config, data, chunk: int) -> dict:
-    """[`run_outcomes`][tuning.run_outcomes] of physical gains on a run set
-    ``data`` (trajectories, keys, faults), in calls of ``chunk`` runs when
-    they divide the set (else one call): NumPy arrays, the runs in order."""
+    """[`run_outcomes`][tuning.run_outcomes] of physical gains on a run set, in
+    calls of ``chunk`` runs when they divide the set (else one call).
+
+    Args:
+        gains: physical gains.
+        sim_config: the loop ([`SimConfig`][jaxvs.sim.config.SimConfig]).
+        data: the run set, (trajectories, keys, faults).
+        chunk: runs per call (the validation set's size, so that one program serves).
+
+    Returns:
+        The dict of [`run_outcomes`][tuning.run_outcomes] as NumPy arrays, the runs in order.
+    """
     trajs, keys, faults = data
     n = int(keys.shape[0])
     chunks = [(i, i + chunk) for i in range(0, n, chunk)] if chunk > 0 and n % chunk == 0 else [(0, n)]
@@ -307,13 +396,21 @@ def outcomes(gains, sim_config, data, chunk: int) -> dict:
 
 
 def held_out(gains, config, data, result: bool = False):
-    """Aggregate metrics plus the success rate (valid and the final error
-    inside the settle tolerance on every axis) and its Wilson interval of
-    gains on a run set of `make_sets` (``data``:
-    trajectories, keys, faults; ``result``: also the EvalResult), as
-    ``jaxvs tune``'s held-out table computes them: from the rollouts of
-    [`outcomes`][tuning.outcomes] (validation-sized chunks, the program
-    validation compiled)."""
+    """The held-out table's numbers of gains on a run set, as ``jaxvs tune``
+    computes them: from the rollouts of [`outcomes`][tuning.outcomes]
+    (validation-sized chunks, the program validation compiled).
+
+    Args:
+        gains: physical gains.
+        config: the [`TuneConfig`][tuning.TuneConfig].
+        data: a run set of [`make_sets`][tuning.make_sets], (trajectories, keys, faults).
+        result: also return the [`EvalResult`][jaxvs.sim.monte_carlo.EvalResult].
+
+    Returns:
+        The aggregate metrics plus the success rate (valid and the final error
+            inside the settle tolerance on every axis) and its Wilson interval;
+            with ``result``, (aggregate, EvalResult).
+    """
     trajs, keys, faults = data
     res = sim.EvalResult.of_runs(outcomes(gains, sim_config_for(config), (trajs, keys, _as32(faults)), config.val_runs)["metrics"])
     out = _with_success(res)
@@ -329,10 +426,18 @@ def _with_success(res) -> dict:
 
 
 def exp1_errors(gains, config, data) -> np.ndarray:
-    """The true error (N, 5) of gains on the paper's Exp. I, over the run
-    set's duration: run in a validation-sized call (the program validation
-    compiled) of copies, with the key and faults of ``data``'s first run
-    (pass the nominal "test" set for the nominal cell)."""
+    """The true error of gains on the paper's Exp. I over the run set's
+    duration, run in a validation-sized call (the program validation
+    compiled) of copies, with the key and faults of the set's first run.
+
+    Args:
+        gains: physical gains.
+        config: the [`TuneConfig`][tuning.TuneConfig].
+        data: a run set (pass the nominal "test" set for the nominal cell).
+
+    Returns:
+        The true error (N, 5) [cm | deg].
+    """
     trajs, keys, faults = data
     n = int(keys.shape[0])
     k = config.val_runs if n % config.val_runs == 0 else n

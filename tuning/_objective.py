@@ -26,13 +26,16 @@ class ObjectiveWeights:
     relative to Table 1 is worth; Table 1's own objective on the training set
     is the sum of the weights.
 
-    tracking: mean squared true error / tolerance^2 (0.5 cm, 1.5 deg A, 2 deg B);
-    settling: the same weighted by t / horizon (a smooth settling-time surrogate);
-    chattering: total variation of u per second; effort: mean u^2;
-    lyapunov: mean positive part of V-dot - bound outside the layer;
-    failure: a smooth failure indicator per run, sigmoid((max over axes of
-    the RMS error of the last 0.5 s in tolerances - 1) / 0.2), whose mean
-    is a differentiable stand-in for 1 - success rate."""
+    Attributes:
+        tracking: mean squared true error / tolerance^2 (0.5 cm, 1.5 deg A, 2 deg B).
+        settling: the same weighted by t / horizon (a smooth settling-time surrogate).
+        chattering: total variation of u per second.
+        effort: mean u^2.
+        lyapunov: mean positive part of V-dot - bound outside the layer.
+        failure: a smooth failure indicator per run, sigmoid((max over axes of
+            the RMS error of the last 0.5 s in tolerances - 1) / 0.2), whose mean
+            is a differentiable stand-in for 1 - success rate.
+    """
 
     tracking: float = 1.0
     settling: float = 0.5
@@ -89,12 +92,25 @@ _FAILURE = TERMS.index("failure")
 
 
 def saturate(terms, norm=None, form: str = "bounded"):
-    """Per-run terms (..., 6) in raw units as the objective of ``form``
-    counts them: unchanged for "mean-square"; for "bounded" every term but
-    the failure indicator (already in [0, 1]) becomes ``n * s(t / n)`` with
-    ``s(x) = x / (1 + x / RUN_CAP)`` and ``n`` the normalization (1 without
-    one), and a run with a non-finite term counts at the caps (``n *
-    RUN_CAP``, failure 1). Works on traced and NumPy arrays alike."""
+    """Per-run terms in raw units as the objective of ``form`` counts them.
+
+    For "bounded" every term but the failure indicator (already in [0, 1])
+    becomes ``n * s(t / n)`` with ``s(x) = x / (1 + x / RUN_CAP)`` and ``n``
+    the normalization (1 without one), and a run with a non-finite term
+    counts at the caps (``n * RUN_CAP``, failure 1). Works on traced and
+    NumPy arrays alike.
+
+    Args:
+        terms: per-run terms (..., 6), in the order of `TERMS`.
+        norm: the terms' normalization (6,), or None.
+        form: "bounded" or "mean-square" (the terms unchanged).
+
+    Returns:
+        The counted terms, the shape of ``terms``.
+
+    Raises:
+        ValueError: an unknown ``form``.
+    """
     if form not in OBJECTIVES:
         raise ValueError(f"objective form must be one of {OBJECTIVES}, got {form!r}")
     if form == "mean-square":
@@ -110,9 +126,16 @@ def saturate(terms, norm=None, form: str = "bounded"):
 
 
 def run_cost_bound(weights: "ObjectiveWeights", norm=None) -> float:
-    """The most one run can add to the bounded objective's sum over runs
-    (its mean moves by at most this / n when one run is lost or diverges):
-    RUN_CAP times each weight, the failure weight over its normalization."""
+    """The most one run can add to the bounded objective's sum over runs (its
+    mean moves by at most this / n when one run is lost or diverges).
+
+    Args:
+        weights: the [`ObjectiveWeights`][tuning.ObjectiveWeights].
+        norm: the terms' normalization (6,), or None.
+
+    Returns:
+        RUN_CAP times each weight, the failure weight over its normalization, summed.
+    """
     n = np.ones(len(TERMS)) if norm is None else np.asarray(norm, float)
     w = np.asarray([getattr(weights, k) for k in TERMS], float)
     caps = np.full(len(TERMS), RUN_CAP)
@@ -121,8 +144,17 @@ def run_cost_bound(weights: "ObjectiveWeights", norm=None) -> float:
 
 
 def weighted(terms, weights: ObjectiveWeights, norm=None):
-    """sum_k w_k terms_k / norm_k (``norm`` None: unnormalized); works on
-    arrays (jit) and NumPy alike."""
+    """The weighted sum of terms, ``sum_k w_k terms_k / norm_k``; works on
+    arrays (jit) and NumPy alike.
+
+    Args:
+        terms: terms (..., 6), in the order of `TERMS`.
+        weights: the [`ObjectiveWeights`][tuning.ObjectiveWeights].
+        norm: the terms' normalization (6,); None: unnormalized.
+
+    Returns:
+        The objective (...,).
+    """
     w = jnp.asarray([getattr(weights, k) for k in TERMS], jnp.result_type(terms))
     if norm is not None:
         terms = terms / jnp.asarray(norm, jnp.result_type(terms))
@@ -160,10 +192,20 @@ def _per_run(gains, keys):
 
 
 def objective_run_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None):
-    """Each run's raw objective terms (B, 6) (`TERMS`, before
-    [`saturate`][tuning.saturate]) for raw gains; ``faults`` one
-    [`Faults`][jaxvs.sim.sensor.Faults] per run (model mismatch), ``limits`` the
-    parametrization (`physical`)."""
+    """Each run's raw objective terms (`TERMS`, before [`saturate`][tuning.saturate]) for raw gains.
+
+    Args:
+        raw: the optimizer's raw gains.
+        sim_config: the loop ([`SimConfig`][jaxvs.sim.config.SimConfig]).
+        trajectories: a batched [`Trajectory`][jaxvs.sim.scenarios.Trajectory] (B runs).
+        keys: (B,) PRNG keys, one per run.
+        phi: the bound on the target's motion the laws assume.
+        faults: one [`Faults`][jaxvs.sim.sensor.Faults] per run (model mismatch); None: the config's.
+        limits: the parametrization ([`GainLimits`][jaxvs.control.gain_limits.GainLimits]), or None.
+
+    Returns:
+        The terms (B, 6).
+    """
     controller = sim_config.controller
     gains = physical(raw, phi, controller, limits)
 
@@ -174,13 +216,26 @@ def objective_run_terms(raw, sim_config, trajectories, keys, phi: float, *, faul
 
 
 def run_outcomes(gains, sim_config, trajectories, keys, faults, metrics_config=sim.MetricsConfig()):
-    """What one rollout per run gives the tuner for physical ``gains``: a
-    dict of each run's objective terms ``"terms"`` (B, 6) (`TERMS`, before
-    [`saturate`][tuning.saturate]), its metrics ``"metrics"`` (metric ->
-    (B, ...), [`run_metrics`][jaxvs.sim.metrics.run_metrics] of the trace)
-    and its true error ``"e_true"`` (B, N, 5). Validation, the normalization,
-    the held-out table and the Exp. I figure all read it, so a tuning run
-    compiles one forward program (`run_outcomes_jit`) for them."""
+    """What one rollout per run gives the tuner for physical gains.
+
+    Validation, the normalization, the held-out table and the Exp. I figure
+    all read it, so a tuning run compiles one forward program
+    (`run_outcomes_jit`) for them.
+
+    Args:
+        gains: physical gains, one set for every run.
+        sim_config: the loop ([`SimConfig`][jaxvs.sim.config.SimConfig]).
+        trajectories: a batched [`Trajectory`][jaxvs.sim.scenarios.Trajectory] (B runs).
+        keys: (B,) PRNG keys.
+        faults: one [`Faults`][jaxvs.sim.sensor.Faults] per run.
+        metrics_config: the metric settings ([`MetricsConfig`][jaxvs.sim.metrics.MetricsConfig]).
+
+    Returns:
+        A dict: ``"terms"`` (B, 6), each run's objective terms (`TERMS`,
+            before [`saturate`][tuning.saturate]); ``"metrics"``, metric -> (B, ...)
+            ([`run_metrics`][jaxvs.sim.metrics.run_metrics] of the trace); and
+            ``"e_true"`` (B, N, 5), the true error.
+    """
     controller, dt = sim_config.controller, sim_config.dt
 
     def one(trace):
@@ -196,27 +251,52 @@ def run_outcomes(gains, sim_config, trajectories, keys, faults, metrics_config=s
 
 def objective_terms(raw, sim_config, trajectories, keys, phi: float, *, faults=None, limits=None, norm=None,
                     form: str = "mean-square"):
-    """The mean over runs of each objective term (`TERMS`, (6,)) for
-    raw gains, each run's terms counted as the objective ``form`` counts
-    them ([`saturate`][tuning.saturate] with ``norm``; the default "mean-square": the
-    plain terms)."""
+    """The mean over runs of each objective term, each run's terms counted as
+    the objective ``form`` counts them ([`saturate`][tuning.saturate] with ``norm``).
+
+    Args:
+        raw: the optimizer's raw gains.
+        sim_config: the loop ([`SimConfig`][jaxvs.sim.config.SimConfig]).
+        trajectories: a batched [`Trajectory`][jaxvs.sim.scenarios.Trajectory] (B runs).
+        keys: (B,) PRNG keys.
+        phi: the bound on the target's motion the laws assume.
+        faults: one [`Faults`][jaxvs.sim.sensor.Faults] per run, or None.
+        limits: the parametrization, or None.
+        norm: the terms' normalization (6,), or None.
+        form: "mean-square" (default: the plain terms) or "bounded".
+
+    Returns:
+        The mean terms (6,), in the order of `TERMS`.
+    """
     return jnp.mean(saturate(objective_run_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits),
                              norm, form), 0)
 
 
 def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, phi: float, run_objective=None, *,
               faults=None, limits=None, norm=None, form: str = "bounded", cvar: float | None = None):
-    """Mean objective over a batch of (trajectory, key) runs for raw gains
-    ([`RawGains`][jaxvs.control.smc.RawGains], or RawPBVSGains with a PBVS sim_config).
-    ``run_objective(trace, gains, sim_config) -> scalar``, if given, replaces
-    the weighted default for each run (``weights``, ``norm`` and ``form``
-    are then unused). ``faults``: one Faults per run; ``limits``: the
-    [`GainLimits`][jaxvs.control.gain_limits.GainLimits] the raw values map through;
-    ``norm`` (6,): the terms' normalization (None: raw terms); ``form``:
-    "bounded" (each run's terms saturate, [`saturate`][tuning.saturate]) or
-    "mean-square" (the plain means); ``cvar``: a fraction q of the runs, the
-    objective is then the mean of the worst q of the batch's runs
-    ([`tail_mean`][tuning._objective.tail_mean]) instead of the mean of all."""
+    """Mean objective over a batch of (trajectory, key) runs for raw gains.
+
+    Args:
+        raw: [`RawGains`][jaxvs.control.smc.RawGains], or RawPBVSGains with a PBVS ``sim_config``.
+        sim_config: the loop ([`SimConfig`][jaxvs.sim.config.SimConfig]).
+        trajectories: a batched [`Trajectory`][jaxvs.sim.scenarios.Trajectory] (B runs).
+        keys: (B,) PRNG keys.
+        weights: the [`ObjectiveWeights`][tuning.ObjectiveWeights].
+        phi: the bound on the target's motion the laws assume.
+        run_objective: ``run_objective(trace, gains, sim_config) -> scalar``
+            replaces the weighted default for each run (``weights``, ``norm``
+            and ``form`` are then unused).
+        faults: one [`Faults`][jaxvs.sim.sensor.Faults] per run, or None.
+        limits: the [`GainLimits`][jaxvs.control.gain_limits.GainLimits] the raw values map through, or None.
+        norm: the terms' normalization (6,); None: raw terms.
+        form: "bounded" (each run's terms saturate, [`saturate`][tuning.saturate]) or
+            "mean-square" (the plain means).
+        cvar: a fraction q of the runs: the objective is then the mean of the
+            worst q of the batch's runs ([`tail_mean`][tuning.tail_mean]).
+
+    Returns:
+        The objective, a scalar.
+    """
     if run_objective is None and cvar is not None:
         terms = saturate(objective_run_terms(raw, sim_config, trajectories, keys, phi, faults=faults, limits=limits), norm, form)
         return tail_mean(weighted(terms, weights, norm), cvar)
@@ -233,9 +313,17 @@ def objective(raw, sim_config, trajectories, keys, weights: ObjectiveWeights, ph
 
 
 def tail_mean(losses, q: float | None):
-    """CVaR_q of per-run losses (..., n): the mean of the worst ceil(q n)
-    (q None or 1: the mean). Differentiable wherever two runs do not tie
-    (the gradient reaches the runs in the tail, like a relu's)."""
+    """CVaR_q of per-run losses: the mean of the worst ceil(q n). Differentiable
+    wherever two runs do not tie (the gradient reaches the runs in the tail,
+    like a relu's).
+
+    Args:
+        losses: per-run losses (..., n).
+        q: the fraction of the worst runs; None or 1: the mean of all.
+
+    Returns:
+        The tail mean (...,).
+    """
     losses = jnp.asarray(losses)
     if q is None:
         return jnp.mean(losses, -1)

@@ -26,14 +26,26 @@ __all__ = ["make_train_step", "TrainStep", "optimizer_for", "hyper_of", "train_s
 
 def make_train_step(config: TuneConfig, initial: C.Gains | None = None, *, optimizer=None, run_objective=None,
                     controller=None, robot=None, problem: TuningProblem | None = None):
-    """The jitted optimizer step and its starting point: returns
-    ``(train_step, raw, opt_state, train, train_keys)`` where
-    ``train_step(raw, opt_state, trajs, keys[, faults]) -> (raw, opt_state, loss)``
-    (``faults`` defaults to the training set's per-run mismatch, indexed
-    like ``trajs`` when ``trajs`` is ``train`` or a subset taken with
-    ``train_step.subset``). ``optimizer`` (an ``optax.GradientTransformation``)
-    replaces the config's Adam; ``run_objective`` the weighted objective
-    (see [`tune`][tuning.tune]). Call inside ``jax.enable_x64(config.float64)``."""
+    """The jitted optimizer step and its starting point. Call inside
+    ``jax.enable_x64(config.float64)``.
+
+    Args:
+        config: the [`TuneConfig`][tuning.TuneConfig].
+        initial: the gains to start from (default: the controller's initial ones).
+        optimizer: an ``optax.GradientTransformation`` replacing the config's Adam.
+        run_objective: a per-run objective replacing the weighted one (see [`tune`][tuning.tune]).
+        controller: a controller object replacing the config's.
+        robot: a [`Robot`][jaxvs.robot.description.Robot] replacing the paper's arm.
+        problem: the config's [`TuningProblem`][tuning.TuningProblem], if already made.
+
+    Returns:
+        ``(train_step, raw, opt_state, train, train_keys)``, where
+            ``train_step(raw, opt_state, trajs, keys[, faults]) -> (raw,
+            opt_state, loss)`` (``faults`` defaults to the training set's per-run
+            mismatch, indexed like ``trajs`` when ``trajs`` is ``train`` or a
+            subset taken with ``train_step.subset``) and ``train``, ``train_keys``
+            are the training set.
+    """
     controller = resolve_tuned(config, controller)
     if problem is None:
         problem = make_problem(config, initial, controller=controller, robot=robot, run_objective=run_objective)

@@ -28,26 +28,46 @@ __all__ = ["tune", "TuneResult", "TuneStep", "TuningWarning"]
 
 
 class TuningWarning(UserWarning):
-    """Tuning ran but did not do what it is for (validation never improved)."""
+    """Tuning ran but did not do what it is for: validation never improved
+    on the start, so the result is the starting gains.
+
+    Attributes:
+        args: the message, as for any warning (what happened and what to try).
+    """
 
 
 @dataclasses.dataclass
 class TuneResult:
-    """gains: the best (by validation) physical gains; history: per-step
-    training loss ("train"), (step, validation loss) pairs ("val") and
-    (step, min over axes of beta - phi - beta0) at each validation
-    ("condition": the Lyapunov condition's slack, >= 0 throughout); steps_run
-    (optimizer steps taken in all, resumed ones included); stopped_early
-    (patience ran out); diverged (the loss or the updated raw gains became
-    non-finite: the run stopped there, that step was discarded, and gains
-    are the best validated before it). normalization: each term's value at
-    the starting gains on the training set (what the objective divides by;
-    None without ``normalize``); limits: the [`GainLimits`][jaxvs.control.gain_limits.GainLimits]
-    the gains were kept in (None for PBVS), command_limits: the robot's and
-    camera's [`CommandLimits`][jaxvs.sim.task_limits.CommandLimits] they came from (None if
-    ``beta_max`` was given). improved: whether any validation beat the
-    start's (False: ``gains`` are the starting gains, and ``warnings``
-    says so; a [`TuningWarning`][tuning.TuningWarning] was issued)."""
+    """What [`tune`][tuning.tune] returns.
+
+    Attributes:
+        gains: the best physical gains by validation objective.
+        initial_gains: the gains the run started from.
+        history: ``"train"``: the training minibatch's loss per step;
+            ``"val"``: (step, validation loss) pairs; ``"condition"``: (step,
+            min over axes of beta - phi - beta0) at each validation, the
+            Lyapunov condition's slack (>= 0 throughout); ``"discrete"``:
+            (step, the 30 Hz sampled-data margin).
+        steps_run: optimizer steps taken in all, resumed ones included.
+        stopped_early: patience ran out (or a callback returned True).
+        diverged: the loss or the updated raw gains became non-finite; the
+            run stopped there, that step was discarded, and ``gains`` are the
+            best validated before it.
+        normalization: each term's value at the starting gains on the
+            training set (what the objective divides by; None without
+            ``normalize``).
+        limits: the [`GainLimits`][jaxvs.control.gain_limits.GainLimits]
+            the gains were kept in (None for PBVS).
+        command_limits: the robot's and camera's
+            [`CommandLimits`][jaxvs.sim.task_limits.CommandLimits] they came
+            from (None if ``beta_max`` was given).
+        problem: the run's [`TuningProblem`][tuning.TuningProblem] (its sets
+            and normalization, for the held-out evaluation).
+        improved: whether any validation beat the start's (False: ``gains``
+            are the starting gains, ``warnings`` says so and a
+            [`TuningWarning`][tuning.TuningWarning] was issued).
+        warnings: the run's warnings, one line each.
+    """
 
     gains: C.Gains
     initial_gains: C.Gains
@@ -93,11 +113,16 @@ def _discrete_margin(raw, phi, limits) -> float:
 
 @dataclasses.dataclass(frozen=True)
 class TuneStep:
-    """What a [`tune`][tuning.tune] callback sees after each optimizer step: step (1,
-    2, ...), loss (the training minibatch's objective before the step),
-    val_loss (the validation objective after it, on validation steps; else
-    None), best_val, gains (the physical gains after the step, NumPy) and
-    raw (the optimizer's parameters)."""
+    """What a [`tune`][tuning.tune] callback sees after each optimizer step.
+
+    Attributes:
+        step: the step just taken (1, 2, ...).
+        loss: the training minibatch's objective before the step.
+        val_loss: the validation objective after it, on validation steps; else None.
+        best_val: the best validation objective so far.
+        gains: the physical gains after the step (NumPy).
+        raw: the optimizer's parameters after the step.
+    """
 
     step: int
     loss: float

@@ -47,7 +47,12 @@ _Z95 = 1.959964
 
 
 class IdentificationError(ValueError):
-    """The log cannot identify the model (the message says what is wrong)."""
+    """The log cannot identify the model; a ValueError whose message says what
+    is wrong (too few frames at rest, a log no camera could have recorded, ...).
+
+    Attributes:
+        args: the message.
+    """
 
 
 def _robot_of(log, robot):

@@ -30,9 +30,16 @@ MOUNT = ("mount_x", "mount_y", "mount_z", "mount_roll", "mount_pitch", "mount_ya
 
 @dataclasses.dataclass(frozen=True)
 class Parameter:
-    """One identified value [SI units, `PARAMETERS`] with its 95 %
-    interval (low, high); ``identifiable`` False when the log does not
-    excite it (then ``value`` is None and ``reason`` says why)."""
+    """One identified value with its 95 % interval.
+
+    Attributes:
+        value: the value [SI units, `PARAMETERS`]; None when not identifiable.
+        low: the interval's lower end, or None.
+        high: the interval's upper end, or None.
+        identifiable: False when the log does not excite it (or its fit's
+            residuals fail the checks); ``reason`` then says why.
+        reason: why it is not identifiable ("" when it is).
+    """
 
     value: float | None
     low: float | None
@@ -63,15 +70,21 @@ def _number_or_none(where, v):
 class IdentifiedModel:
     """The camera and arm a servo log was recorded with ([`jaxvs.identify.identify`][jaxvs.identify.identify]).
 
-    parameters: name -> [`Parameter`][jaxvs.identify.model.Parameter] for each of `PARAMETERS`
-    (focal_error: real fx, fy = (1 + it) x the model's; mount_*: the real
-    camera's pose in the modelled camera frame, `jaxvs.sim.Faults.mount_error`;
-    latency: frames from a command sent to its running on the arm (all of
-    it: the simulated arm's own ``SimConfig.latency`` is part of it);
-    servo_time_constant: the arm's first-order lag; pixel_sigma: the pixel
-    noise per coordinate). robot: the robot's name; frames: the frames the
-    camera fit used; segments: the stretches with the target at rest;
-    residual_rms [px]; source: the log's path or origin."""
+    Attributes:
+        parameters: name -> [`Parameter`][jaxvs.identify.model.Parameter] for
+            each of `PARAMETERS` (focal_error: real fx, fy = (1 + it) x the
+            model's; mount_*: the real camera's pose in the modelled camera
+            frame, `jaxvs.sim.Faults.mount_error`; latency: frames from a
+            command sent to its running on the arm, all of it, the simulated
+            arm's own ``SimConfig.latency`` included; servo_time_constant: the
+            arm's first-order lag [s]; pixel_sigma: the pixel noise per
+            coordinate [px]).
+        robot: the robot's name.
+        frames: the frames the camera fit used.
+        segments: the stretches with the target at rest.
+        residual_rms: the camera fit's residual RMS [px].
+        source: the log's path or origin.
+    """
 
     parameters: dict
     robot: str = ""
