@@ -224,3 +224,13 @@ def test_bad_device_arguments():
                      devices=len(jax.devices()) + 1)
     with pytest.raises(ValueError, match="multiple of devices"):
         TuneConfig(batch=12, devices=5)
+
+
+def test_the_job_helpers_in_one_process_give_this_processs_values():
+    from jaxvs import distributed
+
+    norm = np.asarray([0.5, 1e-9, 3.0], np.float32)
+    assert distributed.from_main(norm) is norm and distributed.from_main(2.5) == 2.5
+    np.testing.assert_array_equal(distributed.each_process(1.0), [1.0])
+    distributed.barrier("one process: returns at once")
+    assert distributed.is_main()
