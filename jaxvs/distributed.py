@@ -16,7 +16,7 @@ import os
 
 import numpy as np
 
-__all__ = ["initialize", "is_main", "from_main", "each_process", "barrier", "COORDINATOR_ENV", "NUM_PROCESSES_ENV",
+__all__ = ["initialize", "is_main", "on_main", "from_main", "each_process", "barrier", "COORDINATOR_ENV", "NUM_PROCESSES_ENV",
            "PROCESS_ID_ENV"]
 
 #: The job's environment outside a cluster JAX detects (the launcher sets all three): the coordinator's
@@ -81,6 +81,23 @@ def from_main(value):
     bits = np.atleast_1d(np.asarray(value, np.float64)).view(np.uint32)
     out = np.asarray(multihost_utils.broadcast_one_to_all(bits), np.uint32).view(np.float64)
     return float(out[0]) if np.ndim(value) == 0 else out.reshape(np.shape(value)).astype(np.asarray(value).dtype)
+
+
+def on_main(fn, refused: str):
+    """Run ``fn()`` on process 0 only (a check, a lock, a folder made) and
+    let every process learn whether it raised: process 0 re-raises its
+    ValueError or OSError, the others raise ValueError(``refused``), so all
+    stop or none does. Returns ``fn()``'s result on process 0, None on the
+    others; in one process it is ``fn()``."""
+    result, error = None, None
+    if is_main():
+        try:
+            result = fn()
+        except (ValueError, OSError) as exc:
+            error = exc
+    if not from_main(float(error is None)):
+        raise error or ValueError(refused)
+    return result
 
 
 def each_process(value: float) -> np.ndarray:

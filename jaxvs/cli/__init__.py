@@ -266,17 +266,13 @@ def _folder_lock(args):
         with OutputLock(args.out, f"jaxvs {args.command}"):
             yield
         return
-    from ..distributed import from_main, is_main
+    from ..distributed import on_main
 
-    lock, error = None, None
-    if is_main():
-        try:
-            check_writable_folder(args.out, "--out")
-            lock = OutputLock(args.out, f"jaxvs {args.command} (process 0 of a jax.distributed job)").__enter__()
-        except (ValueError, OSError) as exc:
-            error = exc
-    if not from_main(float(error is None)):
-        raise error or CLIError("process 0 of the job refused --out (its error says why)")
+    def take():
+        check_writable_folder(args.out, "--out")
+        return OutputLock(args.out, f"jaxvs {args.command} (process 0 of a jax.distributed job)").__enter__()
+
+    lock = on_main(take, "process 0 of the job refused --out (its error says why)")
     try:
         yield
     finally:

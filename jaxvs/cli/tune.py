@@ -164,19 +164,12 @@ def cmd_tune(args) -> int:
         limits, cmd = gain_limits(config)  # beta_max from the robot and camera: refused here if phi + beta0 cannot fit
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
-    from jaxvs.distributed import from_main, is_main
+    from jaxvs.distributed import is_main, on_main
 
-    main = not args.distributed or is_main()
-    refusal = None
-    if main:  # a --distributed job: process 0 checks the folder, and every process stops if it refuses
-        try:
-            plan = check_out(args.out, resume=args.resume, force=args.force)
-        except ValueError as exc:
-            refusal = CLIError(str(exc))
-    if args.distributed and not from_main(float(refusal is None)):
-        raise refusal or CLIError("process 0 of the job refused --out (its error says why)")
-    if refusal is not None:
-        raise refusal
+    # In a --distributed job process 0 checks the folder, and every process stops if it refuses.
+    plan = on_main(lambda: check_out(args.out, resume=args.resume, force=args.force),
+                   "process 0 of the job refused --out (its error says why)")
+    main = is_main()
     if args.check and not main:
         return 0
     if args.check:
@@ -302,21 +295,18 @@ def run_tune(config: TuneConfig, out: Path, *, resume: bool = False, progress: b
     from jaxvs.stats import PairedComparison, bootstrap_interval
     from tuning import TuningWarning, config_hash, exp1_errors, sim_config_for, tune
 
-    from jaxvs.distributed import barrier, from_main
+    from jaxvs.distributed import barrier, is_main, on_main
 
     out = Path(out)
-    main = jax.process_index() == 0  # under jax.distributed every process runs this, process 0 writes and prints
-    error = None
-    if main:
-        try:
-            check_out(out, resume=resume, force=force)
-            out.mkdir(parents=True, exist_ok=True)
-            if force and not resume:
-                (out / "checkpoint.npz").unlink(missing_ok=True)
-        except (ValueError, OSError) as exc:
-            error = exc
-    if not from_main(float(error is None)):  # every process stops if process 0 refuses the folder
-        raise error or ValueError(f"process 0 of the job refused {out} (its error says why)")
+    main = is_main()  # under jax.distributed every process runs this, process 0 writes and prints
+
+    def prepare():
+        check_out(out, resume=resume, force=force)
+        out.mkdir(parents=True, exist_ok=True)
+        if force and not resume:
+            (out / "checkpoint.npz").unlink(missing_ok=True)
+
+    on_main(prepare, f"process 0 of the job refused {out} (its error says why)")  # every process stops, or none
     t0 = time.perf_counter()
     with warnings.catch_warnings():  # printed below in one line, with the table
         warnings.simplefilter("ignore", TuningWarning)
