@@ -7,13 +7,19 @@ per run, under Table 1's sat law and ViSP's adaptive PBVS, in float64.
 The tolerance: the loop runs in float64, but its random draws are made in
 float32 and cast (so that a float64 run is the float32 run in more
 digits), and float32 transcendentals (the normal draws' log, sqrt, cos)
-round differently by CPU and XLA emitter, by an ulp, 2^-24 = 6e-8
-relative. The metrics are smooth in the draws on these runs (no stop
-condition or gate decision near its threshold), so they move by a few
-ulps: 1.2e-7 relative at most between XLA's default and the legacy
-emitters at optimization level 0. ``rtol = 1e-5`` leaves 80x that, while a
-change of behaviour (a default, a law, the order of a frame's steps)
-moves them by 1e-4 or more. ``JAXVS_UPDATE_GOLDEN=1 pytest tests/test_golden.py``
+round differently by CPU, JAX version and XLA emitter, by an ulp, 2^-24 =
+6e-8 relative. The loop carries such a perturbation as an absolute error
+of the size of what it moves, so a metric is compared at ``RTOL`` times
+its scale on the set (the largest magnitude of that metric and axis over
+the six runs), not at ``RTOL`` times each entry: a final error that
+settles near zero on one run is the difference of numbers of the set's
+size. Measured: 1.2e-7 of the scale between XLA's default and the legacy
+emitters at optimization level 0 (one CPU, JAX 0.10), 1.1e-6 of the scale
+(1.4e-5 of the entry: the PBVS's final B error on Exp. I) on another CPU
+with JAX 0.11. ``RTOL = 1e-5`` leaves 9x that, while a change of
+behaviour (a default, a law, the order of a frame's steps) moves them by
+1e-4 or more. The metrics are smooth in the draws on these runs (no stop
+condition or gate decision near its threshold). ``JAXVS_UPDATE_GOLDEN=1 pytest tests/test_golden.py``
 rewrites ``tests/golden/loop.json`` (only for a change that is meant to
 move the numbers; say so in the commit).
 """
@@ -62,14 +68,34 @@ def _numbers():
     return out
 
 
-def _compare(actual, expected, path=""):
+RTOL = 1e-5
+
+
+def _compare(actual, expected, path="", bad=None):
+    """Every entry within ``RTOL`` of its metric's scale on the set (see
+    the module's docstring); returns the list of the entries that are not."""
+    bad = [] if bad is None else bad
     if isinstance(expected, dict):
         assert set(actual) == set(expected), f"{path}: keys {sorted(actual)} != {sorted(expected)}"
         for k in expected:
-            _compare(actual[k], expected[k], f"{path}.{k}")
-    else:
-        a, e = np.asarray(actual, float), np.asarray(expected, float)
-        np.testing.assert_allclose(a, e, rtol=1e-5, atol=1e-8, err_msg=path)
+            _compare(actual[k], expected[k], f"{path}.{k}", bad)
+        return bad
+    a, e = np.atleast_1d(np.asarray(actual, float)), np.atleast_1d(np.asarray(expected, float))
+    assert a.shape == e.shape, f"{path}: shape {a.shape} != {e.shape}"
+    finite = np.isfinite(e)
+    scale = np.max(np.where(finite, np.abs(e), 0.0), axis=0, keepdims=True)  # per axis over the runs
+    ok = np.where(finite, np.abs(a - e) <= RTOL * scale + 1e-8, (a == e) | (np.isnan(a) & np.isnan(e)))
+    for i in zip(*np.nonzero(~ok)):
+        bad.append(f"{path}{[int(j) for j in i]}: {a[i]!r} against {e[i]!r} (scale {np.broadcast_to(scale, e.shape)[i]:.3g})")
+    return bad
+
+
+def test_the_comparison_tells_a_moved_number_from_rounding():
+    expected = {"m": [[0.2, 2.5], [2.0, 0.001]], "k": [1.0, float("inf")]}
+    rounded = {"m": [[0.2 + 2e-6, 2.5], [2.0, 0.001 + 2e-5]], "k": [1.0, float("inf")]}
+    assert _compare(rounded, expected) == []  # 8e-7 and 8e-6 of their columns' scales
+    moved = {"m": [[0.2 + 5e-5, 2.5], [2.0, 0.001]], "k": [1.0, 3.0]}
+    assert [b.split(":")[0] for b in _compare(moved, expected)] == [".m[0, 0]", ".k[1]"]
 
 
 def test_the_loop_gives_the_golden_numbers():
@@ -80,4 +106,5 @@ def test_the_loop_gives_the_golden_numbers():
         pytest.skip(f"wrote {GOLDEN}")
     expected = json.loads(GOLDEN.read_text())
     assert all(expected["smc"]["valid"]) and all(expected["pbvs"]["valid"])
-    _compare(numbers, expected)
+    bad = _compare(numbers, expected)
+    assert not bad, f"{len(bad)} numbers moved:\n" + "\n".join(bad)
