@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -79,13 +80,26 @@ def form(name: str | None):
 
 def _per_backend(looped, unrolled, n, *args):
     """``looped(*args)`` for a CPU default backend, ``unrolled(*args)``
-    otherwise (for n <= UNROLL_MAX), unless `form` chose one."""
+    otherwise (for n <= UNROLL_MAX), unless `form` chose one.
+
+    Each form is called as a jitted function of its own: traced once per
+    shape and dtype, its jaxpr is reused by every call of that shape in a
+    trace (the loop's frame step factorizes a dozen 6x6 and 18x18 matrices),
+    and JAX's differentiation and batching rules, which cache on that
+    jaxpr, run once for it instead of once per call. XLA inlines the calls,
+    so the compiled program and its numbers are the same (the golden set
+    bit for bit). Measured on 2 cores: tracing the tuner's value and
+    gradient 9.6-10.1 s -> 8.1 s, the forward loop 0.83 -> 0.76 s."""
     chosen = _FORM.get()
     if chosen is None:
         chosen = "looped" if jax.default_backend() == "cpu" else "unrolled"
-    if n > UNROLL_MAX or chosen == "looped":
-        return looped(*args)
-    return unrolled(*args)
+    fun = looped if n > UNROLL_MAX or chosen == "looped" else unrolled
+    return _jitted(fun)(*args)
+
+
+@functools.cache
+def _jitted(fun):
+    return jax.jit(fun)  # one wrapper per form function: the module's few, kept for the process
 
 
 #: A pivot below this fraction of its own diagonal entry marks a degenerate
