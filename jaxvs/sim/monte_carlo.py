@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._carry import tie
 from ..control import Gains, PBVSGains
 from .closed_loop import init, rollout, step, with_faults
 from .config import SimConfig
@@ -140,7 +141,8 @@ def rollout_metrics(params: Gains | PBVSGains, config: SimConfig, trajectory: Tr
         st, rec = step(params, config, st, world_pose)
         return (st, metrics_update(acc, rec, params, **kw)), None
 
-    (_, acc), _ = jax.lax.scan(body, (state, metrics_init(n, state.q.dtype)), trajectory.world_poses)
+    acc0 = tie(metrics_init(n, state.q.dtype), params, trajectory.world_poses)  # see jaxvs._carry
+    (_, acc), _ = jax.lax.scan(body, (state, acc0), trajectory.world_poses)
     return metrics_finalize(acc, params, **kw)
 
 
