@@ -4,8 +4,8 @@
 them) and ROS ``sensor_msgs/CameraInfo`` YAML (``camera_calibration``'s
 ``ost.yaml``: the same names, matrices as ``rows`` / ``cols`` / ``data``).
 
-[`jaxvs.io.load_camera`][jaxvs.io.load_camera] reads them by suffix
-(``.yaml``, ``.yml``, ``.xml``) and [`jaxvs.io.save_camera`][jaxvs.io.save_camera]
+[`jaxvs.camera_file.load_camera`][jaxvs.camera_file.load_camera] reads them by suffix
+(``.yaml``, ``.yml``, ``.xml``) and [`jaxvs.camera_file.save_camera`][jaxvs.camera_file.save_camera]
 writes them (``format="opencv"`` or ``"ros"``). Two conventions differ
 from jaxvs' own camera file:
 
@@ -31,9 +31,9 @@ import numpy as np
 
 __all__ = ["FORMATS", "FILE_SUFFIXES", "read_camera", "write_camera"]
 
-#: The formats `write_camera` writes (``jaxvs.io.save_camera(format=)``; "jaxvs" is the JSON camera file).
+#: The formats `write_camera` writes (``jaxvs.camera_file.save_camera(format=)``; "jaxvs" is the JSON camera file).
 FORMATS = ("jaxvs", "opencv", "ros")
-#: The suffixes `jaxvs.io.load_camera` reads with `read_camera` (OpenCV's cv2.FileStorage).
+#: The suffixes `jaxvs.camera_file.load_camera` reads with `read_camera` (OpenCV's cv2.FileStorage).
 FILE_SUFFIXES = (".yaml", ".yml", ".xml")
 
 

@@ -1,7 +1,7 @@
 """Files a robot program or a user keeps, in versioned JSON: gains files
 ([`save_gains`][jaxvs.io.save_gains] / [`load_gains`][jaxvs.io.load_gains]) and camera files
-(intrinsics and lens distortion, [`save_camera`][jaxvs.io.save_camera] /
-[`load_camera`][jaxvs.io.load_camera], written by ``jaxvs calibrate``); camera mount files are in
+(intrinsics and lens distortion, [`save_camera`][jaxvs.camera_file.save_camera] /
+[`load_camera`][jaxvs.camera_file.load_camera], written by ``jaxvs calibrate``); camera mount files are in
 [`jaxvs.mount_file`][jaxvs.mount_file]. ``docs/design-0.2.md`` gives the gains file's design.
 
 Schema ``jaxvs.gains`` version 2 (written since jaxvs 0.2)::
@@ -55,9 +55,7 @@ from .control import AXES, PAPER_SURFACE_SCALE, AdaptiveGains, Gains
 from .files import MAX_GAIN, atomic_write_json, read_json
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "READ_VERSIONS", "save_gains", "load_gains", "read_gains_file", "read_gains", "gains_controller",
-           "controller_settings", "UNITS", "tuned_robot", "command_bound",
-           "CAMERA_SCHEMA", "CAMERA_SCHEMA_VERSION", "save_camera", "load_camera", "read_camera_file", "camera_fields",
-           "camera_from_fields", "camera_file_fields"]
+           "controller_settings", "UNITS", "tuned_robot", "command_bound"]
 
 SCHEMA = "jaxvs.gains"
 #: The version written; `READ_VERSIONS` the ones read.
@@ -89,9 +87,15 @@ def _jsonable(value):
 
 
 def controller_settings(controller) -> dict:
-    """The settings ``make_controller(controller.name, **settings)`` rebuilds
-    ``controller`` from: its ``settings()`` if it defines one (the built-in
-    laws), else a dataclass's init fields; JSON values."""
+    """The settings ``make_controller(controller.name, **settings)`` rebuilds a controller from.
+
+    Args:
+        controller: a controller object: its ``settings()`` if it defines one
+            (the built-in laws), else a dataclass's init fields.
+
+    Returns:
+        A dict of JSON values (empty for a controller with neither).
+    """
     if callable(getattr(controller, "settings", None)):
         return _jsonable(dict(controller.settings()))
     if dataclasses.is_dataclass(controller):
@@ -128,8 +132,15 @@ def _leaves(params) -> dict:
 
 
 def command_bound(params):
-    """The most a sliding-mode law's command can be per axis (its switching
-    gain beta; beta_max for the adaptive law), or None for other laws."""
+    """The most a sliding-mode law's command can be per axis.
+
+    Args:
+        params: a controller's parameters.
+
+    Returns:
+        Its switching gain beta (5,) [m/s | rad/s] as float64 (beta_max for the
+            adaptive law), or None for a law without one (PBVS, a user's).
+    """
     beta = getattr(params, "beta", None)
     return None if beta is None else np.asarray(beta, np.float64)
 
@@ -314,13 +325,37 @@ def _read(path):
 
 
 def read_gains_file(path) -> dict:
-    """Parse and validate a gains file (schema 1 or 2); returns the JSON dict."""
+    """Parse and validate a gains file (schema 1 or 2).
+
+    Args:
+        path: the file ([`save_gains`][jaxvs.io.save_gains], ``jaxvs tune``).
+
+    Returns:
+        The file's JSON dict, checked field by field.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ValueError: not a gains file, an unsupported version or an implausible
+            value (the message names the file and the field).
+    """
     return _read(path)[0]
 
 
 def read_gains(path) -> tuple[dict, object]:
-    """(the validated JSON dict, the parameters) of a gains file, read once:
-    [`read_gains_file`][jaxvs.io.read_gains_file] and [`load_gains`][jaxvs.io.load_gains] together."""
+    """The validated JSON dict and the parameters of a gains file, read once.
+
+    [`read_gains_file`][jaxvs.io.read_gains_file] and [`load_gains`][jaxvs.io.load_gains] together.
+
+    Args:
+        path: the gains file.
+
+    Returns:
+        (the dict, the parameters).
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ValueError: as [`load_gains`][jaxvs.io.load_gains].
+    """
     data, _, params = _read(path)
     return data, params
 
@@ -346,154 +381,31 @@ def load_gains(path):
 
 
 def gains_controller(data: dict) -> tuple[str, dict]:
-    """(name, settings) of the controller a gains file (its validated dict,
-    [`read_gains_file`][jaxvs.io.read_gains_file]) was tuned for:
+    """The controller a gains file was tuned for.
+
     [`jaxvs.control.make_controller`][jaxvs.control.registry.make_controller]``(name, **settings)``
-    builds it. A schema-1 file names ``"smc"`` with its ``law`` and ``switch``, or ``"pbvs"``."""
+    builds it. A schema-1 file names ``"smc"`` with its ``law`` and ``switch``, or ``"pbvs"``.
+
+    Args:
+        data: the file's validated dict ([`read_gains_file`][jaxvs.io.read_gains_file]).
+
+    Returns:
+        (name, settings).
+    """
     if data.get("schema_version") == 1:
         return v1_controller(data)
     return data["controller"]["name"], dict(data["controller"]["settings"])
 
 
 def tuned_robot(data: dict) -> str | None:
-    """The name of the robot a gains file's command limits were computed for
-    (``limits.source.robot_name``), or None (no limits, or limits given by hand)."""
+    """The robot a gains file's command limits were computed for.
+
+    Args:
+        data: the file's validated dict ([`read_gains_file`][jaxvs.io.read_gains_file]).
+
+    Returns:
+        ``limits.source.robot_name``, or None (no limits, or limits given by hand).
+    """
     limits = data.get("limits")
     source = limits.get("source") if isinstance(limits, dict) else None
     return source.get("robot_name") if isinstance(source, dict) else None
-
-
-# -- camera files ---------------------------------------------------------
-CAMERA_SCHEMA = "jaxvs.camera"
-CAMERA_SCHEMA_VERSION = 1
-_CAMERA_REQUIRED = {"schema", "schema_version", "jaxvs_version", "width", "height", "fx", "fy", "cx", "cy", "dist_coeffs",
-                    "pixel_convention"}
-_CAMERA_OPTIONAL = {"calibration", "notes"}
-#: The pixel coordinates a camera file is in (``jaxvs.camera``): continuous,
-#: OpenCV's index coordinates + 0.5.
-PIXEL_CONVENTION = "continuous: pixel column i covers [i, i + 1) (OpenCV index coordinates + 0.5)"
-
-
-def _camera_fail(path, message):
-    raise ValueError(f"invalid camera file {path}: {message}")
-
-
-def camera_fields(camera) -> dict:
-    """A camera's intrinsics, size and distortion as a camera file holds them
-    (width, height, fx, fy, cx, cy [px], dist_coeffs (5,): zeros for a pinhole camera)."""
-    dist = np.zeros(5) if camera.dist_coeffs is None else np.asarray(camera.dist_coeffs, np.float64)
-    return {"width": int(camera.width), "height": int(camera.height),
-            **{k: float(np.asarray(getattr(camera, k))) for k in ("fx", "fy", "cx", "cy")},
-            "dist_coeffs": [float(v) for v in dist]}
-
-
-def camera_from_fields(data: dict):
-    """The [`jaxvs.camera.Camera`][jaxvs.camera.Camera] of [`camera_fields`][jaxvs.io.camera_fields]' dict (all-zero
-    distortion coefficients: the pinhole camera, ``dist_coeffs=None``)."""
-    from .camera import Camera
-
-    d = data.get("dist_coeffs")
-    dist = None if d is None or not np.any(np.asarray(d, float)) else np.asarray(d, np.float64)
-    return Camera(fx=float(data["fx"]), fy=float(data["fy"]), cx=float(data["cx"]), cy=float(data["cy"]),
-                  width=int(data["width"]), height=int(data["height"]), dist_coeffs=dist)
-
-
-def save_camera(path, camera, *, calibration: dict | None = None, notes: str | None = None, format: str | None = None) -> Path:
-    """Write a camera file (schema ``jaxvs.camera`` version 1, atomic):
-    intrinsics [px], size [px], OpenCV distortion (k1, k2, p1, p2, k3; zeros
-    for a pinhole camera) and, optionally, the calibration's report.
-    ``format="opencv"`` writes OpenCV's calibration YAML / XML and ``"ros"``
-    a ROS CameraInfo YAML instead ([`jaxvs.camera_formats`][jaxvs.camera_formats]:
-    their principal point is ours - 0.5; negative focal lengths are refused;
-    the calibration report and notes are left out). By default the suffix
-    decides: ``.yaml``, ``.yml``, ``.xml`` write OpenCV's, anything else jaxvs' JSON.
-
-    ``{"schema": "jaxvs.camera", "schema_version": 1, "jaxvs_version": "...",
-    "width": 640, "height": 480, "fx": ..., "fy": ..., "cx": ..., "cy": ...,
-    "dist_coeffs": [5], "pixel_convention": "...", "calibration": {...}, "notes": "..."}``"""
-    from .files import jsonable
-
-    from .camera_formats import FILE_SUFFIXES, write_camera
-
-    if format is None:
-        format = "opencv" if Path(path).suffix.lower() in FILE_SUFFIXES else "jaxvs"
-    if format != "jaxvs":
-        return write_camera(path, camera, format)
-    if Path(path).suffix.lower() in FILE_SUFFIXES:
-        raise ValueError(f"save_camera: a jaxvs camera file is JSON, got {Path(path).name} (format='opencv' or 'ros' for YAML)")
-    payload = {"schema": CAMERA_SCHEMA, "schema_version": CAMERA_SCHEMA_VERSION, "jaxvs_version": __version__,
-               **camera_fields(camera), "pixel_convention": PIXEL_CONVENTION}
-    if calibration is not None:
-        payload["calibration"] = jsonable(calibration)
-    if notes is not None:
-        payload["notes"] = str(notes)
-    return atomic_write_json(path, payload)
-
-
-def read_camera_file(path) -> dict:
-    """Parse and validate a camera file; returns the JSON dict. A camera
-    that no real sensor has ([`jaxvs.camera.plausibility_problem`][jaxvs.camera.plausibility_problem]: a
-    field of view outside 10-170 deg, a focal length in metres, a principal
-    point off the image, a distortion that folds the image) is refused."""
-    path = Path(path)
-    data = read_json(path, "camera file")
-    if not isinstance(data, dict):
-        _camera_fail(path, "top level must be an object")
-    if data.get("schema") != CAMERA_SCHEMA:
-        _camera_fail(path, f"schema must be {CAMERA_SCHEMA!r}, got {data.get('schema')!r}")
-    unknown = set(data) - _CAMERA_REQUIRED - _CAMERA_OPTIONAL
-    if unknown:
-        _camera_fail(path, f"unknown keys {sorted(unknown)}")
-    missing = _CAMERA_REQUIRED - set(data)
-    if missing:
-        _camera_fail(path, f"missing keys {sorted(missing)}")
-    if type(data["schema_version"]) is not int or data["schema_version"] != CAMERA_SCHEMA_VERSION:
-        _camera_fail(path, f"schema_version {data['schema_version']!r} is not supported (this jaxvs reads {CAMERA_SCHEMA_VERSION})")
-    for k in ("width", "height"):
-        v = data[k]
-        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 16384:
-            _camera_fail(path, f"{k} must be an integer in 1..16384, got {v!r}")
-    for k in ("fx", "fy", "cx", "cy"):
-        v = data[k]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            _camera_fail(path, f"{k} must be a finite number, got {v!r}")
-    for k in ("fx", "fy"):
-        if data[k] == 0:
-            _camera_fail(path, f"{k} must be non-zero")
-    d = data["dist_coeffs"]
-    if not (isinstance(d, list) and len(d) == 5 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in d)):
-        _camera_fail(path, f"dist_coeffs must be 5 finite numbers (k1, k2, p1, p2, k3), got {d!r}")
-    if data["pixel_convention"] != PIXEL_CONVENTION:
-        _camera_fail(path, f"pixel_convention must be {PIXEL_CONVENTION!r}")
-    from .camera import Camera, plausibility_problem
-
-    problem = plausibility_problem(Camera(fx=float(data["fx"]), fy=float(data["fy"]), cx=float(data["cx"]),
-                                          cy=float(data["cy"]), width=data["width"], height=data["height"],
-                                          dist_coeffs=np.asarray(d, np.float64) if any(d) else None))
-    if problem:
-        _camera_fail(path, f"implausible camera: {problem}")
-    return data
-
-
-def camera_file_fields(path) -> dict:
-    """A camera file's intrinsics, size and distortion as a dict: a jaxvs
-    camera file's own fields as stored (what configs hash), or those of an
-    OpenCV / ROS file converted ([`camera_fields`][jaxvs.io.camera_fields])."""
-    from .camera_formats import FILE_SUFFIXES
-
-    if Path(path).suffix.lower() in FILE_SUFFIXES:
-        return camera_fields(load_camera(path))
-    return read_camera_file(path)
-
-
-def load_camera(path):
-    """A [`jaxvs.camera.Camera`][jaxvs.camera.Camera] from a camera file ([`save_camera`][jaxvs.io.save_camera]),
-    or from OpenCV's calibration YAML / XML or a ROS CameraInfo YAML (by the
-    suffix ``.yaml``, ``.yml``, ``.xml``: [`jaxvs.camera_formats`][jaxvs.camera_formats]).
-    All-zero distortion coefficients load as the pinhole camera
-    (``dist_coeffs=None``: the same program and numbers as the built-in cameras)."""
-    from .camera_formats import FILE_SUFFIXES, read_camera
-
-    if Path(path).suffix.lower() in FILE_SUFFIXES:
-        return read_camera(path)
-    return camera_from_fields(read_camera_file(path))

@@ -73,7 +73,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 
@@ -81,7 +80,8 @@ from . import camera as camera_mod
 from ._validate import check_finite, check_positive, check_shape
 from .estimation import gate as gate_mod
 from .names import CAMERA_MOTIONS
-from .servo_checks import ResponseCheck, arm_motion_program, joint_problem, load_params, trusted_limits
+from .servo_checks import (ResponseCheck, arm_motion_program, check_tuned_robot, joint_problem, load_params, servo_camera,
+                           trusted_limits)
 from .vision.loop import compiled_frame_step
 
 __all__ = ["Servo", "Command", "DEFAULT_TIMEOUT_FRAMES", "MAX_TIMEOUT", "MAX_PIXEL_SIGMA", "CAMERA_MOTIONS"]
@@ -101,7 +101,25 @@ _FAR_PX = 1e30
 
 @dataclasses.dataclass(frozen=True)
 class Command:
-    """One frame's command (see the module's guarantees for units and frames)."""
+    """One frame's command (the module's guarantees give units and frames).
+
+    Attributes:
+        timestamp: the frame's time [s].
+        status: "tracking", "coasting" (no features this frame: the last motion,
+            briefly), "target lost", "rejected" or "stopped"; every status but
+            the first two comes with a zero command.
+        twist: the commanded camera velocity (6,) in the optical frame
+            [m/s, rad/s].
+        joint_velocities: the joint rates (6,) that make it [m/s gantry, rad/s].
+        u: the law's output (5,) on x, y, z [m/s], A, B [rad/s].
+        pose: the estimated target pose (6,) in the camera frame [m, rad]
+            (NaN before the first estimate).
+        error: its error (5,) to the desired pose [m, rad] (NaN likewise).
+        n_visible: the features seen this frame.
+        valid_until: the time [s] past which the robot must not run this command.
+        frame: the frame's index since the servo started.
+        reason: why a command is zero ("rejected": the gate's reason), else "".
+    """
 
     timestamp: float
     status: str
@@ -116,6 +134,11 @@ class Command:
     reason: str = ""
 
     def as_dict(self) -> dict:
+        """The command as JSON values (arrays as lists).
+
+        Returns:
+            A dict with every field.
+        """
         return {"frame": self.frame, "timestamp": self.timestamp, "status": self.status, "reason": self.reason,
                 "valid_until": self.valid_until,
                 "n_visible": self.n_visible, **{k: np.asarray(getattr(self, k), float).tolist()
@@ -193,7 +216,6 @@ class Servo:
     def __init__(self, params, camera=None, target=None, robot=None, *, config=None, timeout: float | None = None,
                  controller: str | None = None, pixel_sigma: float = camera_mod.DEFAULT_ASSUMED_PIXEL_SIGMA,
                  allow_unlimited: bool = False, latency: float = 0.0, mount=None, camera_motion: str = "measured"):
-        from . import io
         from .mount_file import with_mount
         from .sim import default_sim_config
 
@@ -207,15 +229,7 @@ class Servo:
             if config is not None:
                 raise ValueError("mount: pass the mount or a config whose robot has it, not both")
             robot = with_mount(robot, mount, "mount")
-        if isinstance(camera, (str, Path)):
-            try:
-                camera = io.load_camera(camera)
-            except (FileNotFoundError, ValueError) as exc:
-                raise ValueError(f"camera: {exc}") from exc
-        self.camera = camera_mod.paper_camera() if camera is None else camera
-        if not isinstance(self.camera, camera_mod.Camera):
-            raise ValueError(f"camera must be a jaxvs Camera or a camera file's path, got {type(self.camera).__name__}")
-        camera_mod.check_plausible(self.camera)
+        self.camera = servo_camera(camera)
         self.target, points = self._target(target)
         if config is None:
             from .estimation import default_estimator_config
@@ -233,15 +247,7 @@ class Servo:
             raise ValueError("robot: pass the robot or a config that has it, not both")
         self.config = config
         self.robot = config.robot
-        if meta:
-            tuned_for = io.tuned_robot(meta)
-            if tuned_for is not None and tuned_for != self.robot.name:
-                raise ValueError(f"params: {params} was tuned for the robot {tuned_for!r} (its command limits); "
-                                 f"this servo drives {self.robot.name!r}")
-            if tuned_for is None and "limits" in meta and robot is None and not allow_unlimited:
-                raise ValueError(f"params: {params}'s command limits name no robot (given by hand, or written before "
-                                 f"jaxvs 0.2): pass robot= (the robot it drives, whose limits are then checked) or "
-                                 f"allow_unlimited=True")
+        check_tuned_robot(params, meta, self.robot.name, robot is not None, allow_unlimited)
         #: The robot's and camera's command limits ([`jaxvs.sim.command_limits`][jaxvs.sim.task_limits.command_limits]):
         #: every command is clipped to them, and gains whose switching gain exceeds them are refused.
         self.command_limits = None

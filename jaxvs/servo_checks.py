@@ -136,6 +136,42 @@ def trusted_limits(gains, config):
     return limits
 
 
+def servo_camera(camera):
+    """The camera a servo runs with: a Camera, a camera file's path (loaded),
+    or None (the paper's); refused unless plausible (a ValueError naming ``camera``)."""
+    from . import camera as camera_mod
+    from .camera_file import load_camera
+
+    if isinstance(camera, (str, Path)):
+        try:
+            camera = load_camera(camera)
+        except (FileNotFoundError, ValueError) as exc:
+            raise ValueError(f"camera: {exc}") from exc
+    camera = camera_mod.paper_camera() if camera is None else camera
+    if not isinstance(camera, camera_mod.Camera):
+        raise ValueError(f"camera must be a jaxvs Camera or a camera file's path, got {type(camera).__name__}")
+    camera_mod.check_plausible(camera)
+    return camera
+
+
+def check_tuned_robot(params, meta, robot_name: str, robot_given: bool, allow_unlimited: bool) -> None:
+    """Refuse a gains file (its validated dict ``meta``; None for parameters
+    given as objects) whose command limits were computed for another robot
+    than ``robot_name``, or name no robot while none was given."""
+    if not meta:
+        return
+    from .io import tuned_robot
+
+    tuned_for = tuned_robot(meta)
+    if tuned_for is not None and tuned_for != robot_name:
+        raise ValueError(f"params: {params} was tuned for the robot {tuned_for!r} (its command limits); "
+                         f"this servo drives {robot_name!r}")
+    if tuned_for is None and "limits" in meta and not robot_given and not allow_unlimited:
+        raise ValueError(f"params: {params}'s command limits name no robot (given by hand, or written before "
+                         f"jaxvs 0.2): pass robot= (the robot it drives, whose limits are then checked) or "
+                         f"allow_unlimited=True")
+
+
 class ResponseCheck:
     """The replay check: over the last `RESPONSE_WINDOW_S`, the slope of the
     measured frame-to-frame change of the estimated position against the

@@ -55,7 +55,7 @@ class ServoLog:
     read from the robot at the frame; commands (N, J) [m/s, rad/s] the joint
     velocities sent after the frame (zero while stopped); status (N,) the
     runtime's status per frame (`STATUSES`). camera: the
-    model camera's file fields ([`jaxvs.io.save_camera`][jaxvs.io.save_camera]'s keys
+    model camera's file fields ([`jaxvs.camera_file.save_camera`][jaxvs.camera_file.save_camera]'s keys
     width, height, fx, fy, cx, cy, dist_coeffs); points_obj (n, 3) [m] the
     target's markers in its own frame; robot: the robot's name; dt [s] the
     nominal frame period; source: who wrote it."""
@@ -129,14 +129,14 @@ class ServoLog:
     # -- the model camera ---------------------------------------------------
     def model_camera(self):
         """The [`jaxvs.camera.Camera`][jaxvs.camera.Camera] the log's pixels are in."""
-        from .io import camera_from_fields
+        from .camera_file import camera_from_fields
 
         return camera_from_fields(self.camera)
 
     @staticmethod
     def camera_fields(camera) -> dict:
-        """A camera's fields as a log stores them ([`jaxvs.io.camera_fields`][jaxvs.io.camera_fields])."""
-        from .io import camera_fields
+        """A camera's fields as a log stores them ([`jaxvs.camera_file.camera_fields`][jaxvs.camera_file.camera_fields])."""
+        from .camera_file import camera_fields
 
         return camera_fields(camera)
 

@@ -323,7 +323,7 @@ LAYERS = (
                     "jaxvs._linalg", "jaxvs._random", "jaxvs.geometry", "jaxvs.camera", "jaxvs.stats", "jaxvs.progress",
                     "jaxvs.compilation", "jaxvs.distributed", "jaxvs.launch", "jaxvs.tables")),
     ("models", ("jaxvs.robot", "jaxvs.control", "jaxvs.estimation")),
-    ("files", ("jaxvs.io", "jaxvs._gains_v1", "jaxvs.servo_log", "jaxvs.mount_file", "jaxvs.video_sidecar",
+    ("files", ("jaxvs.io", "jaxvs.camera_file", "jaxvs._gains_v1", "jaxvs.servo_log", "jaxvs.mount_file", "jaxvs.video_sidecar",
                "jaxvs.camera_formats")),
     ("loop", ("jaxvs.sim",)),
     ("uses of the loop", ("jaxvs.servo_checks", "jaxvs.identify", "jaxvs.vision", "jaxvs.plots", "jaxvs.paper")),

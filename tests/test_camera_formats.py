@@ -8,8 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from jaxvs import camera as cam
-from jaxvs import io
+from jaxvs import camera as cam, camera_file
 
 K = np.array([[512.5, 0.0, 321.25], [0.0, 508.0, 236.75], [0.0, 0.0, 1.0]])
 DIST = np.array([-0.21, 0.05, 0.0012, -0.0007, 0.01])
@@ -31,7 +30,7 @@ def _opencv_file(path, K=K, dist=DIST, size=(640, 480), **extra):
 
 @pytest.mark.parametrize("suffix", [".yaml", ".xml"])
 def test_an_opencv_calibration_file_loads_with_the_principal_point_shifted_by_half_a_pixel(tmp_path, suffix):
-    camera = io.load_camera(_opencv_file(tmp_path / f"calib{suffix}"))
+    camera = camera_file.load_camera(_opencv_file(tmp_path / f"calib{suffix}"))
     assert (camera.width, camera.height) == (640, 480)
     assert (float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy)) == (512.5, 508.0, 321.75, 237.25)
     np.testing.assert_array_equal(np.asarray(camera.dist_coeffs), DIST)
@@ -46,7 +45,7 @@ def test_an_opencv_calibration_file_loads_with_the_principal_point_shifted_by_ha
 
 
 def test_a_ros_camera_info_file_loads():
-    camera = io.load_camera(ROS_SAMPLE)
+    camera = camera_file.load_camera(ROS_SAMPLE)
     assert (camera.width, camera.height) == (640, 480)
     np.testing.assert_allclose([camera.fx, camera.fy, camera.cx, camera.cy],
                                [430.215550, 430.531693, 306.691343 + 0.5, 227.224800 + 0.5], rtol=0, atol=1e-6)
@@ -54,30 +53,30 @@ def test_a_ros_camera_info_file_loads():
 
 
 def test_cameras_are_written_as_opencv_and_ros_read_them(tmp_path):
-    camera = io.load_camera(_opencv_file(tmp_path / "calib.yaml"))
+    camera = camera_file.load_camera(_opencv_file(tmp_path / "calib.yaml"))
     for fmt, name in (("opencv", "out.yml"), ("opencv", "out.xml"), ("ros", "out.yaml")):
-        path = io.save_camera(tmp_path / name, camera, format=fmt)
+        path = camera_file.save_camera(tmp_path / name, camera, format=fmt)
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)  # read back by OpenCV, not by jaxvs
         node = fs.getNode("camera_matrix")
         got = node.mat() if fmt == "opencv" else np.array([node.getNode("data").at(i).real() for i in range(9)]).reshape(3, 3)
         assert fs.getNode("image_width").real() == 640 and fs.getNode("image_height").real() == 480
         fs.release()
         np.testing.assert_allclose(got, K, rtol=0, atol=1e-12)
-        again = io.load_camera(path)
+        again = camera_file.load_camera(path)
         assert (float(again.cx), float(again.fx)) == (float(camera.cx), float(camera.fx))
     # The paper's camera (negative focal lengths: the flipped image) has no OpenCV or ROS equivalent.
     for fmt in ("opencv", "ros"):
         with pytest.raises(ValueError, match="positive focal lengths"):
-            io.save_camera(tmp_path / "paper.yaml", cam.paper_camera(), format=fmt)
+            camera_file.save_camera(tmp_path / "paper.yaml", cam.paper_camera(), format=fmt)
     assert not (tmp_path / "paper.yaml").exists()
     with pytest.raises(ValueError, match="format must be one of"):
-        io.save_camera(tmp_path / "x.yaml", camera, format="matlab")
+        camera_file.save_camera(tmp_path / "x.yaml", camera, format="matlab")
     with pytest.raises(ValueError, match="ROS camera file is YAML"):
-        io.save_camera(tmp_path / "x.xml", camera, format="ros")
+        camera_file.save_camera(tmp_path / "x.xml", camera, format="ros")
     with pytest.raises(ValueError, match="a jaxvs camera file is JSON"):
-        io.save_camera(tmp_path / "x.yaml", camera, format="jaxvs")
+        camera_file.save_camera(tmp_path / "x.yaml", camera, format="jaxvs")
     # By default the suffix picks the format: YAML is OpenCV's, which OpenCV reads.
-    default = io.save_camera(tmp_path / "by_suffix.yaml", camera)
+    default = camera_file.save_camera(tmp_path / "by_suffix.yaml", camera)
     assert not cv2.FileStorage(str(default), cv2.FILE_STORAGE_READ).getNode("camera_matrix").empty()
 
 
@@ -95,6 +94,6 @@ def test_camera_files_of_the_field_that_are_not_one_camera_are_refused(tmp_path)
     cases.append((tmp_path / "junk.yaml", "invalid camera file"))
     for path, match in cases:
         with pytest.raises(ValueError, match=match):
-            io.load_camera(path)
+            camera_file.load_camera(path)
     with pytest.raises(FileNotFoundError):
-        io.load_camera(tmp_path / "none.yaml")
+        camera_file.load_camera(tmp_path / "none.yaml")

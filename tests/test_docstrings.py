@@ -9,9 +9,10 @@ import inspect
 import re
 
 #: The modules whose ``__all__`` is the documented API (issue 50: at least 90 % of their callables).
-MODULES = ("jaxvs.sim", "jaxvs.control", "jaxvs.estimation", "jaxvs.identify", "jaxvs.runtime", "jaxvs.io", "tuning")
-#: The share that has sections whose names match now; it only goes up (jaxvs.io and runtime.Command are left).
-FLOOR = 0.74
+MODULES = ("jaxvs.sim", "jaxvs.control", "jaxvs.estimation", "jaxvs.identify", "jaxvs.runtime", "jaxvs.io", "jaxvs.camera_file",
+           "tuning")
+#: The share that has sections whose names match: all of them (issue 50 asked for at least 90 %).
+FLOOR = 1.0
 _HEADER = re.compile(r"^(Args|Attributes|Returns|Yields|Raises):\s*$")
 _ENTRY = re.compile(r"^(\*{0,2}\w+)(?:\s*\([^)]*\))?:(\s|$)")
 

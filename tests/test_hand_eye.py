@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import jaxvs  # noqa: F401  (MUJOCO_GL before mujoco)
-from jaxvs import camera as cam
-from jaxvs import cli, geometry, io, mount_file
+from jaxvs import camera as cam, camera_file
+from jaxvs import cli, geometry, mount_file
 from jaxvs.robot import RV2AJ
 from jaxvs.robot.kinematics import link_frames
 from jaxvs.vision import Checkerboard, SceneRenderer
@@ -61,7 +61,7 @@ def test_hand_eye_recovers_a_known_mount(views, tmp_path, capsys):
     for i, im in enumerate(images):
         cv2.imwrite(str(folder / f"view{i:02d}.png"), im[:, :, ::-1])
     np.savetxt(tmp_path / "joints.csv", joints, delimiter=",", header="gantry,J1,J2,J3,J4,J5 [m, rad], one row per image")
-    camera = io.save_camera(tmp_path / "camera.json", CAMERA)
+    camera = camera_file.save_camera(tmp_path / "camera.json", CAMERA)
     out = tmp_path / "mount.json"
     argv = ["calibrate", "--hand-eye", "--images", str(folder), "--board", BOARD.spec(), "--camera", str(camera),
             "--joints", str(tmp_path / "joints.csv"), "--out", str(out)]

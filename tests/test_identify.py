@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import jaxvs.sim as sim
-from jaxvs import cli, io
+from jaxvs import camera_file, cli
 from jaxvs.control import paper_gains
 from jaxvs.identify import IdentificationError, IdentifiedModel, Parameter, identify
 from jaxvs.servo_log import ServoLog
@@ -257,7 +257,7 @@ def test_jaxvs_identify_and_tune_model_on_the_command_line(cell_log, tmp_path, c
     # 9.7 +- 0.4 %, z up to 40, with no warning); the log's own header camera is taken.
     log = cell_log[0]
     other = dataclasses.replace(log.model_camera(), fx=log.model_camera().fx * 1.1)
-    io.save_camera(tmp_path / "other.json", other)
+    camera_file.save_camera(tmp_path / "other.json", other)
     assert cli.main(["identify", str(log_path), "--camera", str(tmp_path / "other.json"), "--out", str(tmp_path / "m4.json")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "not the camera the log's pixels were measured with" in err and "fx" in err

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import jaxvs  # noqa: F401  (MUJOCO_GL before mujoco)
-from jaxvs import camera as cam
+from jaxvs import camera as cam, camera_file
 from jaxvs import cli, io
 from jaxvs.control import paper_gains
 from jaxvs.identify import identify
@@ -71,7 +71,7 @@ def test_jaxvs_calibrate_recovers_the_rendering_camera(walkthrough, tmp_path, ca
     board, images = Checkerboard(9, 6, 0.02), root / "runs" / "sample" / "calib" / "images"
     assert len(list(images.glob("view*.png"))) == 14
     out = root / "runs" / "sample" / "camera.json"
-    c = io.load_camera(out)
+    c = camera_file.load_camera(out)
     _check_intrinsics(c)
     data = json.loads(out.read_text())
     assert data["schema"] == "jaxvs.camera" and data["calibration"]["views"] >= 12 and data["calibration"]["rms_px"] < 0.3
@@ -159,14 +159,14 @@ def test_implausible_camera_files_are_refused(tmp_path, capsys):
     """A focal length in metres, a degenerate one, a principal point off the
     image, a distortion that folds the image: load_camera, tune --check and
     simulate refuse each (jaxvs.camera.plausibility_problem)."""
-    good = json.loads(io.save_camera(tmp_path / "c.json", TRUE).read_text())
+    good = json.loads(camera_file.save_camera(tmp_path / "c.json", TRUE).read_text())
     cases = {"metres": dict(fx=-0.0036, fy=-0.0036), "tiny": dict(fx=1e-300, fy=1e-300), "off": dict(cx=900.0),
              "fold": dict(dist_coeffs=[0.0, 0.6, 0.0, 0.0, -3.0]), "aspect": dict(fy=1000.0)}
     for name, change in cases.items():
         path = tmp_path / f"{name}.json"
         path.write_text(json.dumps({**good, **change}))
         with pytest.raises(ValueError, match="implausible camera"):
-            io.load_camera(path)
+            camera_file.load_camera(path)
         for argv in (["tune", "--check", "--camera", str(path), "--out", str(tmp_path / "t")],
                      ["simulate", "--camera", str(path), "--out", str(tmp_path / "s")]):
             assert cli.main(argv) == 2, (name, argv)
@@ -175,21 +175,21 @@ def test_implausible_camera_files_are_refused(tmp_path, capsys):
 
 
 def test_camera_files_round_trip_and_bad_files_raise(tmp_path):
-    path = io.save_camera(tmp_path / "c.json", TRUE, calibration={"rms_px": 0.1})
-    back = io.load_camera(path)
+    path = camera_file.save_camera(tmp_path / "c.json", TRUE, calibration={"rms_px": 0.1})
+    back = camera_file.load_camera(path)
     for k in ("fx", "fy", "cx", "cy"):
         assert float(getattr(back, k)) == float(getattr(TRUE, k))
     np.testing.assert_array_equal(back.dist_coeffs, TRUE.dist_coeffs)
-    assert io.load_camera(io.save_camera(tmp_path / "p.json", cam.paper_camera())).dist_coeffs is None  # pinhole
+    assert camera_file.load_camera(camera_file.save_camera(tmp_path / "p.json", cam.paper_camera())).dist_coeffs is None  # pinhole
     good = json.loads(path.read_text())
     for change, match in ((dict(schema="jaxvs.gains"), "schema"), (dict(fx=float("nan")), "non-finite"), (dict(fx=0.0), "fx"),
                           (dict(width=0), "width"), (dict(dist_coeffs=[0.1, 0.2]), "dist_coeffs"), (dict(bogus=1), "unknown"),
                           (dict(schema_version=2), "schema_version"), (dict(pixel_convention="index"), "pixel_convention")):
         (tmp_path / "bad.json").write_text(json.dumps({**good, **change}))
         with pytest.raises(ValueError, match=match):
-            io.load_camera(tmp_path / "bad.json")
+            camera_file.load_camera(tmp_path / "bad.json")
     with pytest.raises(FileNotFoundError):
-        io.load_camera(tmp_path / "missing.json")
+        camera_file.load_camera(tmp_path / "missing.json")
     from tuning import TuneConfig
 
     with pytest.raises(ValueError, match="TuneConfig.camera"):
@@ -250,7 +250,7 @@ def rendered_run(tmp_path_factory):
     gains = io.save_gains(root / "table1.json", paper_gains("sat"), limits={"u_max": list(cmd.beta_max), "source": cmd.as_dict()})
     lens = dataclasses.replace(cam.paper_camera(pixel_pitch=cam.PAPER_PIXEL_PITCH * 2, width=320, height=240),
                                dist_coeffs=np.array([-0.25, 0.07, 0.0, 0.0, 0.0]))
-    camera = io.save_camera(root / "cam320.json", lens)
+    camera = camera_file.save_camera(root / "cam320.json", lens)
     out = root / "sim"
     argv = ["simulate", "--render", "--target", "aruco", "--duration", "1", "--camera", str(camera), "--params", str(gains),
             "--arm", "runtime", "--quiet", "--out", str(out)]
@@ -313,7 +313,7 @@ def test_servo_replay_of_the_rendered_video_gives_the_simulated_commands(rendere
     assert saved["parameters"]["servo_time_constant"] == tau.as_dict()
     # Bad input: clear errors naming the argument, nothing written.
     bad = tmp_path / "bad"
-    paper640 = io.save_camera(tmp_path / "paper640.json", cam.paper_camera())
+    paper640 = camera_file.save_camera(tmp_path / "paper640.json", cam.paper_camera())
     (tmp_path / "junk.mkv").write_bytes(b"not a video")
     cases = [(["--video", str(tmp_path / "junk.mkv"), "--params", str(gains), "--camera", str(camera)], "--video"),
              (["--video", str(sim_out / "camera_raw.mkv"), "--params", str(gains), "--camera", str(paper640)],
@@ -481,7 +481,7 @@ def test_the_sample_data_walkthrough_runs_as_written(walkthrough, tmp_path, caps
     root, printed = walkthrough
     sample = root / "runs" / "sample"
     assert "next: jaxvs calibrate --images runs/sample/calib/images --board checkerboard:9x6:0.02" in printed
-    assert io.camera_fields(io.load_camera(sample / "calib" / "true_camera.json")) == io.camera_fields(TRUE)
+    assert camera_file.camera_fields(camera_file.load_camera(sample / "calib" / "true_camera.json")) == camera_file.camera_fields(TRUE)
     # servo: every frame of the 1 s video tracked.
     statuses = [c["status"] for c in json.loads((sample / "servo" / "commands.json").read_text())["commands"]]
     assert len(statuses) == 30 and set(statuses) == {"tracking"}

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from cli_checks import TINY, one_line_error as _one_line_error, tiny_config as _config
-from jaxvs import cli, io
+from jaxvs import camera_file, cli, io
 from jaxvs import control as C
 from jaxvs.files import LOCK_NAME, OutputLock
 from jaxvs.cli.tune import run_tune
@@ -209,10 +209,10 @@ def test_a_checkpoint_knows_its_camera_files_contents(tmp_path):
     from jaxvs import camera as cam
     from tuning import checkpoint_differences as _differences, checkpoint_identity as _checkpoint_identity
 
-    path = io.save_camera(tmp_path / "cam.json", cam.paper_camera())
+    path = camera_file.save_camera(tmp_path / "cam.json", cam.paper_camera())
     config = TuneConfig(**TINY, camera=str(path))
     before = _checkpoint_identity(config, (np.zeros(3),))
-    io.save_camera(path, cam.paper_camera(pixel_pitch=cam.PAPER_PIXEL_PITCH * 1.01))
+    camera_file.save_camera(path, cam.paper_camera(pixel_pitch=cam.PAPER_PIXEL_PITCH * 1.01))
     diff = _differences(before, _checkpoint_identity(config, (np.zeros(3),)))
     assert diff and diff[0].startswith("camera:")
     assert not _differences(before, before)
@@ -251,10 +251,10 @@ def test_json_files_with_a_key_twice_or_a_fractional_version_are_refused(tmp_pat
     path.write_text(text.replace('"schema_version": 2', '"schema_version": 2.0'))
     with pytest.raises(ValueError, match="schema_version 2.0"):
         io.load_gains(path)
-    cam_path = io.save_camera(tmp_path / "c.json", __import__("jaxvs").paper_camera())
+    cam_path = camera_file.save_camera(tmp_path / "c.json", __import__("jaxvs").paper_camera())
     cam_path.write_text(cam_path.read_text().replace('"schema_version": 1', '"schema_version": 1.0'))
     with pytest.raises(ValueError, match="schema_version 1.0"):
-        io.load_camera(cam_path)
+        camera_file.load_camera(cam_path)
 
 
 def test_evaluate_refuses_sizes_that_cannot_fit_before_making_them(capsys):

@@ -8,7 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxvs import camera as cam
+from jaxvs import camera as cam, camera_file
 from jaxvs import io
 from jaxvs.control import paper_gains
 from jaxvs.runtime import Servo
@@ -20,7 +20,7 @@ def test_a_video_sidecar_round_trips_and_bad_ones_are_refused(tmp_path):
     video = tmp_path / "camera_raw.mkv"
     video.write_bytes(b"")
     assert read_sidecar(video) is None  # a video without one: the defaults
-    camera = io.save_camera(tmp_path / "camera.json", cam.paper_camera())
+    camera = camera_file.save_camera(tmp_path / "camera.json", cam.paper_camera())
     np.savez(tmp_path / "trace.npz", q=np.zeros((3, 6)))
     path = save_sidecar(video, target="discs", fps=30.0, frames=3, camera=camera, joints=tmp_path / "trace.npz",
                         robot_name="rv2aj_gantry", source="a test")

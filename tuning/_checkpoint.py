@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxvs.files import atomic_savez
-from jaxvs.io import camera_file_fields
+from jaxvs.camera_file import camera_file_fields
 
 #: The camera file's fields a config's hash and a checkpoint's identity keep (not its name).
 CAMERA_HASH_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "dist_coeffs")

@@ -14,7 +14,7 @@ from jaxvs import control as C
 from jaxvs import sim
 from jaxvs.names import PAPER_FRAME_RATE
 from jaxvs.files import MAX_GAIN, read_json
-from jaxvs.io import camera_file_fields, load_camera
+from jaxvs.camera_file import camera_file_fields, load_camera
 from jaxvs.names import DEFAULT_FINAL_REST, ESTIMATOR_GRADIENTS, MIN_RESTING_DURATION, OBJECTIVES, REST_RAMP, SLIDING_MODE
 from jaxvs.sim import task_limits as task_limits_mod
 from jaxvs.sim.mismatch import NO_MISMATCH, TEST_MISMATCH, TRAIN_MISMATCH, Mismatch
@@ -104,7 +104,7 @@ class TuneConfig:
             (``SimConfig.estimator_gradient``): "straight-through" (default: as
             the identity on the pose; 1.6x a forward pass instead of 4.9x) or
             "exact"; objective values are the same either way.
-        camera: a camera file ([`jaxvs.io.load_camera`][jaxvs.io.load_camera])
+        camera: a camera file ([`jaxvs.camera_file.load_camera`][jaxvs.camera_file.load_camera])
             the loop's camera and estimator use instead of the paper camera (None).
         objective: "bounded" (default: each run's normalized terms saturate at
             `RUN_CAP` times Table 1's mean, so a lost or diverged run adds at

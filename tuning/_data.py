@@ -11,7 +11,7 @@ import numpy as np
 from jaxvs import control as C
 from jaxvs import sim
 from jaxvs.names import PAPER_FRAME_RATE
-from jaxvs.io import load_camera
+from jaxvs.camera_file import load_camera
 from jaxvs.sim import scenarios as S
 from jaxvs.sim.posture import DESIRED_POSE
 from jaxvs.sim.mismatch import NO_MISMATCH, PEAK_SPEED, Mismatch, come_to_rest, frames_needed, speed_up

@@ -189,10 +189,10 @@ def resolution_arg(text):
 
 
 def load_camera_flag(path, flag: str = "--camera"):
-    from .. import io
+    from .. import camera_file
 
     try:
-        return io.load_camera(path)
+        return camera_file.load_camera(path)
     except (FileNotFoundError, ValueError) as exc:
         raise CLIError(f"{flag}: {exc}") from exc
 

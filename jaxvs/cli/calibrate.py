@@ -9,7 +9,7 @@ from .servo import read_joints
 
 
 def cmd_calibrate(args) -> int:
-    from .. import io
+    from .. import camera_file
     from ..vision.camera_calibration import calibrate_camera, read_images
     from ..vision.targets import parse_board
 
@@ -23,7 +23,7 @@ def cmd_calibrate(args) -> int:
     except ValueError as exc:
         raise CLIError(f"--images {args.images}: {str(exc).removeprefix('images: ')}") from exc
     c = result.camera
-    io.save_camera(args.out, c, calibration={**result.report(), "images": str(args.images)},
+    camera_file.save_camera(args.out, c, calibration={**result.report(), "images": str(args.images)},
                    notes=f"jaxvs calibrate --board {board.spec()}")
     d = ", ".join(f"{v:+.5f}" for v in c.dist_coeffs)
     print(f"{len(result.views)} of {len(named)} images with the board ({board.spec()}); RMS reprojection error "

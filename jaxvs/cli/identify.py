@@ -25,7 +25,7 @@ def add_parser(sub, out_help: str = "the identified model (JSON)") -> None:
 def run(args) -> int:
     import numpy as np
 
-    from .. import io
+    from .. import camera_file
     from ._common import CLIError
     from ..identify import IdentificationError, identify
     from ..servo_log import ServoLog
@@ -37,7 +37,7 @@ def run(args) -> int:
     camera = None
     if args.camera:
         try:
-            camera = io.load_camera(args.camera)
+            camera = camera_file.load_camera(args.camera)
         except (FileNotFoundError, ValueError) as exc:
             raise CLIError(f"--camera: {exc}") from exc
     target = None

@@ -41,7 +41,7 @@ def run(args) -> int:
 def _calib(args, out: Path):
     import cv2
 
-    from .. import io
+    from .. import camera_file
     from ..vision.samples import SAMPLE_BOARD, SAMPLE_LENS, board_views
     from ._common import CLIError
 
@@ -55,7 +55,7 @@ def _calib(args, out: Path):
         if not cv2.imwrite(str(images / name), image[:, :, ::-1]):
             raise OSError(f"cannot write {images / name}")
         names.append(f"images/{name}")
-    io.save_camera(out / "true_camera.json", SAMPLE_LENS, notes="the lens jaxvs sample calib rendered the images through")
+    camera_file.save_camera(out / "true_camera.json", SAMPLE_LENS, notes="the lens jaxvs sample calib rendered the images through")
     board = SAMPLE_BOARD.spec()
     return (names[:1] + [f"... ({len(names)} images)", "true_camera.json"],
             f"jaxvs calibrate --images {images} --board {board} --out {out.parent / 'camera.json'}")

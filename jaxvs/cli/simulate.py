@@ -62,7 +62,7 @@ def cmd_simulate(args) -> int:
         fields["controller_state" + jax.tree_util.keystr(path)] = np.asarray(leaf)
     atomic_savez(out / "trace.npz", **fields, **extra)
     if args.render:  # what a replay of camera_raw.mkv needs and the video does not carry (jaxvs servo reads it)
-        from ..io import save_camera
+        from ..camera_file import save_camera
         from ..video_sidecar import save_sidecar
 
         from ..mount_file import save_mount

@@ -6,7 +6,7 @@ The result is a [`jaxvs.camera.Camera`][jaxvs.camera.Camera] in jaxvs' conventio
 are continuous (OpenCV's principal point + 0.5), the focal lengths are
 OpenCV's (positive: the recorded, upright image), the distortion is
 OpenCV's five coefficients (k1, k2, p1, p2, k3). ``jaxvs calibrate`` writes
-it as a camera file (``jaxvs.io.save_camera``) that ``simulate``,
+it as a camera file (``jaxvs.camera_file.save_camera``) that ``simulate``,
 ``evaluate``, ``tune`` and ``servo`` take with ``--camera``.
 """
 
