@@ -5,7 +5,7 @@ products in TF32 (a 10-bit mantissa) unless asked otherwise. The UKO/KF
 covariance algebra does not survive that: on an H200 the Table-1 held-out
 runs of ``jaxvs tune`` came back with 20-46 cm tracking RMS (1-2 cm on CPU).
 Every public entry point of the loop and the estimator is traced inside
-``jax.default_matmul_precision(MATMUL_PRECISION)``; on CPU this changes
+``jax.default_matmul_precision(matmul_precision())``; on CPU this changes
 nothing. The precision is fixed when a function is traced (jit caches by it).
 """
 
@@ -19,24 +19,32 @@ import jax.numpy as jnp
 import numpy as np
 
 _CHOICES = ("highest", "high", "default")
-_env = os.environ.get("JAXVS_MATMUL_PRECISION", "highest").strip().lower()
-if _env not in _CHOICES:
-    raise ValueError(f"JAXVS_MATMUL_PRECISION must be one of {_CHOICES}, got {_env!r}")
-#: The matmul precision the simulator is traced with: "highest" (true
-#: float32 products, the default) or None for XLA's default (TF32 on these
-#: GPUs; faster, and wrong for this filter). Set by the environment variable
-#: ``JAXVS_MATMUL_PRECISION`` = highest | high | default at import.
-MATMUL_PRECISION = None if _env == "default" else _env
+#: The environment variable that sets the precision: highest | high | default.
+PRECISION_ENV = "JAXVS_MATMUL_PRECISION"
+
+
+def matmul_precision() -> str | None:
+    """The matmul precision the simulator is traced with, from
+    ``JAXVS_MATMUL_PRECISION``: "highest" (true float32 products, the
+    default), "high", or None for "default" (XLA's: TF32 on these GPUs;
+    faster, and wrong for this filter). Read when a function is traced, so
+    a bad value is a ValueError naming the variable there (the CLI checks it
+    before any work), never an error at import."""
+    value = os.environ.get(PRECISION_ENV, "highest").strip().lower()
+    if value not in _CHOICES:
+        raise ValueError(f"{PRECISION_ENV} must be one of {_CHOICES}, got {os.environ.get(PRECISION_ENV)!r}")
+    return None if value == "default" else value
 
 
 def full_precision(fn):
-    """Trace ``fn`` with `MATMUL_PRECISION` matrix products."""
+    """Trace ``fn`` with `matmul_precision` matrix products."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        if MATMUL_PRECISION is None:
+        precision = matmul_precision()
+        if precision is None:
             return fn(*args, **kwargs)
-        with jax.default_matmul_precision(MATMUL_PRECISION):
+        with jax.default_matmul_precision(precision):
             return fn(*args, **kwargs)
 
     return wrapper

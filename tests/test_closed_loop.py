@@ -438,7 +438,7 @@ def test_loop_and_estimator_trace_every_matmul_at_full_float32_precision():
     from jaxvs import _precision
 
     unwrapped = _dot_precisions(jax.make_jaxpr(lambda s: cascade.step.__wrapped__(ecfg, s, pix, vis))(state))
-    assert _precision.MATMUL_PRECISION == "highest"
+    assert _precision.matmul_precision() == "highest"
     assert len(unwrapped) == len(dots) and any(d != highest for d in unwrapped)
 
 

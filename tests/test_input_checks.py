@@ -184,3 +184,24 @@ def test_calibrate_counts_copied_views_once():
     board_like = type("B", (), {"detect": staticmethod(detect), "spec": staticmethod(board.spec)})()
     with pytest.raises(ValueError, match="found in 2 distinct views of 8 images.*the same view as another"):
         calibrate_camera(images, board_like, min_views=6)
+
+
+def test_a_bad_matmul_precision_is_one_line_at_the_command_never_an_error_at_import(tmp_path, capsys, monkeypatch):
+    import os
+    import subprocess
+    import sys
+
+    from jaxvs import _precision
+
+    env = dict(os.environ, JAXVS_MATMUL_PRECISION="tf32", JAX_PLATFORMS="cpu")
+    imported = subprocess.run([sys.executable, "-c", "import jaxvs.sim, jaxvs.runtime"], env=env, capture_output=True,
+                              text=True, timeout=300)
+    assert imported.returncode == 0, imported.stderr[-2000:]
+    monkeypatch.setenv("JAXVS_MATMUL_PRECISION", "tf32")
+    with pytest.raises(ValueError, match="JAXVS_MATMUL_PRECISION must be one of"):
+        _precision.matmul_precision()
+    err = _one_line_error(capsys, cli.main(["evaluate", "--runs", "1", "--out", str(tmp_path / "m.json")]))
+    assert "JAXVS_MATMUL_PRECISION" in err and "'tf32'" in err
+    assert not (tmp_path / "m.json").exists()
+    monkeypatch.setenv("JAXVS_MATMUL_PRECISION", "Default ")
+    assert _precision.matmul_precision() is None  # XLA's own, case and spaces aside

@@ -212,6 +212,10 @@ def main(argv: list[str] | None = None) -> int:
     kind = getattr(args, "out_kind", None)
     try:
         _resolve_defaults(args)
+        if args.command in (*_COMPILING_COMMANDS, "servo", "bench"):
+            from .._precision import matmul_precision
+
+            matmul_precision()  # JAXVS_MATMUL_PRECISION, before any work
         if getattr(args, "out", None) is not None:
             check_outputs_not_inputs(args)
     except (CLIError, ValueError) as exc:
