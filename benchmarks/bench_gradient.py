@@ -24,7 +24,6 @@ import dataclasses
 import time
 
 import jax
-import numpy as np
 
 from jaxvs.sim import closed_loop
 from tuning import TuneConfig

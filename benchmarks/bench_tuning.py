@@ -130,8 +130,8 @@ def main(argv=None):
             for name, (loss, ok) in h.items():
                 pooled.setdefault((*key, name), []).append((loss, ok))
     summary = {}
-    print(f"| multiple of CMA-ES's budget | wall time [s] | held-out set | CMA-ES objective | gradient objective | "
-          f"gradient - CMA-ES [95 %] | p | CMA-ES success | gradient success | McNemar p |\n|---|---|---|---|---|---|---|---|---|---|")
+    print("| multiple of CMA-ES's budget | wall time [s] | held-out set | CMA-ES objective | gradient objective | "
+          "gradient - CMA-ES [95 %] | p | CMA-ES success | gradient success | McNemar p |\n|---|---|---|---|---|---|---|---|---|---|")
     for m in MULTIPLES:
         seconds = [r["checkpoint_seconds"][MULTIPLES.index(m)] for r in results]
         for name in SETS:

@@ -30,9 +30,8 @@ import numpy as np
 
 from jaxvs import camera as camera_mod
 from jaxvs import control as C
-from jaxvs import geometry, sim
+from jaxvs import sim
 from jaxvs.estimation import cascade, uko
-from jaxvs.estimation.ukf import sigma_points, sigma_weights, symmetrize
 from jaxvs.sim import scenarios as S
 
 from ._common import RESULTS, machine_info, write_json

@@ -17,7 +17,6 @@ import argparse
 import time
 from pathlib import Path
 
-import numpy as np
 
 import jaxvs  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from jaxvs import camera as cam

@@ -25,7 +25,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from jaxvs import control as C
 from jaxvs import sim
@@ -114,8 +113,8 @@ def _time_block(fn, inputs, repeats):
     def one(inp):
         def body(acc, x):
             out = fn(*x)
-            leaves = [jnp.sum(jnp.asarray(l, jnp.float32)) for l in jax.tree_util.tree_leaves(out)
-                      if jnp.issubdtype(jnp.asarray(l).dtype, jnp.number) or jnp.asarray(l).dtype == bool]
+            leaves = [jnp.sum(jnp.asarray(leaf, jnp.float32)) for leaf in jax.tree_util.tree_leaves(out)
+                      if jnp.issubdtype(jnp.asarray(leaf).dtype, jnp.number) or jnp.asarray(leaf).dtype == bool]
             return acc + sum(leaves), None
 
         return jax.lax.scan(body, jnp.float32(0), inp)[0]

@@ -65,8 +65,8 @@ if os.environ.get("JAXVS_TEST_XLA_DEFAULTS") != "1" and "JAXVS_TEST_XLA_PROBED" 
         if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", "") and _probe_xla_flag(_flag):
             os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 
-import hypothesis
-import pytest
+import hypothesis  # noqa: E402  (after the environment above, which the workers inherit)
+import pytest  # noqa: E402
 
 
 hypothesis.settings.register_profile("ci", deadline=None, max_examples=60, derandomize=True)

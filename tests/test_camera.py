@@ -70,7 +70,9 @@ def test_project_gradient_matches_finite_differences():
     pose = np.array([0.03, -0.02, 0.25, 0.2, -0.3, 0.1])
     with jax.enable_x64(True):
         pts = jnp.asarray(cam.square_target(), dtype=jnp.float64)
-        fn = lambda p: cam.project(c, p, pts)[0].ravel()
+        def fn(p):
+            return cam.project(c, p, pts)[0].ravel()
+
         jac = np.asarray(jax.jacfwd(fn)(jnp.asarray(pose)))
         h = 1e-6
         fd = np.stack(

@@ -96,11 +96,15 @@ def test_mask_removes_measurements_instead_of_zeroing():
     with jax.enable_x64(True):
         m = jnp.array([1.0, 2.0])
         P = jnp.eye(2)
-        h = lambda x: jnp.array([x[0], x[1], x[0] + x[1]])
+        def h(x):
+            return jnp.array([x[0], x[1], x[0] + x[1]])
+
         R = jnp.eye(3) * 0.1
         z = jnp.array([1.5, 2.5, 0.0])  # third entry is garbage (e.g. an invisible feature at 0 px)
         masked = ukf.update(m, P, z, h, R, mask=jnp.array([True, True, False]))
-        h2 = lambda x: jnp.array([x[0], x[1]])
+        def h2(x):
+            return jnp.array([x[0], x[1]])
+
         ref = ukf.update(m, P, z[:2], h2, R[:2, :2])
     np.testing.assert_allclose(np.asarray(masked.mean), np.asarray(ref.mean), atol=1e-12)
     np.testing.assert_allclose(np.asarray(masked.cov), np.asarray(ref.cov), atol=1e-12)

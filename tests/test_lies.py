@@ -17,7 +17,6 @@ from jaxvs import camera as cam
 from jaxvs.control import paper_gains
 from jaxvs.robot import forward_kinematics
 from jaxvs.runtime import Servo
-from jaxvs.sim import scenarios as S
 from jaxvs.sim.posture import DESIRED_POSE, error_from_pose, relative_pose
 
 CAMERA = cam.paper_camera()

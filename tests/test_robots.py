@@ -14,7 +14,6 @@ import pytest
 from jaxvs import control as C
 from jaxvs import sim
 from jaxvs.robot import RV2AJ, UR5E, Robot, camera_jacobian, forward_kinematics
-from jaxvs.robot import description as D
 from jaxvs.sim import scenarios as S
 from jaxvs.robot.mjcf import chain_mjcf
 

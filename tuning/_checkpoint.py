@@ -11,8 +11,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxvs.files import atomic_savez
 from jaxvs.camera_file import camera_file_fields
+from jaxvs.files import atomic_savez
 
 #: The camera file's fields a config's hash and a checkpoint's identity keep (not its name).
 CAMERA_HASH_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "dist_coeffs")
@@ -21,7 +21,7 @@ CAMERA_HASH_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "dist_coeffs")
 CHECKPOINT_VERSION = 2
 
 
-def checkpoint_identity(config: "TuneConfig", template) -> dict:
+def checkpoint_identity(config, template) -> dict:
     """What a checkpoint must match to be resumed.
 
     Args:

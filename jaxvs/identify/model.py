@@ -247,7 +247,7 @@ class IdentifiedModel:
         rows = [("parameter", "value", "95 % interval", "identifiable")]
         notes = []
         for k, p in self.parameters.items():
-            unit, shown, scale = PARAMETERS[k][0], PARAMETERS[k][1], PARAMETERS[k][2]
+            shown, scale = PARAMETERS[k][1], PARAMETERS[k][2]
             fmt = (lambda v: f"{v * scale:.0f}") if k == "latency" else (lambda v: f"{v * scale:.3g}")
             name = f"{k} [{shown}]"
             if p.identifiable:
