@@ -7,8 +7,8 @@ that turns out to depend on the differentiated (or batched) inputs only
 through others, e.g. the command latency queue's slots one after the other.
 The closed loop's body is about 9,000 equations, and tracing the tuner's
 value and gradient re-linearized it several times. `tie` makes every
-numeric leaf of the initial carry depend on the anchors from the start, so
-both fixpoints stop at their first pass.
+float leaf of the initial carry depend on the anchors from the start, so
+both fixpoints stop at (nearly) their first pass.
 """
 
 from __future__ import annotations
@@ -19,20 +19,22 @@ import jax.numpy as jnp
 __all__ = ["tie"]
 
 
-def _numeric(x):
-    dtype = jnp.result_type(x)
-    return jnp.issubdtype(dtype, jnp.number) or dtype == jnp.bool_
+def _float(x):
+    return jnp.issubdtype(jnp.result_type(x), jnp.floating)
 
 
 def tie(tree, *anchors):
-    """``tree`` with every numeric leaf ``x`` as ``select(False, anchor, x)``.
+    """``tree`` with every float leaf ``x`` as ``select(False, anchor, x)``.
 
     The values are ``tree``'s exactly (the anchor is never selected, so a
     non-finite anchor changes nothing, and XLA folds the select away: the
     compiled program is the same), but to JAX's tracing each leaf depends on
     the first float element of each pytree in ``anchors`` (the gains, the
     trajectory): it has a tangent where they are differentiated and is
-    batched where they are.
+    batched where they are. Integer and boolean leaves (frame counters,
+    flags) are left as they are: batched, a counter that indexes the
+    latency queue would turn its dynamic slices into gathers, and the
+    program would round differently.
 
     Args:
         tree: a pytree (a loop state, a metrics accumulator).
@@ -51,8 +53,8 @@ def tie(tree, *anchors):
     anchor = sum(firsts[1:], firsts[0])
 
     def one(x):
-        if not _numeric(x):
-            return x  # a PRNG key, an object
+        if not _float(x):
+            return x  # an integer, a flag, a PRNG key
         x = jnp.asarray(x)
         return jax.lax.select(jnp.zeros(x.shape, bool), jnp.broadcast_to(anchor.astype(x.dtype), x.shape), x)
 
