@@ -8,6 +8,7 @@ import importlib.util
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,6 +62,32 @@ def test_getting_started_examples_run(capsys):
     out = capsys.readouterr().out
     assert "(60, 5)" in out
     assert namespace["per_set"].per_run["chattering"].shape == (4, 5) and len(namespace["log"]) == 2
+
+
+@pytest.mark.slow
+def test_readme_python_blocks_run_as_written_in_a_fresh_process(tmp_path):
+    """README's ```python blocks, in order, in a new interpreter (nothing
+    imported for them). Their runs are getting-started's (the same PD law,
+    trajectories, seeds and tune), so the session's compile cache serves
+    their programs."""
+    import json
+    import subprocess
+    import sys
+
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+    assert blocks
+    check = ("\nimport json as _json, numpy as _np\n"
+             "print('README', _json.dumps({'kp': _np.asarray(tuned.gains.kp).tolist(), 'pd': list(_np.shape(pd.per_run['rms_error'])),"
+             " 'ur_valid': int(ur.aggregate['n_valid']), 'steps': tuned.steps_run}))\n")
+    script = tmp_path / "readme.py"
+    script.write_text("\n".join(blocks) + check)
+    run = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    got = json.loads(next(line for line in run.stdout.splitlines() if line.startswith("README ")).split(" ", 1)[1])
+    kp = np.asarray(got["kp"])
+    assert kp.shape == (5,) and np.all(np.isfinite(kp)) and np.all(kp > 0)  # softplus: positive by construction
+    assert not np.allclose(kp, 1.5)  # two Adam steps moved the start
+    assert got["pd"] == [4, 5] and 0 <= got["ur_valid"] <= 4 and got["steps"] == 2
 
 
 def test_no_sphinx_roles_in_the_sources():
