@@ -320,7 +320,7 @@ def test_every_pytree_class_of_jaxvs_has_a_structure_of_its_own():
 #: the ones above it; the units of MODELS and of APPLICATIONS do not import one another.
 LAYERS = (
     ("foundation", ("jaxvs", "jaxvs.names", "jaxvs.files", "jaxvs._validate", "jaxvs._pytree", "jaxvs._precision",
-                    "jaxvs._linalg", "jaxvs._random", "jaxvs.geometry", "jaxvs.camera", "jaxvs.stats", "jaxvs.progress",
+                    "jaxvs._linalg", "jaxvs._random", "jaxvs._carry", "jaxvs.geometry", "jaxvs.camera", "jaxvs.stats", "jaxvs.progress",
                     "jaxvs.compilation", "jaxvs.distributed", "jaxvs.launch", "jaxvs.tables")),
     ("models", ("jaxvs.robot", "jaxvs.control", "jaxvs.estimation")),
     ("files", ("jaxvs.io", "jaxvs.camera_file", "jaxvs._gains_v1", "jaxvs.servo_log", "jaxvs.mount_file", "jaxvs.video_sidecar",
