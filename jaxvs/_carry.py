@@ -38,14 +38,14 @@ def tie(tree, *anchors):
 
     Args:
         tree: a pytree (a loop state, a metrics accumulator).
-        *anchors: pytrees whose first float leaf each leaf of ``tree`` is tied to.
+        *anchors: pytrees whose first non-empty float leaf each leaf of ``tree`` is tied to.
 
     Returns:
         A pytree of ``tree``'s structure and values.
     """
     firsts = []
     for anchor in anchors:
-        floats = [x for x in jax.tree_util.tree_leaves(anchor) if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
+        floats = [x for x in jax.tree_util.tree_leaves(anchor) if _float(x) and jnp.size(x) > 0]
         if floats:
             firsts.append(jnp.ravel(jnp.asarray(floats[0]))[0])
     if not firsts:

@@ -116,3 +116,24 @@ def test_short_horizons_are_refused_clearly():
     one = S.Trajectory(world_poses=np.asarray(S.exp1(1.0).world_poses)[:1], initial_relative=S.EXP1_INITIAL)
     with pytest.raises(ValueError, match="trajectory.world_poses must hold .* 2 .* got 1"):
         sim.rollout(C.paper_gains(), sim.default_sim_config(), one, jax.random.key(0))
+
+
+def test_a_tied_carry_keeps_its_values_and_takes_the_anchors_batch_axis_and_tangent():
+    from jaxvs._carry import tie
+
+    state = {"q": jnp.arange(3.0), "k": jnp.int32(4), "flag": jnp.asarray(True), "key": jax.random.key(0)}
+    for anchor in ({"g": jnp.asarray([np.nan, 1.0])}, {"empty": jnp.zeros((0,)), "g": jnp.asarray([np.inf])}):
+        out = tie(state, anchor)  # the anchor is never selected: NaN or inf change nothing
+        np.testing.assert_array_equal(np.asarray(out["q"]), [0.0, 1.0, 2.0])
+        assert int(out["k"]) == 4 and bool(out["flag"]) and out["key"].dtype == state["key"].dtype
+    # Under vmap over the anchor, the float leaves are batched, the integer and boolean ones are not (out_axes
+    # None refuses a batched output).
+    unbatched = {"q": None, "k": None, "flag": None, "key": None}
+    with pytest.raises(ValueError, match="out_axes"):
+        jax.vmap(lambda a: tie(state, a), out_axes=unbatched)(jnp.ones((5, 2)))
+    batched = jax.vmap(lambda a: tie(state, a), out_axes={**unbatched, "q": 0})(jnp.ones((5, 2)))
+    assert batched["q"].shape == (5, 3) and batched["k"].shape == () and batched["flag"].shape == ()
+    # Differentiated through the anchor: a tangent that is exactly zero (the values never depend on it).
+    grad = jax.grad(lambda a: jnp.sum(tie({"x": jnp.ones(2)}, a)["x"] ** 2))(jnp.asarray([0.5, 2.0]))
+    np.testing.assert_array_equal(np.asarray(grad), [0.0, 0.0])
+    assert tie(state) is state  # no anchor: nothing to tie to
