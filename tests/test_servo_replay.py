@@ -264,3 +264,41 @@ def test_replay_warns_when_the_image_does_not_follow_the_commands(rendered_run, 
         assert match in capsys.readouterr().err
     assert cli.main(["servo", "--capture", "/dev/no-such-camera", "--params", str(gains), "--out", str(tmp_path / "b2")]) == 2
     assert "--capture: cannot open" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def exp1_marker_runs(rendered_run, tmp_path_factory):
+    """4 s of Exp. I rendered with the ArUco marker and with the AprilTag
+    (`--target aruco | apriltag`: the same 8 cm square, the same camera
+    file, gains and seed), each video replayed by `jaxvs servo` from its
+    sidecar."""
+    root, gains, camera, _ = rendered_run
+    runs = {}
+    for target in ("aruco", "apriltag"):
+        sim_out = tmp_path_factory.mktemp(target) / "sim"
+        assert cli.main(["simulate", "--render", "--target", target, "--duration", "4", "--camera", str(camera),
+                         "--params", str(gains), "--arm", "runtime", "--quiet", "--out", str(sim_out)]) == 0
+        replay = sim_out.parent / "servo"
+        assert cli.main(["servo", "--video", str(sim_out / "camera_raw.mkv"), "--params", str(gains), "--out", str(replay),
+                         "--quiet"]) == 0
+        runs[target] = (np.load(sim_out / "trace.npz"), json.loads((replay / "commands.json").read_text()))
+    return runs
+
+
+@pytest.mark.slow
+def test_an_apriltag_video_servos_like_the_aruco_one(exp1_marker_runs):
+    """The same counts of each status within 3 frames, and both loops end
+    inside the success band (MetricsConfig.settle_tolerance)."""
+    from collections import Counter
+
+    from jaxvs.sim import MetricsConfig
+
+    counts = {target: Counter(c["status"] for c in data["commands"]) for target, (_, data) in exp1_marker_runs.items()}
+    assert sum(counts["apriltag"].values()) == sum(counts["aruco"].values()) == 120
+    for status in set(counts["aruco"]) | set(counts["apriltag"]):
+        assert abs(counts["aruco"][status] - counts["apriltag"][status]) <= 3, counts
+    band = np.asarray(MetricsConfig().settle_tolerance) * np.array([1e-2, 1e-2, 1e-2, np.pi / 180, np.pi / 180])  # SI
+    for target, (trace, data) in exp1_marker_runs.items():
+        final = np.asarray(trace["e_true"])[-1]
+        assert np.all(np.abs(final) <= band), (target, final, band)
+        assert data["target"] == target  # from the sidecar
