@@ -77,7 +77,7 @@ def init(params, config: SimConfig, trajectory: Trajectory, key, q0=None) -> Sim
     # frame is never dropped (a cold start without markers has no pose).
     pixels, visible = _observe(config, rel, k_obs, drop=False)
     # Tied to the gains and the trajectory: scan's differentiation and batching rules then process the frame
-    # step once instead of once per carry reached through another (tracing the tuner's gradient 25 % faster).
+    # step about once instead of once per carry reached through another (tracing the tuner's gradient 8.1 -> 5.7 s).
     return tie(init_from_pixels(params, config, q, pixels, visible, key), params, trajectory.world_poses)
 
 
