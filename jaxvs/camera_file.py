@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .files import atomic_write_json, read_json
+from .files import atomic_write_json, read_schema_json
 
 __all__ = ["CAMERA_SCHEMA", "CAMERA_SCHEMA_VERSION", "PIXEL_CONVENTION", "save_camera", "load_camera", "read_camera_file",
            "camera_fields", "camera_from_fields", "camera_file_fields"]
@@ -132,11 +132,7 @@ def read_camera_file(path) -> dict:
             version, or an implausible camera (the message names the file).
     """
     path = Path(path)
-    data = read_json(path, "camera file")
-    if not isinstance(data, dict):
-        _camera_fail(path, "top level must be an object")
-    if data.get("schema") != CAMERA_SCHEMA:
-        _camera_fail(path, f"schema must be {CAMERA_SCHEMA!r}, got {data.get('schema')!r}")
+    data = read_schema_json(path, "camera file", CAMERA_SCHEMA)
     unknown = set(data) - _CAMERA_REQUIRED - _CAMERA_OPTIONAL
     if unknown:
         _camera_fail(path, f"unknown keys {sorted(unknown)}")

@@ -124,6 +124,17 @@ MAX_JSON_NUMBER = 1e15
 MAX_GAIN = 1e6
 
 
+def read_schema_json(path, what: str, schema: str) -> dict:
+    """`read_json`, then the top level must be an object whose ``"schema"``
+    is ``schema``: a ValueError ``"invalid {what} {path}: ..."`` otherwise."""
+    data = read_json(path, what)
+    if not isinstance(data, dict):
+        raise ValueError(f"invalid {what} {path}: top level must be an object")
+    if data.get("schema") != schema:
+        raise ValueError(f"invalid {what} {path}: schema must be {schema!r}, got {data.get('schema')!r}")
+    return data
+
+
 def read_json(path, what: str):
     """Parse the JSON file ``path`` with caps; every problem is a ValueError
     starting with ``what`` and the path (FileNotFoundError if missing).

@@ -52,7 +52,7 @@ import numpy as np
 from . import __version__
 from ._gains_v1 import limits_problem, load_v1, read_v1, v1_controller
 from .control import AXES, PAPER_SURFACE_SCALE, AdaptiveGains, Gains
-from .files import MAX_GAIN, atomic_write_json, read_json
+from .files import MAX_GAIN, atomic_write_json, read_schema_json
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "READ_VERSIONS", "save_gains", "load_gains", "read_gains_file", "read_gains", "gains_controller",
            "controller_settings", "UNITS", "tuned_robot", "command_bound"]
@@ -310,11 +310,7 @@ def _read_v2(path, data):
 
 def _read(path):
     path = Path(path)
-    data = read_json(path, "gains file")
-    if not isinstance(data, dict):
-        _fail(path, "top level must be an object")
-    if data.get("schema") != SCHEMA:
-        _fail(path, f"schema must be {SCHEMA!r}, got {data.get('schema')!r}")
+    data = read_schema_json(path, "gains file", SCHEMA)
     version = data.get("schema_version")
     if type(version) is not int or version not in READ_VERSIONS:
         _fail(path, f"schema_version {version!r} is not supported (this jaxvs reads {list(READ_VERSIONS)})")
